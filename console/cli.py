@@ -1,0 +1,70 @@
+"""The ``tandem`` command: one entry point, one subcommand per application.
+
+Each application module exposes ``register(subparsers)``, which adds its parser and sets
+``func`` to a ``run(args) -> int`` function. Heavy imports live inside ``run`` so that
+``tandem --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from console import __version__
+from map_tools.errors import InputError
+
+# Order here is the order in `tandem --help`.
+COMMAND_MODULES: tuple[str, ...] = (
+)
+
+DESCRIPTION = """\
+Tandem: learned shared control for powered wheelchairs.
+
+A chair driven jointly by its user and a remote assistant through haptic negotiation,
+localised by AMCL, that learns from one demonstration lap to assist by itself.
+"""
+
+EPILOG = """\
+examples:
+  tandem demo                             simulated chair + console at http://127.0.0.1:8080
+  tandem map lab --out maps/              write the ARTA lab as a ROS map
+  tandem map info maps/lab.yaml --json    size and cell counts of a ROS map
+
+Run `tandem COMMAND --help` for each command's options.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tandem",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"tandem {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(module_name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"tandem {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"tandem {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

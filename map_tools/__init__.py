@@ -1,0 +1,1 @@
+"""Maps: occupancy grids, ROS map files, worlds and tracks."""

@@ -1,0 +1,138 @@
+"""Occupancy grid: the map every other part stands on.
+
+Cells follow ROS ``nav_msgs/OccupancyGrid``: int8, −1 unknown, 0 free … 100 occupied, row 0 at
+the map's bottom edge (the lower-left pixel sits at ``origin``). World coordinates are metres in
+the map frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy import ndimage
+
+from map_tools.errors import InputError
+
+UNKNOWN = -1
+FREE = 0
+OCCUPIED = 100
+
+
+@dataclass(eq=False)
+class OccupancyGrid:
+    """A 2-D occupancy grid with a cached Euclidean distance field.
+
+    ``cells[row, col]``; ``origin`` is ``(x, y, yaw)`` of the lower-left corner of cell (0, 0).
+    A cell is an obstacle when its value is at least ``occupied_threshold``.
+    """
+
+    cells: np.ndarray
+    resolution: float
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    occupied_threshold: int = 65
+    _cache: dict = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        cells = np.asarray(self.cells)
+        if cells.ndim != 2 or cells.size == 0:
+            raise InputError(f"occupancy grid: cells must be a non-empty 2-D array, got shape {cells.shape}")
+        if not np.isfinite(self.resolution) or self.resolution <= 0:
+            raise InputError(f"occupancy grid: resolution must be > 0, got {self.resolution}")
+        if cells.dtype != np.int8:
+            if cells.min() < -1 or cells.max() > 100:
+                raise InputError("occupancy grid: cell values must lie in −1 … 100")
+            cells = cells.astype(np.int8)
+        self.cells = cells
+        self.resolution = float(self.resolution)
+        self.origin = tuple(float(v) for v in self.origin)  # type: ignore[assignment]
+
+    # -- shape -----------------------------------------------------------------------------
+    @property
+    def height(self) -> int:
+        return int(self.cells.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.cells.shape[1])
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map in the map frame (origin yaw ignored)."""
+        x0, y0, _ = self.origin
+        return (x0, x0 + self.width * self.resolution, y0, y0 + self.height * self.resolution)
+
+    # -- conversions -----------------------------------------------------------------------
+    def _rotation(self) -> tuple[float, float]:
+        yaw = self.origin[2]
+        return float(np.cos(yaw)), float(np.sin(yaw))
+
+    def world_to_cell(self, xy: np.ndarray) -> np.ndarray:
+        """Map-frame points (…, 2) → integer (col, row) indices (…, 2); may lie outside the grid."""
+        xy = np.asarray(xy, dtype=float)
+        c, s = self._rotation()
+        dx = xy[..., 0] - self.origin[0]
+        dy = xy[..., 1] - self.origin[1]
+        u = (c * dx + s * dy) / self.resolution
+        v = (-s * dx + c * dy) / self.resolution
+        return np.stack([np.floor(u), np.floor(v)], axis=-1).astype(np.int64)
+
+    def cell_to_world(self, colrow: np.ndarray) -> np.ndarray:
+        """Integer (col, row) indices (…, 2) → map-frame cell centres (…, 2)."""
+        colrow = np.asarray(colrow, dtype=float)
+        c, s = self._rotation()
+        u = (colrow[..., 0] + 0.5) * self.resolution
+        v = (colrow[..., 1] + 0.5) * self.resolution
+        return np.stack([self.origin[0] + c * u - s * v, self.origin[1] + s * u + c * v], axis=-1)
+
+    def in_bounds(self, colrow: np.ndarray) -> np.ndarray:
+        colrow = np.asarray(colrow)
+        return (
+            (colrow[..., 0] >= 0)
+            & (colrow[..., 0] < self.width)
+            & (colrow[..., 1] >= 0)
+            & (colrow[..., 1] < self.height)
+        )
+
+    # -- derived layers --------------------------------------------------------------------
+    @property
+    def occupied(self) -> np.ndarray:
+        """Boolean obstacle mask (unknown cells are not obstacles)."""
+        if "occupied" not in self._cache:
+            self._cache["occupied"] = self.cells >= self.occupied_threshold
+        return self._cache["occupied"]
+
+    @property
+    def free(self) -> np.ndarray:
+        """Boolean mask of known-free cells (value below the free level of 20, i.e. ROS's 0.196)."""
+        return (self.cells >= 0) & (self.cells < 20)
+
+    @property
+    def distance_field(self) -> np.ndarray:
+        """Metres from each cell centre to the nearest obstacle cell centre (inf if none)."""
+        if "distance" not in self._cache:
+            occupied = self.occupied
+            if not occupied.any():
+                dist = np.full(self.cells.shape, np.inf)
+            else:
+                dist = ndimage.distance_transform_edt(~occupied) * self.resolution
+            dist.setflags(write=False)
+            self._cache["distance"] = dist
+        return self._cache["distance"]
+
+    def distance_at(self, xy: np.ndarray, outside: float = 0.0) -> np.ndarray:
+        """Distance field looked up at map-frame points (nearest cell); ``outside`` off the map."""
+        cr = self.world_to_cell(xy)
+        inside = self.in_bounds(cr)
+        out = np.full(cr.shape[:-1], outside, dtype=float)
+        out[inside] = self.distance_field[cr[..., 1][inside], cr[..., 0][inside]]
+        return out
+
+    def counts(self) -> dict[str, int]:
+        """Cell counts as map_server reads them: free (0), occupied (100), unknown (−1)."""
+        return {
+            "free": int(np.count_nonzero(self.cells == FREE)),
+            "occupied": int(np.count_nonzero(self.cells == OCCUPIED)),
+            "unknown": int(np.count_nonzero(self.cells == UNKNOWN)),
+        }
