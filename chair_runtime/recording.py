@@ -1,0 +1,298 @@
+"""Session recording: MCAP files readable by Foxglove and Lichtblick, and one reader for all.
+
+Encoding is JSON on every channel. Scans, poses, particles and camera frames use Foxglove's
+well-known schema names (``foxglove.LaserScan`` …) so Foxglove draws them; Tandem's own messages
+use the pydantic JSON schemas of :mod:`chair_runtime.protocol`. Chunks are kept small so that a
+crash loses about a second of data at most.
+
+JSON has no infinity: a beam with no return (REP-117 ``+inf``), or any non-finite range, is
+written as ``0`` (below every laser's range_min, so it is unambiguous); the reader turns it back
+into ``+inf``.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
+from chair_runtime.scan import LaserScan
+from map_tools.errors import InputError
+
+CHUNK_SIZE = 64 * 1024  # ≈ 1 s of a 20 Hz session with scans: what a crash may lose
+
+# Topics of a session log.
+TOPIC_SESSION = "/tandem/session"
+TOPIC_HAPTICS = "/tandem/haptics"
+TOPIC_CHAIR = "/tandem/chair"
+TOPIC_LAPS = "/tandem/laps"
+TOPIC_SCAN = "/scan"
+TOPIC_POSE = "/pose/ground_truth"
+TOPIC_AMCL_POSE = "/amcl/pose"
+TOPIC_PARTICLES = "/amcl/particles"
+TOPIC_CAMERA = "/camera/front/compressed"
+
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+
+FOXGLOVE_SCHEMAS: dict[str, dict] = {
+    "foxglove.LaserScan": {
+        "title": "foxglove.LaserScan",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "pose": _POSE,
+            "start_angle": {"type": "number"},
+            "end_angle": {"type": "number"},
+            "ranges": {"type": "array", "items": {"type": "number"}},
+            "intensities": {"type": "array", "items": {"type": "number"}},
+        },
+    },
+    "foxglove.PoseInFrame": {
+        "title": "foxglove.PoseInFrame",
+        "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
+    },
+    "foxglove.PosesInFrame": {
+        "title": "foxglove.PosesInFrame",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "poses": {"type": "array", "items": _POSE},
+        },
+    },
+    "foxglove.CompressedImage": {
+        "title": "foxglove.CompressedImage",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string"},
+        },
+    },
+}
+
+
+def _stamp(t: float) -> dict[str, int]:
+    sec = math.floor(t)
+    return {"sec": int(sec), "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
+
+
+def _unstamp(stamp: dict[str, int]) -> float:
+    return stamp["sec"] + stamp["nsec"] * 1e-9
+
+
+def _pose_json(pose: np.ndarray) -> dict:
+    x, y, yaw = (float(v) for v in pose[:3])
+    return {
+        "position": {"x": x, "y": y, "z": 0.0},
+        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+    }
+
+
+def _pose_from_json(pose: dict) -> np.ndarray:
+    q = pose["orientation"]
+    yaw = 2.0 * math.atan2(q["z"], q["w"])
+    return np.array([pose["position"]["x"], pose["position"]["y"], math.atan2(math.sin(yaw), math.cos(yaw))])
+
+
+class SessionWriter:
+    """Writes one session to an MCAP file. Use as a context manager so the file is finished."""
+
+    def __init__(self, path: str | Path, info: SessionInfo, *, chunk_size: int = CHUNK_SIZE) -> None:
+        self.path = Path(path)
+        self._stream: IO[bytes] = open(self.path, "wb")
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="tandem")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._writer.add_metadata("tandem.session", {k: str(v) for k, v in info.model_dump(mode="json").items()})
+        self.write_message(TOPIC_SESSION, info, t=0.0)
+
+    # -- channels -------------------------------------------------------------------------
+    def _channel(self, topic: str, schema_name: str, schema: dict) -> int:
+        if topic not in self._channels:
+            if schema_name not in self._schemas:
+                self._schemas[schema_name] = self._writer.register_schema(
+                    name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
+                )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._schemas[schema_name]
+            )
+        return self._channels[topic]
+
+    def _write(self, topic: str, schema_name: str, schema: dict, payload: dict, t: float) -> None:
+        channel = self._channel(topic, schema_name, schema)
+        ns = int(round(t * 1e9))
+        self._writer.add_message(channel, log_time=ns, publish_time=ns, data=json.dumps(payload).encode())
+
+    # -- messages -------------------------------------------------------------------------
+    def write_message(self, topic: str, message: Message, *, t: float) -> None:
+        self._write(topic, message.schema_name, message.json_schema(), message.model_dump(mode="json"), t)
+
+    def write_scan(self, topic: str, scan: LaserScan) -> None:
+        ranges = np.where(np.isfinite(scan.ranges), scan.ranges, 0.0)
+        payload = {
+            "timestamp": _stamp(scan.stamp),
+            "frame_id": scan.frame,
+            "pose": _pose_json(np.zeros(3)),
+            "start_angle": scan.angle_min,
+            "end_angle": scan.angle_max,
+            "ranges": np.round(ranges, 4).tolist(),
+            "intensities": [],
+            "range_min": scan.range_min,
+            "range_max": scan.range_max,
+        }
+        self._write(topic, "foxglove.LaserScan", FOXGLOVE_SCHEMAS["foxglove.LaserScan"], payload, scan.stamp)
+
+    def write_pose(self, topic: str, pose: np.ndarray, *, t: float, frame_id: str = "map") -> None:
+        payload = {"timestamp": _stamp(t), "frame_id": frame_id, "pose": _pose_json(pose)}
+        self._write(topic, "foxglove.PoseInFrame", FOXGLOVE_SCHEMAS["foxglove.PoseInFrame"], payload, t)
+
+    def write_poses(self, topic: str, poses: np.ndarray, *, t: float, frame_id: str = "map") -> None:
+        payload = {"timestamp": _stamp(t), "frame_id": frame_id, "poses": [_pose_json(p) for p in poses]}
+        self._write(topic, "foxglove.PosesInFrame", FOXGLOVE_SCHEMAS["foxglove.PosesInFrame"], payload, t)
+
+    def write_jpeg(self, topic: str, jpeg: bytes, *, t: float, frame_id: str = "camera_front") -> None:
+        payload = {
+            "timestamp": _stamp(t),
+            "frame_id": frame_id,
+            "data": base64.b64encode(jpeg).decode("ascii"),
+            "format": "jpeg",
+        }
+        self._write(topic, "foxglove.CompressedImage", FOXGLOVE_SCHEMAS["foxglove.CompressedImage"], payload, t)
+
+    def close(self) -> None:
+        if self._stream.closed:
+            return
+        self._writer.finish()
+        self._stream.close()
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------
+@dataclass
+class SessionLog:
+    """A whole session in memory, columnar: what review, metrics and training read."""
+
+    path: Path
+    info: SessionInfo
+    haptics: dict[str, np.ndarray]
+    chair: dict[str, np.ndarray]
+    laps: list[LapEvent]
+    scans: list[LaserScan] = field(default_factory=list)
+    poses: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # topic → (t, poses)
+    particles: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    camera: list[tuple[float, bytes]] = field(default_factory=list)
+    topics: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def scan_times(self) -> np.ndarray:
+        return np.array([s.stamp for s in self.scans])
+
+
+def _columns(samples: list[Message]) -> dict[str, np.ndarray]:
+    if not samples:
+        return {}
+    rows = [s.model_dump() for s in samples]
+    return {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+
+
+def _iter_json(path: Path) -> Iterator[tuple[str, str, dict]]:
+    try:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream)
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                yield channel.topic, (schema.name if schema else ""), json.loads(message.data)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such session log") from None
+    except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
+        raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
+
+
+def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
+    """Load a session log; a bad or foreign file raises InputError naming it."""
+    path = Path(path)
+    by_topic: dict[str, list[Any]] = defaultdict(list)
+    counts: dict[str, int] = defaultdict(int)
+    info: SessionInfo | None = None
+    models = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample, TOPIC_LAPS: LapEvent}
+    for topic, schema_name, payload in _iter_json(path):
+        counts[topic] += 1
+        try:
+            if topic == TOPIC_SESSION:
+                info = SessionInfo.model_validate(payload)
+            elif topic in models:
+                by_topic[topic].append(models[topic].model_validate(payload))
+            elif schema_name == "foxglove.LaserScan":
+                by_topic[topic].append(_scan_from_json(payload))
+            elif schema_name == "foxglove.PoseInFrame":
+                by_topic[topic].append((_unstamp(payload["timestamp"]), _pose_from_json(payload["pose"])))
+            elif schema_name == "foxglove.PosesInFrame":
+                poses = np.array([_pose_from_json(p) for p in payload["poses"]]).reshape(-1, 3)
+                by_topic[topic].append((_unstamp(payload["timestamp"]), poses))
+            elif schema_name == "foxglove.CompressedImage" and with_camera:
+                by_topic[topic].append((_unstamp(payload["timestamp"]), base64.b64decode(payload["data"])))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"{path}: bad message on {topic}: {exc}".splitlines()[0]) from None
+    if info is None:
+        raise InputError(f"{path}: no {TOPIC_SESSION} message; not a Tandem session log")
+    poses = {
+        topic: (np.array([t for t, _ in items]), np.array([p for _, p in items]).reshape(-1, 3))
+        for topic, items in by_topic.items()
+        if items and isinstance(items[0], tuple) and isinstance(items[0][1], np.ndarray) and items[0][1].ndim == 1
+    }
+    return SessionLog(
+        path=path,
+        info=info,
+        haptics=_columns(by_topic[TOPIC_HAPTICS]),
+        chair=_columns(by_topic[TOPIC_CHAIR]),
+        laps=list(by_topic[TOPIC_LAPS]),
+        scans=list(by_topic[TOPIC_SCAN]),
+        poses=poses,
+        particles=list(by_topic[TOPIC_PARTICLES]),
+        camera=list(by_topic[TOPIC_CAMERA]),
+        topics=dict(counts),
+    )
+
+
+def _scan_from_json(payload: dict) -> LaserScan:
+    ranges = np.asarray(payload["ranges"], dtype=float)
+    ranges[ranges <= 0.0] = np.inf
+    n = ranges.shape[0]
+    start, end = float(payload["start_angle"]), float(payload["end_angle"])
+    return LaserScan(
+        ranges=ranges,
+        angle_min=start,
+        angle_increment=(end - start) / (n - 1) if n > 1 else 0.0,
+        range_min=float(payload.get("range_min", 0.0)),
+        range_max=float(payload.get("range_max", np.inf)),
+        stamp=_unstamp(payload["timestamp"]),
+        frame=payload["frame_id"],
+    )
