@@ -1,0 +1,145 @@
+"""Scene layers of the viser console, shared by the live console and review.
+
+Each layer owns a few viser handles under one name prefix and has an ``update`` taking plain
+arrays. The map lies in the z = 0 plane of the map frame; everything else is drawn just above it
+so the client never z-fights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import viser
+
+from map_tools.grid import OccupancyGrid
+
+Z_MAP = 0.0
+Z_HEATMAP = 0.01
+Z_TRACK = 0.02
+Z_TRAJECTORY = 0.03
+Z_SCAN = 0.05
+Z_PARTICLES = 0.04
+
+
+def yaw_to_wxyz(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def occupancy_image(grid: OccupancyGrid, *, upsample: int | None = None) -> np.ndarray:
+    """RGB picture of a grid in rviz's palette, upsampled by nearest neighbour.
+
+    The client filters textures linearly, so without upsampling single cells would blur.
+    Rows are flipped so image row 0 is the map's top edge.
+    """
+    cells = grid.cells
+    rgb = np.empty(cells.shape + (3,), dtype=np.uint8)
+    rgb[...] = (205, 205, 205)  # unknown
+    free = (cells >= 0) & (cells < grid.occupied_threshold)
+    rgb[free] = (254, 254, 254)
+    rgb[cells >= grid.occupied_threshold] = (30, 30, 30)
+    if upsample is None:
+        upsample = max(1, min(8, 2048 // max(cells.shape)))
+    rgb = np.repeat(np.repeat(rgb, upsample, axis=0), upsample, axis=1)
+    return np.ascontiguousarray(rgb[::-1])
+
+
+def _map_centre(grid: OccupancyGrid) -> tuple[float, float, float, float]:
+    x0, x1, y0, y1 = grid.extent
+    return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+
+
+class MapLayer:
+    """The occupancy grid as a flat image, and optional heatmaps laid just above it."""
+
+    def __init__(self, server: viser.ViserServer, grid: OccupancyGrid, *, name: str = "/map") -> None:
+        self._server = server
+        self._grid = grid
+        self._name = name
+        cx, cy, w, h = _map_centre(grid)
+        self.image = server.scene.add_image(
+            f"{name}/occupancy", occupancy_image(grid), w, h,
+            format="png", position=(cx, cy, Z_MAP), cast_shadow=False, receive_shadow=False,
+        )
+        self.heatmaps: dict[str, viser.ImageHandle] = {}
+
+    def set_heatmap(self, key: str, rgba: np.ndarray, *, visible: bool = True) -> viser.ImageHandle:
+        """Show an RGBA heatmap (rows from the map's bottom, like the grid) over the map."""
+        cx, cy, w, h = _map_centre(self._grid)
+        handle = self._server.scene.add_image(
+            f"{self._name}/heatmap_{key}", np.ascontiguousarray(rgba[::-1]), w, h,
+            format="png", position=(cx, cy, Z_HEATMAP), cast_shadow=False, receive_shadow=False,
+            visible=visible,
+        )
+        self.heatmaps[key] = handle
+        return handle
+
+
+class ChairLayer:
+    """The chair as a footprint box with a heading frame, posed in the map frame."""
+
+    def __init__(self, server: viser.ViserServer, *, name: str = "/chair", length: float = 1.1,
+                 width: float = 0.65, color: tuple[int, int, int] = (40, 110, 220), opacity: float = 0.85) -> None:
+        self.frame = server.scene.add_frame(name, show_axes=True, axes_length=0.6, axes_radius=0.02)
+        self.body = server.scene.add_box(
+            f"{name}/body", color=color, dimensions=(length, width, 0.35), opacity=opacity,
+            position=(0.0, 0.0, 0.2),
+        )
+
+    def update(self, pose: np.ndarray) -> None:
+        self.frame.position = (float(pose[0]), float(pose[1]), 0.0)
+        self.frame.wxyz = yaw_to_wxyz(float(pose[2]))
+
+
+class ScanLayer:
+    """Laser returns as a point cloud in the map frame."""
+
+    def __init__(self, server: viser.ViserServer, *, name: str = "/scan",
+                 color: tuple[int, int, int] = (230, 40, 40), point_size: float = 0.05) -> None:
+        self._server, self._name, self._color, self._size = server, name, color, point_size
+        self.cloud = server.scene.add_point_cloud(
+            name, np.zeros((1, 3), dtype=np.float32), color, point_size=point_size, point_shape="circle",
+        )
+
+    def update(self, points_xy: np.ndarray) -> None:
+        pts = np.zeros((max(len(points_xy), 1), 3), dtype=np.float32)
+        if len(points_xy):
+            pts[:, :2] = points_xy
+            pts[:, 2] = Z_SCAN
+        else:
+            pts[:, 2] = -10.0  # nothing to show: hide the placeholder below the floor
+        self.cloud.points = pts
+
+
+class PolylineLayer:
+    """A path drawn as line segments (tracks, trajectories), optionally coloured per segment."""
+
+    def __init__(self, server: viser.ViserServer, name: str, *, z: float = Z_TRACK,
+                 color: tuple[int, int, int] = (60, 160, 60), thickness: float = 0.04) -> None:
+        self._server, self._name, self._z, self._color, self._thickness = server, name, z, color, thickness
+        self.handle: viser.LineSegmentsHandle | None = None
+
+    def update(self, xy: np.ndarray, *, colors: np.ndarray | None = None, closed: bool = False) -> None:
+        xy = np.asarray(xy, dtype=np.float32)
+        if closed:
+            xy = np.vstack([xy, xy[:1]])
+        if len(xy) < 2:
+            return
+        seg = np.zeros((len(xy) - 1, 2, 3), dtype=np.float32)
+        seg[:, 0, :2], seg[:, 1, :2] = xy[:-1], xy[1:]
+        seg[..., 2] = self._z
+        col = self._color if colors is None else np.repeat(np.asarray(colors, np.uint8)[:, None, :], 2, axis=1)
+        if self.handle is not None:
+            self.handle.remove()
+        self.handle = self._server.scene.add_line_segments(self._name, seg, col, thickness=self._thickness)
+
+
+def set_top_down_view(server: viser.ViserServer, grid: OccupancyGrid, client: viser.ClientHandle | None = None) -> None:
+    """Point every (or one) client's camera straight down at the map, +x to the right."""
+    cx, cy, w, h = _map_centre(grid)
+    distance = 1.1 * max(w, h)
+    clients = [client] if client is not None else list(server.get_clients().values())
+    for c in clients:
+        c.camera.up_direction = (0.0, 1.0, 0.0)
+        c.camera.position = (cx, cy - 0.35 * distance, distance)
+        c.camera.look_at = (cx, cy, 0.0)
