@@ -17,6 +17,7 @@ from map_tools.errors import InputError
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (
+    "console.map_cmd",
     "console.bench_cmd",
 )
 

@@ -1,0 +1,140 @@
+"""``tandem map``: write the built-in lab as a ROS map, describe a map, draw one."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "ROS maps: write the ARTA lab, inspect a map, render a map to PNG"
+
+DESCRIPTION = """\
+Occupancy maps in ROS map_server format (a YAML file beside a PGM/PNG image).
+
+  lab     write the built-in ARTA lab world as DIR/lab.yaml + DIR/lab.pgm, and its
+          world spec (room, obstacles, desk, tracks, start spot) as DIR/lab_world.yaml
+  info    size, resolution, origin and free / occupied / unknown cell counts of a map
+  render  draw a map to PNG, optionally with a world's objects, tracks and start spot
+"""
+
+EPILOG = """\
+examples:
+  tandem map lab --out maps/                      ARTA lab at 5 cm per cell
+  tandem map lab --out maps/ --resolution 0.025   the same at 2.5 cm
+  tandem map info maps/lab.yaml                   human-readable summary
+  tandem map info maps/lab.yaml --json            the same as JSON
+  tandem map render maps/lab.yaml --out lab.png --world lab
+  tandem map render other.yaml --out other.png --world maps/lab_world.yaml
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "map", help=HELP, description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="map_command", metavar="SUBCOMMAND")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+    lab = sub.add_parser(
+        "lab",
+        help="write the ARTA lab as a ROS map plus its world spec",
+        description="Rasterise the built-in ARTA lab world and write DIR/lab.yaml, DIR/lab.pgm and DIR/lab_world.yaml.",
+        epilog="example:\n  tandem map lab --out maps/ --resolution 0.05",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    lab.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (created if missing)")
+    lab.add_argument("--resolution", type=float, default=0.05, metavar="M", help="metres per cell (default 0.05)")
+    lab.set_defaults(func=run_lab)
+
+    info = sub.add_parser(
+        "info",
+        help="size and cell counts of a ROS map",
+        description="Print width, height (cells), resolution (m/cell), origin [x, y, yaw] and the counts of "
+        "free (0), occupied (100) and unknown (-1) cells as map_server loads them.",
+        epilog="examples:\n  tandem map info maps/lab.yaml\n  tandem map info maps/lab.yaml --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    info.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
+    info.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    info.set_defaults(func=run_info)
+
+    render = sub.add_parser(
+        "render",
+        help="draw a ROS map to PNG",
+        description="Draw a map to PNG with axes in metres; with --world, also the world's objects, tracks and start spot.",
+        epilog="examples:\n  tandem map render maps/lab.yaml --out lab.png --world lab\n"
+        "  tandem map render maps/lab.yaml --out lab.png --world maps/lab_world.yaml",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    render.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
+    render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write")
+    render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path")
+    render.set_defaults(func=run_render)
+
+
+def run_lab(args: argparse.Namespace) -> int:
+    from map_tools.errors import InputError
+    from map_tools.ros_map import save_map
+    from map_tools.world import load_world
+
+    if not args.resolution > 0:
+        raise InputError(f"--resolution must be > 0, got {args.resolution}")
+    world = load_world("lab")
+    grid = world.rasterise(args.resolution)
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        save_map(grid, out / "lab.yaml")
+        world.to_yaml(out / "lab_world.yaml")
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    counts = grid.counts()
+    print(
+        f"wrote {out / 'lab.yaml'}, {out / 'lab.pgm'} ({grid.width} x {grid.height} cells @ {grid.resolution:g} m, "
+        f"{counts['occupied']} occupied) and {out / 'lab_world.yaml'}"
+    )
+    return 0
+
+
+def map_summary(path: Path) -> dict:
+    """The ``info`` fields of a map file."""
+    from map_tools.ros_map import load_map
+
+    grid = load_map(path)
+    return {
+        "width": grid.width,
+        "height": grid.height,
+        "resolution": grid.resolution,
+        "origin": list(grid.origin),
+        **grid.counts(),
+    }
+
+
+def run_info(args: argparse.Namespace) -> int:
+    import json
+
+    info = map_summary(args.map)
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    w, h, r = info["width"], info["height"], info["resolution"]
+    total = w * h
+    x, y, yaw = info["origin"]
+    print(f"{args.map}")
+    print(f"  size        {w} x {h} cells ({w * r:.2f} m x {h * r:.2f} m)")
+    print(f"  resolution  {r:g} m/cell")
+    print(f"  origin      [{x:g}, {y:g}, {yaw:g}]")
+    for key in ("free", "occupied", "unknown"):
+        print(f"  {key:<11} {info[key]:>9} ({100.0 * info[key] / total:5.1f} %)")
+    return 0
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from map_tools.render import render_map
+    from map_tools.ros_map import load_map
+    from map_tools.world import load_world
+
+    grid = load_map(args.map)
+    world = load_world(args.world) if args.world else None
+    out = render_map(grid, world=world, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
+    print(f"wrote {out}")
+    return 0

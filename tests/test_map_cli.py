@@ -1,0 +1,106 @@
+"""`tandem map` end to end, through ``python -m console`` in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from map_tools.ros_map import load_map
+from map_tools.world import World, load_world
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def tandem(*args: str | Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "console", "map", *map(str, args)], capture_output=True, text=True, cwd=REPO_ROOT
+    )
+
+
+@pytest.fixture(scope="module")
+def lab_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("maps") / "nested"
+    result = tandem("lab", "--out", out, "--resolution", "0.1")
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def test_map_lab_writes_ros_map_and_world_spec(lab_dir: Path) -> None:
+    assert sorted(p.name for p in lab_dir.iterdir()) == ["lab.pgm", "lab.yaml", "lab_world.yaml"]
+    grid = load_map(lab_dir / "lab.yaml")
+    expected = load_world("lab").rasterise(0.1)
+    np.testing.assert_array_equal(grid.cells, expected.cells)
+    assert grid.resolution == 0.1
+    world = World.from_yaml(lab_dir / "lab_world.yaml")
+    assert world.spec == load_world("lab").spec
+
+
+def test_map_info_json_has_exactly_the_documented_keys(lab_dir: Path) -> None:
+    result = tandem("info", lab_dir / "lab.yaml", "--json")
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert set(info) == {"width", "height", "resolution", "origin", "free", "occupied", "unknown"}
+    grid = load_map(lab_dir / "lab.yaml")
+    assert info == {
+        "width": grid.width,
+        "height": grid.height,
+        "resolution": 0.1,
+        "origin": [-0.15, -0.15, 0.0],
+        **grid.counts(),
+    }
+    # 9.3 m × 6.3 m at 0.1 m: 93 × 63 cells, none unknown.
+    assert (info["width"], info["height"], info["unknown"]) == (93, 63, 0)
+    assert info["free"] + info["occupied"] == 93 * 63
+
+
+def test_map_info_text(lab_dir: Path) -> None:
+    result = tandem("info", lab_dir / "lab.yaml")
+    assert result.returncode == 0, result.stderr
+    for word in ("93 x 63 cells", "0.1 m/cell", "[-0.15, -0.15, 0]", "free", "occupied", "unknown"):
+        assert word in result.stdout
+
+
+def test_map_render_with_world_draws_a_png(lab_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "lab.png"
+    result = tandem("render", lab_dir / "lab.yaml", "--out", out, "--world", lab_dir / "lab_world.yaml")
+    assert result.returncode == 0, result.stderr
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[0] > 300 and image.shape[1] > 500
+    # The tracks are drawn in colour on a grey map: saturated pixels exist.
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    assert (hsv[..., 1] > 150).sum() > 500
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("info", "{tmp}/broken.yaml"), "broken.yaml"),
+        (("render", "{tmp}/broken.yaml", "--out", "{tmp}/x.png"), "broken.yaml"),
+        (("info", "{tmp}/absent.yaml"), "absent.yaml"),
+        (("render", "{lab}/lab.yaml", "--out", "{tmp}/x.png", "--world", "nowhere"), "nowhere"),
+        (("lab", "--out", "{tmp}/o", "--resolution", "0"), "--resolution"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_naming_it(lab_dir: Path, tmp_path: Path, args: tuple, needle: str) -> None:
+    (tmp_path / "broken.yaml").write_text("image: broken.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                                          "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    (tmp_path / "broken.pgm").write_bytes(b"P5\n100 100\n255\n" + bytes(10))  # truncated raster
+    result = tandem(*(a.format(tmp=tmp_path, lab=lab_dir) for a in args))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tandem map: error:")
+    assert needle in lines[0]
+
+
+def test_help_has_examples() -> None:
+    result = tandem("--help")
+    assert result.returncode == 0
+    assert "examples:" in result.stdout and "tandem map lab --out maps/" in result.stdout
+    for sub in ("lab", "info", "render"):
+        assert sub in result.stdout
