@@ -10,7 +10,9 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
-BENCH_MODULES: tuple[str, ...] = ()
+BENCH_MODULES: tuple[str, ...] = (
+    "console.benchmarks.negotiation",
+)
 
 
 @dataclass(frozen=True)

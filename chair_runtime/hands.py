@@ -1,0 +1,317 @@
+"""Haptic devices held by hands, coupled through the negotiation: what feedback does to hands.
+
+Each agent's HIP is a device end effector (mass ``m_dev``, light friction) pushed by two forces:
+the hand, an impedance pulling toward where the person means to put the stick,
+
+    F_hand = K_hand (x_intent − x_HIP) − B_hand v_HIP,
+
+and the force the device renders, F_d (H: −F_HiN; NH for the user: eq. 8). Stiff hands (dominant
+agents) hold their intent against the partner; compliant hands (weak agents) yield. Under H the
+user's hand is pulled by the NIP and so by the assistant; under NH it is only pulled toward the
+origin — so feedback changes where the user's HIP settles and the forces, as a consequence of the
+model rather than of a rule.
+
+Per axis the coupled state is (x_NIP, v_NIP, x_HIP1, v_HIP1, x_HIP2, v_HIP2): 12 numbers in 2-D,
+stored as a (6, 2) array whose columns are the (linear, angular) axes. Everything is linear except
+the force clamp and the end stops, so with intents held over a control tick ``advance`` uses the
+exact LTI transition and single-steps only the ticks where one of those acts.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from chair_runtime.negotiation import (
+    WORKSPACE_BOUND,
+    AffineRecurrence,
+    FeedbackCondition,
+    NegotiationParams,
+    NegotiationState,
+    check_number,
+    check_steps,
+    as_vec2,
+    clamp_force,
+    clip_to_workspace,
+    coupling_forces,
+    rendered_forces,
+    semi_implicit_euler,
+)
+from map_tools.errors import InputError
+
+# rows of the per-axis state
+NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)
+_POSITIONS = [NIP, HIP1, HIP2]
+
+
+class AssistantMode(enum.Enum):
+    """Who holds HIP₂."""
+
+    HUMAN = "human"  # HHI: a second device driven by the assistant's hand, feeling −F_H2N
+    POLICY = "policy"  # HRI: the device is off; the policy's command is x_HIP2 (velocity given)
+    NONE = "none"  # no assistant: the HIP₂ spring is absent and the NIP follows the user alone
+
+
+@dataclass(frozen=True)
+class HandParams:
+    """A person's grip as an impedance toward their intended command (personal parameters)."""
+
+    stiffness: float = 30.0  # N per normalised unit; 9 N moves a firm grip 0.3 off its intent
+    damping: float = 3.0  # N·s per unit; ζ ≈ 0.7 on the default device
+
+    def __post_init__(self) -> None:
+        check_number("hand.stiffness", self.stiffness, minimum=0.0)
+        check_number("hand.damping", self.damping, minimum=0.0)
+
+    @classmethod
+    def weak(cls) -> HandParams:
+        """A compliant grip that yields to the partner (ζ ≈ 0.6 on the default device)."""
+        return cls(stiffness=10.0, damping=1.5)
+
+    @classmethod
+    def dominant(cls) -> HandParams:
+        """A stiff grip that holds its intent (ζ ≈ 0.7 on the default device)."""
+        return cls(stiffness=80.0, damping=5.0)
+
+
+@dataclass(frozen=True)
+class DeviceParams:
+    """The end effector in normalised units (a Falcon's moving mass, ~0.1–0.2 kg-equivalent)."""
+
+    mass: float = 0.15  # kg-equivalent
+    damping: float = 0.05  # N·s per unit, the device's own friction
+
+    def __post_init__(self) -> None:
+        check_number("device.mass", self.mass, minimum=0.0, strict=True)
+        check_number("device.damping", self.damping, minimum=0.0)
+
+
+@dataclass(frozen=True)
+class CoupledState(NegotiationState):
+    """A tick of the coupled system: forces during it, positions and velocities at its end."""
+
+    hip1: np.ndarray
+    hip1_vel: np.ndarray
+    hip2: np.ndarray
+    hip2_vel: np.ndarray
+
+
+class CoupledHaptics:
+    """NIP and both devices stepped together at the haptic rate.
+
+    ``step(intent1, intent2, feedback)`` is one tick; ``advance(n, …)`` n ticks with the intents
+    held (one control tick). In ``POLICY`` mode ``intent2`` is the policy's command, used directly
+    as x_HIP2, and ``hip2_vel`` its velocity (see ``negotiation.FiniteDifference``); in ``NONE``
+    mode ``intent2`` is ignored.
+    """
+
+    def __init__(
+        self,
+        params: NegotiationParams | None = None,
+        *,
+        user: HandParams | None = None,
+        assistant_hand: HandParams | None = None,
+        device: DeviceParams | None = None,
+        assistant: AssistantMode = AssistantMode.HUMAN,
+    ):
+        if not isinstance(assistant, AssistantMode):
+            raise InputError(f"assistant: must be an AssistantMode, got {assistant!r}")
+        self.params = params if params is not None else NegotiationParams()
+        self.user = user if user is not None else HandParams()
+        self.assistant_hand = assistant_hand if assistant_hand is not None else HandParams()
+        self.device = device if device is not None else DeviceParams()
+        self.assistant = assistant
+        self._s = np.zeros((6, 2))
+        self._recurrences: dict[FeedbackCondition, AffineRecurrence] = {}
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def state_vector(self) -> np.ndarray:
+        """(6, 2) copy: rows NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL; columns (linear, angular)."""
+        return self._s.copy()
+
+    @property
+    def nip(self) -> np.ndarray:
+        return self._s[NIP].copy()
+
+    @property
+    def hip1(self) -> np.ndarray:
+        return self._s[HIP1].copy()
+
+    @property
+    def hip2(self) -> np.ndarray:
+        return self._s[HIP2].copy()
+
+    def reset(
+        self, *, nip: npt.ArrayLike = (0.0, 0.0), hip1: npt.ArrayLike = (0.0, 0.0), hip2: npt.ArrayLike = (0.0, 0.0)
+    ) -> None:
+        """Everything at rest at the given positions (HIP₂ is forced to 0 without an assistant)."""
+        self._s = np.zeros((6, 2))
+        self._s[NIP] = np.clip(as_vec2(nip, "nip"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
+        self._s[HIP1] = np.clip(as_vec2(hip1, "hip1"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
+        if self.assistant is not AssistantMode.NONE:
+            self._s[HIP2] = np.clip(as_vec2(hip2, "hip2"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
+
+    # -- the model (shape-agnostic in the trailing axes) ------------------------------------
+    def _forces(self, s: np.ndarray, feedback: FeedbackCondition):
+        """Eq. 1 and the rendered forces (before the clamp) at state ``s``."""
+        p = self.params
+        f_h1n, f_h2n, f_on = coupling_forces(
+            p, s[HIP1], s[HIP1_VEL], s[HIP2], s[HIP2_VEL], s[NIP], s[NIP_VEL]
+        )
+        if self.assistant is AssistantMode.NONE:
+            f_h2n = np.zeros_like(f_h2n)
+        f_d1, f_d2 = rendered_forces(p, feedback, s[HIP1], s[HIP1_VEL], f_h1n, f_h2n)
+        if self.assistant is not AssistantMode.HUMAN:  # nothing renders on an absent / off device
+            f_d2 = np.zeros_like(f_d2)
+        return f_h1n, f_h2n, f_on, f_d1, f_d2
+
+    def _device_accel(self, hand: HandParams, intent, x, v, f_d):
+        """(F_hand + F_d − b_dev v) / m_dev with F_hand = K (x_intent − x) − B v."""
+        dev = self.device
+        return (hand.stiffness * (intent - x) - (hand.damping + dev.damping) * v + f_d) / dev.mass
+
+    def _integrate(self, s, u, f_h1n, f_h2n, f_on, f_d1, f_d2) -> np.ndarray:
+        """Semi-implicit Euler (eq. 2) for the NIP and both devices, from forces at the start."""
+        p = self.params
+        nip, nip_vel = semi_implicit_euler(s[NIP], s[NIP_VEL], (f_h1n + f_h2n + f_on) / p.mass, p.dt)
+        a1 = self._device_accel(self.user, u[0], s[HIP1], s[HIP1_VEL], f_d1)
+        hip1, hip1_vel = semi_implicit_euler(s[HIP1], s[HIP1_VEL], a1, p.dt)
+        if self.assistant is AssistantMode.HUMAN:
+            a2 = self._device_accel(self.assistant_hand, u[1], s[HIP2], s[HIP2_VEL], f_d2)
+            hip2, hip2_vel = semi_implicit_euler(s[HIP2], s[HIP2_VEL], a2, p.dt)
+        else:  # held: the policy's command for this control tick, or 0 without an assistant
+            hip2, hip2_vel = s[HIP2], s[HIP2_VEL]
+        return np.stack([nip, nip_vel, hip1, hip1_vel, hip2, hip2_vel])
+
+    def _linear_step(self, feedback: FeedbackCondition):
+        def step(s: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return self._integrate(s, u, *self._forces(s, feedback))
+
+        return step
+
+    def _recurrence(self, feedback: FeedbackCondition) -> AffineRecurrence:
+        rec = self._recurrences.get(feedback)
+        if rec is None:
+            rec = self._recurrences[feedback] = AffineRecurrence(self._linear_step(feedback), n_state=6, n_input=2)
+        return rec
+
+    # -- stepping ---------------------------------------------------------------------------
+    def _inputs(
+        self, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, hip2_vel: npt.ArrayLike | None
+    ) -> np.ndarray:
+        """(2, 2) held inputs (intent1, intent2); in POLICY mode also writes x_HIP2, v_HIP2."""
+        u = np.zeros((2, 2))
+        u[0] = as_vec2(intent1, "intent1")
+        if self.assistant is AssistantMode.HUMAN:
+            u[1] = as_vec2(intent2, "intent2")
+        elif self.assistant is AssistantMode.POLICY:
+            if hip2_vel is None:
+                raise InputError("hip2_vel: required in POLICY mode (finite difference of the policy command)")
+            self._s[HIP2] = np.clip(as_vec2(intent2, "intent2"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
+            self._s[HIP2_VEL] = as_vec2(hip2_vel, "hip2_vel")
+        return u
+
+    def _step(self, u: np.ndarray, feedback: FeedbackCondition) -> CoupledState:
+        lim = self.params.force_limit
+        f_h1n, f_h2n, f_on, f_d1, f_d2 = self._forces(self._s, feedback)
+        f_d1, f_d2 = clamp_force(f_d1, lim), clamp_force(f_d2, lim)
+        s = self._integrate(self._s, u, f_h1n, f_h2n, f_on, f_d1, f_d2)
+        for row in _POSITIONS:
+            s[row], s[row + 1] = clip_to_workspace(s[row], s[row + 1])
+        self._s = s
+        return CoupledState(
+            nip=s[NIP].copy(),
+            nip_vel=s[NIP_VEL].copy(),
+            f_h1n=f_h1n,
+            f_h2n=f_h2n,
+            f_on=f_on,
+            f_d1=f_d1,
+            f_d2=f_d2,
+            hip1=s[HIP1].copy(),
+            hip1_vel=s[HIP1_VEL].copy(),
+            hip2=s[HIP2].copy(),
+            hip2_vel=s[HIP2_VEL].copy(),
+        )
+
+    def step(
+        self,
+        intent1: npt.ArrayLike,
+        intent2: npt.ArrayLike | None,
+        feedback: FeedbackCondition,
+        *,
+        hip2_vel: npt.ArrayLike | None = None,
+    ) -> CoupledState:
+        """One haptic tick."""
+        return self._step(self._inputs(intent1, intent2, hip2_vel), feedback)
+
+    def advance(
+        self,
+        n_steps: int,
+        intent1: npt.ArrayLike,
+        intent2: npt.ArrayLike | None,
+        feedback: FeedbackCondition,
+        *,
+        hip2_vel: npt.ArrayLike | None = None,
+    ) -> CoupledState:
+        """``n_steps`` ticks with the intents held; equal to as many ``step`` calls, returns the last.
+
+        Exact LTI transition over the 12-D state except at ticks where the clamp or an end stop acts
+        (single steps there); the last tick is always a single step, which yields the forces.
+        """
+        n = check_steps(n_steps)
+        u = self._inputs(intent1, intent2, hip2_vel)
+
+        def single(s: np.ndarray) -> np.ndarray:
+            self._s = s
+            self._step(u, feedback)
+            return self._s
+
+        self._s = self._recurrence(feedback).run(
+            self._s, u, n - 1, lambda starts, ends: self._nonlinear(starts, ends, feedback), single
+        ).copy()
+        return self._step(u, feedback)
+
+    def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: FeedbackCondition) -> np.ndarray:
+        """(k,) steps in which the clamp or an end stop would act (both are no-ops otherwise)."""
+        hits = np.any(np.abs(ends[:, _POSITIONS]) > WORKSPACE_BOUND, axis=(1, 2))
+        lim = self.params.force_limit
+        if lim is not None:
+            *_, f_d1, f_d2 = self._forces(np.moveaxis(starts, 0, 1), feedback)
+            for f in (f_d1, f_d2):
+                hits |= np.sum(f * f, axis=-1) > lim * lim
+        return hits
+
+    def equilibrium(
+        self,
+        intent1: npt.ArrayLike,
+        intent2: npt.ArrayLike | None,
+        feedback: FeedbackCondition,
+        *,
+        hip2_vel: npt.ArrayLike | None = None,
+    ) -> np.ndarray:
+        """(6, 2) fixed point s* = (I − A)⁻¹ B u of the linear model with the intents held.
+
+        Where the system settles if neither the clamp nor an end stop is active there (the caller
+        can check the forces); in POLICY mode HIP₂ is held, so ``hip2_vel`` should be zero.
+        """
+        saved = self._s.copy()
+        u = self._inputs(intent1, intent2, hip2_vel)
+        held = self._s[[HIP2, HIP2_VEL]].copy()
+        self._s = saved
+        rec = self._recurrence(feedback)
+        m = rec.matrix
+        a, b = m[:6, :6], m[:6, 6:]
+        if self.assistant is AssistantMode.HUMAN:
+            return np.linalg.solve(np.eye(6) - a, b @ u)
+        # HIP₂ rows are identity (held): solve for the other four with HIP₂ as an input
+        free = [NIP, NIP_VEL, HIP1, HIP1_VEL]
+        fixed = [HIP2, HIP2_VEL]
+        rhs = b[free] @ u + a[np.ix_(free, fixed)] @ held
+        out = np.zeros((6, 2))
+        out[free] = np.linalg.solve(np.eye(4) - a[np.ix_(free, free)], rhs)
+        out[fixed] = held
+        return out
