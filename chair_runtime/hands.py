@@ -45,6 +45,7 @@ from map_tools.errors import InputError
 # rows of the per-axis state
 NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)
 _POSITIONS = [NIP, HIP1, HIP2]
+GRIP_LEVELS = 20  # assistant grip is quantised to 1/20
 
 
 class AssistantMode(enum.Enum):
@@ -125,7 +126,8 @@ class CoupledHaptics:
         self.device = device if device is not None else DeviceParams()
         self.assistant = assistant
         self._s = np.zeros((6, 2))
-        self._recurrences: dict[FeedbackCondition, AffineRecurrence] = {}
+        self._grip = 1.0
+        self._recurrences: dict[tuple[FeedbackCondition, float], AffineRecurrence] = {}
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -181,7 +183,7 @@ class CoupledHaptics:
         a1 = self._device_accel(self.user, u[0], s[HIP1], s[HIP1_VEL], f_d1)
         hip1, hip1_vel = semi_implicit_euler(s[HIP1], s[HIP1_VEL], a1, p.dt)
         if self.assistant is AssistantMode.HUMAN:
-            a2 = self._device_accel(self.assistant_hand, u[1], s[HIP2], s[HIP2_VEL], f_d2)
+            a2 = self._device_accel(self._gripping_hand(), u[1], s[HIP2], s[HIP2_VEL], f_d2)
             hip2, hip2_vel = semi_implicit_euler(s[HIP2], s[HIP2_VEL], a2, p.dt)
         else:  # held: the policy's command for this control tick, or 0 without an assistant
             hip2, hip2_vel = s[HIP2], s[HIP2_VEL]
@@ -193,11 +195,27 @@ class CoupledHaptics:
 
         return step
 
+    def _gripping_hand(self) -> HandParams:
+        """The assistant's hand at the current grip: a relaxed hand (grip → 0) lets the device go."""
+        if self._grip == 1.0:
+            return self.assistant_hand
+        h = self.assistant_hand
+        return HandParams(stiffness=h.stiffness * self._grip, damping=h.damping * self._grip)
+
     def _recurrence(self, feedback: FeedbackCondition) -> AffineRecurrence:
-        rec = self._recurrences.get(feedback)
+        key = (feedback, self._grip)
+        rec = self._recurrences.get(key)
         if rec is None:
-            rec = self._recurrences[feedback] = AffineRecurrence(self._linear_step(feedback), n_state=6, n_input=2)
+            rec = self._recurrences[key] = AffineRecurrence(self._linear_step(feedback), n_state=6, n_input=2)
         return rec
+
+    def _set_grip(self, grip: float) -> None:
+        """Quantised to 1/20 so the LTI transitions stay cached (at most 21 per condition)."""
+        check_number("assistant_grip", grip, minimum=0.0)
+        g = float(grip)
+        if g > 1.0:
+            raise InputError(f"assistant_grip: must lie in [0, 1], got {grip!r}")
+        self._grip = round(g * GRIP_LEVELS) / GRIP_LEVELS
 
     # -- stepping ---------------------------------------------------------------------------
     def _inputs(
@@ -244,8 +262,10 @@ class CoupledHaptics:
         feedback: FeedbackCondition,
         *,
         hip2_vel: npt.ArrayLike | None = None,
+        assistant_grip: float = 1.0,
     ) -> CoupledState:
-        """One haptic tick."""
+        """One haptic tick. ``assistant_grip`` in [0, 1] scales the assistant's hand impedance."""
+        self._set_grip(assistant_grip)
         return self._step(self._inputs(intent1, intent2, hip2_vel), feedback)
 
     def advance(
@@ -256,6 +276,7 @@ class CoupledHaptics:
         feedback: FeedbackCondition,
         *,
         hip2_vel: npt.ArrayLike | None = None,
+        assistant_grip: float = 1.0,
     ) -> CoupledState:
         """``n_steps`` ticks with the intents held; equal to as many ``step`` calls, returns the last.
 
@@ -263,6 +284,7 @@ class CoupledHaptics:
         (single steps there); the last tick is always a single step, which yields the forces.
         """
         n = check_steps(n_steps)
+        self._set_grip(assistant_grip)
         u = self._inputs(intent1, intent2, hip2_vel)
 
         def single(s: np.ndarray) -> np.ndarray:

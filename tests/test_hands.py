@@ -184,3 +184,30 @@ def test_bad_parameters_name_the_field() -> None:
         CoupledHaptics().step((0, 0), None, H)
     with pytest.raises(InputError, match="assistant"):
         CoupledHaptics(assistant="policy")  # type: ignore[arg-type]
+
+
+def test_assistant_grip_multi_step_equals_single_steps_and_relaxed_hand_lets_go() -> None:
+    """A relaxed assistant hand (grip → 0) lets the rendered force carry the device to the NIP."""
+    fb = FeedbackCondition.HAPTIC
+    fast, slow = CoupledHaptics(), CoupledHaptics()
+    for grip in (0.35, 1.0, 0.0):
+        a = fast.advance(40, (0.7, -0.2), (0.0, 0.0), fb, assistant_grip=grip)
+        for _ in range(40):
+            b = slow.step((0.7, -0.2), (0.0, 0.0), fb, assistant_grip=grip)
+        np.testing.assert_allclose(fast.state_vector, slow.state_vector, atol=1e-12)
+        np.testing.assert_allclose(a.f_h2n, b.f_h2n, atol=1e-12)
+    relaxed = CoupledHaptics()
+    for _ in range(200):
+        relaxed.advance(50, (0.8, 0.0), (0.0, 0.0), fb, assistant_grip=0.0)
+    held = CoupledHaptics()
+    for _ in range(200):
+        held.advance(50, (0.8, 0.0), (0.0, 0.0), fb, assistant_grip=1.0)
+    # relaxed: HIP2 sits on the NIP, whose rest point is then HIP1 / 2 (user spring vs centring)
+    np.testing.assert_allclose(relaxed.hip2, relaxed.nip, atol=1e-3)
+    np.testing.assert_allclose(relaxed.nip[0], relaxed.hip1[0] / 2, atol=3e-3)
+    assert held.nip[0] < relaxed.nip[0]  # a hand held at centre brakes the chair
+
+
+def test_grip_outside_unit_interval_is_rejected() -> None:
+    with pytest.raises(InputError, match="assistant_grip"):
+        CoupledHaptics().step((0, 0), (0, 0), FeedbackCondition.HAPTIC, assistant_grip=1.5)
