@@ -1,0 +1,18 @@
+"""Localisation: laser odometry (odom → base_link) and AMCL on the laser map (map → odom)."""
+
+from __future__ import annotations
+
+from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
+from chair_runtime.localisation.motion_model import sample_diff_drive
+from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams
+from chair_runtime.localisation.sensor_model import LikelihoodField
+
+__all__ = [
+    "Amcl",
+    "AmclEstimate",
+    "AmclParams",
+    "LikelihoodField",
+    "ScanMatcher",
+    "ScanMatcherParams",
+    "sample_diff_drive",
+]

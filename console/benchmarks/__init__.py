@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass
 
 BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.negotiation",
+    "console.benchmarks.localisation",
 )
 
 

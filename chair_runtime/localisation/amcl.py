@@ -1,0 +1,376 @@
+"""Adaptive Monte Carlo localisation on the laser map (nav2_amcl's algorithm, vectorised numpy).
+
+One filter step, as nav2's ``laserReceived``:
+
+1. Gate: the filter moves only after the odometry changed by |dx| or |dy| > ``update_min_d`` or
+   |dyaw| > ``update_min_a`` since the last filter step (the first scan after initialisation is
+   always used).
+2. Motion: every particle takes a noisy copy of the odometry step (``motion_model``).
+3. Sensor: weights ×= 1 + Σ pz³ on the likelihood field (``sensor_model``), then normalised; the
+   short/long-run averages of the measurement likelihood w_fast / w_slow are tracked
+   (Probabilistic Robotics p. 258).
+4. Resample every ``resample_interval`` sensor updates with KLD-adaptive size (Fox 2001): draw
+   until n > (k − 1)/(2ε) · (1 − 2/(9(k−1)) + √(2/(9(k−1)))·z)³ for the k occupied
+   0.5 m × 0.5 m × 10° bins, clamped to [min, max] particles. Each draw is a random free-space
+   pose with probability max(0, 1 − w_fast/w_slow) (recovery), otherwise a copy of an old
+   particle; copies are taken by low-variance (systematic) resampling.
+5. Estimate: particles clustered by connected occupied bins (26-neighbourhood, yaw wrapping);
+   pose = weighted mean of the heaviest cluster, covariance over all particles.
+
+Deliberate differences from nav2, each for a stated reason:
+
+- beams are subsampled among the valid ones (see ``LikelihoodField.endpoints``);
+- w_avg is Σ wᵢ·pᵢ with normalised prior weights, the expected likelihood (nav2 divides again
+  by the particle count, so its w_fast/w_slow ratio jumps whenever KLD changes the count);
+- copies use the low-variance sampler instead of amcl's multinomial one;
+- after an injection amcl zeroes both averages, so both restart from the next scan; in tracking
+  (w_fast dithering about w_slow) that happens every few updates, and a kidnap right after such
+  a restart sets both to the kidnapped level and is never noticed (measured: no recovery at
+  all). Here only w_fast restarts, from w_slow: the injection rate stays about
+  α_fast·(1 − w_avg/w_slow) (no runaway) and w_slow keeps its long memory;
+- a scan without a single valid beam leaves the weights alone and does not resample (nav2 would
+  resample on uniform likelihoods, which only adds variance);
+- yaw bins wrap at ±π when clustering.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
+from chair_runtime.localisation.sensor_model import LikelihoodField
+from chair_runtime.scan import LaserScan
+from map_tools.errors import InputError
+from map_tools.grid import OccupancyGrid
+
+#: pf_kdtree bin size (x m, y m, yaw rad), as amcl.
+BIN_SIZE = (0.5, 0.5, np.deg2rad(10.0))
+_N_YAW_BINS = int(round(2.0 * np.pi / BIN_SIZE[2]))
+_NEIGHBOURS = np.array(list(itertools.product((-1, 0, 1), repeat=3)), dtype=np.int64)
+#: nav2's pf_update_converged: every particle within this (m) of the mean in x and y.
+CONVERGED_DIST = 0.5
+
+
+@dataclass(frozen=True)
+class AmclParams:
+    """The algorithmic nav2_amcl parameters, with nav2's names and defaults.
+
+    ``laser_min_range`` / ``laser_max_range`` ≤ 0 mean "use the scan's". Recovery is off by
+    default (alphas 0.0, as nav2); 0.001 / 0.1 turn it on.
+    """
+
+    alpha1: float = 0.2  # rotation noise from rotation
+    alpha2: float = 0.2  # rotation noise from translation
+    alpha3: float = 0.2  # translation noise from translation
+    alpha4: float = 0.2  # translation noise from rotation
+    laser_likelihood_max_dist: float = 2.0
+    laser_min_range: float = -1.0
+    laser_max_range: float = -1.0
+    max_beams: int = 60
+    min_particles: int = 500
+    max_particles: int = 2000
+    pf_err: float = 0.05
+    pf_z: float = 0.99  # nav2 plugs this in as the quantile itself, not Φ⁻¹(0.99)
+    recovery_alpha_slow: float = 0.0
+    recovery_alpha_fast: float = 0.0
+    resample_interval: int = 1
+    sigma_hit: float = 0.2
+    update_min_a: float = 0.2
+    update_min_d: float = 0.25
+    z_hit: float = 0.5
+    z_rand: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not np.isfinite(value):
+                raise InputError(f"amcl params: {f.name} must be finite, got {value}")
+        positive = ("laser_likelihood_max_dist", "pf_err", "sigma_hit")
+        non_negative = ("alpha1", "alpha2", "alpha3", "alpha4", "update_min_a", "update_min_d", "z_hit", "z_rand")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InputError(f"amcl params: {name} must be > 0, got {getattr(self, name)}")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise InputError(f"amcl params: {name} must be ≥ 0, got {getattr(self, name)}")
+        for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
+        for name in ("max_beams", "min_particles", "resample_interval"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise InputError(f"amcl params: {name} must be an integer ≥ 1, got {getattr(self, name)}")
+        if int(self.max_particles) != self.max_particles or self.max_particles < self.min_particles:
+            raise InputError(
+                f"amcl params: max_particles must be an integer ≥ min_particles ({self.min_particles}), "
+                f"got {self.max_particles}"
+            )
+
+    @property
+    def alphas(self) -> tuple[float, float, float, float]:
+        return (self.alpha1, self.alpha2, self.alpha3, self.alpha4)
+
+
+@dataclass(frozen=True)
+class AmclEstimate:
+    """map → base pose: the heaviest cluster's mean, with the covariance of all particles."""
+
+    pose: np.ndarray  # (3,) x, y, yaw in the map frame
+    covariance: np.ndarray  # (3, 3) over (x, y, yaw), yaw residuals wrapped about the mean
+    n_particles: int
+    n_clusters: int
+    cluster_weight: float  # share of the total weight in the reported cluster
+    converged: bool  # nav2's test: all particles within 0.5 m of their mean in x and y
+
+
+# -- filter pieces, each usable (and tested) on its own -----------------------------------------
+def low_variance_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``n`` draws ∝ ``weights`` with one random offset (Probabilistic Robotics p. 110).
+
+    Particle i gets ⌊n·wᵢ⌋ or ⌈n·wᵢ⌉ copies, so no spurious variance is added.
+    """
+    w = np.asarray(weights, dtype=float)
+    total = w.sum()
+    if not (np.isfinite(total) and total > 0) or (w < 0).any():
+        raise InputError("low_variance_resample: weights must be non-negative with a positive finite sum")
+    cdf = np.cumsum(w / total)
+    u = (rng.uniform(0.0, 1.0) + np.arange(n)) / n
+    return np.minimum(np.searchsorted(cdf, u, side="right"), w.size - 1)
+
+
+def kld_sample_limit(
+    k: np.ndarray | int, *, pf_err: float, pf_z: float, min_particles: int, max_particles: int
+) -> np.ndarray:
+    """Particles needed for k occupied bins (Fox 2001, via the Wilson–Hilferty χ² quantile)."""
+    k = np.asarray(k, dtype=float)
+    km1 = np.maximum(k - 1.0, 1.0)
+    b = 2.0 / (9.0 * km1)
+    n = np.ceil(km1 / (2.0 * pf_err) * (1.0 - b + np.sqrt(b) * pf_z) ** 3)
+    return np.where(k <= 1, max_particles, np.clip(n, min_particles, max_particles)).astype(np.int64)
+
+
+def _bin_codes(particles: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Integer bin keys (n, 3) with yaw wrapped to 0…35, x/y shifted to leave a 1-bin margin,
+    their scalar codes (n,), and the (x, y) spans used to encode them."""
+    keys = np.floor(particles / np.asarray(BIN_SIZE)).astype(np.int64)
+    keys[:, 2] %= _N_YAW_BINS
+    keys[:, :2] -= keys[:, :2].min(axis=0) - 1
+    spans = keys[:, :2].max(axis=0) + 2
+    codes = (keys[:, 0] * spans[1] + keys[:, 1]) * _N_YAW_BINS + keys[:, 2]
+    return keys, codes, (int(spans[0]), int(spans[1]))
+
+
+def cluster_labels(particles: np.ndarray) -> tuple[np.ndarray, int]:
+    """Cluster label per particle: connected components of occupied bins (26-neighbourhood)."""
+    keys, codes, (_, ny) = _bin_codes(particles)
+    uniq, first, inverse = np.unique(codes, return_index=True, return_inverse=True)
+    cand = keys[first][:, None, :] + _NEIGHBOURS  # (k, 27, 3); margins keep x, y ≥ 0
+    cand[..., 2] %= _N_YAW_BINS
+    cand_codes = (cand[..., 0] * ny + cand[..., 1]) * _N_YAW_BINS + cand[..., 2]
+    pos = np.minimum(np.searchsorted(uniq, cand_codes), uniq.size - 1)
+    src, nb = np.nonzero(uniq[pos] == cand_codes)
+    graph = coo_matrix((np.ones(src.size), (src, pos[src, nb])), shape=(uniq.size, uniq.size))
+    n_clusters, bin_label = connected_components(graph, directed=False)
+    return bin_label[inverse], int(n_clusters)
+
+
+def weighted_mean_pose(poses: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted mean of (x, y) and circular mean of yaw."""
+    w = weights / weights.sum()
+    yaw = np.arctan2(w @ np.sin(poses[:, 2]), w @ np.cos(poses[:, 2]))
+    return np.array([w @ poses[:, 0], w @ poses[:, 1], yaw])
+
+
+def weighted_covariance(poses: np.ndarray, weights: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Weighted (3, 3) covariance about ``mean``, yaw residuals wrapped to [−π, π)."""
+    r = poses - mean
+    r[:, 2] = wrap_angle(r[:, 2])
+    w = weights / weights.sum()
+    return (w[:, None] * r).T @ r
+
+
+def _as_pose(value: object, name: str) -> np.ndarray:
+    pose = np.asarray(value, dtype=float)
+    if pose.shape != (3,) or not np.isfinite(pose).all():
+        raise InputError(f"amcl: {name} must be a finite (x, y, yaw), got {value!r}")
+    return pose
+
+
+class Amcl:
+    """The particle filter; ``update`` once per combined scan with the odom → base pose."""
+
+    def __init__(self, grid: OccupancyGrid, params: AmclParams | None = None, *, rng: np.random.Generator) -> None:
+        self.params = params or AmclParams()
+        p = self.params
+        rows, cols = np.nonzero(grid.free)
+        if rows.size == 0:
+            raise InputError("amcl: the map has no free cells to localise in")
+        self.grid = grid
+        self.rng = rng
+        self.field = LikelihoodField(
+            grid, max_dist=p.laser_likelihood_max_dist, z_hit=p.z_hit, z_rand=p.z_rand, sigma_hit=p.sigma_hit
+        )
+        self._free_colrow = np.stack([cols, rows], axis=-1)
+        self._particles = np.zeros((0, 3))
+        self._weights = np.zeros(0)
+        self._injected = np.zeros(0, dtype=bool)  # drawn at random in the last resample
+        self._odom_ref: np.ndarray | None = None  # odom pose at the last filter step
+        self._w_slow = self._w_fast = 0.0
+        self._sensor_updates = 0
+        self._estimate: AmclEstimate | None = None
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def particles(self) -> np.ndarray:
+        """(n, 3) map-frame particle poses (read-only view)."""
+        view = self._particles.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(n,) normalised particle weights (read-only view)."""
+        view = self._weights.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def injected(self) -> np.ndarray:
+        """(n,) True for the particles the last resample drew at random (recovery activity)."""
+        view = self._injected.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def initialised(self) -> bool:
+        return self._particles.shape[0] > 0
+
+    def estimate(self) -> AmclEstimate | None:
+        """The current pose estimate, or None before an initial pose / global localisation."""
+        if self._estimate is None and self.initialised:
+            self._estimate = self._compute_estimate()
+        return self._estimate
+
+    # -- initialisation ---------------------------------------------------------------------
+    def set_initial_pose(self, pose: np.ndarray, cov: np.ndarray) -> None:
+        """Sample ``max_particles`` from N(pose, cov); the next scan is used without gating."""
+        mean = _as_pose(pose, "initial pose")
+        cov = np.asarray(cov, dtype=float)
+        if cov.shape != (3, 3) or not np.isfinite(cov).all():
+            raise InputError(f"amcl: initial pose covariance must be a finite 3×3 matrix, got shape {cov.shape}")
+        if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(cov).min() < -1e-12:
+            raise InputError("amcl: initial pose covariance must be symmetric positive semi-definite")
+        particles = self.rng.multivariate_normal(mean, cov, size=self.params.max_particles, method="eigh")
+        particles[:, 2] = wrap_angle(particles[:, 2])
+        self._reset(particles)
+
+    def global_localisation(self) -> None:
+        """Spread ``max_particles`` uniformly over the map's free space, yaw uniform."""
+        self._reset(self._random_poses(self.params.max_particles))
+
+    def _reset(self, particles: np.ndarray) -> None:
+        self._particles = particles
+        self._weights = np.full(particles.shape[0], 1.0 / particles.shape[0])
+        self._injected = np.zeros(particles.shape[0], dtype=bool)
+        self._w_slow = self._w_fast = 0.0
+        self._odom_ref = None
+        self._sensor_updates = 0
+        self._estimate = None
+
+    def _random_poses(self, n: int) -> np.ndarray:
+        """Uniform over free cells (uniform within each cell), yaw uniform."""
+        cells = self._free_colrow[self.rng.integers(0, self._free_colrow.shape[0], size=n)]
+        xy = self.grid.cell_to_world(cells + self.rng.uniform(-0.5, 0.5, size=(n, 2)))
+        return np.column_stack([xy, self.rng.uniform(-np.pi, np.pi, size=n)])
+
+    # -- the filter step ------------------------------------------------------------------------
+    def update(
+        self, odom_pose: np.ndarray, scan: LaserScan, laser_pose_in_base: np.ndarray = (0.0, 0.0, 0.0)
+    ) -> AmclEstimate | None:
+        """One filter step; None while uninitialised or while the odometry has not moved enough."""
+        odom = _as_pose(odom_pose, "odom pose")
+        laser_pose = _as_pose(laser_pose_in_base, "laser pose in base")
+        p = self.params
+        range_max = p.laser_max_range if p.laser_max_range > 0 else float(scan.range_max)
+        range_min = p.laser_min_range if p.laser_min_range > 0 else float(scan.range_min)
+        if not (np.isfinite(range_max) and range_max > 0):
+            raise InputError(f"amcl: scan range_max must be a finite number > 0, got {scan.range_max}")
+        if not self.initialised:
+            return None
+        if self._odom_ref is not None:
+            d = odom - self._odom_ref
+            d[2] = wrap_angle(d[2])
+            if not (abs(d[0]) > p.update_min_d or abs(d[1]) > p.update_min_d or abs(d[2]) > p.update_min_a):
+                return None
+            self._particles = sample_diff_drive(self._particles, self._odom_ref, odom, alphas=p.alphas, rng=self.rng)
+        self._odom_ref = odom
+        self._estimate = None
+
+        endpoints = self.field.endpoints(
+            scan, max_beams=p.max_beams, laser_pose=laser_pose, range_min=range_min, range_max=range_max
+        )
+        if endpoints.shape[0] > 0:
+            self._sensor_update(self.field.likelihood(self._particles, endpoints, range_max))
+            self._sensor_updates += 1
+            if self._sensor_updates % p.resample_interval == 0:
+                self._resample()
+        return self.estimate()
+
+    def _sensor_update(self, likelihood: np.ndarray) -> None:
+        weighted = self._weights * likelihood
+        w_avg = float(weighted.sum())  # expected likelihood under the prior; ≥ 1 since pz ≥ 0
+        self._weights = weighted / w_avg
+        p = self.params
+        self._w_slow = w_avg if self._w_slow == 0.0 else self._w_slow + p.recovery_alpha_slow * (w_avg - self._w_slow)
+        self._w_fast = w_avg if self._w_fast == 0.0 else self._w_fast + p.recovery_alpha_fast * (w_avg - self._w_fast)
+
+    def _resample(self) -> None:
+        p, rng = self.params, self.rng
+        w_diff = max(0.0, 1.0 - self._w_fast / self._w_slow) if self._w_slow > 0 else 0.0
+        n_max = p.max_particles
+        # amcl's draw stream in random order: each draw a random pose with probability w_diff.
+        stream = self._particles[low_variance_resample(self._weights, n_max, rng)][rng.permutation(n_max)]
+        injected = rng.random(n_max) < w_diff
+        stream[injected] = self._random_poses(int(injected.sum()))
+        # Stop at the first draw whose count exceeds the KLD limit for the bins seen so far.
+        _, codes, _ = _bin_codes(stream)
+        new_bin = np.zeros(n_max, dtype=bool)
+        new_bin[np.unique(codes, return_index=True)[1]] = True
+        limit = kld_sample_limit(
+            np.cumsum(new_bin),
+            pf_err=p.pf_err,
+            pf_z=p.pf_z,
+            min_particles=p.min_particles,
+            max_particles=n_max,
+        )
+        over = np.arange(1, n_max + 1) > limit
+        n = int(np.argmax(over)) + 1 if over.any() else n_max
+        random_poses = stream[:n][injected[:n]]
+        copies = self._particles[low_variance_resample(self._weights, n - random_poses.shape[0], rng)]
+        self._particles = np.concatenate([copies, random_poses])
+        self._weights = np.full(n, 1.0 / n)
+        self._injected = np.arange(n) >= copies.shape[0]
+        if w_diff > 0.0:  # restart the short-run average from the long-run one (see module doc)
+            self._w_fast = self._w_slow
+
+    def _compute_estimate(self) -> AmclEstimate:
+        particles, weights = self._particles, self._weights
+        labels, n_clusters = cluster_labels(particles)
+        cluster_w = np.bincount(labels, weights=weights, minlength=n_clusters)
+        best = int(np.argmax(cluster_w))
+        in_best = labels == best
+        pose = weighted_mean_pose(particles[in_best], weights[in_best])
+        cov = weighted_covariance(particles, weights, weighted_mean_pose(particles, weights))
+        spread = np.abs(particles[:, :2] - particles[:, :2].mean(axis=0))
+        return AmclEstimate(
+            pose=pose,
+            covariance=cov,
+            n_particles=int(particles.shape[0]),
+            n_clusters=n_clusters,
+            cluster_weight=float(cluster_w[best] / weights.sum()),
+            converged=bool((spread <= CONVERGED_DIST).all()),
+        )

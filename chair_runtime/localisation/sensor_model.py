@@ -1,0 +1,99 @@
+"""Likelihood-field laser model (nav2_amcl ``LikelihoodFieldModel``), vectorised over particles × beams.
+
+For a beam end point at distance d from the nearest obstacle (d capped at
+``laser_likelihood_max_dist``; off the map d is that cap),
+
+    pz = z_hit · exp(−d² / 2σ_hit²) + z_rand / range_max
+
+and a particle's weight is multiplied by 1 + Σ_beams pz³ (amcl's ad-hoc combination: robust to
+a few wrong beams, unlike the product). Beams at or beyond range max and NaN are skipped.
+
+Speed. pz depends only on the cell, so pz³ is tabulated once per (map, range_max) on a copy of
+the distance field padded by one cell of the cap; then an update is: transform the beam end
+points for all particles (in cell units, in the grid's own frame), truncate to integers, clip
+into the padded table (anything off the map lands on the border) and gather.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from chair_runtime.scan import LaserScan
+from map_tools.grid import OccupancyGrid
+
+
+class LikelihoodField:
+    """The map's capped distance field turned into a per-cell pz³ table."""
+
+    def __init__(
+        self, grid: OccupancyGrid, *, max_dist: float, z_hit: float, z_rand: float, sigma_hit: float
+    ) -> None:
+        self.grid = grid
+        self.max_dist = float(max_dist)
+        self.z_hit = float(z_hit)
+        self.z_rand = float(z_rand)
+        self.sigma_hit = float(sigma_hit)
+        padded = np.full((grid.height + 2, grid.width + 2), self.max_dist)
+        padded[1:-1, 1:-1] = np.minimum(grid.distance_field, self.max_dist)
+        self.distance = padded  # metres, capped; row/col offset by one (the border)
+        self._tables: dict[float, np.ndarray] = {}
+
+    def pz(self, d: np.ndarray, range_max: float) -> np.ndarray:
+        """Per-beam probability for end points at obstacle distance ``d`` (m)."""
+        d = np.minimum(d, self.max_dist)
+        return self.z_hit * np.exp(-(d**2) / (2.0 * self.sigma_hit**2)) + self.z_rand / range_max
+
+    def _pz3_table(self, range_max: float) -> np.ndarray:
+        table = self._tables.get(range_max)
+        if table is None:
+            table = (self.pz(self.distance, range_max) ** 3).ravel()
+            self._tables = {range_max: table}  # one range_max at a time is the normal case
+        return table
+
+    def endpoints(
+        self,
+        scan: LaserScan,
+        *,
+        max_beams: int,
+        laser_pose: np.ndarray = np.zeros(3),
+        range_min: float | None = None,
+        range_max: float | None = None,
+    ) -> np.ndarray:
+        """(m, 2) end points in the base frame of at most ``max_beams`` valid beams, evenly spread.
+
+        Subsampling is over the valid beams (nav2 strides over all beams and then drops the
+        invalid ones, so a 360° scan with many no-returns uses far fewer than ``max_beams``).
+        """
+        r_min = scan.range_min if range_min is None else range_min
+        r_max = scan.range_max if range_max is None else range_max
+        r = np.asarray(scan.ranges, dtype=float)
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(r) & (r >= r_min) & (r < r_max)
+        idx = np.flatnonzero(valid)
+        if idx.size > max_beams:
+            idx = idx[np.round(np.linspace(0, idx.size - 1, max_beams)).astype(np.intp)]
+        angles = scan.angles[idx]
+        lx, ly = r[idx] * np.cos(angles), r[idx] * np.sin(angles)  # laser frame
+        c, s = np.cos(laser_pose[2]), np.sin(laser_pose[2])
+        return np.stack([laser_pose[0] + c * lx - s * ly, laser_pose[1] + s * lx + c * ly], axis=-1)
+
+    def likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """(n,) factor 1 + Σ pz³ for (n, 3) map-frame particles and (m, 2) base-frame end points."""
+        grid = self.grid
+        res = grid.resolution
+        # Particles into the grid frame, in cell units (folds the map origin and resolution in once).
+        x0, y0, yaw0 = grid.origin
+        c0, s0 = np.cos(yaw0), np.sin(yaw0)
+        dx, dy = particles[:, 0] - x0, particles[:, 1] - y0
+        pu = ((c0 * dx + s0 * dy) / res + 1.0)[:, None]  # +1: the padding border
+        pv = ((-s0 * dx + c0 * dy) / res + 1.0)[:, None]
+        yaw = particles[:, 2] - yaw0
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
+        u = pu + c * bx - s * by  # (n, m)
+        v = pv + s * bx + c * by
+        w = grid.width + 2
+        # Truncation equals floor for u ≥ 0; anything in (−1, 0) lands on border column 0 either way.
+        col = np.clip(u.astype(np.intp), 0, w - 1)
+        row = np.clip(v.astype(np.intp), 0, grid.height + 1)
+        return 1.0 + self._pz3_table(float(range_max))[row * w + col].sum(axis=1)

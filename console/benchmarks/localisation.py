@@ -1,0 +1,122 @@
+"""Localisation costs: the AMCL sensor update (ours vs a per-particle loop) and the scan matcher.
+
+The world is a 20 m × 20 m map at 5 cm with walls and boxes; scans are 1727-beam 360° casts
+(the combined scan's size). Particles are spread 0.5 m / 0.3 rad about the true pose.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from chair_runtime.localisation.amcl import AmclParams
+from chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
+from chair_runtime.localisation.sensor_model import LikelihoodField
+from chair_runtime.scan import LaserScan
+from chair_runtime.sim.raycast import march_rays
+from console.benchmarks import BenchResult, time_per_call
+from map_tools.grid import OccupancyGrid
+
+N_BEAMS = 1727
+RANGE_MAX = 8.0
+SCAN_PERIOD_S = 0.1  # the lasers' 10 Hz
+
+
+def per_particle_likelihood(
+    grid: OccupancyGrid, particles: np.ndarray, endpoints: np.ndarray, range_max: float, params: AmclParams
+) -> np.ndarray:
+    """The straightforward likelihood field: a Python loop over particles, numpy over beams."""
+    out = np.empty(particles.shape[0])
+    for i, (x, y, yaw) in enumerate(particles):
+        c, s = np.cos(yaw), np.sin(yaw)
+        ex, ey = endpoints[:, 0], endpoints[:, 1]
+        hits = np.column_stack([x + c * ex - s * ey, y + s * ex + c * ey])
+        cap = params.laser_likelihood_max_dist
+        d = np.minimum(grid.distance_at(hits, outside=cap), cap)
+        pz = params.z_hit * np.exp(-(d**2) / (2 * params.sigma_hit**2)) + params.z_rand / range_max
+        out[i] = 1.0 + np.sum(pz**3)
+    return out
+
+
+def _world() -> OccupancyGrid:
+    cells = np.zeros((400, 400), dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = 100
+    for r, c, h, w in [(50, 60, 40, 30), (200, 250, 20, 90), (300, 80, 60, 10), (120, 300, 80, 8), (250, 150, 6, 60)]:
+        cells[r : r + h, c : c + w] = 100
+    return OccupancyGrid(cells, 0.05)
+
+
+def _scan(grid: OccupancyGrid, pose: np.ndarray, rng: np.random.Generator) -> LaserScan:
+    angles = -np.pi + np.arange(N_BEAMS) * (2 * np.pi / N_BEAMS)
+    ranges = march_rays(grid, pose[:2], angles + pose[2], RANGE_MAX) + rng.normal(0.0, 0.01, N_BEAMS)
+    return LaserScan(ranges, -np.pi, 2 * np.pi / N_BEAMS, 0.02, RANGE_MAX)
+
+
+def run(*, quick: bool) -> list[BenchResult]:
+    rng = np.random.default_rng(0)
+    grid = _world()
+    params = AmclParams()
+    truth = np.array([7.0, 6.0, 0.4])
+    scan = _scan(grid, truth, rng)
+    field = LikelihoodField(
+        grid,
+        max_dist=params.laser_likelihood_max_dist,
+        z_hit=params.z_hit,
+        z_rand=params.z_rand,
+        sigma_hit=params.sigma_hit,
+    )
+    endpoints = field.endpoints(scan, max_beams=params.max_beams)
+    min_time = 0.05 if quick else 0.2
+    results = []
+    for n in (500, 2000, 5000):
+        particles = truth + rng.normal(0.0, [0.5, 0.5, 0.3], (n, 3))
+        ours = time_per_call(lambda: field.likelihood(particles, endpoints, RANGE_MAX), min_time_s=min_time)
+        n_naive = min(n, 100) if quick else n
+        naive_set = particles[:n_naive]
+        peer = time_per_call(
+            lambda: per_particle_likelihood(grid, naive_set, endpoints, RANGE_MAX, params),
+            min_time_s=min_time,
+            repeats=3,
+        ) * (n / n_naive)
+        note = f"{endpoints.shape[0]} beams, 20 m map at 5 cm"
+        if n_naive < n:
+            note += f"; peer timed on {n_naive} particles and scaled linearly to {n}"
+        results.append(
+            BenchResult(
+                name=f"amcl sensor update, {n} particles",
+                ours=ours * 1e3,
+                peer=peer * 1e3,
+                unit="ms",
+                peer_name="per-particle loop (numpy per particle)",
+                note=note,
+            )
+        )
+
+    sm_params = ScanMatcherParams()
+    moved = truth + np.array([0.12, -0.05, 0.06])
+    reference = Reference.from_points(_scan(grid, truth, rng).points(), sm_params)
+    c, s = np.cos(truth[2]), np.sin(truth[2])
+    dx, dy = moved[:2] - truth[:2]
+    relative = np.array([c * dx + s * dy, -s * dx + c * dy, moved[2] - truth[2]])
+    current = _scan(grid, moved, rng).points()
+
+    def one_scan() -> None:
+        """Worst case per scan: register against the keyframe, then make this scan the keyframe."""
+        register(reference, current, np.zeros(3), sm_params)
+        Reference.from_points(current, sm_params)
+
+    t_match = time_per_call(one_scan, min_time_s=min_time)
+    error = register(reference, current, np.zeros(3), sm_params).pose - relative
+    results.append(
+        BenchResult(
+            name="scan matcher, one scan (keyframe build + PL-ICP)",
+            ours=t_match * 1e3,
+            peer=SCAN_PERIOD_S * 1e3,
+            unit="ms",
+            peer_name="10 Hz scan period",
+            note=(
+                f"{current.shape[0]} points, prior 13 cm / 3.4° off; error {np.hypot(*error[:2]) * 1e3:.2f} mm, "
+                f"{np.degrees(abs(error[2])):.3f}°"
+            ),
+        )
+    )
+    return results

@@ -1,0 +1,344 @@
+"""AMCL: motion-model statistics, the likelihood field by hand, resampling, KLD, clustering and
+end-to-end localisation (tracking, global, kidnapped) on a small asymmetric simulated room."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from chair_runtime.localisation.amcl import (
+    Amcl,
+    AmclParams,
+    cluster_labels,
+    kld_sample_limit,
+    low_variance_resample,
+)
+from chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive, wrap_angle
+from chair_runtime.localisation.scan_matcher import between, compose
+from chair_runtime.localisation.sensor_model import LikelihoodField
+from chair_runtime.scan import LaserScan
+from chair_runtime.sim.raycast import march_rays
+from console.benchmarks.localisation import per_particle_likelihood
+from map_tools.errors import InputError
+from map_tools.grid import OccupancyGrid
+
+RES = 0.05
+N_BEAMS = 360
+RANGE_MAX = 8.0
+
+
+def room() -> OccupancyGrid:
+    """6 m × 4 m room, walls one cell thick, with an L-shaped block and a pillar placed so that no
+    rotation or reflection maps the room onto itself."""
+    cells = np.zeros((80, 120), dtype=np.int8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 100
+    cells[10:20, 85:110] = 100  # L block, bottom right
+    cells[10:40, 100:110] = 100
+    cells[65:72, 60:67] = 100  # pillar, near the top wall right of centre
+    return OccupancyGrid(cells, RES, origin=(-1.0, 0.5, 0.0))
+
+
+def simulate(grid: OccupancyGrid, pose: np.ndarray, *, rng: np.random.Generator | None = None) -> LaserScan:
+    """A 360° scan from ``pose`` (map frame), with 1 cm range noise when ``rng`` is given."""
+    angles = -np.pi + np.arange(N_BEAMS) * (2 * np.pi / N_BEAMS)
+    ranges = march_rays(grid, pose[:2], angles + pose[2], RANGE_MAX)
+    if rng is not None:
+        ranges = ranges + rng.normal(0.0, 0.01, ranges.shape)
+    return LaserScan(ranges, -np.pi, 2 * np.pi / N_BEAMS, 0.05, RANGE_MAX)
+
+
+def loop(n: int, *, start: float = 0.0) -> list[np.ndarray]:
+    """Poses 0.3 m apart on a 1 m circle in the free middle of the room, facing along it."""
+    centre = np.array([1.6, 2.3])
+    out = []
+    for t in start + 0.3 * np.arange(n):
+        out.append(np.array([*(centre + [np.cos(t), np.sin(t)]), float(wrap_angle(t + np.pi / 2))]))
+    return out
+
+
+def run_filter(amcl: Amcl, grid: OccupancyGrid, poses: list[np.ndarray], rng: np.random.Generator):
+    """Feed exact odometry (odom starts at the first pose) and noisy scans; return the estimates."""
+    estimates = []
+    for pose in poses:
+        estimates.append(amcl.update(between(poses[0], pose), simulate(grid, pose, rng=rng)))
+    return estimates
+
+
+def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    return float(np.hypot(*(estimate[:2] - truth[:2]))), abs(float(wrap_angle(estimate[2] - truth[2])))
+
+
+# -- motion model ---------------------------------------------------------------------------------
+def test_motion_model_noise_matches_nav2_sqrt_formula() -> None:
+    rng = np.random.default_rng(0)
+    a1, a2, a3, a4 = 0.1, 0.05, 0.04, 0.02  # small enough that trans never flips sign
+    start = np.array([2.0, -1.0, 0.4])
+    step = np.array([0.8, 0.1, 0.3])  # in the start frame
+    prev, now = np.array([10.0, 3.0, -1.0]), compose(np.array([10.0, 3.0, -1.0]), step)
+    moved = sample_diff_drive(np.tile(start, (200_000, 1)), prev, now, alphas=(a1, a2, a3, a4), rng=rng)
+    # Recover each sample's (rot1, trans, rot2) relative to the start pose.
+    d = moved[:, :2] - start[:2]
+    trans = np.hypot(d[:, 0], d[:, 1])
+    rot1 = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - start[2])
+    rot2 = wrap_angle(moved[:, 2] - start[2] - rot1)
+    # Hand-worked: rot1 = atan2(0.1, 0.8), trans = √0.65, rot2 = 0.3 − rot1.
+    r1, t, r2 = np.arctan2(0.1, 0.8), np.sqrt(0.65), 0.3 - np.arctan2(0.1, 0.8)
+    assert odometry_deltas(prev, now) == pytest.approx((r1, t, r2))
+    expected_std = [
+        np.sqrt(a1 * r1**2 + a2 * t**2),
+        np.sqrt(a3 * t**2 + a4 * r1**2 + a4 * r2**2),
+        np.sqrt(a1 * r2**2 + a2 * t**2),
+    ]
+    for sample, mean, std in zip((rot1, trans, rot2), (r1, t, r2), expected_std):
+        assert sample.mean() == pytest.approx(mean, abs=4 * std / np.sqrt(sample.size) + 1e-3)
+        assert sample.std() == pytest.approx(std, rel=0.02)
+    # The three noises are drawn independently.
+    assert abs(np.corrcoef(rot1, trans)[0, 1]) < 0.02 and abs(np.corrcoef(rot1, rot2)[0, 1]) < 0.02
+    # ROS 1's "diff" model would use the bracket itself as σ: far narrower for this step.
+    assert trans.std() > 3 * (a3 * t**2 + a4 * r1**2 + a4 * r2**2)
+
+
+def test_motion_model_treats_reverse_like_forward() -> None:
+    rng = np.random.default_rng(1)
+    alphas = (0.2, 0.2, 0.2, 0.2)
+    base = np.zeros((100_000, 3))
+    fwd = sample_diff_drive(base, np.zeros(3), np.array([0.4, 0.0, 0.0]), alphas=alphas, rng=rng)
+    back = sample_diff_drive(base, np.zeros(3), np.array([-0.4, 0.0, 0.0]), alphas=alphas, rng=rng)
+    assert fwd[:, 2].std() == pytest.approx(back[:, 2].std(), rel=0.03)
+    assert np.hypot(fwd[:, 0], fwd[:, 1]).std() == pytest.approx(np.hypot(back[:, 0], back[:, 1]).std(), rel=0.03)
+    # In-place rotation: no bearing, and rot1 = 0 so only the final turn carries the 0.5 rad.
+    spun = sample_diff_drive(base[:1000], np.zeros(3), np.array([0.0, 0.0, 0.5]), alphas=(0, 0, 0, 0), rng=rng)
+    assert np.allclose(spun, [0.0, 0.0, 0.5])
+
+
+# -- sensor model ---------------------------------------------------------------------------------
+def test_likelihood_field_by_hand() -> None:
+    cells = np.zeros((10, 10), dtype=np.int8)
+    cells[5, 7] = 100  # cell centre at (0.75, 0.55) with 0.1 m cells
+    grid = OccupancyGrid(cells, 0.1)
+    field = LikelihoodField(grid, max_dist=0.5, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    # From (0.05, 0.05, 0) a beam ending at base (0.3, 0.2) lands in cell (3, 2), centre (0.35, 0.25):
+    # 0.4 m and 0.3 m from the obstacle centre → d = 0.5 m = the cap.
+    particle = np.array([[0.05, 0.05, 0.0]])
+    pz_far = 0.5 * np.exp(-0.25 / 0.08) + 0.5 / 4.0
+    assert field.likelihood(particle, np.array([[0.3, 0.2]]), 4.0) == pytest.approx([1 + pz_far**3])
+    # Ending in cell (7, 4) (one cell below the obstacle): d = 0.1 m.
+    pz_near = 0.5 * np.exp(-0.01 / 0.08) + 0.5 / 4.0
+    assert field.likelihood(particle, np.array([[0.7, 0.4]]), 4.0) == pytest.approx([1 + pz_near**3])
+    # Two beams add; an end point off the map counts as the cap, as does one far inside free space.
+    beams = np.array([[0.7, 0.4], [-3.0, 0.0]])
+    assert field.likelihood(particle, beams, 4.0) == pytest.approx([1 + pz_near**3 + pz_far**3])
+    # Rotating the particle by 90° turns base (0.4, −0.6) into map offset (0.6, 0.4) → cell (6, 4).
+    turned = np.array([[0.05, 0.05, np.pi / 2]])
+    d = np.hypot(0.1, 0.1)
+    pz = 0.5 * np.exp(-(d**2) / 0.08) + 0.5 / 4.0
+    assert field.likelihood(turned, np.array([[0.4, -0.6]]), 4.0) == pytest.approx([1 + pz**3])
+
+
+def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
+    grid = room()
+    truth = np.array([1.2, 2.0, 0.7])
+    scan = simulate(grid, truth)
+    params = AmclParams()
+    field = LikelihoodField(
+        grid, max_dist=params.laser_likelihood_max_dist, z_hit=0.5, z_rand=0.5, sigma_hit=0.2
+    )
+    endpoints = field.endpoints(scan, max_beams=60)
+    assert endpoints.shape == (60, 2)
+    shifts = np.array([[0, 0, 0], [0.2, 0, 0], [0, -0.2, 0], [0.15, 0.15, 0], [0, 0, 0.1], [0, 0, -0.1]])
+    scores = field.likelihood(truth + shifts, endpoints, RANGE_MAX)
+    assert np.argmax(scores) == 0 and (scores[1:] < 0.8 * scores[0]).all()
+    rng = np.random.default_rng(2)
+    cloud = truth + rng.normal(0, [1.0, 1.0, 0.5], (300, 3))
+    cloud[:5, :2] += 40.0  # wholly off the map
+    ref = per_particle_likelihood(grid, cloud, endpoints, RANGE_MAX, params)
+    assert field.likelihood(cloud, endpoints, RANGE_MAX) == pytest.approx(ref, rel=1e-12)
+
+
+def test_endpoints_skip_invalid_beams_and_subsample_evenly() -> None:
+    grid = room()
+    ranges = np.full(100, 2.0)
+    ranges[::2] = np.inf
+    ranges[1] = np.nan
+    ranges[3] = RANGE_MAX  # at range max: skipped
+    scan = LaserScan(ranges, 0.0, 0.01, 0.05, RANGE_MAX)
+    field = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    points = field.endpoints(scan, max_beams=1000)
+    assert points.shape == (48, 2)
+    assert np.allclose(np.hypot(points[:, 0], points[:, 1]), 2.0)
+    sub = field.endpoints(scan, max_beams=10)
+    angles = np.arctan2(sub[:, 1], sub[:, 0])
+    assert sub.shape == (10, 2) and angles[0] == pytest.approx(0.05) and angles[-1] == pytest.approx(0.99)
+    # A laser mounted 0.5 m ahead and turned 90° left: beam 5 (0.05 rad) ends at base (0.5, 0) + R·(…)
+    mounted = field.endpoints(scan, max_beams=1000, laser_pose=np.array([0.5, 0.0, np.pi / 2]))
+    assert mounted[0] == pytest.approx([0.5 - 2.0 * np.sin(0.05), 2.0 * np.cos(0.05)])
+
+
+# -- resampling, KLD, clusters --------------------------------------------------------------------
+def test_low_variance_resampling_copies_in_proportion_to_weight() -> None:
+    rng = np.random.default_rng(3)
+    w = rng.random(50) ** 3
+    w /= w.sum()
+    n = 1000
+    mean_copies = np.zeros(w.size)
+    for _ in range(400):
+        copies = np.bincount(low_variance_resample(w, n, rng), minlength=w.size)
+        # Systematic resampling: every particle gets ⌊n·w⌋ or ⌈n·w⌉ copies.
+        assert ((copies >= np.floor(n * w)) & (copies <= np.ceil(n * w))).all()
+        mean_copies += copies / 400
+    assert mean_copies == pytest.approx(n * w, abs=0.1)
+    with pytest.raises(InputError):
+        low_variance_resample(np.zeros(4), 4, rng)
+
+
+def test_kld_limit_by_hand_and_growing_with_spread() -> None:
+    # k = 10: b = 2/81, x = 1 − b + √b·0.99, n = ⌈9 / 0.1 · x³⌉ = 131.
+    b = 2 / 81
+    assert int(np.ceil(90 * (1 - b + np.sqrt(b) * 0.99) ** 3)) == 131
+    assert kld_sample_limit(10, pf_err=0.05, pf_z=0.99, min_particles=1, max_particles=5000) == 131
+    assert kld_sample_limit(1, pf_err=0.05, pf_z=0.99, min_particles=500, max_particles=2000) == 2000
+    k = np.arange(2, 400)
+    limits = kld_sample_limit(k, pf_err=0.05, pf_z=0.99, min_particles=1, max_particles=10**9)
+    assert (np.diff(limits) > 0).all()
+
+    grid = room()
+    counts = []
+    for sigma in (0.02, 0.5, 1.5):
+        amcl = Amcl(grid, AmclParams(max_particles=5000, min_particles=100), rng=np.random.default_rng(4))
+        amcl.set_initial_pose(np.array([1.6, 2.3, 0.0]), np.diag([sigma**2, sigma**2, (sigma / 2) ** 2]))
+        amcl.update(np.zeros(3), simulate(grid, np.array([1.6, 2.3, 0.0])))
+        counts.append(amcl.particles.shape[0])
+    assert counts[0] == 101  # one bin's worth: amcl stops at the first draw beyond min_particles
+    assert counts[0] < counts[1] < counts[2] <= 5000
+
+
+def test_clusters_join_neighbouring_bins_and_wrap_yaw() -> None:
+    rng = np.random.default_rng(5)
+    blob_a = np.column_stack([rng.normal(1.0, 0.2, 300), rng.normal(1.0, 0.2, 300), rng.normal(np.pi, 0.05, 300)])
+    blob_a[:, 2] = wrap_angle(blob_a[:, 2])  # straddles ±π
+    blob_b = np.column_stack([rng.normal(6.0, 0.2, 100), rng.normal(1.0, 0.2, 100), rng.normal(0.0, 0.05, 100)])
+    labels, n = cluster_labels(np.concatenate([blob_a, blob_b]))
+    assert n == 2
+    assert len(set(labels[:300])) == 1 and len(set(labels[300:])) == 1 and labels[0] != labels[-1]
+
+
+def test_estimate_is_heaviest_cluster_mean_with_covariance_of_all() -> None:
+    grid = room()
+    amcl = Amcl(grid, rng=np.random.default_rng(6))
+    amcl.set_initial_pose(np.array([0.5, 1.5, 0.2]), np.diag([1e-4, 1e-4, 1e-4]))
+    est = amcl.estimate()
+    assert est is not None and est.n_clusters == 1 and est.converged
+    assert est.pose == pytest.approx([0.5, 1.5, 0.2], abs=2e-3)
+    assert np.sqrt(np.diag(est.covariance)) == pytest.approx([0.01, 0.01, 0.01], rel=0.1)
+
+
+# -- end to end -----------------------------------------------------------------------------------
+LOW_NOISE = dict(alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05)
+
+
+def test_tracks_from_a_noisy_initial_pose() -> None:
+    grid, rng = room(), np.random.default_rng(7)
+    poses = loop(30)
+    amcl = Amcl(grid, AmclParams(**LOW_NOISE), rng=rng)
+    amcl.set_initial_pose(poses[0] + [0.25, -0.2, 0.15], np.diag([0.3**2, 0.3**2, 0.2**2]))
+    estimates = run_filter(amcl, grid, poses, rng)
+    assert all(e is not None for e in estimates)  # each step moves 0.3 m > update_min_d
+    errors = [pose_error(e.pose, p) for e, p in zip(estimates[-10:], poses[-10:])]
+    assert max(d for d, _ in errors) < 0.15 and max(a for _, a in errors) < 0.1
+
+
+def test_global_localisation_converges() -> None:
+    grid, rng = room(), np.random.default_rng(8)
+    poses = loop(40)
+    amcl = Amcl(grid, AmclParams(**LOW_NOISE, max_particles=5000), rng=rng)
+    amcl.global_localisation()
+    free_xy = grid.cell_to_world(np.argwhere(grid.free)[:, ::-1])
+    assert amcl.particles[:, 0].min() >= free_xy[:, 0].min() - RES and amcl.particles.shape == (5000, 3)
+    estimates = run_filter(amcl, grid, poses, rng)
+    dist, ang = pose_error(estimates[-1].pose, poses[-1])
+    assert dist < 0.15 and ang < 0.1
+
+
+def test_kidnapped_robot_recovers_only_with_random_injection() -> None:
+    """Injection with probability max(0, 1 − w_fast/w_slow): a kidnap drops the likelihood, w_fast
+    falls below w_slow, random free-space poses are drawn and one near the truth takes over.
+    With the alphas at 0 (nav2's default) nothing is drawn and the filter stays lost."""
+    grid = room()
+    final_error, injected = {}, {}
+    for recovery in (False, True):
+        rng = np.random.default_rng(9)
+        params = AmclParams(
+            **LOW_NOISE,
+            recovery_alpha_slow=0.001 if recovery else 0.0,
+            recovery_alpha_fast=0.1 if recovery else 0.0,
+        )
+        amcl = Amcl(grid, params, rng=rng)
+        poses = loop(15)
+        amcl.set_initial_pose(poses[0], np.diag([0.05**2, 0.05**2, 0.03**2]))
+        run_filter(amcl, grid, poses, rng)
+        assert pose_error(amcl.estimate().pose, poses[-1])[0] < 0.15
+        # Kidnap: carried half way round the loop while odometry carries on as if nothing happened.
+        odom_at_kidnap = between(poses[0], poses[-1])
+        carried = loop(60, start=0.3 * 15 + np.pi)
+        injected[recovery] = 0
+        for pose in carried:
+            amcl.update(compose(odom_at_kidnap, between(carried[0], pose)), simulate(grid, pose, rng=rng))
+            injected[recovery] += int(np.count_nonzero(amcl.injected))
+        final_error[recovery] = pose_error(amcl.estimate().pose, carried[-1])[0]
+    assert injected[False] == 0 < injected[True]
+    assert final_error[True] < 0.2 and final_error[False] > 0.5
+
+
+# -- gating and bad input -------------------------------------------------------------------------
+def test_update_gating_and_estimate_before_first_update() -> None:
+    grid = room()
+    amcl = Amcl(grid, rng=np.random.default_rng(10))
+    assert amcl.estimate() is None
+    assert amcl.update(np.zeros(3), simulate(grid, np.array([1.6, 2.3, 0.0]))) is None  # uninitialised
+    amcl.set_initial_pose(np.array([1.6, 2.3, 0.0]), np.diag([0.01, 0.01, 0.01]))
+    assert amcl.estimate() is not None
+    scan = simulate(grid, np.array([1.6, 2.3, 0.0]))
+    assert amcl.update(np.zeros(3), scan) is not None  # the first scan is always used
+    assert amcl.update(np.array([0.2, 0.2, 0.15]), scan) is None  # under 0.25 m and 0.2 rad
+    assert amcl.update(np.array([0.26, 0.0, 0.0]), scan) is not None
+    assert amcl.update(np.array([0.26, 0.0, 0.21]), scan) is not None
+
+
+def test_scans_without_valid_beams_leave_weights_alone() -> None:
+    grid = room()
+    amcl = Amcl(grid, AmclParams(alpha1=0, alpha2=0, alpha3=0, alpha4=0), rng=np.random.default_rng(11))
+    amcl.set_initial_pose(np.array([1.6, 2.3, 0.0]), np.diag([0.04, 0.04, 0.01]))
+    amcl.update(np.zeros(3), simulate(grid, np.array([1.6, 2.3, 0.0])))
+    # Uneven weights, so that "unchanged" is not trivially "uniform".
+    amcl._weights = weights = np.random.default_rng(0).dirichlet(np.ones(amcl.particles.shape[0]))
+    before = amcl.particles.copy()
+    odom = np.zeros(3)
+    for ranges in (np.full(N_BEAMS, np.nan), np.full(N_BEAMS, np.inf), np.full(N_BEAMS, RANGE_MAX)):
+        odom = odom + [0.3, 0.0, 0.0]
+        est = amcl.update(odom, LaserScan(ranges, -np.pi, 2 * np.pi / N_BEAMS, 0.05, RANGE_MAX))
+        assert est is not None
+        assert np.array_equal(amcl.weights, weights)
+    # Noise-free motion model: the particles just drove 0.9 m along their headings.
+    heading = np.column_stack([np.cos(before[:, 2]), np.sin(before[:, 2]), np.zeros(len(before))])
+    assert amcl.particles == pytest.approx(before + 0.9 * heading)
+
+
+def test_bad_inputs_raise_input_error() -> None:
+    with pytest.raises(InputError):
+        OccupancyGrid(np.zeros((0, 0), dtype=np.int8), 0.05)
+    with pytest.raises(InputError, match="no free cells"):
+        Amcl(OccupancyGrid(np.full((10, 10), 100, dtype=np.int8), 0.05), rng=np.random.default_rng())
+    with pytest.raises(InputError, match="no free cells"):
+        Amcl(OccupancyGrid(np.full((10, 10), -1, dtype=np.int8), 0.05), rng=np.random.default_rng())
+    amcl = Amcl(room(), rng=np.random.default_rng(12))
+    with pytest.raises(InputError, match="covariance"):
+        amcl.set_initial_pose(np.zeros(3), np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(InputError, match="initial pose"):
+        amcl.set_initial_pose(np.array([0.0, np.nan, 0.0]), np.eye(3))
+    amcl.set_initial_pose(np.array([1.6, 2.3, 0.0]), np.eye(3) * 0.01)
+    with pytest.raises(InputError, match="odom pose"):
+        amcl.update(np.zeros(2), simulate(room(), np.array([1.6, 2.3, 0.0])))
+    with pytest.raises(InputError, match="min_particles"):
+        AmclParams(min_particles=600, max_particles=500)
+    with pytest.raises(InputError, match="sigma_hit"):
+        AmclParams(sigma_hit=0.0)
