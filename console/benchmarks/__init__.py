@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.negotiation",
     "console.benchmarks.localisation",
+    "console.benchmarks.camera",
 )
 
 
