@@ -14,6 +14,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.negotiation",
     "console.benchmarks.localisation",
     "console.benchmarks.camera",
+    "console.benchmarks.sensors",
 )
 
 
