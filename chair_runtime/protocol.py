@@ -8,11 +8,22 @@ quantities and (x, y, yaw) for poses. Non-finite numbers are rejected at the bou
 
 from __future__ import annotations
 
+import base64
+import binascii
+import json
 import math
+import re
+from dataclasses import dataclass
 from enum import Enum
-from typing import Annotated, ClassVar
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from chair_runtime.scan import LaserScan
+
+if TYPE_CHECKING:
+    from map_tools.grid import OccupancyGrid
 
 PROTOCOL_VERSION = 1
 
@@ -125,3 +136,417 @@ class LapEvent(Message):
     start_t: Finite
     lap_time_s: Finite
     collisions: int
+
+
+# =============================================================================================
+# Live messages: chair ⇄ console over Zenoh (SPEC §6). Everything below is the wire format of the
+# running system; the recorder keeps using the models above.
+# =============================================================================================
+
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+"""Largest payload ``decode`` accepts: a camera frame or a map fits, a flood does not."""
+
+
+def _in_unit_box(values: list[float]) -> list[float]:
+    if not all(-1.0 <= v <= 1.0 for v in values):
+        raise ValueError("HIP positions must lie in [-1, 1]")
+    return values
+
+
+def _positive(value: float) -> float:
+    if not value > 0.0:
+        raise ValueError("value must be > 0")
+    return value
+
+
+Hip2 = Annotated[Vec2, AfterValidator(_in_unit_box)]
+Positive = Annotated[Finite, AfterValidator(_positive)]
+SenderId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:@-]+$")]
+Cov3 = Annotated[list[float], Field(min_length=9, max_length=9), AfterValidator(_finite)]
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message for its key. The text is one line naming why."""
+
+
+class ChairHealth(Message):
+    """What the safety supervisor decided and how many inputs it refused, at one control tick."""
+
+    estop: bool = False
+    chair_stopped: bool = False
+    assistant_released: bool = False
+    localised: bool = False
+    controller: str = ""
+    reason: str = ""
+    counters: dict[str, int] = Field(default_factory=dict)
+
+
+class ChairState(Message):
+    """The chair at the control rate: pose estimate, both HIPs, the NIP, forces, command, mode."""
+
+    t: Finite
+    seq: int = Field(ge=0)
+    pose: Pose2
+    pose_cov: Cov3  # row-major 3×3 over (x, y, yaw)
+    hip1: Vec2
+    hip2: Vec2
+    nip: Vec2
+    f_h1n: Vec2
+    f_h2n: Vec2
+    f_on: Vec2
+    f_d1: Vec2
+    f_d2: Vec2
+    command: Vec2  # (linear, angular) in m/s, rad/s after deadband and scaling
+    velocity: Vec2  # measured (linear, angular)
+    assist: AssistSource
+    feedback: Feedback
+    health: ChairHealth = Field(default_factory=ChairHealth)
+
+
+class Particles(Message):
+    """A downsampled particle cloud: poses (x, y, yaw) in the map frame and their weights."""
+
+    t: Finite
+    poses: list[Pose2] = Field(max_length=20000)
+    weights: list[Finite] = Field(max_length=20000)
+
+    @model_validator(mode="after")
+    def _same_length(self) -> Particles:
+        if len(self.poses) != len(self.weights):
+            raise ValueError(f"{len(self.poses)} poses but {len(self.weights)} weights")
+        if any(w < 0.0 for w in self.weights):
+            raise ValueError("weights must be >= 0")
+        return self
+
+
+class CombinedScan(Message):
+    """The merged 360° scan in base_link. JSON has no inf/NaN, so REP-117 values travel as
+    ``null`` in ``ranges`` with the indices of +inf and −inf listed; any other null is NaN."""
+
+    t: Finite
+    frame: str = "base_link"
+    angle_min: Finite
+    angle_increment: Positive
+    range_min: Finite
+    range_max: Positive
+    ranges: list[Finite | None] = Field(max_length=20000)
+    pos_inf: list[int] = Field(default_factory=list)
+    neg_inf: list[int] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _masks_point_at_nulls(self) -> CombinedScan:
+        for idx in (*self.pos_inf, *self.neg_inf):
+            if not 0 <= idx < len(self.ranges) or self.ranges[idx] is not None:
+                raise ValueError(f"non-finite index {idx} does not point at a null range")
+        if set(self.pos_inf) & set(self.neg_inf):
+            raise ValueError("an index is listed as both +inf and -inf")
+        return self
+
+    @classmethod
+    def from_scan(cls, scan: LaserScan, *, t: float | None = None) -> CombinedScan:
+        r = np.asarray(scan.ranges, dtype=float)
+        finite = np.isfinite(r)
+        return cls(
+            t=scan.stamp if t is None else t,
+            frame=scan.frame,
+            angle_min=scan.angle_min,
+            angle_increment=scan.angle_increment,
+            range_min=scan.range_min,
+            range_max=scan.range_max,
+            ranges=[float(v) if ok else None for v, ok in zip(r.tolist(), finite.tolist())],
+            pos_inf=np.flatnonzero(np.isposinf(r)).tolist(),
+            neg_inf=np.flatnonzero(np.isneginf(r)).tolist(),
+        )
+
+    def to_scan(self) -> LaserScan:
+        r = np.array([np.nan if v is None else v for v in self.ranges], dtype=float)
+        r[np.asarray(self.pos_inf, dtype=int)] = np.inf
+        r[np.asarray(self.neg_inf, dtype=int)] = -np.inf
+        return LaserScan(r, self.angle_min, self.angle_increment, self.range_min, self.range_max,
+                         stamp=self.t, frame=self.frame)
+
+
+def _b64(value: str) -> bytes:
+    try:
+        return base64.b64decode(value, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise ValueError(f"not standard base64: {exc}") from None
+
+
+class CameraFrame(Message):
+    """One front-camera image as a base64 JPEG (standard alphabet, as Foxglove expects)."""
+
+    t: Finite
+    frame: str = "camera"
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    jpeg_b64: str
+
+    @field_validator("jpeg_b64")
+    @classmethod
+    def _is_jpeg(cls, value: str) -> str:
+        if not _b64(value).startswith(b"\xff\xd8"):
+            raise ValueError("payload is not a JPEG (no SOI marker)")
+        return value
+
+    @property
+    def jpeg(self) -> bytes:
+        return base64.b64decode(self.jpeg_b64)
+
+
+class _DeviceInput(Message):
+    """A haptic device sample: HIP position in [-1, 1]² and velocity, (linear, angular) order.
+
+    ``seq`` rises by one per sample from one sender, so a receiver can count gaps and reorders.
+    """
+
+    t: Finite
+    sender: SenderId
+    seq: int = Field(ge=0)
+    hip: Hip2
+    hip_vel: Vec2
+
+
+class AssistantInput(_DeviceInput):
+    """The remote assistant's device (HIP2)."""
+
+
+class UserInput(_DeviceInput):
+    """The user's device (HIP1) when it is networked rather than wired to the chair."""
+
+
+class ModeRequest(Message):
+    """Switch the assistance source and the user's feedback condition (SPEC §2.3)."""
+
+    sender: SenderId
+    assist: AssistSource
+    feedback: Feedback
+
+
+class TakeOverRequest(Message):
+    """Ask to become the one assistant whose inputs drive HIP2."""
+
+    sender: SenderId
+
+
+class InitialPoseRequest(Message):
+    """Seed AMCL: a pose in the map frame with a Gaussian spread (σ in m and rad)."""
+
+    sender: SenderId
+    pose: Pose2
+    std_xy: Positive = 0.5
+    std_yaw: Positive = 0.25
+
+
+class RecordingRequest(Message):
+    """Start or stop the session recorder."""
+
+    sender: SenderId
+    action: Literal["start", "stop"]
+    label: str = Field(default="", max_length=200)
+
+
+class TrainRequest(Message):
+    """Fit the GP policy on a recorded demonstration lap."""
+
+    sender: SenderId
+    recording: str = Field(min_length=1, max_length=500)
+    lap: int = Field(default=1, ge=1)
+
+
+class StatusRequest(Message):
+    """Ask the chair what it is doing."""
+
+    sender: SenderId = "anonymous"
+
+
+class MapRequest(Message):
+    """Ask the chair for its map."""
+
+    sender: SenderId = "anonymous"
+
+
+class StatusReply(Message):
+    """The answer to every request: whether it was accepted, why not, and the chair's mode."""
+
+    ok: bool
+    reason: str = ""
+    chair_id: str = ""
+    protocol_version: int = PROTOCOL_VERSION
+    assist: AssistSource = AssistSource.NONE
+    feedback: Feedback = Feedback.HAPTIC
+    controller: str = ""
+    recording: bool = False
+    estop: bool = False
+
+
+class MapReply(Message):
+    """A ROS-like occupancy grid: int8 cells row-major from the bottom row, base64 encoded."""
+
+    width: int = Field(gt=0, le=20000)
+    height: int = Field(gt=0, le=20000)
+    resolution: Positive
+    origin: Pose2
+    data_b64: str
+
+    @model_validator(mode="after")
+    def _size_matches(self) -> MapReply:
+        n = len(_b64(self.data_b64))
+        if n != self.width * self.height:
+            raise ValueError(f"data holds {n} cells, width × height is {self.width * self.height}")
+        return self
+
+    @classmethod
+    def from_grid(cls, grid: OccupancyGrid) -> MapReply:
+        data = base64.b64encode(np.ascontiguousarray(grid.cells, dtype=np.int8).tobytes()).decode()
+        return cls(width=grid.width, height=grid.height, resolution=grid.resolution,
+                   origin=list(grid.origin), data_b64=data)
+
+    def to_grid(self) -> OccupancyGrid:
+        from map_tools.grid import OccupancyGrid
+
+        cells = np.frombuffer(base64.b64decode(self.data_b64), dtype=np.int8).reshape(self.height, self.width)
+        return OccupancyGrid(cells.copy(), self.resolution, tuple(self.origin))  # type: ignore[arg-type]
+
+
+class EStop(Message):
+    """Emergency stop: ``engaged`` latches it; only an explicit ``engaged=False`` resets it."""
+
+    sender: SenderId
+    engaged: bool = True
+    reason: str = Field(default="", max_length=200)
+
+
+# --- key expressions -----------------------------------------------------------------------
+
+CHAIR_TO_CONSOLE = "chair→console"
+CONSOLE_TO_CHAIR = "console→chair"
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key expression of the live protocol.
+
+    ``kind`` is ``put`` (a stream or event), ``queryable`` (request ``model`` → ``reply``) or
+    ``liveliness`` (a token, no payload). ``role`` is the least role that may use it from a
+    console: ``viewer`` keys are readable by everyone, ``assistant`` keys command the chair.
+    ``control`` streams are sent with congestion control BLOCK; the others may drop.
+    """
+
+    template: str
+    direction: str
+    rate: str
+    model: type[Message] | None
+    kind: Literal["put", "queryable", "liveliness"]
+    role: Literal["viewer", "assistant"]
+    control: bool = True
+    reply: type[Message] | None = None
+
+    def key(self, chair_id: str) -> str:
+        return self.template.format(chair_id=chair_id)
+
+
+KEYS: dict[str, KeySpec] = {
+    "state": KeySpec("tandem/{chair_id}/state", CHAIR_TO_CONSOLE, "control rate (20 Hz)", ChairState, "put", "viewer"),
+    "particles": KeySpec("tandem/{chair_id}/particles", CHAIR_TO_CONSOLE, "5 Hz", Particles, "put", "viewer", control=False),
+    "scan": KeySpec("tandem/{chair_id}/scan", CHAIR_TO_CONSOLE, "10 Hz", CombinedScan, "put", "viewer"),
+    "camera": KeySpec("tandem/{chair_id}/camera", CHAIR_TO_CONSOLE, "10 Hz", CameraFrame, "put", "viewer", control=False),
+    "lap": KeySpec("tandem/{chair_id}/lap", CHAIR_TO_CONSOLE, "per lap", LapEvent, "put", "viewer"),
+    "alive": KeySpec("tandem/{chair_id}/alive", CHAIR_TO_CONSOLE, "liveliness", None, "liveliness", "viewer"),
+    "assistant_input": KeySpec("tandem/{chair_id}/cmd/assistant_input", CONSOLE_TO_CHAIR, "100 Hz", AssistantInput, "put", "assistant"),
+    "user_input": KeySpec("tandem/{chair_id}/cmd/user_input", CONSOLE_TO_CHAIR, "100 Hz", UserInput, "put", "assistant"),
+    "estop": KeySpec("tandem/{chair_id}/cmd/estop", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant"),
+    "mode": KeySpec("tandem/{chair_id}/srv/mode", CONSOLE_TO_CHAIR, "on request", ModeRequest, "queryable", "assistant", reply=StatusReply),
+    "takeover": KeySpec("tandem/{chair_id}/srv/takeover", CONSOLE_TO_CHAIR, "on request", TakeOverRequest, "queryable", "assistant", reply=StatusReply),
+    "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest, "queryable", "assistant", reply=StatusReply),
+    "recording": KeySpec("tandem/{chair_id}/srv/recording", CONSOLE_TO_CHAIR, "on request", RecordingRequest, "queryable", "assistant", reply=StatusReply),
+    "train": KeySpec("tandem/{chair_id}/srv/train", CONSOLE_TO_CHAIR, "on request", TrainRequest, "queryable", "assistant", reply=StatusReply),
+    "status": KeySpec("tandem/{chair_id}/info/status", CONSOLE_TO_CHAIR, "on request", StatusRequest, "queryable", "viewer", reply=StatusReply),
+    "map": KeySpec("tandem/{chair_id}/info/map", CONSOLE_TO_CHAIR, "on request", MapRequest, "queryable", "viewer", reply=MapReply),
+}
+
+_CHAIR_ID = r"^[A-Za-z0-9_-]{1,64}$"
+
+
+def key(name: str, chair_id: str) -> str:
+    """The key expression of ``name`` for one chair (``key("state", "arta") == "tandem/arta/state"``)."""
+    if name not in KEYS:
+        raise ProtocolError(f"unknown key name {name!r}; known: {', '.join(KEYS)}")
+    if not re.match(_CHAIR_ID, chair_id):
+        raise ProtocolError(f"chair id {chair_id!r} must be 1–64 letters, digits, '_' or '-'")
+    return KEYS[name].key(chair_id)
+
+
+def encode(message: Message) -> bytes:
+    """The wire form: ``{"schema": "tandem.X", "version": 1, "data": {...}}`` as UTF-8 JSON."""
+    envelope = {"schema": message.schema_name, "version": PROTOCOL_VERSION, "data": message.model_dump(mode="json")}
+    return json.dumps(envelope, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"non-finite number {token}")
+
+
+def decode_as(model: type[Message], payload: bytes, *, what: str = "") -> Message:
+    """Validate ``payload`` as ``model``; any failure is a ``ProtocolError`` with a one-line reason."""
+    where = f"{what or model.schema_name}: "
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise ProtocolError(f"{where}payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"{where}payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
+    try:
+        envelope = json.loads(bytes(payload), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ProtocolError(f"{where}not JSON: {_one_line(str(exc))}") from None
+    if not isinstance(envelope, dict) or set(envelope) != {"schema", "version", "data"}:
+        raise ProtocolError(f"{where}expected an object with exactly schema, version, data")
+    if envelope["schema"] != model.schema_name:
+        raise ProtocolError(f"{where}schema {str(envelope['schema'])[:80]!r} is not {model.schema_name!r}")
+    if envelope["version"] != PROTOCOL_VERSION or isinstance(envelope["version"], bool):
+        raise ProtocolError(f"{where}protocol version {str(envelope['version'])[:20]} is not {PROTOCOL_VERSION}")
+    try:
+        return model.model_validate(envelope["data"])
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first.get("loc", ())) or "data"
+        raise ProtocolError(f"{where}{loc}: {_one_line(first.get('msg', 'invalid'))}") from None
+    except (ValueError, TypeError, RecursionError) as exc:  # validators raising outside pydantic's net
+        raise ProtocolError(f"{where}{_one_line(str(exc))}") from None
+
+
+def decode(name: str, payload: bytes) -> Message:
+    """Decode what arrives on key ``name`` (a put's message, or a queryable's request)."""
+    spec = KEYS.get(name)
+    if spec is None or spec.model is None:
+        raise ProtocolError(f"key {name!r} carries no message")
+    return decode_as(spec.model, payload, what=name)
+
+
+def decode_reply(name: str, payload: bytes) -> Message:
+    """Decode a queryable's reply on key ``name``."""
+    spec = KEYS.get(name)
+    if spec is None or spec.reply is None:
+        raise ProtocolError(f"key {name!r} has no reply")
+    return decode_as(spec.reply, payload, what=f"{name} reply")
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())[:200]
+
+
+def protocol_table() -> list[dict]:
+    """Every key with its direction, rate, kind and JSON schemas: what `tandem protocol` prints."""
+    rows = []
+    for name, spec in KEYS.items():
+        rows.append({
+            "name": name,
+            "key": spec.template,
+            "direction": spec.direction,
+            "rate": spec.rate,
+            "kind": spec.kind,
+            "role": spec.role,
+            "congestion_control": "block" if spec.control else "drop",
+            "schema": spec.model.json_schema() if spec.model else None,
+            "reply_schema": spec.reply.json_schema() if spec.reply else None,
+        })
+    return rows

@@ -1,0 +1,188 @@
+"""Safety rules of the live chair: stale inputs, E-stop latch, one assistant at a time.
+
+Pure logic with time passed in (no clocks inside), so every rule is tested with simulated
+times and the same code runs in the simulator and on the chair:
+
+- the assistant's input older than ``assistant_timeout_s`` (200 ms) → the assistant's HIP is
+  released (the NIP then follows the user alone, as when the assistant lets go of the device);
+- the user's input older than ``user_timeout_s`` (100 ms) → the chair stops;
+- an E-stop latches until an explicit reset;
+- only the assistant who took over explicitly drives HIP2; anyone else's inputs are rejected
+  and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from map_tools.errors import InputError
+
+
+class Watchdog:
+    """Input freshness: stale when nothing was fed for longer than ``timeout_s``.
+
+    Never fed counts as stale: a chair must not move on an input it has not seen yet. Feeding an
+    older time than the newest one keeps the newest (late packets do not rejuvenate it).
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+            raise InputError(f"watchdog: timeout_s must be finite and > 0, got {timeout_s}")
+        self.timeout_s = float(timeout_s)
+        self._last: float | None = None
+
+    def feed(self, t: float) -> None:
+        if self._last is None or t > self._last:
+            self._last = float(t)
+
+    def reset(self) -> None:
+        """Forget the last feed: stale until fed again."""
+        self._last = None
+
+    def age(self, t: float) -> float:
+        """Seconds since the last feed (inf when never fed)."""
+        return math.inf if self._last is None else t - self._last
+
+    def stale(self, t: float) -> bool:
+        return self.age(t) > self.timeout_s
+
+
+@dataclass(frozen=True)
+class SafetyDecision:
+    """What the control tick must do now, and why.
+
+    ``chair_stopped`` overrides everything (command zero); ``assistant_released`` removes HIP2
+    from the negotiation. ``reason`` is empty when nothing is restricted.
+    """
+
+    assistant_released: bool
+    chair_stopped: bool
+    estop: bool
+    controller: str | None
+    reason: str
+    counters: Mapping[str, int] = field(default_factory=dict)
+
+
+class SafetySupervisor:
+    """The chair's safety state machine. Feed it every input with its arrival time; ask
+    ``decide(t)`` once per control tick."""
+
+    def __init__(self, *, assistant_timeout_s: float = 0.2, user_timeout_s: float = 0.1) -> None:
+        self._assistant = Watchdog(assistant_timeout_s)
+        self._user = Watchdog(user_timeout_s)
+        self._controller: str | None = None
+        self._last_seq: dict[tuple[str, str], int] = {}
+        self._estop_reason: str | None = None
+        self._was_stale = {"assistant": True, "user": True}
+        self.counters: Counter[str] = Counter()
+
+    # -- who drives HIP2 ----------------------------------------------------------------------
+    @property
+    def controller(self) -> str | None:
+        return self._controller
+
+    def take_over(self, sender: str, t: float) -> bool:
+        """Make ``sender`` the one assistant in control. Explicit, so it always succeeds; the
+        previous controller's later inputs are rejected. The new controller's watchdog starts
+        stale: HIP2 stays released until its first input arrives."""
+        if not sender:
+            raise InputError("take-over: sender id must be non-empty")
+        if sender != self._controller:
+            self._controller = sender
+            self._assistant.reset()
+            self._was_stale["assistant"] = True
+            self.counters["takeovers"] += 1
+        return True
+
+    def release(self, sender: str) -> bool:
+        """The controller hands back control; returns False when ``sender`` was not in control."""
+        if sender != self._controller:
+            return False
+        self._controller = None
+        self._assistant.reset()
+        return True
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _in_order(self, stream: str, sender: str, seq: int) -> bool:
+        last = self._last_seq.get((stream, sender))
+        if last is not None and seq <= last:
+            self.counters[f"{stream}_out_of_order"] += 1
+            return False
+        self._last_seq[(stream, sender)] = seq
+        return True
+
+    def accept_assistant(self, sender: str, seq: int, t: float) -> bool:
+        """An assistant device sample arrived at ``t``: True when it may drive HIP2."""
+        if sender != self._controller:
+            self.counters["assistant_rejected"] += 1
+            return False
+        if not self._in_order("assistant", sender, seq):
+            return False
+        self._assistant.feed(t)
+        self.counters["assistant_accepted"] += 1
+        return True
+
+    def accept_user(self, sender: str, seq: int, t: float) -> bool:
+        """A user device sample arrived at ``t`` (a wired device feeds it every tick)."""
+        if not self._in_order("user", sender, seq):
+            return False
+        self._user.feed(t)
+        self.counters["user_accepted"] += 1
+        return True
+
+    # -- E-stop ---------------------------------------------------------------------------------
+    def estop(self, sender: str, reason: str = "") -> None:
+        """Latch the E-stop. Repeated presses keep the first reason."""
+        if self._estop_reason is None:
+            self._estop_reason = f"e-stop by {sender}" + (f": {reason}" if reason else "")
+        self.counters["estops"] += 1
+
+    def reset_estop(self, sender: str) -> None:
+        """The explicit reset: the only way out of an E-stop."""
+        if self._estop_reason is not None:
+            self._estop_reason = None
+            self.counters["estop_resets"] += 1
+
+    @property
+    def estopped(self) -> bool:
+        return self._estop_reason is not None
+
+    # -- the decision ---------------------------------------------------------------------------
+    def _stale(self, name: str, dog: Watchdog, t: float) -> bool:
+        stale = dog.stale(t)
+        if stale and not self._was_stale[name]:
+            self.counters[f"{name}_timeouts"] += 1
+        self._was_stale[name] = stale
+        return stale
+
+    def decide(self, t: float) -> SafetyDecision:
+        user_stale = self._stale("user", self._user, t)
+        assistant_stale = self._stale("assistant", self._assistant, t)
+        reasons = []
+        if self._estop_reason is not None:
+            reasons.append(self._estop_reason)
+        if user_stale:
+            reasons.append(_stale_reason("user", self._user, t))
+        if self._controller is None:
+            reasons.append("no assistant in control")
+        elif assistant_stale:
+            reasons.append(_stale_reason(f"assistant {self._controller}", self._assistant, t))
+        return SafetyDecision(
+            assistant_released=self._controller is None or assistant_stale,
+            chair_stopped=self._estop_reason is not None or user_stale,
+            estop=self._estop_reason is not None,
+            controller=self._controller,
+            reason="; ".join(reasons),
+            counters=MappingProxyType(dict(self.counters)),
+        )
+
+
+def _stale_reason(who: str, dog: Watchdog, t: float) -> str:
+    age = dog.age(t)
+    if math.isinf(age):
+        return f"no {who} input yet"
+    return f"{who} input stale ({age * 1e3:.0f} ms > {dog.timeout_s * 1e3:.0f} ms)"

@@ -1,0 +1,117 @@
+"""Safety supervisor rules with simulated times (no clocks)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from chair_runtime.safety import SafetySupervisor, Watchdog
+from map_tools.errors import InputError
+
+
+def test_watchdog_is_stale_until_fed_and_after_the_timeout() -> None:
+    dog = Watchdog(0.2)
+    assert dog.stale(0.0) and math.isinf(dog.age(0.0))
+    dog.feed(1.0)
+    assert not dog.stale(1.2)  # exactly at the timeout is still fresh (> not >=)
+    assert dog.stale(1.2001)
+    dog.feed(0.5)  # a late packet does not rejuvenate it
+    assert dog.age(1.1) == pytest.approx(0.1)
+    with pytest.raises(InputError):
+        Watchdog(0.0)
+
+
+def _driving(t: float = 0.0) -> SafetySupervisor:
+    sup = SafetySupervisor()
+    sup.take_over("ot1", t)
+    sup.accept_assistant("ot1", 0, t)
+    sup.accept_user("user", 0, t)
+    return sup
+
+
+def test_fresh_inputs_drive_and_nothing_is_restricted() -> None:
+    d = _driving().decide(0.05)
+    assert not d.assistant_released and not d.chair_stopped and d.reason == "" and d.controller == "ot1"
+
+
+def test_assistant_stale_after_200_ms_releases_hip2_only() -> None:
+    sup = _driving()
+    seq = 0
+    for k in range(1, 4):  # user keeps feeding every 50 ms
+        seq += 1
+        sup.accept_user("user", seq, 0.05 * k)
+    assert not sup.decide(0.15).assistant_released
+    d = sup.decide(0.201)
+    assert d.assistant_released and not d.chair_stopped
+    assert "assistant ot1 input stale (201 ms > 200 ms)" in d.reason
+    assert d.counters["assistant_timeouts"] == 1
+    sup.decide(0.202)
+    assert sup.decide(0.203).counters["assistant_timeouts"] == 1  # counted once per episode
+
+
+def test_user_stale_after_100_ms_stops_the_chair() -> None:
+    sup = _driving()
+    sup.accept_assistant("ot1", 1, 0.1)
+    assert not sup.decide(0.1).chair_stopped
+    d = sup.decide(0.1005)
+    assert d.chair_stopped and not d.assistant_released and "user input stale" in d.reason
+    sup.accept_user("user", 1, 0.11)
+    assert not sup.decide(0.12).chair_stopped  # recovers once input returns
+
+
+def test_estop_latches_until_explicit_reset() -> None:
+    sup = _driving()
+    sup.estop("rs1", "person ahead")
+    for k in range(1, 5):  # fresh inputs do not clear it
+        sup.accept_user("user", k, 0.01 * k)
+        sup.accept_assistant("ot1", k, 0.01 * k)
+        d = sup.decide(0.01 * k)
+        assert d.chair_stopped and d.estop and d.reason.startswith("e-stop by rs1: person ahead")
+    sup.reset_estop("ot1")
+    d = sup.decide(0.04)
+    assert not d.chair_stopped and not d.estop and d.counters["estop_resets"] == 1
+
+
+def test_only_the_controller_drives_and_others_are_counted() -> None:
+    sup = _driving()
+    assert not sup.accept_assistant("intruder", 5, 0.01)
+    assert not sup.accept_assistant("intruder", 6, 0.02)
+    assert sup.decide(0.02).counters["assistant_rejected"] == 2
+    # an explicit take-over hands HIP2 over: the old controller is now rejected
+    sup.take_over("ot2", 0.03)
+    d = sup.decide(0.03)
+    assert d.controller == "ot2" and d.assistant_released and "no assistant ot2 input yet" in d.reason
+    assert not sup.accept_assistant("ot1", 1, 0.04)
+    assert sup.accept_assistant("ot2", 0, 0.04)
+    d = sup.decide(0.05)
+    assert not d.assistant_released and d.counters["assistant_rejected"] == 3 and d.counters["takeovers"] == 2
+
+
+def test_no_controller_means_released() -> None:
+    sup = SafetySupervisor()
+    sup.accept_user("user", 0, 0.0)
+    assert not sup.accept_assistant("ot1", 0, 0.0)
+    d = sup.decide(0.01)
+    assert d.assistant_released and not d.chair_stopped and d.reason == "no assistant in control"
+    sup.take_over("ot1", 0.01)
+    assert not sup.release("ot2") and sup.release("ot1") and sup.controller is None
+
+
+def test_replayed_or_reordered_sequence_numbers_are_refused() -> None:
+    sup = _driving()
+    assert sup.accept_assistant("ot1", 3, 0.05)
+    assert not sup.accept_assistant("ot1", 3, 0.19)  # replay must not keep the watchdog fresh
+    assert not sup.accept_assistant("ot1", 2, 0.19)
+    sup.accept_user("user", 1, 0.2)
+    d = sup.decide(0.251)
+    assert d.assistant_released and d.counters["assistant_out_of_order"] == 2
+
+
+def test_decision_counters_are_a_snapshot() -> None:
+    sup = _driving()
+    d = sup.decide(0.0)
+    sup.accept_assistant("nobody", 1, 0.0)
+    assert "assistant_rejected" not in d.counters
+    with pytest.raises(TypeError):
+        d.counters["x"] = 1  # type: ignore[index]

@@ -1,0 +1,307 @@
+"""The Zenoh façade on loopback: config, typed pub/sub, queries, liveliness, fuzzing, and ACL."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from chair_runtime import protocol as p
+from chair_runtime.transport import (
+    ChairLink,
+    ConsoleLink,
+    Inbox,
+    Latest,
+    QueryTimeout,
+    TransportConfig,
+    TransportError,
+    free_tcp_port,
+)
+from map_tools.errors import InputError
+
+USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}
+
+
+def _state(seq: int = 0) -> p.ChairState:
+    z = [0.0, 0.0]
+    return p.ChairState(t=0.05 * seq, seq=seq, pose=[1.0, 2.0, 0.3], pose_cov=[0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.02],
+                        hip1=[0.4, 0.0], hip2=z, nip=[0.2, 0.0], f_h1n=z, f_h2n=z, f_on=z, f_d1=z, f_d2=z,
+                        command=[0.1, 0.0], velocity=z, assist=p.AssistSource.HUMAN, feedback=p.Feedback.HAPTIC)
+
+
+def _assist(seq: int = 0, sender: str = "ot1") -> p.AssistantInput:
+    return p.AssistantInput(t=0.01 * seq, sender=sender, seq=seq, hip=[0.5, -0.25], hip_vel=[0.0, 0.0])
+
+
+def _until(send: Callable[[], None], done: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    """Send until ``done`` (the first sends may race the peers' declarations)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        send()
+        if done():
+            return True
+        time.sleep(0.02)
+    return done()
+
+
+def _first_reply(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 3.0) -> p.Message:
+    """Query until answered: a queryable declared a moment ago may not have reached the console yet."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return console.query(name, request, timeout_s=0.2)
+        except QueryTimeout:
+            if time.monotonic() > deadline:
+                raise
+
+
+@pytest.fixture
+def port() -> int:
+    return free_tcp_port()
+
+
+@pytest.fixture
+def chair(port: int) -> Iterator[ChairLink]:
+    with ChairLink(TransportConfig.loopback("arta", listen_port=port)) as link:
+        yield link
+
+
+@pytest.fixture
+def console(chair: ChairLink, port: int) -> Iterator[ConsoleLink]:
+    with ConsoleLink(TransportConfig.loopback("arta", connect_port=port)) as link:
+        assert link.wait_for_chair(timeout_s=5.0)
+        yield link
+
+
+# --- configuration -----------------------------------------------------------------------------
+
+
+def test_loopback_config_is_peer_mode_with_scouting_off() -> None:
+    cfg = TransportConfig.loopback("arta", listen_port=7501, connect_port=7502)
+    with cfg.zenoh_config() as zc:
+        assert json.loads(zc.get_json("mode")) == "peer"
+        assert json.loads(zc.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(zc.get_json("scouting/gossip/enabled")) is False
+        assert json.loads(zc.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7501"]
+        assert json.loads(zc.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7502"]
+        assert json.loads(zc.get_json("access_control"))["enabled"] is False
+
+
+def test_chair_without_endpoints_listens_on_loopback_only() -> None:
+    with TransportConfig(chair_id="arta").zenoh_config(default_listen=ChairLink._default_listen) as zc:
+        assert json.loads(zc.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+
+
+def test_acl_allows_commands_only_for_the_assistant_role() -> None:
+    acl = TransportConfig(chair_id="arta", users=USERS).access_control()
+    assert acl is not None and acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    put_in = rules["assistant:put:ingress"]
+    assert put_in["messages"] == ["put"] and "tandem/arta/cmd/assistant_input" in put_in["key_exprs"]
+    assert rules["assistant:put:egress"]["messages"] == ["declare_subscriber"]  # SPEC §6
+    assert "tandem/arta/srv/mode" in rules["assistant:query:ingress"]["key_exprs"]
+    assert not any(r.startswith("viewer:put") for r in rules)
+    assert "tandem/arta/srv/mode" not in rules["viewer:query:ingress"]["key_exprs"]
+    assert "tandem/arta/info/status" in rules["viewer:query:ingress"]["key_exprs"]
+    assert "tandem/arta/state" in rules["viewer:subscribe:egress"]["key_exprs"]
+    assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {"role:viewer": ["rs1"], "role:assistant": ["ot1"]}
+
+
+def test_credentials_file_is_private_and_removed_after_open() -> None:
+    cfg = TransportConfig(chair_id="arta", users=USERS)
+    with cfg.zenoh_config() as zc:
+        path = Path(json.loads(zc.get_json("transport/auth/usrpwd"))["dictionary_file"])
+        assert path.read_text() == "ot1:assist-pw\nrs1:view-pw\n"
+        assert path.stat().st_mode & 0o077 == 0
+    assert not path.exists()
+
+
+def test_from_file_reads_users_roles_and_tls(tmp_path: Path) -> None:
+    (tmp_path / "ca.pem").write_text("x")
+    f = tmp_path / "chair.yaml"
+    f.write_text(
+        "chair_id: arta\nlisten: [tls/0.0.0.0:7447]\nlease_ms: 1000\n"
+        "users:\n  - {user: ot1, password: s1, role: assistant}\n  - {user: rs1, password: s2, role: viewer}\n"
+        "roles:\n  viewer: {subscribe: [state, 'tandem/{chair_id}/scan']}\n  assistant: {put: [assistant_input]}\n"
+        "tls: {root_ca_certificate: ca.pem, enable_mtls: true}\n"
+    )
+    cfg = TransportConfig.from_file(f)
+    assert cfg.listen == ("tls/0.0.0.0:7447",) and cfg.users["ot1"] == ("s1", "assistant")
+    assert cfg.tls is not None and cfg.tls.root_ca_certificate == str(tmp_path / "ca.pem") and cfg.tls.enable_mtls
+    rules = {r["id"]: r for r in cfg.access_control()["rules"]}
+    assert rules["viewer:subscribe:egress"]["key_exprs"] == ["tandem/arta/scan", "tandem/arta/state"]
+    with cfg.zenoh_config() as zc:
+        assert json.loads(zc.get_json("transport/link/tls/enable_mtls")) is True
+        assert json.loads(zc.get_json("transport/link/tx/lease")) == 1000
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("chair_id: arta\nlisten_on: []\n", "unknown key"),
+        ("listen: []\n", "chair_id"),
+        ("chair_id: a/b\n", "chair id"),
+        ("chair_id: arta\nusers: [{user: x, password: y, role: boss}]\n", "unknown role"),
+        ("chair_id: arta\nusers: [{user: x, password: y}]\n", r"users\[0\]"),
+        ("chair_id: arta\nroles: {viewer: {publish: [state]}}\n", "unknown operation"),
+        ("chair_id: arta\nroles: {viewer: {subscribe: [nosuchkey]}}\n", "neither a key name"),
+        ("chair_id: arta\ntls: {root_ca_certificate: missing.pem}\n", "no file"),
+        ("chair_id: [unclosed\n", "not valid"),
+    ],
+)
+def test_from_file_names_what_is_wrong(tmp_path: Path, text: str, reason: str) -> None:
+    f = tmp_path / "t.yaml"
+    f.write_text(text)
+    with pytest.raises(InputError, match=reason):
+        TransportConfig.from_file(f)
+
+
+# --- live links -------------------------------------------------------------------------------
+
+
+def test_state_reaches_console_and_input_reaches_chair(chair: ChairLink, console: ConsoleLink) -> None:
+    state: Latest[p.ChairState] = Latest()
+    console.subscribe("state", state)
+    assert _until(lambda: chair.publish("state", _state(3)), lambda: state.count > 0)
+    assert state.get() == _state(3)
+
+    inbox: Inbox[p.AssistantInput] = Inbox()
+    chair.subscribe("assistant_input", inbox)
+    assert _until(lambda: console.publish("assistant_input", _assist(1)), lambda: len(inbox) > 0)
+    assert inbox.get(timeout_s=1.0) == _assist(1)
+
+
+def test_links_refuse_the_wrong_direction_and_type(chair: ChairLink, console: ConsoleLink) -> None:
+    with pytest.raises(TransportError):
+        console.publish("state", _state())
+    with pytest.raises(TransportError):
+        chair.publish("assistant_input", _assist())
+    with pytest.raises(TransportError):
+        chair.publish("state", _assist())  # type: ignore[arg-type]
+    with pytest.raises(TransportError):
+        console.query("mode", p.ModeRequest(sender="ot1", assist="human", feedback="none"), timeout_s=0.0)
+
+
+def test_queries_answer_reject_and_time_out(chair: ChairLink, console: ConsoleLink) -> None:
+    chair.serve("mode", lambda r: p.StatusReply(ok=True, chair_id="arta", assist=r.assist, feedback=r.feedback))
+    req = p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.NONE)
+    reply = _first_reply(console, "mode", req)
+    assert reply.ok and reply.assist == p.AssistSource.LEARNED and reply.feedback == p.Feedback.NONE
+
+    # an invalid request gets an error reply naming why, and is counted on the chair
+    raw = list(console.session.get(console.key("mode"), payload=b"{not json", timeout=2.0))
+    assert len(raw) == 1 and raw[0].err is not None and "not JSON" in raw[0].err.payload.to_string()
+    assert chair.rejected["mode"] == 1
+
+    def broken(_: p.Message) -> p.Message:
+        raise RuntimeError("disk full")
+
+    chair.serve("train", broken)
+    with pytest.raises(TransportError, match="disk full"):
+        _first_reply(console, "train", p.TrainRequest(sender="ot1", recording="demo.mcap"))
+    with pytest.raises(QueryTimeout):  # nobody serves status
+        console.query("status", p.StatusRequest(), timeout_s=0.2)
+
+
+def test_liveliness_lists_chairs_and_notices_a_closed_one(port: int) -> None:
+    with ConsoleLink(TransportConfig.loopback("arta", listen_port=port)) as console:
+        with ChairLink(TransportConfig.loopback("arta", connect_port=port)):
+            assert console.wait_for_chair("arta", timeout_s=5.0)
+            assert console.chairs() == ["arta"]
+        assert console.wait_for_chair("arta", timeout_s=5.0, alive=False)
+        assert console.chairs() == []
+
+
+def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair: ChairLink, console: ConsoleLink) -> None:
+    rng = np.random.default_rng(1)
+    slots = {name: Latest() for name in ("assistant_input", "user_input", "estop")}
+    for name, slot in slots.items():
+        chair.subscribe(name, slot)
+    good = {
+        "assistant_input": _assist(1),
+        "user_input": p.UserInput(t=0.0, sender="user", seq=1, hip=[0.1, 0.1], hip_vel=[0.0, 0.0]),
+        "estop": p.EStop(sender="ot1"),
+    }
+    for name in slots:  # make sure the chair's subscriber is known before flooding
+        assert _until(lambda: console.publish(name, good[name]), lambda: slots[name].count > 0)
+    valid = json.loads(p.encode(_assist(2)))
+    bad_values = [1e999, -1e999, 2.0, -1.5, None, "x", [], [float("nan")] * 2]
+    n = 10_000
+    for name in slots:
+        k = console.key(name)
+        for i in range(n):
+            kind = i % 4
+            if kind == 0:
+                payload = rng.integers(0, 256, 1 + i % 64, dtype=np.uint8).tobytes()
+            elif kind == 1:
+                payload = b'{"schema": "tandem.AssistantInput", "version": 1, "data": {' + str(i).encode()
+            elif kind == 2:  # non-finite / out of range numbers
+                env = dict(valid, data=dict(valid["data"], hip=[bad_values[(i // 4) % 4], 0.0]))
+                payload = json.dumps(env).encode()  # json writes Infinity for 1e999: refused
+            else:  # a valid message on the wrong key, or junk fields
+                env = dict(valid, data=dict(valid["data"], seq=bad_values[i % len(bad_values)]))
+                payload = json.dumps(env).encode() if name != "assistant_input" or i % 8 else p.encode(good["estop"])
+            console.session.put(k, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    before = {name: slot.count for name, slot in slots.items()}
+    for name in slots:  # one good message after the flood: when it lands, the flood has too
+        console.publish(name, good[name])
+        assert slots[name].wait(timeout_s=10.0, after=before[name]) is not None
+    for name in slots:
+        assert chair.rejected[name] == n, (name, chair.last_rejection.get(name))
+        assert chair.received[name] == before[name] + 1
+    assert console.session.is_closed() is False
+
+
+def test_a_raising_callback_is_counted_not_propagated(chair: ChairLink, console: ConsoleLink) -> None:
+    def bad(_: p.Message) -> None:
+        raise ValueError("bug")
+
+    chair.subscribe("estop", bad)
+    assert _until(lambda: console.publish("estop", p.EStop(sender="ot1")), lambda: chair.callback_errors["estop"] > 0)
+
+
+# --- access control -----------------------------------------------------------------------------
+
+
+def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
+    with ChairLink(TransportConfig.loopback("arta", listen_port=port, users=USERS)) as chair:
+        inbox: Inbox[p.AssistantInput] = Inbox()
+        chair.subscribe("assistant_input", inbox)
+        chair.serve("mode", lambda r: p.StatusReply(ok=True, assist=r.assist))
+        chair.serve("status", lambda r: p.StatusReply(ok=True, chair_id="arta"))
+        mode = p.ModeRequest(sender="x", assist=p.AssistSource.HUMAN, feedback=p.Feedback.HAPTIC)
+
+        def console(user: str | None, password: str | None) -> ConsoleLink:
+            return ConsoleLink(TransportConfig.loopback("arta", connect_port=port, user=user, password=password))
+
+        # no credentials: the chair refuses the session outright
+        with console(None, None) as anon:
+            assert not anon.wait_for_chair(timeout_s=1.0)
+            for seq in range(5):
+                anon.publish("assistant_input", _assist(seq, "anon"))
+            with pytest.raises(QueryTimeout):
+                anon.query("status", p.StatusRequest(), timeout_s=0.3)
+
+        # a viewer is connected and sees the chair, reads status, but its commands are dropped
+        with console("rs1", "view-pw") as viewer:
+            assert viewer.wait_for_chair(timeout_s=5.0)
+            state: Latest[p.ChairState] = Latest()
+            viewer.subscribe("state", state)
+            assert _until(lambda: chair.publish("state", _state(1)), lambda: state.count > 0)
+            assert _first_reply(viewer, "status", p.StatusRequest()).ok
+            with pytest.raises(QueryTimeout):
+                viewer.query("mode", mode, timeout_s=0.3)
+            for seq in range(20):
+                viewer.publish("assistant_input", _assist(seq, "rs1"))
+
+        # the assistant gets through
+        with console("ot1", "assist-pw") as assistant:
+            assert assistant.wait_for_chair(timeout_s=5.0)
+            assert _until(lambda: assistant.publish("assistant_input", _assist(1)), lambda: len(inbox) > 0)
+            assert _first_reply(assistant, "mode", mode).ok
+        assert {m.sender for m in inbox.drain()} == {"ot1"}
