@@ -20,6 +20,7 @@ exact LTI transition and single-steps only the ticks where one of those acts.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -287,15 +288,56 @@ class CoupledHaptics:
         self._set_grip(assistant_grip)
         u = self._inputs(intent1, intent2, hip2_vel)
 
-        def single(s: np.ndarray) -> np.ndarray:
-            self._s = s
-            self._step(u, feedback)
-            return self._s
-
-        self._s = self._recurrence(feedback).run(
+        rec = self._recurrence(feedback)
+        single = self._constrained_step(rec, u, feedback)
+        self._s = rec.run(
             self._s, u, n - 1, lambda starts, ends: self._nonlinear(starts, ends, feedback), single
         ).copy()
         return self._step(u, feedback)
+
+    def _constrained_step(self, rec: AffineRecurrence, u: np.ndarray, feedback: FeedbackCondition):
+        """The one-step map with clamp and end stops, as matrices: equal to ``_step``, ~10× cheaper.
+
+        Everything in a tick is linear except two corrections, both exact:
+          clamp:     the devices feel f' = clamp(f) instead of f, so (semi-implicit Euler)
+                     v_HIP += (f' − f)/m_dev · Δt and x_HIP += (f' − f)/m_dev · Δt²;
+          end stops: positions clipped to [−1, 1], outward velocity zeroed (``clip_to_workspace``).
+        A, B come from the recurrence and the rendered-force rows from ``_forces`` applied to the
+        identity, so no equation is written twice.
+        """
+        a = rec.a
+        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u
+        render = self._render_rows(feedback)  # (2, 6): rendered force = render @ s, per axis
+        lim = self.params.force_limit
+        lim2 = math.inf if lim is None else lim * lim
+        dt, mass = self.params.dt, self.device.mass
+        dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
+        human = self.assistant is AssistantMode.HUMAN
+
+        def single(s: np.ndarray) -> np.ndarray:
+            nxt = a @ s
+            nxt += bu
+            (f1x, f1y), (f2x, f2y) = (render @ s).tolist()  # rendered forces, device 1 and 2
+            n1, n2 = f1x * f1x + f1y * f1y, f2x * f2x + f2y * f2y
+            if n1 > lim2:
+                k = lim / math.sqrt(n1) - 1.0
+                nxt[HIP1] += (k * dx * f1x, k * dx * f1y)
+                nxt[HIP1_VEL] += (k * dv * f1x, k * dv * f1y)
+            if human and n2 > lim2:
+                k = lim / math.sqrt(n2) - 1.0
+                nxt[HIP2] += (k * dx * f2x, k * dx * f2y)
+                nxt[HIP2_VEL] += (k * dv * f2x, k * dv * f2y)
+            if np.abs(nxt[::2]).max() > WORKSPACE_BOUND:  # rows NIP, HIP1, HIP2
+                for row in _POSITIONS:
+                    nxt[row], nxt[row + 1] = clip_to_workspace(nxt[row], nxt[row + 1])
+            return nxt
+
+        return single
+
+    def _render_rows(self, feedback: FeedbackCondition) -> np.ndarray:
+        """(2, 6): rows giving the rendered forces f_d1, f_d2 (pre-clamp) as linear maps of the state."""
+        *_, f_d1, f_d2 = self._forces(np.eye(6), feedback)
+        return np.stack([f_d1, f_d2])
 
     def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: FeedbackCondition) -> np.ndarray:
         """(k,) steps in which the clamp or an end stop would act (both are no-ops otherwise)."""

@@ -18,7 +18,11 @@ from map_tools.errors import InputError
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (
     "console.map_cmd",
+    "console.demo_cmd",
+    "console.sim_cmd",
     "console.bench_cmd",
+    "console.metrics_cmd",
+    "console.protocol_cmd",
 )
 
 DESCRIPTION = """\

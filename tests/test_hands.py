@@ -24,14 +24,25 @@ UNCLAMPED = NegotiationParams(force_limit=None)
 
 
 def _count_single_steps(sim: CoupledHaptics) -> list[int]:
+    """Count single (constrained) steps: the final ``_step`` of each advance plus the fast ones."""
     calls = [0]
-    inner = sim._step
+    inner, inner_factory = sim._step, sim._constrained_step
 
     def counted(*args, **kwargs):
         calls[0] += 1
         return inner(*args, **kwargs)
 
+    def counted_factory(*args, **kwargs):
+        single = inner_factory(*args, **kwargs)
+
+        def wrapped(s):
+            calls[0] += 1
+            return single(s)
+
+        return wrapped
+
     sim._step = counted  # type: ignore[method-assign]
+    sim._constrained_step = counted_factory  # type: ignore[method-assign]
     return calls
 
 

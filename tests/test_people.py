@@ -99,13 +99,17 @@ def unicycle_step(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
 
 
 def drive(user: SimulatedUser, track: LoopTrack, seconds: float) -> dict[str, np.ndarray]:
-    """Close the loop: intent → (v, w) = (v_max·u, w_max·u) → unicycle. Stops after one lap."""
+    """Close the loop: intent → (v, w) = (v_max, w_max)·u / push_gain → unicycle (one lap).
+
+    The plant is the one the user's feed-forward expects (the chair follows push/push_gain), so
+    the speed feedback stays idle and these tests see the pursuit layer.
+    """
     pose, vel = track.start_pose, np.zeros(2)
     log: dict[str, list] = {"pose": [], "intent": [], "lapsing": [], "s": []}
     travelled, last_s = 0.0, 0.0
     for k in range(int(seconds / DT)):
         intent = user.step(Observation(k * DT, pose, vel), DT)
-        vel = np.array([V_MAX * intent[0], W_MAX * intent[1]])
+        vel = np.array([V_MAX * intent[0], W_MAX * intent[1]]) / user.params.push_gain
         pose = unicycle_step(pose, *vel, DT)
         s = user.progress
         travelled += math.remainder(s - last_s, track.length)
@@ -120,9 +124,11 @@ def drive(user: SimulatedUser, track: LoopTrack, seconds: float) -> dict[str, np
 
 
 def quiet(params: UserParams | AssistantParams, **changes: float):
-    """The same person without noise (and, for users, without lapses)."""
-    extra = {"lapse_rate": 0.0} if isinstance(params, UserParams) else {}
-    return dataclasses.replace(params, noise_std=0.0, **extra, **changes)
+    """The same person without noise (users: without lapses; assistant: no tolerance)."""
+    # users: no lapses and a stick that maps 1:1 to speed (so intents read as wanted speeds)
+    direct = {"lapse_rate": 0.0, "push_gain": 1.0, "speed_feedback": 0.0, "speed_integral": 0.0}
+    extra = direct if isinstance(params, UserParams) else {"tolerance": 0.0}
+    return dataclasses.replace(params, **{"noise_std": 0.0, **extra, **changes})
 
 
 N_BEAMS = 720
@@ -455,3 +461,22 @@ def test_bad_input_raises_input_error_naming_the_field() -> None:
         assistant.step(Observation(0.0, np.zeros(3), np.zeros(2)), DT)
     with pytest.raises(InputError, match="dt"):
         assistant.step(obs(scan_of_circles([])), 0.0)
+
+
+def test_user_leans_on_the_stick_when_the_chair_is_slower_than_wanted() -> None:
+    """Speed feedback: with a plant that gives a third of the push (an assistant holding the
+    stick at centre, NIP ≈ (HIP1 + HIP2)/3), the user pushes harder until the speed is right."""
+    d = UserParams()
+    params = quiet(d, preferred_speed=0.3, reaction_delay=0.0, push_gain=d.push_gain,
+                   speed_feedback=d.speed_feedback, speed_integral=d.speed_integral)
+    user = SimulatedUser(TRACK, params, np.random.default_rng(0), v_max=V_MAX, w_max=W_MAX)
+    pose, vel, pushes = TRACK.start_pose, np.zeros(2), []
+    for k in range(int(20.0 / DT)):
+        intent = user.step(Observation(k * DT, pose, vel), DT)
+        vel = np.array([V_MAX * intent[0], W_MAX * intent[1]]) / 3.0
+        pose = unicycle_step(pose, *vel, DT)
+        pushes.append(intent[0])
+    straight = np.asarray(pushes[-20:])
+    # feed-forward alone would push 2 × 0.3 = 0.6 and get 0.2; the integral brings it to ≈ 0.9
+    assert straight.mean() > 0.8
+    assert vel[0] / V_MAX == pytest.approx(0.3, abs=0.05)

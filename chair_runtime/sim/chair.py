@@ -109,7 +109,14 @@ def _to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def _collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray) -> bool:
-    """True when any footprint sample lies in an obstacle cell or off the map."""
+    """True when any footprint sample lies in an obstacle cell or off the map.
+
+    Fast accept first: when the distance field at the axle exceeds the body's circumscribed
+    radius (plus a cell for the field's centre-to-centre convention), no sample can be inside.
+    """
+    radius = float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
+    if float(grid.distance_at(np.asarray(pose[:2]), outside=0.0)) > radius + 1.5 * grid.resolution:
+        return False
     cr = grid.world_to_cell(_to_map(body_points, pose))
     inside = grid.in_bounds(cr)
     if not inside.all():

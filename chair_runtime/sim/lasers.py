@@ -13,6 +13,7 @@ Noise is Gaussian with σ(r) = max(σ_abs, σ_rel · r), taking the datasheet's 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,23 +91,51 @@ class SimulatedLaser:
         self, grid: OccupancyGrid, chair_pose: np.ndarray, stamp: float, rng: np.random.Generator | None
     ) -> LaserScan:
         """One scan in the laser's frame with the chair at ``chair_pose``; ``rng=None`` is noiseless."""
-        spec = self.spec
-        laser = compose(np.asarray(chair_pose, dtype=float), np.asarray(self.mount.pose, dtype=float))
-        ranges = march_rays(grid, laser[:2], spec.angles + laser[2], spec.range_max)
+        return scan_lasers([self], grid, [chair_pose], [stamp], rng)[0]
+
+
+def scan_lasers(
+    lasers: Sequence[SimulatedLaser],
+    grid: OccupancyGrid,
+    chair_poses: Sequence[np.ndarray],
+    stamps: Sequence[float],
+    rng: np.random.Generator | None,
+) -> list[LaserScan]:
+    """Scans of several lasers, each from its own chair pose and time, in ONE ray-casting call.
+
+    Casting all beams together costs little more than casting one laser's, so unsynchronised
+    lasers (each scanning at its own moment along the chair's path) are simulated at the price of
+    one. Rays are marched to the farthest range_max; each laser then applies its own window.
+    """
+    origins, angles = [], []
+    for laser, pose in zip(lasers, chair_poses, strict=True):
+        at = compose(np.asarray(pose, dtype=float), np.asarray(laser.mount.pose, dtype=float))
+        origins.append(np.broadcast_to(at[:2], (laser.spec.n_beams, 2)))
+        angles.append(laser.spec.angles + at[2])
+    far = max(laser.spec.range_max for laser in lasers)
+    all_ranges = march_rays(grid, np.concatenate(origins), np.concatenate(angles), far)
+    scans, start = [], 0
+    for laser, stamp in zip(lasers, stamps, strict=True):
+        spec = laser.spec
+        ranges = all_ranges[start : start + spec.n_beams].copy()
+        start += spec.n_beams
         hit = np.isfinite(ranges)
         if rng is not None:
             ranges[hit] += spec.sigma(ranges[hit]) * rng.standard_normal(np.count_nonzero(hit))
         ranges[ranges >= spec.range_max] = np.inf  # REP-117: no return within range
         ranges[ranges < spec.range_min] = -np.inf  # REP-117: too close to measure
-        return LaserScan(
-            ranges=ranges,
-            angle_min=spec.angle_min,
-            angle_increment=spec.angle_increment,
-            range_min=spec.range_min,
-            range_max=spec.range_max,
-            stamp=float(stamp),
-            frame=self.mount.frame,
+        scans.append(
+            LaserScan(
+                ranges=ranges,
+                angle_min=spec.angle_min,
+                angle_increment=spec.angle_increment,
+                range_min=spec.range_min,
+                range_max=spec.range_max,
+                stamp=float(stamp),
+                frame=laser.mount.frame,
+            )
         )
+    return scans
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,8 @@ from map_tools.errors import InputError
 
 FOOTPRINT_LENGTH = 1.1  # m, ARTA, centred on base_link (mid-wheel drive)
 FOOTPRINT_WIDTH = 0.65  # m
+# Intents are stick positions inside the device's workspace [−1, 1].
+PUSH_LIMIT = 1.0
 
 # Seed-sequence domain tags: subject k and assistant k come from unrelated streams.
 _USER_STREAM = 0x05E7
@@ -143,6 +145,13 @@ class UserParams:
     lapse_rate: float = _param(1.0 / 60.0, 0.0, 1.0)  # lapse onsets per second of attentive driving
     lapse_duration: float = _param(2.0, 0.0, 60.0, low_open=True)  # mean lapse length
     lapse_offset: float = _param(0.5, 0.0, 3.0)  # how far the aim drifts toward the obstacle side
+    push_gain: float = _param(2.0, 0.0, 5.0, low_open=True)  # learnt stick-per-speed (NIP ≈ HIP / 2 alone)
+    speed_feedback: float = _param(0.6, 0.0, 5.0)  # P gain on the speed error (normalised units)
+    speed_integral: float = _param(1.2, 0.0, 10.0)  # I gain (1/s): pushes harder while too slow
+    stuck_time: float = _param(1.5, 0.0, 10.0, low_open=True)  # s blocked before backing off
+    backoff_time: float = _param(1.0, 0.0, 10.0, low_open=True)  # s of reversing when stuck
+    hand_stiffness: float = _param(60.0, 0.0, 500.0, low_open=True)  # grip impedance, N per unit
+    hand_damping: float = _param(4.0, 0.0, 50.0)  # N·s per unit
 
     def __post_init__(self) -> None:
         _validate_params(self)
@@ -179,12 +188,15 @@ class AssistantParams:
 
     horizon: float = _param(2.0, 0.0, 10.0, low_open=True)  # predicted arc length in time (s)
     gain: float = _param(1.0, 0.0, 3.0)  # push per unit danger
-    clearance: float = _param(0.45, 0.0, 3.0, low_open=True)  # wanted footprint gap at rest (m)
+    clearance: float = _param(0.25, 0.0, 3.0, low_open=True)  # wanted footprint gap at rest (m)
     headway: float = _param(0.5, 0.0, 5.0)  # extra gap per m/s of speed (s): faster, wider berth
     reaction_delay: float = _param(0.3, 0.0, 2.0)  # screen/camera → hand
     smoothing_tau: float = _param(0.15, 0.0, 2.0)  # first-order lag; 10–90 % rise time 2.2 τ
     noise_std: float = _param(0.03, 0.0, 1.0)  # hand noise while engaged (per axis)
     noise_tau: float = _param(0.3, 0.0, 10.0, low_open=True)
+    tolerance: float = _param(0.15, 0.0, 0.95)  # threat she lets pass before stepping in
+    hand_stiffness: float = _param(60.0, 0.0, 500.0, low_open=True)  # grip impedance while engaged
+    hand_damping: float = _param(4.0, 0.0, 50.0)
 
     def __post_init__(self) -> None:
         _validate_params(self)
@@ -195,11 +207,12 @@ class AssistantParams:
         more room; assertive ones push harder. Log-normal spread around a typical therapist."""
         rng = _person_rng(_ASSISTANT_STREAM, assistant_id, "assistant_id")
         caution = float(rng.beta(2.0, 2.0))
-        z = rng.standard_normal(8)
+        z = rng.standard_normal(9)
         return cls(
+            tolerance=float(np.clip((0.22 - 0.14 * caution) * math.exp(0.2 * z[8]), 0.02, 0.5)),
             horizon=(1.5 + 1.5 * caution) * math.exp(0.1 * z[0]),
             gain=float(np.clip(math.exp(0.25 * z[1]), 0.4, 2.0)),
-            clearance=(0.3 + 0.3 * caution) * math.exp(0.1 * z[2]),
+            clearance=(0.15 + 0.2 * caution) * math.exp(0.1 * z[2]),
             headway=(0.3 + 0.4 * caution) * math.exp(0.15 * z[3]),
             reaction_delay=float(np.clip(0.3 * math.exp(0.2 * z[4]), 0.15, 0.8)),
             smoothing_tau=0.15 * math.exp(0.25 * z[5]),
@@ -335,6 +348,9 @@ class SimulatedUser:
         self._lapses = LapseProcess(params.lapse_rate, params.lapse_duration)
         self._noise = OrnsteinUhlenbeck(params.noise_std, params.noise_tau)
         self._delay = DelayLine(params.reaction_delay, np.zeros(2))
+        self._integral = np.zeros(2)
+        self._blocked_for = 0.0
+        self._backoff_left = 0.0
 
     @property
     def lapsing(self) -> bool:
@@ -350,16 +366,42 @@ class SimulatedUser:
         return self._s
 
     def step(self, obs: Observation, dt: float) -> np.ndarray:
-        """The user's intent (linear, angular) in [−1, 1] after ``dt`` more seconds."""
+        """The user's intent (linear, angular) in [−PUSH_LIMIT, PUSH_LIMIT] after ``dt`` more seconds."""
         dt = _positive("dt", dt)
         self._t += dt
         onsets = self._lapses.count
         lapsing = self._lapses.step(dt, self._rng)
         if self._lapses.count != onsets:
             self._lapse_side = float(self._rng.choice((-1.0, 1.0)))
-        self._delay.push(self._t, self._pursue(obs, lapsing))
+        self._delay.push(self._t, self._drive(self._pursue(obs, lapsing), obs, dt))
         noise = self._noise.step(dt, self._rng)
-        return np.clip(self._delay.get(self._t) + noise, -1.0, 1.0)
+        return np.clip(self._delay.get(self._t) + noise, -PUSH_LIMIT, PUSH_LIMIT)
+
+    def _drive(self, wanted: np.ndarray, obs: Observation, dt: float) -> np.ndarray:
+        """Stick position for a wanted (normalised) velocity: what the user learnt in practice.
+
+            push = push_gain · wanted + k_p · e + k_i ∫ e dt,   e = wanted − measured
+        The feed-forward is the user's sense of the stick (the chair follows about half the
+        push); the PI part is the user leaning on the stick while the chair is slower than
+        wanted (deadband, an assistant holding back) and easing off when it is faster. The
+        integral stops winding in a direction once the push is saturated there (anti-windup).
+        Blocked against an obstacle for ``stuck_time`` (pushing, not moving), the user backs off.
+        """
+        p = self.params
+        measured = np.array([obs.velocity[0] / self.v_max, obs.velocity[1] / self.w_max])
+        if self._backoff_left > 0.0:
+            self._backoff_left -= dt
+            self._integral[:] = 0.0
+            return np.array([-0.8, 0.0])
+        pushing = wanted[0] > 0.15 and abs(measured[0]) < 0.02
+        self._blocked_for = self._blocked_for + dt if pushing else 0.0
+        if self._blocked_for >= p.stuck_time:
+            self._blocked_for, self._backoff_left = 0.0, p.backoff_time
+        error = wanted - measured
+        push = p.push_gain * wanted + p.speed_feedback * error + p.speed_integral * self._integral
+        winding = ~(((push >= PUSH_LIMIT) & (error > 0)) | ((push <= -PUSH_LIMIT) & (error < 0)))
+        self._integral += np.where(winding, error * dt, 0.0)
+        return np.clip(push, -PUSH_LIMIT, PUSH_LIMIT)
 
     def _curvature_ahead(self, s: float) -> np.ndarray:
         """Signed curvature (1/m) of the preview's consecutive pieces: Δheading / Δs."""
@@ -541,7 +583,9 @@ class SimulatedAssistant:
         scores = arc_threat(
             points, v, w, horizon=p.horizon, clearance=p.clearance + p.headway * abs(v), footprint=self.footprint
         )
-        danger = float(scores.urgency.max()) if points.size else 0.0
+        threat = float(scores.urgency.max()) if points.size else 0.0
+        # She lets small threats pass: the user is driving, and she steps in past her tolerance.
+        danger = max(0.0, (threat - p.tolerance) / (1.0 - p.tolerance))
         if danger <= 0.0:
             return Assessment(np.zeros(2), 0.0)
         focus = 0.5 * (scores.urgency + scores.nearness)

@@ -15,6 +15,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.localisation",
     "console.benchmarks.camera",
     "console.benchmarks.sensors",
+    "console.benchmarks.transport",
 )
 
 

@@ -1,0 +1,358 @@
+"""The paper's per-lap metrics (sections 6–7, SPEC §2.5): arrays in, numbers out.
+
+Every metric of a lap uses the samples whose time lies in the lap window ``[start_t, t]``
+(both ends included). The jerk is cut differently on purpose: the low-pass and the finite
+differences run over the whole session first and the lap window is cut afterwards, so a lap
+boundary gets no filter or stencil edge effects.
+
+- Jerk cost (eq. 9–10): ``J = (1/T) ∫ ‖d³x/dt³‖² dt`` of the user's (HIP1 → JU) and the
+  assistant's (HIP2 → JA) joystick position. First x is low-passed by a 4th-order Butterworth
+  at 5 Hz run forwards and backwards (``scipy.signal.sosfiltfilt`` on second-order sections: zero
+  phase, magnitude |H|²). Then the third derivative is taken with the central 5-point stencil
+  ``x'''ᵢ ≈ (xᵢ₊₂ − 2xᵢ₊₁ + 2xᵢ₋₁ − xᵢ₋₂) / (2h³)`` (error O(h²); for a sine of phase step
+  θ = ωh it scales the amplitude by ``4 sin θ sin²(θ/2) / θ³``). Last, the integral is the
+  trapezoid rule over the jerk samples in the window, and T is their time span.
+- ``FU``, ``FA``: mean ‖F_H1N‖, ‖F_H2N‖. ``assist_magnitude``: mean ‖HIP2‖. ``proximity_m``: mean
+  ``clearance_m``. These are sample means, which equal time means because logging is uniform
+  at 20 Hz.
+- ``rmse_linear``, ``rmse_angular``: √mean((ŷ − HIP2)²) per axis, where ŷ is a model's
+  prediction for each haptics sample.
+
+The filter and the stencil need a fixed step. If the samples are not uniform to 0.1 %, they are
+first linearly interpolated onto the uniform grid with the same count and span. fs = 1/h.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from map_tools.errors import InputError
+
+if TYPE_CHECKING:
+    from chair_runtime.policy import FeatureOptions
+    from chair_runtime.recording import SessionLog
+
+JERK_CUTOFF_HZ = 5.0
+JERK_FILTER_ORDER = 4
+UNIFORM_RTOL = 1e-3  # relative step deviation still treated as uniform sampling
+
+METRIC_KEYS: tuple[str, ...] = (
+    "lap_time_s",
+    "proximity_m",
+    "JU",
+    "JA",
+    "FU",
+    "FA",
+    "assist_magnitude",
+    "rmse_linear",
+    "rmse_angular",
+)
+LAPS_TABLE_COLUMNS: tuple[str, ...] = ("file", "subject", "assist", "feedback", "track", "phase", "lap", *METRIC_KEYS)
+
+
+# ------------------------------------------------------------------------------------------
+# Signal processing
+# ------------------------------------------------------------------------------------------
+def _times(t: np.ndarray, name: str) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise InputError(f"{name}: sample times must be 1-D, got shape {t.shape}")
+    if not np.isfinite(t).all():
+        raise InputError(f"{name}: sample times must be finite")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise InputError(f"{name}: sample times must be strictly increasing")
+    return t
+
+
+def _series(x: np.ndarray, n: int, name: str, *, width: int | None = 2) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    shape = (n,) if width is None else (n, width)
+    if x.shape != shape:
+        raise InputError(f"{name}: expected shape {shape}, got {x.shape}")
+    if not np.isfinite(x).all():
+        raise InputError(f"{name}: values must be finite")
+    return x
+
+
+def uniform_samples(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) on a uniform time grid. Samples that are already uniform come back unchanged.
+    Otherwise they are linearly interpolated onto ``linspace(t₀, t_end, n)``."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    n = t.size
+    if n < 2:
+        return t, x
+    h = (t[-1] - t[0]) / (n - 1)
+    if np.max(np.abs(np.diff(t) - h)) <= UNIFORM_RTOL * h:
+        return t, x
+    tu = np.linspace(t[0], t[-1], n)
+    cols = x.reshape(n, -1)
+    xu = np.column_stack([np.interp(tu, t, cols[:, k]) for k in range(cols.shape[1])])
+    return tu, xu.reshape(x.shape)
+
+
+def lowpass_zero_phase(
+    x: np.ndarray, fs: float, *, cutoff_hz: float = JERK_CUTOFF_HZ, order: int = JERK_FILTER_ORDER
+) -> np.ndarray:
+    """Butterworth low-pass run forwards and backwards along axis 0 (zero phase, gain |H|²).
+
+    If the cutoff is at or above Nyquist, no content above it can be represented, so the filter
+    is the identity.
+    """
+    from scipy.signal import butter, sosfiltfilt  # scipy.signal takes ~0.6 s to import: only when filtering
+
+    x = np.asarray(x, dtype=float)
+    if cutoff_hz >= 0.5 * fs:
+        return x.copy()
+    sos = butter(order, cutoff_hz, btype="low", fs=fs, output="sos")
+    # scipy's default pad length for these sections, shortened for series that are too short for it
+    padlen = min(3 * (2 * len(sos) + 1), x.shape[0] - 1)
+    return sosfiltfilt(sos, x, axis=0, padlen=padlen)
+
+
+def third_derivative(x: np.ndarray, h: float) -> np.ndarray:
+    """Central 5-point stencil along axis 0: (x[i+2] − 2x[i+1] + 2x[i−1] − x[i−2]) / (2h³), i = 2 … n−3."""
+    return (x[4:] - 2.0 * x[3:-1] + 2.0 * x[1:-3] - x[:-4]) / (2.0 * h**3)
+
+
+def jerk_signal(
+    t: np.ndarray, x: np.ndarray, *, cutoff_hz: float = JERK_CUTOFF_HZ, order: int = JERK_FILTER_ORDER
+) -> tuple[np.ndarray, np.ndarray]:
+    """Filtered jerk of a position series: (times (n−4,), d³x/dt³ (n−4, …)). Empty below 5 samples."""
+    t = _times(t, "jerk")
+    x = np.asarray(x, dtype=float)
+    if t.size < 5:
+        return t[:0], x[:0]
+    tu, xu = uniform_samples(t, x)
+    h = (tu[-1] - tu[0]) / (tu.size - 1)
+    xf = lowpass_zero_phase(xu, 1.0 / h, cutoff_hz=cutoff_hz, order=order)
+    return tu[2:-2], third_derivative(xf, h)
+
+
+def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    """Samples with start ≤ t ≤ end (all of them when ``window`` is None)."""
+    if window is None:
+        return np.ones(np.shape(t), dtype=bool)
+    start, end = window
+    return (t >= start) & (t <= end)
+
+
+def time_mean(t: np.ndarray, y: np.ndarray) -> float:
+    """(1/T) ∫ y dt by the trapezoid rule over the span of ``t``; NaN with fewer than 2 samples."""
+    if t.size < 2:
+        return float("nan")
+    return float(np.trapezoid(y, t) / (t[-1] - t[0]))
+
+
+def jerk_cost(
+    t: np.ndarray,
+    x: np.ndarray,
+    *,
+    window: tuple[float, float] | None = None,
+    cutoff_hz: float = JERK_CUTOFF_HZ,
+    order: int = JERK_FILTER_ORDER,
+) -> float:
+    """J = (1/T) ∫ ‖d³x/dt³‖² dt over ``window``. The whole series is filtered first (eq. 9–10)."""
+    tj, jerk = jerk_signal(t, x, cutoff_hz=cutoff_hz, order=order)
+    m = window_mask(tj, window)
+    return _jerk_cost_of(tj[m], jerk[m])
+
+
+def _jerk_cost_of(tj: np.ndarray, jerk: np.ndarray) -> float:
+    return time_mean(tj, np.sum(jerk.reshape(tj.size, -1) ** 2, axis=1))
+
+
+def mean_norm(v: np.ndarray) -> float:
+    """Mean Euclidean norm of the rows of ``v`` (n, 2); NaN when empty."""
+    return float(np.linalg.norm(v, axis=1).mean()) if len(v) else float("nan")
+
+
+def rmse_per_axis(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """√mean((ŷ − y)²) per column: (2,) for (linear, angular)."""
+    return np.sqrt(np.mean((np.asarray(predicted) - np.asarray(actual)) ** 2, axis=0))
+
+
+# ------------------------------------------------------------------------------------------
+# Laps
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LapMetrics:
+    """The paper's measures of one lap. The RMSEs are None when there were no model predictions."""
+
+    lap: int
+    track: str
+    lap_time_s: float
+    proximity_m: float
+    JU: float
+    JA: float
+    FU: float
+    FA: float
+    assist_magnitude: float
+    rmse_linear: float | None = None
+    rmse_angular: float | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class SessionSignals:
+    """The columns the metrics need, on the haptics clock ``t`` and the chair clock ``chair_t``.
+
+    The chair columns may be empty (then proximity is NaN). ``source`` names the data in errors.
+    """
+
+    t: np.ndarray
+    hip1: np.ndarray
+    hip2: np.ndarray
+    f_h1n: np.ndarray
+    f_h2n: np.ndarray
+    chair_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clearance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    source: str = "session"
+
+    def __post_init__(self) -> None:
+        s = self.source
+        t = _times(self.t, f"{s}: haptics.t")
+        if t.size == 0:
+            raise InputError(f"{s}: no haptics samples")
+        chair_t = _times(self.chair_t, f"{s}: chair.t")
+        checked = {
+            "t": t,
+            **{k: _series(getattr(self, k), t.size, f"{s}: haptics.{k}") for k in ("hip1", "hip2", "f_h1n", "f_h2n")},
+            "chair_t": chair_t,
+            "clearance_m": _series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)  # frozen dataclass: store the validated arrays
+
+    @classmethod
+    def from_log(cls, log: SessionLog) -> SessionSignals:
+        h, c = log.haptics, log.chair
+        if not h:
+            raise InputError(f"{log.path}: no haptics samples")
+        missing = [k for k in ("t", "hip1", "hip2", "f_h1n", "f_h2n") if k not in h]
+        if missing:
+            raise InputError(f"{log.path}: haptics lack {', '.join(missing)}")
+        return cls(
+            t=h["t"], hip1=h["hip1"], hip2=h["hip2"], f_h1n=h["f_h1n"], f_h2n=h["f_h2n"],
+            chair_t=c.get("t", np.zeros(0)), clearance_m=c.get("clearance_m", np.zeros(0)),
+            source=str(log.path),
+        )
+
+    @cached_property
+    def user_jerk(self) -> tuple[np.ndarray, np.ndarray]:
+        return jerk_signal(self.t, self.hip1)
+
+    @cached_property
+    def assistant_jerk(self) -> tuple[np.ndarray, np.ndarray]:
+        return jerk_signal(self.t, self.hip2)
+
+
+def lap_metrics(
+    signals: SessionSignals,
+    window: tuple[float, float],
+    *,
+    lap: int = 0,
+    track: str = "",
+    predictions: np.ndarray | None = None,
+) -> LapMetrics:
+    """Metrics of the lap ``window = (start_t, end_t)``. ``predictions`` is (n, 2), one row per haptics sample."""
+    start, end = (float(v) for v in window)
+    if not end > start:
+        raise InputError(f"{signals.source}: lap {lap} window [{start:g}, {end:g}] s is empty")
+    m = window_mask(signals.t, (start, end))
+    if m.sum() < 2:
+        raise InputError(f"{signals.source}: lap {lap} [{start:g}, {end:g}] s holds {int(m.sum())} haptics samples")
+    (tu, ju), (ta, ja) = signals.user_jerk, signals.assistant_jerk
+    mu, ma = window_mask(tu, (start, end)), window_mask(ta, (start, end))
+    mc = window_mask(signals.chair_t, (start, end))
+    rmse: Sequence[float | None] = (None, None)
+    if predictions is not None:
+        pred = _series(predictions, signals.t.size, f"{signals.source}: predictions")
+        rmse = [float(v) for v in rmse_per_axis(pred[m], signals.hip2[m])]
+    return LapMetrics(
+        lap=int(lap),
+        track=track,
+        lap_time_s=end - start,
+        proximity_m=float(signals.clearance_m[mc].mean()) if mc.any() else float("nan"),
+        JU=_jerk_cost_of(tu[mu], ju[mu]),
+        JA=_jerk_cost_of(ta[ma], ja[ma]),
+        FU=mean_norm(signals.f_h1n[m]),
+        FA=mean_norm(signals.f_h2n[m]),
+        assist_magnitude=mean_norm(signals.hip2[m]),
+        rmse_linear=rmse[0],
+        rmse_angular=rmse[1],
+    )
+
+
+def session_metrics(log: SessionLog, predictions: np.ndarray | None = None) -> list[LapMetrics]:
+    """One LapMetrics per LapEvent, in lap order, each over the window [start_t, t]."""
+    signals = SessionSignals.from_log(log)
+    laps = sorted(log.laps, key=lambda ev: ev.t)
+    return [
+        lap_metrics(signals, (ev.start_t, ev.t), lap=ev.lap, track=ev.track, predictions=predictions)
+        for ev in laps
+    ]
+
+
+def laps_table(
+    sessions: Iterable[SessionLog], *, predictions: Sequence[np.ndarray | None] | None = None
+) -> list[dict[str, object]]:
+    """Rows for a CSV of every lap of many sessions, with the columns in ``LAPS_TABLE_COLUMNS``.
+
+    ``predictions[k]`` (or None) goes with the k-th session. A lap's track comes from its
+    LapEvent, because one session can mix figure-8 and rectangle laps.
+    """
+    sessions = list(sessions)
+    preds = list(predictions) if predictions is not None else [None] * len(sessions)
+    if len(preds) != len(sessions):
+        raise InputError(f"laps_table: {len(preds)} prediction arrays for {len(sessions)} sessions")
+    rows: list[dict[str, object]] = []
+    for log, pred in zip(sessions, preds):
+        info = log.info
+        for lm in session_metrics(log, pred):
+            row = {
+                "file": str(log.path),
+                "subject": info.subject,
+                "assist": info.assist.value,
+                "feedback": info.feedback.value,
+                "phase": info.phase,
+                **lm.as_dict(),
+            }
+            rows.append({k: row[k] for k in LAPS_TABLE_COLUMNS})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------
+# Model replay
+# ------------------------------------------------------------------------------------------
+def replay_features(log: SessionLog, options: FeatureOptions) -> np.ndarray:
+    """The policy input at every haptics sample (n, n_sectors + 4), as the live policy saw it.
+
+    It uses the newest scan at or before the sample (held between scans), the chair velocity
+    interpolated to the sample time, and the user's HIP1. Rows before the first scan are NaN,
+    and the policy answers those with zero assistance, as it does live.
+    """
+    from chair_runtime.policy.features import extract_features_batch
+
+    signals = SessionSignals.from_log(log)
+    if not log.scans:
+        raise InputError(f"{log.path}: no scans logged; a model replay needs them")
+    if "velocity" not in log.chair or len(log.chair["t"]) == 0:
+        raise InputError(f"{log.path}: no chair velocity logged; a model replay needs it")
+    scans = sorted(log.scans, key=lambda s: s.stamp)
+    scan_t = np.array([s.stamp for s in scans])
+    m = len(scans)
+    ranges = extract_features_batch(scans, np.zeros((m, 2)), np.zeros((m, 2)), options)[:, : options.n_sectors]
+    idx = np.searchsorted(scan_t, signals.t, side="right") - 1
+    held = np.where((idx >= 0)[:, None], ranges[np.maximum(idx, 0)], np.nan)
+    chair_t = _times(log.chair["t"], f"{log.path}: chair.t")
+    vel = _series(log.chair["velocity"], chair_t.size, f"{log.path}: chair.velocity")
+    velocity = np.column_stack([np.interp(signals.t, chair_t, vel[:, k]) for k in range(2)])
+    return np.hstack([held, velocity, signals.hip1])

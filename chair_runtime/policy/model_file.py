@@ -1,0 +1,221 @@
+"""Policy model files: a plain ``.npz`` of arrays, never a pickle (loading a pickle runs code).
+
+Everything needed to rebuild the predictor exactly is stored: the training set, the fitted
+hyper-parameters, the input scaling, the output normalisation and the feature / confidence /
+smoothing options, plus ``format_version`` and ``checksum`` = sha256 over the canonical bytes
+of every other array. Loading re-factorises Σ_N (no optimisation) and validates every field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zipfile
+import zlib
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from chair_runtime.policy.features import FeatureOptions, InputScaling
+from chair_runtime.policy.gp import GPPolicy
+from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from map_tools.errors import InputError
+
+FORMAT_VERSION = 1
+
+_SCALARS = (
+    "length_scale",
+    "signal_variance",
+    "noise_variance",
+    "confidence_t0",
+    "confidence_t1",
+    "smoothing_time_constant",
+)
+_STRINGS = ("feature_sampling", "feature_scaling")
+REQUIRED_KEYS: tuple[str, ...] = (
+    "format_version",
+    "X",
+    "Y",
+    *_SCALARS,
+    "input_mean",
+    "input_scale",
+    "y_mean",
+    "y_std",
+    "feature_n_sectors",
+    *_STRINGS,
+    "confidence_enabled",
+    "checksum",
+)
+
+
+def _canonical_bytes(name: str, arr: np.ndarray) -> bytes:
+    """Name, dtype (little-endian), shape and C-order data: equal arrays give equal bytes."""
+    dt = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
+    a = np.ascontiguousarray(arr, dtype=dt)
+    return b"|".join([name.encode(), a.dtype.str.encode(), repr(a.shape).encode(), a.tobytes()])
+
+
+def checksum(arrays: Mapping[str, np.ndarray]) -> str:
+    """sha256 hex digest over every array except ``checksum``, in sorted key order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        if name != "checksum":
+            h.update(_canonical_bytes(name, np.asarray(arrays[name])))
+    return h.hexdigest()
+
+
+def policy_arrays(policy: AssistancePolicy) -> dict[str, np.ndarray]:
+    """The file's content for ``policy``, checksum included."""
+    gp, opts = policy.gp, policy.feature_options
+    arrays: dict[str, np.ndarray] = {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        # raw features: the GP's inputs are recomputed as (X − input_mean) / input_scale
+        "X": policy.training_features,
+        "Y": gp.Y_train_,
+        "length_scale": np.array(gp.length_scale_),
+        "signal_variance": np.array(gp.signal_variance_),
+        "noise_variance": np.array(gp.noise_variance_),
+        "input_mean": np.asarray(policy.scaling.mean, dtype=float),
+        "input_scale": np.asarray(policy.scaling.scale, dtype=float),
+        "y_mean": np.asarray(gp.y_mean_, dtype=float),
+        "y_std": np.asarray(gp.y_std_, dtype=float),
+        "feature_n_sectors": np.array(opts.n_sectors, dtype=np.int64),
+        "feature_sampling": np.array(opts.sampling),
+        "feature_scaling": np.array(opts.scaling),
+        "confidence_enabled": np.array(policy.confidence.enabled),
+        "confidence_t0": np.array(float(policy.confidence.t0)),
+        "confidence_t1": np.array(float(policy.confidence.t1)),
+        "smoothing_time_constant": np.array(policy.smoother.time_constant),
+    }
+    arrays["checksum"] = np.array(checksum(arrays))
+    return arrays
+
+
+def write_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:
+    """Atomic ``np.savez``: write a temp file beside ``path``, fsync, then ``os.replace``.
+
+    A failure at any point leaves an existing file at ``path`` untouched. The name is used as
+    given (np.savez would append ``.npz`` to a bare path; a file object keeps it exact).
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_model(path: str | os.PathLike[str], policy: AssistancePolicy) -> None:
+    """Write ``policy`` to ``path`` (an ``.npz``), atomically."""
+    write_arrays(path, policy_arrays(policy))
+
+
+_READ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    try:
+        loaded = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such model file") from None
+    except _READ_ERRORS as exc:
+        raise InputError(f"{path}: not a model file (.npz zip archive): {exc}") from None
+    if not isinstance(loaded, np.lib.npyio.NpzFile):
+        raise InputError(f"{path}: not a model file (.npz zip archive): it holds a single array")
+    arrays = {}
+    with loaded as npz:
+        for name in npz.files:
+            try:
+                arrays[name] = npz[name]
+            except ValueError as exc:  # object arrays refuse to load without pickle
+                raise InputError(f"{path}: field {name!r} cannot be read without pickle ({exc})") from None
+            except _READ_ERRORS as exc:
+                raise InputError(f"{path}: not a model file (.npz zip archive): field {name!r}: {exc}") from None
+    return arrays
+
+
+# accepted numpy dtype kinds per expected kind: a float field may be stored as integers
+_KINDS = {"f": "fiu", "i": "iu", "b": "b", "U": "U"}
+
+
+def _field(path: Path, arrays: Mapping[str, np.ndarray], name: str, *, shape: tuple | None, kind: str) -> np.ndarray:
+    """One field, checked for dtype kind ('f' float, 'i' integer, 'b' bool, 'U' string) and shape."""
+    a = arrays[name]
+    if a.dtype.kind not in _KINDS[kind]:
+        raise InputError(f"{path}: field {name!r} has dtype {a.dtype}, expected kind {kind!r}")
+    if shape is not None and a.shape != shape:
+        raise InputError(f"{path}: field {name!r} has shape {a.shape}, expected {shape}")
+    if kind == "f" and not np.isfinite(a).all():
+        raise InputError(f"{path}: field {name!r} has non-finite values")
+    return a
+
+
+def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
+    """Read and validate a model file; every problem is an InputError naming the file and field."""
+    path = Path(path)
+    arrays = _read(path)
+    if "format_version" not in arrays:
+        raise InputError(f"{path}: missing field 'format_version'")
+    version = _field(path, arrays, "format_version", shape=(), kind="i")
+    if int(version) != FORMAT_VERSION:
+        raise InputError(f"{path}: field 'format_version' is {int(version)}, this build reads {FORMAT_VERSION}")
+    for name in REQUIRED_KEYS:
+        if name not in arrays:
+            raise InputError(f"{path}: missing field {name!r}")
+    stored = _field(path, arrays, "checksum", shape=(), kind="U")
+    if str(stored) != checksum(arrays):
+        raise InputError(f"{path}: field 'checksum' does not match the content (file corrupted or edited)")
+
+    n_sectors = int(_field(path, arrays, "feature_n_sectors", shape=(), kind="i"))
+    sampling, scaling = (str(_field(path, arrays, k, shape=(), kind="U")) for k in _STRINGS)
+    try:
+        options = FeatureOptions(n_sectors=n_sectors, sampling=sampling, scaling=scaling)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    d = options.n_features
+    X = _field(path, arrays, "X", shape=None, kind="f")
+    if X.ndim != 2 or X.shape[1] != d or X.shape[0] < 2:
+        raise InputError(f"{path}: field 'X' has shape {X.shape}, expected (N >= 2, {d})")
+    n = X.shape[0]
+    Y = _field(path, arrays, "Y", shape=(n, 2), kind="f")
+    s = {k: float(_field(path, arrays, k, shape=(), kind="f")) for k in _SCALARS}
+    input_mean = _field(path, arrays, "input_mean", shape=(d,), kind="f").astype(float)
+    input_scale = _field(path, arrays, "input_scale", shape=(d,), kind="f").astype(float)
+    y_mean = _field(path, arrays, "y_mean", shape=(2,), kind="f").astype(float)
+    y_std = _field(path, arrays, "y_std", shape=(2,), kind="f").astype(float)
+    positive = {k: s[k] for k in ("length_scale", "signal_variance", "noise_variance")}
+    for k, v in {**positive, "input_scale": input_scale, "y_std": y_std}.items():
+        if np.any(np.asarray(v) <= 0):
+            raise InputError(f"{path}: field {k!r} must be positive")
+    if s["smoothing_time_constant"] < 0:
+        raise InputError(f"{path}: field 'smoothing_time_constant' must be >= 0")
+    enabled = bool(_field(path, arrays, "confidence_enabled", shape=(), kind="b"))
+    try:
+        confidence = ConfidenceOptions(enabled=enabled, t0=s["confidence_t0"], t1=s["confidence_t1"])
+        in_scaling = InputScaling(input_mean, input_scale)
+        gp = GPPolicy.from_state(
+            in_scaling.apply(X),
+            Y,
+            length_scale=s["length_scale"],
+            signal_variance=s["signal_variance"],
+            noise_variance=s["noise_variance"],
+            y_mean=y_mean,
+            y_std=y_std,
+        )
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    return AssistancePolicy(
+        gp,
+        feature_options=options,
+        scaling=in_scaling,
+        confidence=confidence,
+        smoothing_time_constant=s["smoothing_time_constant"],
+        training_features=X.astype(float),
+    )
