@@ -22,10 +22,12 @@ from chair_runtime.localisation.combiner import LaserCombiner
 from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, velocity_command
 from chair_runtime.protocol import AssistSource, ChairSample, Feedback, HapticsSample, LapEvent, SessionInfo
 from chair_runtime.recording import (
+    TOPIC_AMCL_POSE,
     TOPIC_CAMERA,
     TOPIC_CHAIR,
     TOPIC_HAPTICS,
     TOPIC_LAPS,
+    TOPIC_PARTICLES,
     TOPIC_POSE,
     TOPIC_SCAN,
     SessionWriter,
@@ -76,6 +78,7 @@ class SessionConfig:
     model_path: str | None = None
     localise: str | None = None  # None | "known" | "global"
     max_lap_time_s: float = 120.0
+    kidnap_at_s: float | None = None  # teleport the chair (a kidnapped-robot test for AMCL)
     chair: ChairParams = field(default_factory=ChairParams)
 
     def __post_init__(self) -> None:
@@ -147,6 +150,8 @@ class Tick:
     scan: LaserScan | None = None  # a new combined scan, if one arrived this tick
     lap: LapEvent | None = None
     camera_jpeg: bytes | None = None
+    estimate: np.ndarray | None = None  # localiser's map pose, when it updated this tick
+    particles: np.ndarray | None = None  # (k, 3) particle poses, decimated for display/logging
 
 
 class SimulatedSession:
@@ -195,6 +200,15 @@ class SimulatedSession:
         self._lap_clearances: list[float] = []
         self._lap_start_collisions = 0
         self.policy_rejected = 0
+        self.localiser = None
+        if config.localise is not None:
+            from chair_runtime.localisation.localiser import Localiser
+
+            self.localiser = Localiser(
+                grid, mode=config.localise, initial_pose=track.start_pose, rng=rngs["localisation"],
+            )
+        self.localisation_errors: list[tuple[float, float, float]] = []  # (t, position m, yaw rad)
+        self._kidnapped = False
         self._sense()  # the first scans at t = 0, so every observation has one
 
     # -- sensors ----------------------------------------------------------------------------
@@ -236,14 +250,19 @@ class SimulatedSession:
             hip2_vel = self._hip2_fd(intent2)
         n_phys = round(CONTROL_DT / PHYSICS_DT)
         n_hap = round(PHYSICS_DT / HAPTIC_DT)
-        new_scan, jpeg = None, None
+        new_scan, jpeg, estimate, particles = None, None, None, None
+        self._maybe_kidnap()
         for _ in range(n_phys):
             h = self.haptics.advance(n_hap, intent1, intent2, cfg.feedback_condition,
                                      hip2_vel=hip2_vel, assistant_grip=grip)
             command = velocity_command(h.nip)
             self.chair.step(command, PHYSICS_DT)
             self.t += PHYSICS_DT
-            new_scan = self._sense() or new_scan
+            scan = self._sense()
+            if scan is not None:
+                new_scan = scan
+                if self.localiser is not None:
+                    estimate, particles = self._localise(scan)
             if self._camera is not None and self.t + 1e-9 >= self._camera_due:
                 jpeg = self._camera.render_jpeg(self.chair.pose)
                 self._camera_due += CAMERA_DT
@@ -258,7 +277,30 @@ class SimulatedSession:
             clearance_m=float(min(clearance, 1e3)),
         )
         lap = self._lap(state)
-        return Tick(t=self.t, haptics=haptics_msg, chair=chair_msg, scan=new_scan, lap=lap, camera_jpeg=jpeg)
+        return Tick(t=self.t, haptics=haptics_msg, chair=chair_msg, scan=new_scan, lap=lap, camera_jpeg=jpeg,
+                    estimate=estimate, particles=particles)
+
+    def _localise(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Feed the localiser one combined scan; record its error against ground truth."""
+        state = self.chair.state()
+        pose = self.localiser.update(self.t, scan, odom_pose=state.odometry_pose, imu_yaw_rate=state.imu_yaw_rate)
+        if pose is None:
+            return None, None
+        err = np.hypot(*(pose[:2] - state.pose[:2]))
+        yaw_err = abs(math.remainder(float(pose[2] - state.pose[2]), math.tau))
+        self.localisation_errors.append((self.t, float(err), yaw_err))
+        return pose, self.localiser.display_particles()
+
+    def _maybe_kidnap(self) -> None:
+        """At ``kidnap_at_s`` move the chair to the track's far side without telling anyone."""
+        at = self.config.kidnap_at_s
+        if at is None or self._kidnapped or self.t < at:
+            return
+        track = self.setting.track
+        s = (track.project(self.chair.pose[:2]) + 0.5 * track.length) % track.length
+        target = np.array([*track.point_at(s), float(track.heading_at(s))])
+        self.chair.teleport(target)
+        self._kidnapped = True
 
     def _policy_command(self, obs: Observation) -> np.ndarray:
         if obs.scan is None:
@@ -383,11 +425,51 @@ def run_session(
             writer.close()
         if bar is not None:
             bar.close()
+    extra = {}
+    if session.localiser is not None:
+        extra["localisation"] = localisation_summary(session.localisation_errors, kidnap_at_s=config.kidnap_at_s)
     return SessionResult(
         config=config, info=info, laps=list(session.lap_summaries), sim_time_s=session.t,
         wall_time_s=time.perf_counter() - wall0, collisions=int(session.chair.collisions),
-        completed=completed,
+        completed=completed, extra=extra,
     )
+
+
+CONVERGED_M = 0.2  # a pose estimate within this of the truth counts as converged
+
+
+def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_s: float | None = None) -> dict:
+    """RMSE against ground truth once converged, and when convergence (and recovery) happened.
+
+    ``converged_after_s``: first time from which the position error stays under CONVERGED_M for
+    at least 2 s; the RMSE is over the samples after it (before a kidnap, and again after the
+    recovery). ``recovered_after_s``: seconds from the kidnap to convergence again.
+    """
+    if not errors:
+        return {"position_rmse_m": None, "yaw_rmse_deg": None, "converged_after_s": None}
+    arr = np.asarray(errors)
+    t, pos, yaw = arr[:, 0], arr[:, 1], arr[:, 2]
+
+    def converged_from(mask: np.ndarray) -> float | None:
+        ok = (pos < CONVERGED_M) & mask
+        for i in np.flatnonzero(ok):
+            window = mask & (t >= t[i]) & (t <= t[i] + 2.0)
+            if ok[window].all() and t[window][-1] - t[i] >= 2.0 - 1e-9:
+                return float(t[i])
+        return None
+
+    before = np.ones_like(t, dtype=bool) if kidnap_at_s is None else t < kidnap_at_s
+    t_conv = converged_from(before)
+    use = before & (t >= t_conv) if t_conv is not None else np.zeros_like(before)
+    out = {"converged_after_s": None if t_conv is None else round(t_conv, 2)}
+    if kidnap_at_s is not None:
+        t_rec = converged_from(t >= kidnap_at_s)
+        out["recovered_after_s"] = None if t_rec is None else round(t_rec - kidnap_at_s, 2)
+        if t_rec is not None:
+            use |= t >= t_rec
+    out["position_rmse_m"] = round(float(np.sqrt(np.mean(pos[use] ** 2))), 4) if use.any() else None
+    out["yaw_rmse_deg"] = round(float(np.degrees(np.sqrt(np.mean(yaw[use] ** 2)))), 3) if use.any() else None
+    return out
 
 
 def _record(writer: SessionWriter, tick: Tick) -> None:
@@ -400,3 +482,7 @@ def _record(writer: SessionWriter, tick: Tick) -> None:
         writer.write_message(TOPIC_LAPS, tick.lap, t=tick.t)
     if tick.camera_jpeg is not None:
         writer.write_jpeg(TOPIC_CAMERA, tick.camera_jpeg, t=tick.t)
+    if tick.estimate is not None:
+        writer.write_pose(TOPIC_AMCL_POSE, tick.estimate, t=tick.t)
+    if tick.particles is not None:
+        writer.write_poses(TOPIC_PARTICLES, tick.particles, t=tick.t)

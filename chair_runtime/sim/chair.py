@@ -205,6 +205,16 @@ class SimulatedChair:
             in_contact=self.in_contact,
         )
 
+    def teleport(self, pose: np.ndarray) -> None:
+        """Move the chair without its sensors noticing (a kidnapped-robot test): odometry and
+        IMU see no motion. The target must be free."""
+        pose = _as_pose(pose, "chair: teleport pose")
+        if _collides(self.grid, self._body, pose):
+            raise InputError(f"chair: teleport pose {pose.tolist()} is in collision")
+        self.pose = pose.copy()
+        self.velocity[:] = 0.0
+        self.in_contact = False
+
     def step(self, command: np.ndarray, dt: float) -> ChairState:
         """Advance ``dt`` seconds under a normalised (linear, angular) command in [−1, 1]."""
         command = np.asarray(command, dtype=float)

@@ -16,6 +16,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.camera",
     "console.benchmarks.sensors",
     "console.benchmarks.transport",
+    "console.benchmarks.gp",
 )
 
 
