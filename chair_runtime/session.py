@@ -79,6 +79,7 @@ class SessionConfig:
     localise: str | None = None  # None | "known" | "global"
     max_lap_time_s: float = 120.0
     kidnap_at_s: float | None = None  # teleport the chair (a kidnapped-robot test for AMCL)
+    haptics_single_step: bool = False  # step the 1 kHz negotiation tick by tick (benchmark peer)
     chair: ChairParams = field(default_factory=ChairParams)
 
     def __post_init__(self) -> None:
@@ -253,8 +254,13 @@ class SimulatedSession:
         new_scan, jpeg, estimate, particles = None, None, None, None
         self._maybe_kidnap()
         for _ in range(n_phys):
-            h = self.haptics.advance(n_hap, intent1, intent2, cfg.feedback_condition,
-                                     hip2_vel=hip2_vel, assistant_grip=grip)
+            if cfg.haptics_single_step:
+                for _ in range(n_hap):
+                    h = self.haptics.step(intent1, intent2, cfg.feedback_condition,
+                                          hip2_vel=hip2_vel, assistant_grip=grip)
+            else:  # exact multi-step transition, equal to the loop above (tested)
+                h = self.haptics.advance(n_hap, intent1, intent2, cfg.feedback_condition,
+                                         hip2_vel=hip2_vel, assistant_grip=grip)
             command = velocity_command(h.nip)
             self.chair.step(command, PHYSICS_DT)
             self.t += PHYSICS_DT
@@ -305,7 +311,7 @@ class SimulatedSession:
     def _policy_command(self, obs: Observation) -> np.ndarray:
         if obs.scan is None:
             return np.zeros(2)
-        command, ok = self.policy.predict_command(obs.scan, obs.velocity, obs.user_command)
+        command, ok = self.policy.predict_command(obs.scan, obs.velocity, obs.user_command, dt=CONTROL_DT)
         if not ok:
             self.policy_rejected += 1
         return np.asarray(command, dtype=float)

@@ -97,7 +97,7 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
 
     idx = np.flatnonzero(t_in <= t_out)  # the others miss the map altogether
     t = t[idx]
-    rays = tuple(a[idx] for a in (u0, v0, du, dv, step_u, step_v, inv_du, inv_dv))
+    rays = np.stack([u0, v0, du, dv, step_u, step_v, inv_du, inv_dv])[:, idx]  # one gather per pass
     if idx.size == 0:
         return out
     t_max = t_max * (1.0 + 1e-12) + _EPS  # a wall exactly at max_range still counts
@@ -112,8 +112,10 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
         row = np.floor(v + _EPS * rays[5]).astype(np.int64)
         # Leaving the map (the cell just past t is off it) or passing max_range ends a ray.
         alive = (t <= t_max) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        idx, t, u, v, col, row = (a[alive] for a in (idx, t, u, v, col, row))
-        u0, v0, du, dv, step_u, step_v, inv_du, inv_dv = rays = tuple(a[alive] for a in rays)
+        if not alive.all():
+            idx, t, u, v, col, row = (a[alive] for a in (idx, t, u, v, col, row))
+            rays = rays[:, alive]
+        u0, v0, du, dv, step_u, step_v, inv_du, inv_dv = rays
         if idx.size == 0:
             return out
         hit = occupied[row, col]

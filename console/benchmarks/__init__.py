@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 BENCH_MODULES: tuple[str, ...] = (
+    "console.benchmarks.simulation",
     "console.benchmarks.negotiation",
     "console.benchmarks.localisation",
     "console.benchmarks.camera",
