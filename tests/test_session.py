@@ -1,0 +1,129 @@
+"""The headless session runner, end to end: `tandem sim` → MCAP → the one reader."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from chair_runtime.recording import TOPIC_CAMERA, TOPIC_POSE, TOPIC_SCAN, read_session
+from chair_runtime.session import SessionConfig, SimulatedSession, localisation_summary, run_session
+from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from map_tools.world import load_world
+
+
+def tandem(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "console", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("sim") / "s.mcap"
+    proc = tandem("sim", "--laps", "1", "--subject", "2", "--seed", "1", "--camera", "--json", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads(proc.stdout)
+
+
+def test_json_summary_has_the_documented_keys(recorded) -> None:
+    _, summary = recorded
+    assert {"laps", "sim_time_s", "wall_time_s", "session"} <= set(summary)
+    (lap,) = summary["laps"]
+    assert set(lap) == {"lap_time_s", "collisions", "mean_obstacle_distance_m", "min_obstacle_distance_m"}
+    assert 10.0 < lap["lap_time_s"] < 120.0
+    assert 0.0 <= lap["min_obstacle_distance_m"] <= lap["mean_obstacle_distance_m"]
+    assert summary["session"]["subject"] == 2 and summary["session"]["assist"] == "human"
+    assert summary["completed"] is True
+
+
+def test_log_opens_with_the_mcap_reader_and_uses_foxglove_schemas(recorded) -> None:
+    path, _ = recorded
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+    assert schemas[TOPIC_SCAN] == "foxglove.LaserScan"
+    assert schemas[TOPIC_POSE] == "foxglove.PoseInFrame"
+    assert schemas[TOPIC_CAMERA] == "foxglove.CompressedImage"
+    counts = summary.statistics.channel_message_counts
+    by_topic = {summary.channels[cid].topic: n for cid, n in counts.items()}
+    duration = summary.statistics.message_end_time * 1e-9
+    assert by_topic[TOPIC_CAMERA] / duration == pytest.approx(15.0, rel=0.1)  # 15 fps
+    assert by_topic[TOPIC_SCAN] / duration == pytest.approx(10.0, rel=0.1)  # combined at 10 Hz
+
+
+def test_log_holds_everything_at_20_hz(recorded) -> None:
+    path, summary = recorded
+    log = read_session(path, with_camera=True)
+    t = log.haptics["t"]
+    np.testing.assert_allclose(np.diff(t), 0.05, atol=1e-9)  # 20 Hz
+    for key in ("hip1", "hip1_vel", "hip2", "hip2_vel", "nip", "f_h1n", "f_h2n", "f_on", "f_d1", "f_d2", "command"):
+        assert log.haptics[key].shape == (t.size, 2), key
+    assert log.chair["pose"].shape == (t.size, 3)
+    assert len(log.laps) == 1 and log.laps[0].lap_time_s == pytest.approx(summary["laps"][0]["lap_time_s"], abs=1e-3)
+    assert log.info.track == "figure8" and log.info.phase == "session"
+    assert log.camera[0][1][:2] == b"\xff\xd8"  # JPEG
+    # the rendered forces respect the device limit (9 N)
+    assert np.linalg.norm(log.haptics["f_d1"], axis=1).max() <= 9.0 + 1e-9
+    # the chair ran the figure-8: it went round both obstacles (x spans the two lobes)
+    assert log.chair["pose"][:, 0].min() < 2.5 and log.chair["pose"][:, 0].max() > 6.5
+
+
+def test_same_subject_and_seed_reproduce_the_session() -> None:
+    cfg = SessionConfig(laps=1, subject=4, seed=9, max_lap_time_s=6.0)
+    a, b = run_session(cfg), run_session(cfg)
+    assert a.sim_time_s == b.sim_time_s
+    sa, sb = SimulatedSession(cfg), SimulatedSession(cfg)
+    for _ in range(40):
+        ta, tb = sa.tick(), sb.tick()
+    assert ta.chair == tb.chair and ta.haptics == tb.haptics
+    sc = SimulatedSession(SessionConfig(laps=1, subject=4, seed=10))
+    for _ in range(40):
+        tc = sc.tick()
+    assert tc.haptics != ta.haptics  # another seed, other noise
+
+
+def test_a_lap_that_does_not_finish_stops_at_the_time_limit() -> None:
+    result = run_session(SessionConfig(laps=1, subject=1, max_lap_time_s=3.0))
+    assert not result.completed and result.laps == []
+    assert result.sim_time_s == pytest.approx(3.05, abs=0.06)
+
+
+def test_batched_unsynchronised_laser_casting_equals_one_laser_at_a_time() -> None:
+    grid = load_world("lab").rasterise(0.05)
+    poses = [np.array([3.0, 1.8, 0.1]), np.array([3.05, 1.81, 0.12]), np.array([3.1, 1.82, 0.14])]
+    batch = scan_lasers(list(ARTA_RIG.lasers), grid, poses, [0.0, 0.025, 0.05], None)
+    for laser, pose, stamp, got in zip(ARTA_RIG.lasers, poses, [0.0, 0.025, 0.05], batch):
+        want = laser.scan(grid, pose, stamp, None)
+        np.testing.assert_array_equal(got.ranges, want.ranges)
+        assert got.stamp == stamp and got.frame == laser.mount.frame
+
+
+def test_localisation_summary_finds_convergence_and_recovery() -> None:
+    t = np.arange(0, 60, 0.1)
+    pos = np.where(t < 5, 1.0, 0.03)  # converges at 5 s
+    pos = np.where((t >= 30) & (t < 40), 2.0, pos)  # kidnapped at 30 s, recovered at 40 s
+    errors = [(ti, pi, 0.01) for ti, pi in zip(t, pos)]
+    out = localisation_summary(errors, kidnap_at_s=30.0)
+    assert out["converged_after_s"] == pytest.approx(5.0, abs=0.11)
+    assert out["recovered_after_s"] == pytest.approx(10.0, abs=0.11)
+    assert out["position_rmse_m"] == pytest.approx(0.03, abs=1e-9)
+    assert out["yaw_rmse_deg"] == pytest.approx(np.degrees(0.01), abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--map", "x.yaml"], "--map and --path go together"),
+        (["--assist", "learned"], "needs --model"),
+        (["--laps", "0"], "--laps"),
+        (["--world", "/nonexistent/world.yaml"], "world.yaml"),
+    ],
+)
+def test_bad_options_give_one_line_and_exit_2(args: list[str], message: str) -> None:
+    proc = tandem("sim", *args)
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
