@@ -232,9 +232,6 @@ def render_density_figure(
     fig.colorbar(mappable, ax=list(axes), shrink=0.8, label="assistance density")
     if title:
         fig.suptitle(title)
-    out_path = Path(out_path)
-    try:
-        fig.savefig(out_path, dpi=dpi)
-    except OSError as exc:
-        raise InputError(f"{out_path}: cannot write image ({exc.strerror or exc})") from None
-    return out_path
+    from map_tools.render import save_figure
+
+    return save_figure(fig, out_path, dpi=dpi)

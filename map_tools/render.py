@@ -103,9 +103,18 @@ def render_map(
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
     fig.tight_layout()
+    return save_figure(fig, out_path, dpi=dpi)
+
+
+def save_figure(fig, out_path: str | Path, *, dpi: int = 150) -> Path:
+    """Write a matplotlib figure, closing it; an unwritable path is an InputError naming it."""
+    import matplotlib.pyplot as plt
+
     out_path = Path(out_path)
     try:
         fig.savefig(out_path, dpi=dpi)
     except OSError as exc:
         raise InputError(f"{out_path}: cannot write image ({exc.strerror or exc})") from None
+    finally:
+        plt.close(fig)
     return out_path

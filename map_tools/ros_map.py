@@ -26,9 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from map_tools.errors import InputError
+from map_tools.errors import InputError, read_yaml_file
 from map_tools.grid import OccupancyGrid
 
 MODES = ("trinary", "scale", "raw")
@@ -63,19 +62,7 @@ def read_map_yaml(yaml_path: str | Path) -> MapMetadata:
     """Parse and validate a map YAML (every key map_server requires; ``mode`` optional)."""
     path = Path(yaml_path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{where}: map YAML not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{where}: cannot read map YAML ({exc.__class__.__name__})") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "syntax error"
-        raise InputError(f"{where}: invalid YAML{at}: {problem}") from None
+    doc = read_yaml_file(path, "map YAML")
     if not isinstance(doc, dict):
         raise InputError(f"{where}: a map YAML must be a mapping of keys, got {type(doc).__name__}")
     for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"):

@@ -35,7 +35,7 @@ from typing import Any, Union
 import numpy as np
 import yaml
 
-from map_tools.errors import InputError
+from map_tools.errors import InputError, read_yaml_file
 from map_tools.grid import FREE, OCCUPIED, OccupancyGrid
 from map_tools.tracks import Track, figure8_vertices, rectangle_vertices
 
@@ -286,18 +286,7 @@ class World:
     @classmethod
     def from_yaml(cls, path: str | Path) -> World:
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise InputError(f"{path}: world file not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: cannot read world file ({exc.__class__.__name__})") from None
-        try:
-            doc = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            at = f" at line {mark.line + 1}" if mark is not None else ""
-            raise InputError(f"{path}: invalid YAML{at}: {getattr(exc, 'problem', None) or 'syntax error'}") from None
+        doc = read_yaml_file(path, "world file")
         world = cls.from_dict(doc, where=str(path), base=path.parent)
         world.source = path
         return world
