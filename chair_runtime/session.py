@@ -240,7 +240,8 @@ class SimulatedSession:
         cfg = self.config
         state = self.chair.state()
         hip1 = self.haptics.hip1
-        obs = Observation(t=self.t, pose=state.pose, velocity=state.odometry_velocity, scan=self.scan, user_command=hip1)
+        obs = Observation(t=self.t, pose=state.pose, velocity=state.odometry_velocity, scan=self.scan,
+                          user_command=hip1, own_command=self.haptics.hip2)
         intent1 = self.user.step(obs, CONTROL_DT)
         intent2, hip2_vel, grip = np.zeros(2), None, 1.0
         if self.assistant is not None:

@@ -337,11 +337,13 @@ def test_danger_of_a_static_chair_is_the_clearance_deficit() -> None:
     judge = SimulatedAssistant(params, np.random.default_rng(0))
     ahead = judge.assess(obs(scan_of_point(1.0, 0.0), v=0.0, user=(0.8, 0.0)))
     assert ahead.danger == pytest.approx(1 - 0.45 / 0.6)  # 0.45 m gap from the front edge
-    np.testing.assert_allclose(ahead.intent, [-ahead.danger * 0.8, 0.0], atol=1e-12)
+    brake = lambda b: max(0.0, 2.0 * b - 1.0)  # noqa: E731 - braking only in the upper half of danger
+    np.testing.assert_allclose(ahead.levels, [brake(ahead.danger), ahead.danger], atol=1e-12)
+    np.testing.assert_allclose(ahead.intent, [-brake(ahead.danger) * 0.8, 0.0], atol=1e-12)
     left = judge.assess(obs(scan_of_point(0.0, 0.6), v=0.0, user=(0.5, 0.0)))
     b = 1 - (0.6 - FOOTPRINT_WIDTH / 2) / 0.6
     assert left.danger == pytest.approx(b)
-    np.testing.assert_allclose(left.intent, [-b * 0.5, -b * math.tanh(0.6 / 0.15)], atol=1e-12)
+    np.testing.assert_allclose(left.intent, [-brake(b) * 0.5, -b * math.tanh(0.6 / 0.15)], atol=1e-12)
 
 
 def test_danger_grows_toward_a_conflict_at_the_horizon() -> None:
@@ -351,7 +353,9 @@ def test_danger_grows_toward_a_conflict_at_the_horizon() -> None:
     judge = SimulatedAssistant(params, np.random.default_rng(0))
     near = judge.assess(obs(scan_of_point(1.3, 0.0), v=0.5, user=(0.6, 0.0)))
     assert near.danger == pytest.approx(0.5)
-    np.testing.assert_allclose(near.intent, [-0.3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(near.intent, [0.0, 0.0], atol=1e-12)  # worried, not braking yet
+    nearer = judge.assess(obs(scan_of_point(1.0, 0.0), v=0.5, user=(0.6, 0.0)))
+    assert nearer.danger > 0.5 and nearer.intent[0] == pytest.approx(-0.6 * (2 * nearer.danger - 1))
     scores = arc_threat(np.array([[1.3, 0.0], [2.0, 0.0]]), 0.5, 0.0, horizon=2.0, clearance=0.5)
     np.testing.assert_allclose(scores.urgency, [0.5, 0.0])  # 2 m ahead: 1 − 0.45/0.5 − 1 < 0
     np.testing.assert_allclose(scores.nearness, [1.0, 0.1])
@@ -373,7 +377,7 @@ def test_assistant_slows_and_steers_away_from_an_obstacle_ahead() -> None:
     params = quiet(AssistantParams())
     outs = {}
     for side, y in (("right", -0.35), ("left", 0.35)):
-        scan = scan_of_circles([(1.4, y, 0.25)])
+        scan = scan_of_circles([(1.0, y, 0.25)])  # imminent: she brakes as well as steers
         assistant = SimulatedAssistant(params, np.random.default_rng(0))
         outs[side] = run_assistant(assistant, obs(scan, v=0.5, user=(0.8, 0.0)))[-1]
     assert outs["right"][0] < -0.1 and outs["left"][0] < -0.1  # pushes back against the user
@@ -431,8 +435,9 @@ def test_assistant_sees_only_scan_velocity_and_user_command() -> None:
         np.testing.assert_array_equal(out_a, out_b)
     assert a.engagement > 0.1  # and it was actually assisting
     judge = SimulatedAssistant(params, np.random.default_rng(9))
-    harder = judge.assess(obs(scan, v=0.5, w=0.1, user=(1.0, 0.0)))
-    softer = judge.assess(obs(scan, v=0.5, w=0.1, user=(0.2, 0.0)))
+    imminent = scan_of_point(0.9, 0.0)
+    harder = judge.assess(obs(imminent, v=0.5, w=0.1, user=(1.0, 0.0)))
+    softer = judge.assess(obs(imminent, v=0.5, w=0.1, user=(0.2, 0.0)))
     assert harder.intent[0] < softer.intent[0] < 0.0  # pushes back harder against a harder push
 
 
@@ -480,3 +485,18 @@ def test_user_leans_on_the_stick_when_the_chair_is_slower_than_wanted() -> None:
     # feed-forward alone would push 2 × 0.3 = 0.6 and get 0.2; the integral brings it to ≈ 0.9
     assert straight.mean() > 0.8
     assert vel[0] / V_MAX == pytest.approx(0.3, abs=0.05)
+
+
+def test_assistant_rides_along_on_the_axes_she_does_not_take() -> None:
+    """Calm: her output is her own stick position (no force); alarmed: her push takes over."""
+    assistant = SimulatedAssistant(quiet(AssistantParams(), reaction_delay=0.0, smoothing_tau=0.0),
+                                   np.random.default_rng(0))
+    own = np.array([0.35, -0.1])
+    calm = obs(scan_of_circles([]), v=0.3)
+    calm = dataclasses.replace(calm, own_command=own)
+    np.testing.assert_allclose(assistant.step(calm, DT), own, atol=1e-12)
+    alarmed = dataclasses.replace(obs(scan_of_point(0.9, 0.0), v=0.5, user=(0.9, 0.0)), own_command=own)
+    judged = assistant.assess(alarmed)
+    out = assistant.step(alarmed, DT)
+    np.testing.assert_allclose(out, (1 - judged.levels) * own + judged.intent, atol=1e-12)
+    assert out[0] < 0.0  # braking took the linear axis

@@ -83,6 +83,7 @@ class Observation:
     velocity: np.ndarray
     scan: LaserScan | None = None
     user_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    own_command: np.ndarray = field(default_factory=lambda: np.zeros(2))  # the person's own device
 
     def __post_init__(self) -> None:
         try:
@@ -95,6 +96,7 @@ class Observation:
         object.__setattr__(self, "pose", _vector("observation.pose", self.pose, 3))
         object.__setattr__(self, "velocity", _vector("observation.velocity", self.velocity, 2))
         object.__setattr__(self, "user_command", _vector("observation.user_command", self.user_command, 2))
+        object.__setattr__(self, "own_command", _vector("observation.own_command", self.own_command, 2))
         if self.scan is not None and not isinstance(self.scan, LaserScan):
             raise InputError(f"observation.scan: expected a LaserScan, got {type(self.scan).__name__}")
 
@@ -525,8 +527,9 @@ def arc_threat(
 class Assessment(NamedTuple):
     """The assistant's judgement of one observation, before her delay, lag and noise."""
 
-    intent: np.ndarray  # (linear, angular) she means to push
+    intent: np.ndarray  # (linear, angular) she means to push, at full engagement on both axes
     danger: float  # 0 (hands off) … 1 (collision now)
+    levels: np.ndarray = np.zeros(2)  # how much she takes each axis: (braking, steering) in [0, 1]
 
 
 class SimulatedAssistant:
@@ -537,13 +540,16 @@ class SimulatedAssistant:
         b      = max_i urgency_i(points, v, w; T, c)    (danger, see ``arc_threat``)
         f_i    = (urgency_i + nearness_i) / 2           (how close the chair will get, how soon)
         side   = −Σ ω_i tanh(y_i / σ) / Σ ω_i,   ω_i = f_i exp((f_i − max f) / τ)
-        intent = gain · b · (−u_lin, side)
-    so she steers away from the side of the worst points. Pushing back a fraction g·b of the
-    user's forward push x₁ scales the negotiated command (NIP ≈ (x₁ + x₂)/3 with equal springs
-    and both devices held) by (1 − g·b): she slows the chair relative to what the user asks for.
-    The intent (with b) passes her reaction delay and a first-order lag (``smoothing_tau``); OU
-    hand noise scaled by the lagged engagement b is added, so she is exactly 0 (hands off,
-    device centred) while there is nothing to fear.
+        levels = (brake, steer) = (clip(2b − 1, 0, 1), b)
+        push   = gain · (−u_lin, side)
+        intent = own + levels ⊙ (push − own)             (per axis)
+    so she steers away from the side of the worst points as soon as she worries, and pushes back
+    against the user's forward push x₁ only as the conflict becomes imminent. On an axis she does
+    not take she rides along with her own device (``own``: where her stick is now, so her hand
+    adds no force there) instead of holding it at centre — a held-centred stick would halve the
+    chair's command (NIP ≈ (x₁ + x₂)/3) and stall it in the deadband. The push and the levels pass
+    her reaction delay and a first-order lag (``smoothing_tau``); OU hand noise scaled by her
+    engagement max(levels) is added, so she adds nothing while there is nothing to fear.
     """
 
     _SIDE_SCALE = 0.15  # m: lateral offset at which a point counts as fully on one side
@@ -564,14 +570,14 @@ class SimulatedAssistant:
         self.params, self._rng = params, rng
         self.footprint = (float(fp[0]), float(fp[1]))
         self._t = 0.0
-        self._delay = DelayLine(params.reaction_delay, np.zeros(3))
-        self._lagged = np.zeros(3)  # (linear, angular, engagement)
+        self._delay = DelayLine(params.reaction_delay, np.zeros(4))
+        self._lagged = np.zeros(4)  # (linear, angular) intent, (braking, steering) levels
         self._noise = OrnsteinUhlenbeck(params.noise_std, params.noise_tau)
 
     @property
     def engagement(self) -> float:
-        """Delayed, smoothed danger in [0, 1]: how much she is holding the device right now."""
-        return float(self._lagged[2])
+        """Delayed, smoothed max(braking, steering) in [0, 1]: how firmly she holds the device now."""
+        return float(self._lagged[2:].max())
 
     def assess(self, obs: Observation) -> Assessment:
         """The deterministic part: what she would push for this observation (no delay/noise)."""
@@ -587,22 +593,26 @@ class SimulatedAssistant:
         # She lets small threats pass: the user is driving, and she steps in past her tolerance.
         danger = max(0.0, (threat - p.tolerance) / (1.0 - p.tolerance))
         if danger <= 0.0:
-            return Assessment(np.zeros(2), 0.0)
+            return Assessment(np.zeros(2), 0.0, np.zeros(2))
         focus = 0.5 * (scores.urgency + scores.nearness)
         weight = focus * np.exp((focus - focus.max()) / self._SIDE_TEMPERATURE)
         side = -float(np.sum(weight * np.tanh(points[:, 1] / self._SIDE_SCALE)) / np.sum(weight))
-        intent = p.gain * danger * np.array([-float(obs.user_command[0]), side])
-        return Assessment(np.clip(intent, -1.0, 1.0), danger)
+        # Steer away early; brake only as a conflict becomes imminent (the upper half of danger).
+        levels = np.array([min(1.0, max(0.0, 2.0 * danger - 1.0)), danger])
+        intent = p.gain * levels * np.array([-float(obs.user_command[0]), side])
+        return Assessment(np.clip(intent, -1.0, 1.0), danger, levels)
 
     def step(self, obs: Observation, dt: float) -> np.ndarray:
         """The assistant's intent (linear, angular) in [−1, 1] after ``dt`` more seconds."""
         dt = _positive("dt", dt)
         self._t += dt
         judged = self.assess(obs)
-        self._delay.push(self._t, np.append(judged.intent, judged.danger))
+        self._delay.push(self._t, np.concatenate([judged.intent, judged.levels]))
         target = self._delay.get(self._t)
         tau = self.params.smoothing_tau
         k = 1.0 if tau == 0.0 else -math.expm1(-dt / tau)  # exact first-order lag for held input
         self._lagged += k * (target - self._lagged)
         noise = self._noise.step(dt, self._rng)
-        return np.clip(self._lagged[:2] + self._lagged[2] * noise, -1.0, 1.0)
+        intent, levels = self._lagged[:2], self._lagged[2:]
+        ride_along = (1.0 - levels) * obs.own_command  # axes she does not take follow her stick
+        return np.clip(ride_along + intent + self.engagement * noise, -1.0, 1.0)
