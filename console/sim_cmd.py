@@ -53,6 +53,8 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--camera", action="store_true", help="render and record the front camera (off by default)")
     g.add_argument("--localise", nargs="?", const="known", choices=("known", "global"),
                    help="run scan matcher + AMCL; 'global' starts without an initial pose")
+    g.add_argument("--kidnap", type=float, default=None, metavar="S",
+                   help="teleport the chair to the track's far side at S seconds (tests AMCL recovery)")
     g.add_argument("--max-lap-time", type=float, default=120.0, metavar="S",
                    help="give up a lap after this many simulated seconds (default 120)")
     w = p.add_argument_group("world (choose one)")
@@ -88,6 +90,7 @@ def session_config(args: argparse.Namespace):
         model_path=args.model,
         localise=args.localise,
         max_lap_time_s=args.max_lap_time,
+        kidnap_at_s=args.kidnap,
     )
 
 

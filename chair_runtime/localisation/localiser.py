@@ -1,0 +1,170 @@
+"""The chair's localisation chain: scan matcher (odom → base_link) feeding AMCL (map → odom).
+
+Per combined scan (10 Hz):
+
+1. odometry: the scan matcher registers the scan, with the IMU yaw rate as its rotation prior,
+   giving odom → base. (``odometry="wheel"`` uses the wheel odometry instead; measured in the
+   simulated lab, the scan matcher is the better AMCL input, see ``LocaliserParams``.)
+2. AMCL steps on that odometry and the scan (which is already in base_link, so the laser pose in
+   base is the identity). When its update gate lets the step through, the correction
+
+       T_map←odom = T_map←base(AMCL) ⊕ T_odom←base(odometry at that scan)⁻¹
+
+   is refreshed (ROS amcl publishes exactly this transform).
+3. the pose is T_map←odom ⊕ T_odom←base(latest odometry): available at every scan, although
+   AMCL itself moves only every 0.25 m / 0.2 rad.
+
+Pure: no I/O, no clocks; all randomness from the given generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
+from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
+from chair_runtime.scan import LaserScan
+from map_tools.errors import InputError
+from map_tools.grid import OccupancyGrid
+
+MODES = ("known", "global")
+ODOMETRY_SOURCES = ("scan", "wheel")
+#: particles handed to the log / display at most
+MAX_DISPLAY_PARTICLES = 200
+
+
+def _runtime_amcl_params() -> AmclParams:
+    """nav2's defaults except, each measured on figure-8 laps in the simulated lab:
+
+    - recovery on (alpha_slow 0.001, alpha_fast 0.1): the chair must survive a kidnap;
+    - alpha1..4 0.05 (nav2 0.2, tuned for slipping robot bases): the chair's odometry drifts
+      about 1 cm and 0.4° per 5 s; 0.2 spreads the cloud far wider than that, and the RMSE
+      is 5.5–6 cm instead of 3 cm;
+    - update_min_d / update_min_a 0.1 m / 0.1 rad (nav2 0.25 / 0.2): a slow chair otherwise
+      goes seconds between corrections;
+    - max_particles 5000 (nav2 2000): global localisation in the lab then converges at the
+      first distinctive place; with 2000 it sometimes locks onto a wrong corridor. KLD brings
+      tracking back down to min_particles (500), so the per-scan cost is unchanged there.
+    """
+    return AmclParams(
+        alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
+        update_min_d=0.1, update_min_a=0.1,
+        max_particles=5000,
+        recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
+    )
+
+
+@dataclass(frozen=True)
+class LocaliserParams:
+    """How the chain is wired; the filters' own parameters live in their dataclasses."""
+
+    amcl: AmclParams = field(default_factory=_runtime_amcl_params)
+    scan_matcher: ScanMatcherParams = field(default_factory=ScanMatcherParams)
+    odometry: str = "wheel"  # "wheel" or "scan" (laser odometry, IMU prior); see the module doc
+    initial_sigma_xy: float = 0.1  # m: spread of the "known" start around the given pose
+    initial_sigma_yaw: float = 0.05  # rad
+
+    def __post_init__(self) -> None:
+        if self.odometry not in ODOMETRY_SOURCES:
+            raise InputError(f"localiser params: odometry must be one of {ODOMETRY_SOURCES}, got {self.odometry!r}")
+        for name in ("initial_sigma_xy", "initial_sigma_yaw"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"localiser params: {name} must be > 0, got {value}")
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        return np.diag([self.initial_sigma_xy**2, self.initial_sigma_xy**2, self.initial_sigma_yaw**2])
+
+
+def invert(pose: np.ndarray) -> np.ndarray:
+    """T⁻¹ of an SE(2) pose, so that compose(T, invert(T)) = identity."""
+    return between(np.asarray(pose, dtype=float), np.zeros(3))
+
+
+class Localiser:
+    """Scan matcher + AMCL, stepped once per combined scan; see the module docstring."""
+
+    def __init__(
+        self,
+        grid: OccupancyGrid,
+        *,
+        mode: str,
+        initial_pose: np.ndarray,
+        rng: np.random.Generator,
+        params: LocaliserParams | None = None,
+    ) -> None:
+        if mode not in MODES:
+            raise InputError(f"localise: mode must be one of {MODES}, got {mode!r}")
+        pose = np.asarray(initial_pose, dtype=float)
+        if pose.shape != (3,) or not np.isfinite(pose).all():
+            raise InputError(f"localise: initial_pose must be a finite (x, y, yaw), got {initial_pose!r}")
+        self.params = params or LocaliserParams()
+        self.mode = mode
+        self.amcl = Amcl(grid, self.params.amcl, rng=rng)
+        self.scan_matcher = ScanMatcher(self.params.scan_matcher)
+        if mode == "known":
+            self.amcl.set_initial_pose(pose, self.params.initial_covariance)
+        else:
+            self.amcl.global_localisation()
+        self._t: float | None = None
+        self._odom = np.zeros(3)  # latest odom → base used by AMCL
+        self._map_odom: np.ndarray | None = None  # map → odom, once AMCL has seen a scan with returns
+        self._last_estimate: AmclEstimate | None = None
+
+    @property
+    def odometry(self) -> np.ndarray:
+        """The latest odom → base pose fed to AMCL."""
+        return self._odom.copy()
+
+    @property
+    def map_to_odom(self) -> np.ndarray | None:
+        """The current correction T_map←odom (None before the first estimate)."""
+        return None if self._map_odom is None else self._map_odom.copy()
+
+    @property
+    def estimate(self) -> AmclEstimate | None:
+        """AMCL's last estimate (pose at its last filter step, covariance, clusters)."""
+        return self._last_estimate
+
+    def update(
+        self, t: float, scan: LaserScan, *, odom_pose: np.ndarray, imu_yaw_rate: float
+    ) -> np.ndarray | None:
+        """Take one combined scan at time ``t``; returns the map pose (x, y, yaw) or None."""
+        if not np.isfinite(t) or (self._t is not None and t <= self._t):
+            raise InputError(f"localise: scan times must be finite and increasing, got {t} after {self._t}")
+        wheel = np.asarray(odom_pose, dtype=float)
+        if wheel.shape != (3,) or not np.isfinite(wheel).all():
+            raise InputError(f"localise: odom_pose must be a finite (x, y, yaw), got {odom_pose!r}")
+        dt = None if self._t is None else t - self._t
+        self._t = float(t)
+        if self.params.odometry == "scan":
+            if dt is None:  # the first scan defines the scan matcher's odom frame: pose 0
+                self.scan_matcher.update(scan, dt=1.0, imu_yaw_rate=None)
+            else:
+                self.scan_matcher.update(scan, dt=dt, imu_yaw_rate=imu_yaw_rate)
+            self._odom = self.scan_matcher.pose
+        else:
+            self._odom = wheel.copy()
+
+        has_returns = bool(scan.valid_mask().any())
+        if self._map_odom is None and not has_returns:
+            return None  # keep AMCL's ungated first step for the first scan it can weigh
+        estimate = self.amcl.update(self._odom, scan)
+        if estimate is not None and has_returns:
+            self._last_estimate = estimate
+            self._map_odom = compose(estimate.pose, invert(self._odom))
+        if self._map_odom is None:
+            return None
+        return compose(self._map_odom, self._odom)
+
+    def display_particles(self) -> np.ndarray:
+        """(k ≤ 200, 3) particles: an even stride through the set (deterministic, so logging does
+        not consume the filter's random stream; weights are uniform after each resample)."""
+        particles = self.amcl.particles
+        n = particles.shape[0]
+        if n <= MAX_DISPLAY_PARTICLES:
+            return particles.copy()
+        return particles[np.linspace(0, n - 1, MAX_DISPLAY_PARTICLES).round().astype(np.intp)].copy()
