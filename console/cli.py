@@ -22,6 +22,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "console.sim_cmd",
     "console.bench_cmd",
     "console.metrics_cmd",
+    "console.review_cmd",
+    "console.screenshot_cmd",
     "console.protocol_cmd",
 )
 

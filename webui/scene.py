@@ -30,7 +30,9 @@ def occupancy_image(grid: OccupancyGrid, *, upsample: int | None = None) -> np.n
     """RGB picture of a grid in rviz's palette, upsampled by nearest neighbour.
 
     The client filters textures linearly, so without upsampling single cells would blur.
-    Rows are flipped so image row 0 is the map's top edge.
+    Rows stay in the grid's order (row 0 = the map's bottom edge): viser lays image rows toward
+    +y (SPEC §7), which a screenshot of the lab confirms (the desk at x ≈ 7.6, y ≈ 5.55 shows
+    top-right in a +y-up view).
     """
     cells = grid.cells
     rgb = np.empty(cells.shape + (3,), dtype=np.uint8)
@@ -41,7 +43,7 @@ def occupancy_image(grid: OccupancyGrid, *, upsample: int | None = None) -> np.n
     if upsample is None:
         upsample = max(1, min(8, 2048 // max(cells.shape)))
     rgb = np.repeat(np.repeat(rgb, upsample, axis=0), upsample, axis=1)
-    return np.ascontiguousarray(rgb[::-1])
+    return np.ascontiguousarray(rgb)
 
 
 def _map_centre(grid: OccupancyGrid) -> tuple[float, float, float, float]:
@@ -67,7 +69,7 @@ class MapLayer:
         """Show an RGBA heatmap (rows from the map's bottom, like the grid) over the map."""
         cx, cy, w, h = _map_centre(self._grid)
         handle = self._server.scene.add_image(
-            f"{self._name}/heatmap_{key}", np.ascontiguousarray(rgba[::-1]), w, h,
+            f"{self._name}/heatmap_{key}", np.ascontiguousarray(rgba), w, h,
             format="png", position=(cx, cy, Z_HEATMAP), cast_shadow=False, receive_shadow=False,
             visible=visible,
         )
@@ -143,3 +145,46 @@ def set_top_down_view(server: viser.ViserServer, grid: OccupancyGrid, client: vi
         c.camera.up_direction = (0.0, 1.0, 0.0)
         c.camera.position = (cx, cy - 0.35 * distance, distance)
         c.camera.look_at = (cx, cy, 0.0)
+
+
+def _arrow_mesh(length: float, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flat triangle pointing along +x (a particle's heading), centred on its pose."""
+    vertices = np.array([[0.6 * length, 0.0, 0.0], [-0.4 * length, 0.5 * width, 0.0],
+                         [-0.4 * length, -0.5 * width, 0.0]], dtype=np.float32)
+    return vertices, np.array([[0, 1, 2]], dtype=np.uint32)
+
+
+class ParticlesLayer:
+    """AMCL particles as one batch of heading arrows (SPEC §7: batched meshes).
+
+    The batch has a fixed capacity, because viser validates the batched arrays together and a
+    batch cannot change size property by property; unused slots are parked below the floor.
+    """
+
+    def __init__(self, server: viser.ViserServer, *, name: str = "/particles", capacity: int = 500,
+                 color: tuple[int, int, int] = (240, 140, 20), length: float = 0.25, width: float = 0.12) -> None:
+        vertices, faces = _arrow_mesh(length, width)
+        self.capacity = int(capacity)
+        self._positions = np.zeros((self.capacity, 3), dtype=np.float32)
+        self._positions[:, 2] = -10.0
+        self._wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32), (self.capacity, 1))
+        self.handle = server.scene.add_batched_meshes_simple(
+            name, vertices, faces, batched_wxyzs=self._wxyzs, batched_positions=self._positions,
+            batched_colors=color, side="double", cast_shadow=False, receive_shadow=False, lod="off",
+        )
+
+    def update(self, poses: np.ndarray) -> None:
+        """Show (k, 3) particle poses (x, y, yaw); beyond ``capacity`` every k/capacity-th one."""
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        if len(poses) > self.capacity:
+            poses = poses[np.linspace(0, len(poses) - 1, self.capacity).astype(int)]
+        k = len(poses)
+        positions = np.zeros((self.capacity, 3), dtype=np.float32)
+        positions[:k, :2] = poses[:, :2]
+        positions[:k, 2] = Z_PARTICLES
+        positions[k:, 2] = -10.0
+        wxyzs = self._wxyzs.copy()
+        half = 0.5 * poses[:, 2]
+        wxyzs[:k] = np.column_stack([np.cos(half), np.zeros(k), np.zeros(k), np.sin(half)])
+        self.handle.batched_positions = positions
+        self.handle.batched_wxyzs = wxyzs
