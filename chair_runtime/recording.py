@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import struct
 from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -217,11 +218,24 @@ class SessionLog:
         return np.array([s.stamp for s in self.scans])
 
 
-def _columns(samples: list[Message]) -> dict[str, np.ndarray]:
-    if not samples:
+def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> dict[str, np.ndarray]:
+    """Columns of a bulk topic, validated as a whole (per-message pydantic is too slow for
+    review): every row must carry exactly the model's fields, and every number be finite."""
+    if not rows:
         return {}
-    rows = [s.model_dump() for s in samples]
-    return {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+    fields = set(model.model_fields)
+    for i, row in enumerate(rows):
+        if row.keys() != fields:
+            bad = sorted(set(row) ^ fields)
+            raise InputError(f"{path}: bad message {i} on {topic}: fields {', '.join(bad)} do not match {model.schema_name}")
+    try:
+        columns = {k: np.asarray([r[k] for r in rows]) for k in model.model_fields}
+    except ValueError as exc:
+        raise InputError(f"{path}: bad values on {topic}: {exc}".splitlines()[0]) from None
+    for k, col in columns.items():
+        if col.dtype.kind not in "fiub" or (col.dtype.kind == "f" and not np.isfinite(col).all()):
+            raise InputError(f"{path}: bad values on {topic}: field {k} must hold finite numbers")
+    return columns
 
 
 def _iter_json(path: Path) -> Iterator[tuple[str, str, dict]]:
@@ -232,7 +246,7 @@ def _iter_json(path: Path) -> Iterator[tuple[str, str, dict]]:
                 yield channel.topic, (schema.name if schema else ""), json.loads(message.data)
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
-    except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
+    except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
         raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
 
 
@@ -242,14 +256,16 @@ def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
     by_topic: dict[str, list[Any]] = defaultdict(list)
     counts: dict[str, int] = defaultdict(int)
     info: SessionInfo | None = None
-    models = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample, TOPIC_LAPS: LapEvent}
+    bulk = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample}
     for topic, schema_name, payload in _iter_json(path):
         counts[topic] += 1
         try:
             if topic == TOPIC_SESSION:
                 info = SessionInfo.model_validate(payload)
-            elif topic in models:
-                by_topic[topic].append(models[topic].model_validate(payload))
+            elif topic in bulk:
+                by_topic[topic].append(payload)
+            elif topic == TOPIC_LAPS:
+                by_topic[topic].append(LapEvent.model_validate(payload))
             elif schema_name == "foxglove.LaserScan":
                 by_topic[topic].append(_scan_from_json(payload))
             elif schema_name == "foxglove.PoseInFrame":
@@ -271,8 +287,8 @@ def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
     return SessionLog(
         path=path,
         info=info,
-        haptics=_columns(by_topic[TOPIC_HAPTICS]),
-        chair=_columns(by_topic[TOPIC_CHAIR]),
+        haptics=_columns(path, TOPIC_HAPTICS, HapticsSample, by_topic[TOPIC_HAPTICS]),
+        chair=_columns(path, TOPIC_CHAIR, ChairSample, by_topic[TOPIC_CHAIR]),
         laps=list(by_topic[TOPIC_LAPS]),
         scans=list(by_topic[TOPIC_SCAN]),
         poses=poses,

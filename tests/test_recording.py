@@ -118,3 +118,18 @@ def test_crash_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
         except Exception:
             pass
     assert n > 0.5 * 200 * 6
+
+
+def test_tiny_or_tampered_logs_raise_input_error(tmp_path: Path) -> None:
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(b"\x89MC")
+    with pytest.raises(InputError, match="tiny.mcap"):
+        read_session(tiny)
+    # a haptics sample with a missing field, written by hand under the real schema
+    path = tmp_path / "tampered.mcap"
+    with SessionWriter(path, INFO) as log:
+        good = _haptics(0.0).model_dump(mode="json")
+        bad = {k: v for k, v in good.items() if k != "nip"}
+        log._write(TOPIC_HAPTICS, HapticsSample.schema_name, HapticsSample.json_schema(), bad, 0.0)
+    with pytest.raises(InputError, match="nip"):
+        read_session(path)
