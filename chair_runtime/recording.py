@@ -242,7 +242,8 @@ def _iter_json(path: Path) -> Iterator[tuple[str, str, dict]]:
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
+            # written in time order; file order avoids the reader's heap merge (a third of the time)
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
                 yield channel.topic, (schema.name if schema else ""), json.loads(message.data)
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
