@@ -19,6 +19,8 @@ from map_tools.errors import InputError
 COMMAND_MODULES: tuple[str, ...] = (
     "console.map_cmd",
     "console.demo_cmd",
+    "console.chair_cmd",
+    "console.console_cmd",
     "console.sim_cmd",
     "console.bench_cmd",
     "console.metrics_cmd",

@@ -18,6 +18,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.sensors",
     "console.benchmarks.transport",
     "console.benchmarks.gp",
+    "console.benchmarks.runtime",
 )
 
 

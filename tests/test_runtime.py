@@ -1,0 +1,282 @@
+"""The chair runtime on loopback: deadline loops, watchdogs, E-stop, floods, ACL, services.
+
+Timing claims are checked on the runtime's own clock (its recorded event time minus its recorded
+input time), never against the test's wall clock.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from chair_runtime import protocol as p
+from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
+from chair_runtime.session import SessionConfig
+from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
+
+CHAIR = f"rt-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
+USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}
+LOOP_MARGIN_S = 0.05  # scheduling slack of the 1 kHz loop on a loaded two-core machine
+
+
+def _config(tmp_path: Path, **kw) -> RuntimeConfig:
+    return RuntimeConfig(session=SessionConfig(laps=1000, assist="human"), camera=False, localise=False,
+                         recordings_dir=tmp_path, **kw)
+
+
+def _until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if send is not None:
+            send()
+        if done():
+            return True
+        time.sleep(0.01)
+    return done()
+
+
+def _ask(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 5.0) -> p.StatusReply:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return console.query(name, request, timeout_s=0.5)
+        except QueryTimeout:
+            if time.monotonic() > deadline:
+                raise
+
+
+def _event_after(rt: ChairRuntime, kind: str, after: float, timeout_s: float = 3.0) -> SafetyEvent:
+    found: list[SafetyEvent] = []
+
+    def seen() -> bool:
+        found[:] = [e for e in list(rt.events) if e.kind == kind and e.t > after]
+        return bool(found)
+
+    assert _until(seen, timeout_s), f"no {kind} event after t = {after:.3f}: {list(rt.events)[-5:]}"
+    return found[0]
+
+
+class _Stream:
+    """A device publishing at ``rate_hz`` on its own thread until stopped (a console or user rig)."""
+
+    def __init__(self, console: ConsoleLink, name: str, make: Callable[[int], p.Message], rate_hz: float = 50.0):
+        self._stop = threading.Event()
+        self.sent = 0
+
+        def loop() -> None:
+            while not self._stop.is_set():
+                self.sent += 1
+                console.publish(name, make(self.sent))
+                time.sleep(1.0 / rate_hz)
+
+        self._thread = threading.Thread(target=loop, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:  # the console is killed: nothing more is sent
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+@pytest.fixture
+def port() -> int:
+    return free_tcp_port()
+
+
+@pytest.fixture
+def runtime(port: int, tmp_path: Path) -> Iterator[ChairRuntime]:
+    with ChairRuntime(_config(tmp_path), TransportConfig.loopback(CHAIR, listen_port=port)) as rt:
+        yield rt
+
+
+@pytest.fixture
+def console(runtime: ChairRuntime, port: int) -> Iterator[ConsoleLink]:
+    with ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as link:
+        assert link.wait_for_chair(timeout_s=5.0)
+        yield link
+
+
+def _assist(seq: int, sender: str = "ot1", hip=(0.6, 0.3)) -> p.AssistantInput:
+    return p.AssistantInput(t=0.0, sender=sender, seq=seq, hip=list(hip), hip_vel=[0.0, 0.0])
+
+
+# --- deadline loops -----------------------------------------------------------------------------
+
+
+def test_period_stats_are_the_interval_error() -> None:
+    stats = PeriodStats(0.001)
+    for t in (0.0, 0.001, 0.0025, 0.0035):  # intervals 1.0, 1.5, 1.0 ms → errors 0, 0.5, 0 ms
+        stats.wake(t)
+    p50, p99 = stats.percentiles()
+    assert p50 == pytest.approx(0.0, abs=1e-12)
+    assert p99 == pytest.approx(np.percentile([0.0, 0.0005, 0.0], 99))
+    stats.skipped(3)  # a gap is not a period: the next wake starts a new interval
+    stats.wake(0.01)
+    assert stats.overruns == 3 and len(stats._errors) == 3 and stats.ticks == 5
+
+
+def test_a_loop_that_falls_behind_skips_deadlines_instead_of_bursting() -> None:
+    stop, stats, calls = threading.Event(), PeriodStats(0.01), []
+
+    def step(now: float) -> None:
+        calls.append(now)
+        if len(calls) == 2:
+            time.sleep(0.045)  # 4.5 periods late
+        if len(calls) == 6:
+            stop.set()
+
+    run_periodic(0.01, step, stop, stats)
+    assert stats.overruns >= 3
+    assert min(np.diff(calls[2:])) > 0.005  # no burst of back-to-back catch-up calls
+
+
+# --- safety ---------------------------------------------------------------------------------------
+
+
+def test_killing_the_console_mid_drive_releases_the_assistant_within_200_ms(runtime: ChairRuntime,
+                                                                            console: ConsoleLink) -> None:
+    assert runtime.status().controller == SIM_ASSISTANT
+    _event_after(runtime, "assistant_engaged", 0.0)  # the simulated assistant at start-up
+    asked = runtime.now()
+    reply = _ask(console, "takeover", p.TakeOverRequest(sender="ot1"))
+    assert reply.ok and reply.reason == "ot1 took over from sim-assistant", reply
+    assert runtime.status().controller == "ot1"
+    stream = _Stream(console, "assistant_input", _assist)
+    engaged = _event_after(runtime, "assistant_engaged", asked)
+    assert engaged.controller == "ot1"
+    assert _until(lambda: runtime._out is not None and runtime._out.hip2[0] > 0.3)  # HIP2 follows the pad
+    time.sleep(0.3)
+    stream.stop()
+    last = runtime.last_assistant_input_t
+    released = _event_after(runtime, "assistant_released", last)
+    assert 0.2 < released.t - last <= 0.2 + LOOP_MARGIN_S, (released, last)
+    assert "stale" in released.reason
+    assert runtime.health().assistant_released and runtime.health().counters["assistant_timeouts"] >= 1
+    assert runtime.status().controller == "ot1"  # released, not handed back: no silent take-over
+
+
+def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Path) -> None:
+    with ChairRuntime(_config(tmp_path, user_input="network"), TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
+            ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as user:
+        assert user.wait_for_chair(timeout_s=5.0)
+        assert rt.health().chair_stopped  # never fed: a chair must not move on an input it has not seen
+        stream = _Stream(user, "user_input",
+                         lambda s: p.UserInput(t=0.0, sender="rig", seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
+                         rate_hz=100.0)
+        _event_after(rt, "chair_moving", 0.0)
+        assert _until(lambda: rt._command[0] > 0.0)  # the NIP follows the user past the dead-band
+        stream.stop()
+        last = rt.last_user_input_t
+        stopped = _event_after(rt, "chair_stopped", last)
+        assert 0.1 < stopped.t - last <= 0.1 + LOOP_MARGIN_S, (stopped, last)
+        assert _until(lambda: not rt._command.any())
+
+
+def test_estop_latches_until_an_explicit_reset(runtime: ChairRuntime, console: ConsoleLink) -> None:
+    assert _until(lambda: runtime.health().estop, send=lambda: console.publish("estop", p.EStop(sender="ot1", reason="test")))
+    assert runtime.health().chair_stopped and "e-stop by ot1: test" in runtime.health().reason
+    assert _until(lambda: not runtime._command.any())
+    time.sleep(0.1)
+    assert runtime.health().estop  # latched
+    assert _until(lambda: not runtime.health().estop,
+                  send=lambda: console.publish("estop", p.EStop(sender="ot1", engaged=False)))
+
+
+def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(runtime: ChairRuntime,
+                                                                              console: ConsoleLink) -> None:
+    rng = np.random.default_rng(7)
+    good = {"assistant_input": _assist(1), "estop": p.EStop(sender="ot1", engaged=False),
+            "user_input": p.UserInput(t=0.0, sender="rig", seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
+    for name, msg in good.items():  # the chair's subscribers are known before the flood
+        assert _until(lambda: runtime.link.received[name] > 0, send=lambda: console.publish(name, msg))
+    valid = json.loads(p.encode(good["assistant_input"]))
+    n = 10_000
+    for name in good:
+        k = console.key(name)
+        for i in range(n):
+            if i % 3 == 0:
+                payload = rng.integers(0, 256, 1 + i % 50, dtype=np.uint8).tobytes()
+            elif i % 3 == 1:  # out of range / non-finite values
+                payload = json.dumps(dict(valid, data=dict(valid["data"], hip=[[2.0, 1e999, -3.0][i % 3], 0.0]))).encode()
+            else:  # right envelope, wrong schema for the key, or truncated
+                payload = p.encode(p.StatusRequest()) if i % 2 else p.encode(good["estop"])[:-3]
+            console.session.put(k, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    seq0, ticks0 = runtime._state_seq, runtime.haptic_stats.ticks
+    for name, msg in good.items():  # a good message after the flood: once it lands, so has the flood
+        before = runtime.link.received[name]
+        assert _until(lambda: runtime.link.received[name] > before, timeout_s=20.0,
+                      send=lambda: console.publish(name, msg))
+    for name in good:
+        assert runtime.link.rejected[name] == n, (name, runtime.link.last_rejection.get(name))
+        assert runtime.health().counters[f"rejected_{name}"] == n
+    assert runtime.running
+    assert _until(lambda: runtime._state_seq > seq0 + 5 and runtime.haptic_stats.ticks > ticks0 + 100)
+    assert not runtime.health().estop
+
+
+def test_without_credentials_a_session_cannot_move_the_chair(port: int, tmp_path: Path) -> None:
+    transport = TransportConfig.loopback(CHAIR, listen_port=port, users=USERS)
+    with ChairRuntime(_config(tmp_path), transport) as rt:
+        def console(user: str | None, password: str | None) -> ConsoleLink:
+            return ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port, user=user, password=password))
+
+        with console(None, None) as anon:
+            assert not anon.wait_for_chair(timeout_s=1.0)
+            with pytest.raises(QueryTimeout):
+                anon.query("takeover", p.TakeOverRequest(sender="anon"), timeout_s=0.3)
+            for seq in range(1, 30):
+                anon.publish("assistant_input", _assist(seq, "anon"))
+                anon.publish("estop", p.EStop(sender="anon"))
+        with console("rs1", "view-pw") as viewer:  # watches, cannot command
+            assert viewer.wait_for_chair(timeout_s=5.0)
+            assert _ask(viewer, "status", p.StatusRequest()).controller == SIM_ASSISTANT
+            with pytest.raises(QueryTimeout):
+                viewer.query("takeover", p.TakeOverRequest(sender="rs1"), timeout_s=0.3)
+            for seq in range(1, 30):
+                viewer.publish("estop", p.EStop(sender="rs1"))
+        time.sleep(0.2)
+        assert rt.status().controller == SIM_ASSISTANT and not rt.health().estop
+        assert rt.link.received["assistant_input"] == 0 and rt.link.received["estop"] == 0
+        with console("ot1", "assist-pw") as assistant:
+            assert assistant.wait_for_chair(timeout_s=5.0)
+            assert _ask(assistant, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
+            assert _until(lambda: rt.safety.counters["assistant_accepted"] > 0 and rt.link.received["assistant_input"] > 0,
+                          send=lambda: assistant.publish("assistant_input", _assist(rt.link.received["assistant_input"] + 100)))
+
+
+# --- services ---------------------------------------------------------------------------------------
+
+
+def test_map_mode_and_status_services(runtime: ChairRuntime, console: ConsoleLink) -> None:
+    grid = _ask(console, "map", p.MapRequest()).to_grid()
+    np.testing.assert_array_equal(grid.cells, runtime.grid.cells)
+    assert grid.resolution == runtime.grid.resolution
+    learned = p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC)
+    refused = _ask(console, "mode", learned)
+    assert not refused.ok and "train" in refused.reason and refused.assist is p.AssistSource.HUMAN
+    none = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.NONE, feedback=p.Feedback.NONE))
+    assert none.ok and none.assist is p.AssistSource.NONE and none.feedback is p.Feedback.NONE
+    assert _until(lambda: runtime._pending_haptics is None and runtime._haptics.assistant.name == "NONE")
+    assert _until(lambda: not runtime._out.hip2.any())  # no assistant: HIP2 held at 0
+
+
+def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntime, console: ConsoleLink) -> None:
+    started = _ask(console, "recording", p.RecordingRequest(sender="ot1", action="start", label="demo 1"))
+    assert started.ok and started.recording
+    time.sleep(1.5)
+    stopped = _ask(console, "recording", p.RecordingRequest(sender="ot1", action="stop"))
+    assert stopped.ok and not stopped.recording and runtime.last_recording.is_file()
+    assert not _ask(console, "train", p.TrainRequest(sender="ot1", recording="../../etc/passwd")).ok
+    assert _ask(console, "train", p.TrainRequest(sender="ot1", recording="last")).ok
+    assert runtime.wait_trained(timeout_s=20.0), runtime.training_status
+    assert "trained on" in _ask(console, "status", p.StatusRequest()).reason
+    learned = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC))
+    assert learned.ok and learned.assist is p.AssistSource.LEARNED
+    assert _until(lambda: runtime._haptics.assistant.name == "POLICY")
