@@ -65,8 +65,8 @@ from chair_runtime.session import (
     SessionConfig,
     SimulatedSession,
     Tick,
-    _haptics_sample,
-    _record,
+    haptics_sample,
+    record_tick,
 )
 from chair_runtime.sim.people import Observation
 from chair_runtime.transport import ChairLink, TransportConfig
@@ -231,7 +231,7 @@ class _LiveSimulation(SimulatedSession):
     def physics_step(self, command: np.ndarray) -> LaserScan | None:
         self.chair.step(command, PHYSICS_DT)
         self.t += PHYSICS_DT
-        return self._sense()
+        return self.sense()
 
     def observe(self, hip1: np.ndarray) -> Observation:
         state = self.chair.state()
@@ -461,7 +461,7 @@ class ChairRuntime:
         self.link.publish("scan", CombinedScan.from_scan(scan, t=t))
         if self.sim.localiser is None:
             return
-        estimate, particles = self.sim._localise(scan)  # noqa: SLF001 — the parent's localiser wiring
+        estimate, particles = self.sim.localise(scan)
         if estimate is not None:
             self._estimate = np.asarray(estimate, dtype=float)
         if particles is not None and len(particles):
@@ -495,7 +495,7 @@ class ChairRuntime:
         if out is None:
             return
         state = sim.chair.state()
-        lap = sim._lap(state)  # noqa: SLF001 — lap detection and its summary, as the parent does
+        lap = sim.detect_lap(state)
         if lap is not None:
             self.link.publish("lap", lap)
         self._publish_state(t, out, command, state)
@@ -550,9 +550,9 @@ class ChairRuntime:
         )
         with self._lock:
             intent2 = self._inputs.remote_hip if self.safety.controller not in (None, SIM_ASSISTANT) else self._inputs.sim_intent2
-        haptics = _haptics_sample(t, h, intent1, intent2, command, self._assist is not AssistSource.NONE)
+        haptics = haptics_sample(t, h, intent1, intent2, command, self._assist is not AssistSource.NONE)
         scan = self.sim.scan if self.sim.scan is not None and abs(self.sim.scan.stamp - t) < CONTROL_DT else None
-        _record(writer, Tick(t=t, haptics=haptics, chair=chair, scan=scan, lap=lap, estimate=self._estimate))
+        record_tick(writer, Tick(t=t, haptics=haptics, chair=chair, scan=scan, lap=lap, estimate=self._estimate))
 
     # -- the camera loop ------------------------------------------------------------------------------
     def _camera_step(self, _: float) -> None:

@@ -210,10 +210,10 @@ class SimulatedSession:
             )
         self.localisation_errors: list[tuple[float, float, float]] = []  # (t, position m, yaw rad)
         self._kidnapped = False
-        self._sense()  # the first scans at t = 0, so every observation has one
+        self.sense()  # the first scans at t = 0, so every observation has one
 
     # -- sensors ----------------------------------------------------------------------------
-    def _sense(self) -> LaserScan | None:
+    def sense(self) -> LaserScan | None:
         """Every SCAN_DT: the three lasers' latest scans, combined, motion-compensated to now.
 
         The lasers are not synchronised: laser k scanned (n − 1 − k)·LASER_STAGGER ago, from
@@ -265,29 +265,29 @@ class SimulatedSession:
             command = velocity_command(h.nip)
             self.chair.step(command, PHYSICS_DT)
             self.t += PHYSICS_DT
-            scan = self._sense()
+            scan = self.sense()
             if scan is not None:
                 new_scan = scan
                 if self.localiser is not None:
-                    estimate, particles = self._localise(scan)
+                    estimate, particles = self.localise(scan)
             if self._camera is not None and self.t + 1e-9 >= self._camera_due:
                 jpeg = self._camera.render_jpeg(self.chair.pose)
                 self._camera_due += CAMERA_DT
         state = self.chair.state()
         clearance = footprint_clearance(self.setting.grid, state.pose, self.config.chair)
         self._lap_clearances.append(clearance)
-        haptics_msg = _haptics_sample(self.t, h, intent1, intent2, command, cfg.assist != "none")
+        haptics_msg = haptics_sample(self.t, h, intent1, intent2, command, cfg.assist != "none")
         chair_msg = ChairSample(
             t=self.t, pose=list(map(float, state.pose)), odom_pose=list(map(float, state.odometry_pose)),
             velocity=list(map(float, state.odometry_velocity)), imu_yaw_rate=float(state.imu_yaw_rate),
             collisions=int(state.collisions), in_contact=bool(state.in_contact),
             clearance_m=float(min(clearance, 1e3)),
         )
-        lap = self._lap(state)
+        lap = self.detect_lap(state)
         return Tick(t=self.t, haptics=haptics_msg, chair=chair_msg, scan=new_scan, lap=lap, camera_jpeg=jpeg,
                     estimate=estimate, particles=particles)
 
-    def _localise(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def localise(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Feed the localiser one combined scan; record its error against ground truth."""
         state = self.chair.state()
         pose = self.localiser.update(self.t, scan, odom_pose=state.odometry_pose, imu_yaw_rate=state.imu_yaw_rate)
@@ -317,7 +317,7 @@ class SimulatedSession:
             self.policy_rejected += 1
         return np.asarray(command, dtype=float)
 
-    def _lap(self, state) -> LapEvent | None:
+    def detect_lap(self, state) -> LapEvent | None:
         event = self.laps.update(self.t, state.pose[:2])
         if event is None:
             return None
@@ -345,7 +345,7 @@ class SimulatedSession:
         )
 
 
-def _haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool) -> HapticsSample:
+def haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool) -> HapticsSample:
     v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
     return HapticsSample(
         t=t, hip1=v(h.hip1), hip1_vel=v(h.hip1_vel), hip2=v(h.hip2), hip2_vel=v(h.hip2_vel),
@@ -417,7 +417,7 @@ def run_session(
         while True:
             tick = session.tick()
             if writer is not None:
-                _record(writer, tick)
+                record_tick(writer, tick)
             if tick.lap is not None:
                 lap_started = tick.t
                 if bar is not None:
@@ -479,7 +479,7 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
     return out
 
 
-def _record(writer: SessionWriter, tick: Tick) -> None:
+def record_tick(writer: SessionWriter, tick: Tick) -> None:
     writer.write_message(TOPIC_HAPTICS, tick.haptics, t=tick.t)
     writer.write_message(TOPIC_CHAIR, tick.chair, t=tick.t)
     writer.write_pose(TOPIC_POSE, np.asarray(tick.chair.pose), t=tick.t)
