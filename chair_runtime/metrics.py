@@ -350,7 +350,8 @@ def replay_features(log: SessionLog, options: FeatureOptions) -> np.ndarray:
     scan_t = np.array([s.stamp for s in scans])
     m = len(scans)
     ranges = extract_features_batch(scans, np.zeros((m, 2)), np.zeros((m, 2)), options)[:, : options.n_sectors]
-    idx = np.searchsorted(scan_t, signals.t, side="right") - 1
+    # the scan of the same instant counts as held: clocks summed in floats differ by ulps
+    idx = np.searchsorted(scan_t, signals.t + 1e-6, side="right") - 1
     held = np.where((idx >= 0)[:, None], ranges[np.maximum(idx, 0)], np.nan)
     chair_t = _times(log.chair["t"], f"{log.path}: chair.t")
     vel = _series(log.chair["velocity"], chair_t.size, f"{log.path}: chair.velocity")

@@ -94,8 +94,8 @@ FOXGLOVE_SCHEMAS: dict[str, dict] = {
 
 
 def _stamp(t: float) -> dict[str, int]:
-    sec = math.floor(t)
-    return {"sec": int(sec), "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
+    ns = int(round(t * 1e9))  # carry, never wrap: 1.9999999999 s is 2 s, not 1 s
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
 def _unstamp(stamp: dict[str, int]) -> float:

@@ -210,7 +210,7 @@ class SimulatedSession:
             )
         self.localisation_errors: list[tuple[float, float, float]] = []  # (t, position m, yaw rad)
         self._kidnapped = False
-        self.sense()  # the first scans at t = 0, so every observation has one
+        self._first_scan = self.sense()  # the first scans at t = 0, so every observation has one
 
     # -- sensors ----------------------------------------------------------------------------
     def sense(self) -> LaserScan | None:
@@ -252,7 +252,8 @@ class SimulatedSession:
             hip2_vel = self._hip2_fd(intent2)
         n_phys = round(CONTROL_DT / PHYSICS_DT)
         n_hap = round(PHYSICS_DT / HAPTIC_DT)
-        new_scan, jpeg, estimate, particles = None, None, None, None
+        new_scan, jpeg, estimate, particles = self._first_scan, None, None, None
+        self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
         for _ in range(n_phys):
             if cfg.haptics_single_step:

@@ -26,6 +26,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "console.metrics_cmd",
     "console.review_cmd",
     "console.screenshot_cmd",
+    "console.train_cmd",
+    "console.evaluate_cmd",
     "console.protocol_cmd",
 )
 

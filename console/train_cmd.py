@@ -1,0 +1,135 @@
+"""``tandem train``: learn the assistance policy from demonstration sessions (paper section 4)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = "train the GP assistance policy on the assisted lap(s) of demonstration sessions"
+
+DESCRIPTION = """\
+Fit the one-shot GP assistance policy (SPEC 2.4) on the assisted laps of one or more session
+logs recorded with --assist human: every 20 Hz sample inside a lap window, input = 16 laser
+ranges every 22.5 deg + the chair's (v, w) + the user's joystick, target = the assistant's
+joystick HIP2. Hyper-parameters by maximising the log marginal likelihood (several starts).
+
+The model is written atomically: on any failure an existing --out file is left untouched.
+"""
+
+EPILOG = """\
+examples:
+  tandem sim --subject 3 --assist human --laps 1 --out demo3.mcap
+  tandem train demo3.mcap --out s3.npz                      the paper's one-shot model
+  tandem train demo3.mcap --out s3.npz --json               fit summary as JSON
+  tandem train later3.mcap --append s3.npz --out s3b.npz    grow a model with a new demonstration
+  tandem train demo3.mcap --out s3c.npz --confidence --smoothing 0.2
+"""
+
+JSON_KEYS: tuple[str, ...] = (
+    "n_samples",
+    "length_scale",
+    "signal_variance",
+    "noise_variance",
+    "log_marginal_likelihood",
+    "fit_time_s",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train", help=HELP, description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("sessions", nargs="+", type=Path, metavar="DEMO.mcap", help="demonstration session log(s)")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL.npz", help="write the model here")
+    p.add_argument("--append", type=Path, metavar="MODEL.npz",
+                   help="grow this model: keep its samples and options, add the new sessions' laps, refit")
+    p.add_argument("--json", action="store_true", help="print the fit summary as JSON")
+    p.add_argument("--sampling", choices=("point", "sector_min"), default=None,
+                   help="range features: nearest beam per 22.5 deg (point, the paper; default) or sector minimum")
+    p.add_argument("--scaling", choices=("none", "standardise"), default=None,
+                   help="input scaling: raw units (none, the paper; default) or per-feature standardisation")
+    p.add_argument("--confidence", action="store_true",
+                   help="scale the learned command down where the GP's variance says the state is unfamiliar")
+    p.add_argument("--smoothing", type=float, default=None, metavar="TAU",
+                   help="first-order low-pass of the live command with time constant TAU s (default 0: off)")
+    p.set_defaults(func=run)
+
+
+def _progress(message: str) -> None:
+    print(f"tandem train: {message}", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
+    from chair_runtime.policy.training import demonstration, train_policy
+    from chair_runtime.recording import read_session
+    from map_tools.errors import InputError
+
+    if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
+        raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")
+    out_dir = args.out.resolve().parent
+    if not out_dir.is_dir():
+        raise InputError(f"--out {args.out}: directory {out_dir} does not exist")
+
+    base = load_model(args.append) if args.append is not None else None
+    if base is not None:
+        opts = base.feature_options
+        options = FeatureOptions(
+            n_sectors=opts.n_sectors,
+            sampling=args.sampling or opts.sampling,
+            scaling=args.scaling or opts.scaling,
+        )
+    else:
+        options = FeatureOptions(sampling=args.sampling or "point", scaling=args.scaling or "none")
+
+    logs = []
+    for path in args.sessions:
+        _progress(f"reading {path}")
+        logs.append(read_session(path))
+    demo = demonstration(logs, options)
+    grown = f" + {base.gp.X_train_.shape[0]} from {args.append}" if base is not None else ""
+    _progress(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
+
+    # One BLAS thread, as in `tandem bench`: on a shared machine threaded BLAS waits on preempted
+    # threads and a seconds-long fit turns into minutes.
+    with threadpool_limits(limits=1):
+        t0 = time.perf_counter()
+        policy = train_policy(
+            demo,
+            feature_options=options,
+            base=base,
+            confidence=ConfidenceOptions(enabled=True) if args.confidence else None,
+            smoothing_time_constant=args.smoothing,
+        )
+        fit_time = time.perf_counter() - t0
+    try:
+        save_model(args.out, policy)
+    except OSError as exc:
+        raise InputError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+
+    gp = policy.gp
+    summary = {
+        "n_samples": int(gp.X_train_.shape[0]),
+        "length_scale": gp.length_scale_,
+        "signal_variance": gp.signal_variance_,
+        "noise_variance": gp.noise_variance_,
+        "log_marginal_likelihood": gp.log_marginal_likelihood,
+        "fit_time_s": round(fit_time, 3),
+    }
+    if policy.dropped_at_fit:
+        _progress(f"dropped {policy.dropped_at_fit} sample(s) without a laser scan")
+    _progress(f"wrote {args.out}")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        width = max(map(len, JSON_KEYS))
+        for key in JSON_KEYS:
+            value = summary[key]
+            print(f"{key:<{width}}  {value:d}" if isinstance(value, int) else f"{key:<{width}}  {value:.6g}")
+    return 0
