@@ -10,7 +10,6 @@ rounding of ranges to 0.1 mm.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from chair_runtime.metrics import replay_features
 from chair_runtime.policy import AssistancePolicy, FeatureOptions, load_model
 from chair_runtime.policy.training import demonstration, train_policy
 from chair_runtime.recording import read_session
-from chair_runtime.session import CONTROL_DT, SCAN_DT, SessionConfig, run_session
+from chair_runtime.session import CONTROL_DT, SessionConfig, run_session
 from console.cli import main
 from tests.test_train_cli import tiny_session
 
