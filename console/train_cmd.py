@@ -48,7 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sampling", choices=("point", "sector_min"), default=None,
                    help="range features: nearest beam per 22.5 deg (point, the paper; default) or sector minimum")
     p.add_argument("--scaling", choices=("none", "standardise"), default=None,
-                   help="input scaling: raw units (none, the paper; default) or per-feature standardisation")
+                   help="input scaling: per-feature standardisation (default: with one isotropic length-scale it "
+                        "keeps the 16 ranges in metres from drowning the commands) or raw units (none, the paper)")
     p.add_argument("--confidence", action="store_true",
                    help="scale the learned command down where the GP's variance says the state is unfamiliar")
     p.add_argument("--smoothing", type=float, default=None, metavar="TAU",
@@ -86,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
             scaling=args.scaling or opts.scaling,
         )
     else:
-        options = FeatureOptions(sampling=args.sampling or "point", scaling=args.scaling or "none")
+        options = FeatureOptions(sampling=args.sampling or "point", scaling=args.scaling or "standardise")
 
     logs = []
     for path in args.sessions:

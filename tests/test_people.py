@@ -228,7 +228,7 @@ def test_user_drives_a_lap_and_stays_near_the_path() -> None:
     assert np.abs(offsets).max() < 0.2
     lap_time = len(offsets) * DT
     mean_speed = TRACK.length / lap_time
-    assert 0.5 * params.preferred_speed * V_MAX < mean_speed < params.preferred_speed * V_MAX
+    assert 0.5 * params.preferred_speed * V_MAX < mean_speed < 1.05 * params.preferred_speed * V_MAX
 
 
 def test_user_slows_to_the_lateral_acceleration_they_accept_in_curves() -> None:

@@ -33,8 +33,9 @@ from map_tools.errors import InputError
 
 FOOTPRINT_LENGTH = 1.1  # m, ARTA, centred on base_link (mid-wheel drive)
 FOOTPRINT_WIDTH = 0.65  # m
-# Intents are stick positions inside the device's workspace [−1, 1].
-PUSH_LIMIT = 1.0
+# Intents are where the hand aims; past ±1 it presses the stick against its end stop (the
+# device never leaves [−1, 1]): what a user does when the chair does not respond.
+PUSH_LIMIT = 1.5
 
 # Seed-sequence domain tags: subject k and assistant k come from unrelated streams.
 _USER_STREAM = 0x05E7
