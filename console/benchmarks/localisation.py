@@ -106,17 +106,45 @@ def run(*, quick: bool) -> list[BenchResult]:
 
     t_match = time_per_call(one_scan, min_time_s=min_time)
     error = register(reference, current, np.zeros(3), sm_params).pose - relative
+    ref_points = _scan(grid, truth, rng).points()
+    peer_pose = point_to_point_icp(ref_points, current)
+    t_peer = time_per_call(lambda: point_to_point_icp(ref_points, current), min_time_s=min_time)
+    peer_error = peer_pose - relative
     results.append(
         BenchResult(
             name="scan matcher, one scan (keyframe build + PL-ICP)",
             ours=t_match * 1e3,
-            peer=SCAN_PERIOD_S * 1e3,
+            peer=t_peer * 1e3,
             unit="ms",
-            peer_name="10 Hz scan period",
+            peer_name="textbook point-to-point ICP (SVD, k-d tree, 30 iterations)",
             note=(
-                f"{current.shape[0]} points, prior 13 cm / 3.4° off; error {np.hypot(*error[:2]) * 1e3:.2f} mm, "
-                f"{np.degrees(abs(error[2])):.3f}°"
+                f"{current.shape[0]} points, prior 13 cm / 3.4° off; error ours {np.hypot(*error[:2]) * 1e3:.2f} mm, "
+                f"{np.degrees(abs(error[2])):.3f}°; peer {np.hypot(*peer_error[:2]) * 1e3:.2f} mm, "
+                f"{np.degrees(abs(peer_error[2])):.3f}°; budget {SCAN_PERIOD_S * 1e3:.0f} ms per scan"
             ),
         )
     )
     return results
+
+
+def point_to_point_icp(reference: np.ndarray, points: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """The textbook peer (Besl & McKay): nearest-neighbour pairs, closed-form SVD alignment.
+
+    Returns the pose (x, y, yaw) of ``points``' frame in ``reference``'s frame.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(reference)
+    rot, trans = np.eye(2), np.zeros(2)
+    for _ in range(iterations):
+        moved = points @ rot.T + trans
+        _, idx = tree.query(moved)
+        target = reference[idx]
+        mp, mt = moved.mean(axis=0), target.mean(axis=0)
+        u, _, vt = np.linalg.svd((moved - mp).T @ (target - mt))
+        step = vt.T @ u.T
+        if np.linalg.det(step) < 0:
+            vt[-1] *= -1
+            step = vt.T @ u.T
+        rot, trans = step @ rot, step @ (trans - mp) + mt
+    return np.array([trans[0], trans[1], np.arctan2(rot[1, 0], rot[0, 0])])
