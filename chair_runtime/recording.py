@@ -17,7 +17,7 @@ import json
 import math
 import struct
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -207,7 +207,7 @@ class SessionLog:
     haptics: dict[str, np.ndarray]
     chair: dict[str, np.ndarray]
     laps: list[LapEvent]
-    scans: list[LaserScan] = field(default_factory=list)
+    scans: Sequence[LaserScan] = field(default_factory=list)
     poses: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # topic → (t, poses)
     particles: list[tuple[float, np.ndarray]] = field(default_factory=list)
     camera: list[tuple[float, bytes]] = field(default_factory=list)
@@ -215,7 +215,36 @@ class SessionLog:
 
     @property
     def scan_times(self) -> np.ndarray:
+        if isinstance(self.scans, LazyScans):
+            return self.scans.stamps
         return np.array([s.stamp for s in self.scans])
+
+
+class LazyScans(Sequence):
+    """Scans kept as their JSON bytes and decoded when looked at (review opens fast: the scans
+    are most of a log's bytes, and a slider shows one at a time)."""
+
+    def __init__(self, path: Path, items: list[tuple[float, bytes]]) -> None:
+        self._path = path
+        self._raw = [raw for _, raw in items]
+        self.stamps = np.array([t for t, _ in items])
+        self._cache: dict[int, LaserScan] = {}
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+    def __getitem__(self, index):  # type: ignore[override]
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        i = range(len(self))[index]
+        if i not in self._cache:
+            if len(self._cache) > 256:
+                self._cache.clear()
+            try:
+                self._cache[i] = _scan_from_json(json.loads(self._raw[i]))
+            except (ValueError, KeyError, TypeError) as exc:
+                raise InputError(f"{self._path}: bad scan {i}: {exc}".splitlines()[0]) from None
+        return self._cache[i]
 
 
 def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> dict[str, np.ndarray]:
@@ -238,29 +267,40 @@ def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> 
     return columns
 
 
-def _iter_json(path: Path) -> Iterator[tuple[str, str, dict]]:
+def _iter_raw(path: Path) -> Iterator[tuple[str, str, bytes, int]]:
+    """(topic, schema name, JSON bytes, log time ns) of every message, in file order."""
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
             # written in time order; file order avoids the reader's heap merge (a third of the time)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
-                yield channel.topic, (schema.name if schema else ""), json.loads(message.data)
+                yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
     except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
         raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
 
 
-def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
-    """Load a session log; a bad or foreign file raises InputError naming it."""
+def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: bool = False) -> SessionLog:
+    """Load a session log; a bad or foreign file raises InputError naming it.
+
+    ``with_camera`` keeps the JPEG frames (skipped otherwise); ``lazy_scans`` keeps the scans as
+    bytes decoded on access (for review; analysis wants them decoded up front).
+    """
     path = Path(path)
     by_topic: dict[str, list[Any]] = defaultdict(list)
     counts: dict[str, int] = defaultdict(int)
     info: SessionInfo | None = None
     bulk = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample}
-    for topic, schema_name, payload in _iter_json(path):
+    for topic, schema_name, raw, log_ns in _iter_raw(path):
         counts[topic] += 1
+        if schema_name == "foxglove.CompressedImage" and not with_camera:
+            continue
+        if schema_name == "foxglove.LaserScan" and lazy_scans:
+            by_topic[topic].append((log_ns * 1e-9, raw))
+            continue
         try:
+            payload = json.loads(raw)
             if topic == TOPIC_SESSION:
                 info = SessionInfo.model_validate(payload)
             elif topic in bulk:
@@ -274,7 +314,7 @@ def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
             elif schema_name == "foxglove.PosesInFrame":
                 poses = np.array([_pose_from_json(p) for p in payload["poses"]]).reshape(-1, 3)
                 by_topic[topic].append((_unstamp(payload["timestamp"]), poses))
-            elif schema_name == "foxglove.CompressedImage" and with_camera:
+            elif schema_name == "foxglove.CompressedImage":
                 by_topic[topic].append((_unstamp(payload["timestamp"]), base64.b64decode(payload["data"])))
         except (ValueError, KeyError, TypeError) as exc:
             raise InputError(f"{path}: bad message on {topic}: {exc}".splitlines()[0]) from None
@@ -291,7 +331,7 @@ def read_session(path: str | Path, *, with_camera: bool = False) -> SessionLog:
         haptics=_columns(path, TOPIC_HAPTICS, HapticsSample, by_topic[TOPIC_HAPTICS]),
         chair=_columns(path, TOPIC_CHAIR, ChairSample, by_topic[TOPIC_CHAIR]),
         laps=list(by_topic[TOPIC_LAPS]),
-        scans=list(by_topic[TOPIC_SCAN]),
+        scans=LazyScans(path, by_topic[TOPIC_SCAN]) if lazy_scans else list(by_topic[TOPIC_SCAN]),
         poses=poses,
         particles=list(by_topic[TOPIC_PARTICLES]),
         camera=list(by_topic[TOPIC_CAMERA]),

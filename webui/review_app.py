@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -38,6 +38,7 @@ from chair_runtime.questionnaire import (
     save_answers,
 )
 from chair_runtime.recording import SessionLog, read_session
+from chair_runtime.scan import LaserScan
 from map_tools.errors import InputError
 from map_tools.grid import OccupancyGrid
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
@@ -106,6 +107,22 @@ def _to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
                             pose[1] + s * points[:, 0] + c * points[:, 1]])
 
 
+class _ScanPointsInMap(Sequence):
+    """Scan returns in the map frame, computed when the slider shows them (opening stays fast)."""
+
+    def __init__(self, scans: Sequence[LaserScan], order: np.ndarray, poses: np.ndarray) -> None:
+        self._scans, self._order, self._poses = scans, order, poses
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __getitem__(self, j):  # type: ignore[override]
+        if isinstance(j, slice):
+            return [self[i] for i in range(*j.indices(len(self)))]
+        j = range(len(self))[j]
+        return _to_map(self._scans[int(self._order[j])].points(), self._poses[j])
+
+
 @dataclass(frozen=True)
 class Selection:
     """One lap (or the whole session): its label, sample range and densities."""
@@ -134,7 +151,7 @@ class ReviewData:
     metrics: list[LapMetrics]
     selections: dict[str, Selection]
     scan_index: np.ndarray  # (n,) into scan_points, −1 before the first scan
-    scan_points: list[np.ndarray]
+    scan_points: Sequence[np.ndarray]
     particle_index: np.ndarray
     particles: list[np.ndarray]
     camera_index: np.ndarray
@@ -155,10 +172,10 @@ class ReviewData:
         if predictions is not None and np.shape(predictions) != hip2.shape:
             raise InputError(f"{log.path}: model predictions have shape {np.shape(predictions)}, need {hip2.shape}")
 
-        scans = sorted(log.scans, key=lambda s: s.stamp)
-        scan_t = np.array([s.stamp for s in scans])
-        scan_pose = _interp_poses(scan_t, t, pose) if scans else np.zeros((0, 3))
-        scan_points = [_to_map(s.points(), p) for s, p in zip(scans, scan_pose)]
+        order = np.argsort(log.scan_times, kind="stable")
+        scan_t = log.scan_times[order]
+        scan_pose = _interp_poses(scan_t, t, pose) if len(order) else np.zeros((0, 3))
+        scan_points = _ScanPointsInMap(log.scans, order, scan_pose)
         particles = sorted(log.particles, key=lambda item: item[0])
         camera = sorted(log.camera, key=lambda item: item[0])
 
@@ -193,7 +210,7 @@ class ReviewData:
 
     @classmethod
     def load(cls, path: str | Path, *, model: str | Path | None = None) -> ReviewData:
-        log = read_session(path, with_camera=True)
+        log = read_session(path, with_camera=True, lazy_scans=True)
         predictions = model_predictions(log, model) if model is not None else None
         return cls.from_log(log, session_grid(log.info, path), predictions=predictions)
 
