@@ -1,16 +1,19 @@
 """The live chair runtime: real-time loops around the (simulated) chair, served over Zenoh.
 
-Three loops, each on its own thread with absolute-deadline timing (sleep until the next period,
-never accumulate drift, skip — and count — deadlines missed by more than a period):
+Three loops with absolute-deadline timing (sleep until the next period, never accumulate drift,
+skip — and count — deadlines missed by more than a period):
 
-- **haptics, 1 kHz** — owns the :class:`CoupledHaptics` (eq. 1–2 one tick at a time) and the
-  :class:`SafetySupervisor` decision, so a stale assistant is released and a stale user stopped
-  within a millisecond of the watchdog expiring;
+- **haptics, 1 kHz** — :class:`CoupledHaptics` (eq. 1–2 one tick at a time) in a process of its
+  own (:mod:`chair_runtime.haptic_process`: no GIL shared with lasers and camera), fed through
+  shared memory by an exchange thread here that owns the :class:`SafetySupervisor` decision at the
+  same rate, so a stale assistant is released and a stale user stopped within a tick or so of the
+  watchdog expiring, and a dead haptic process stops the chair;
 - **simulation, 40 Hz physics / 20 Hz control** — owns the chair, lasers, combiner, localiser and
   the simulated people; publishes state (20 Hz), scan and particles (10 Hz) and laps;
 - **camera, 15 fps** — renders the front camera from the latest pose and publishes it as JPEG.
 
-The loops exchange only the latest values, under one short lock. Zenoh callbacks stamp arrivals
+The loops exchange only the latest values, under one short lock (with the haptic process: seqlocked
+shared memory). Zenoh callbacks stamp arrivals
 with the runtime clock and hand them to the supervisor; queryables answer at once (training runs
 on a worker thread and reports progress in the status reply).
 """
@@ -29,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.hands import AssistantMode, CoupledHaptics, CoupledState, HandParams
-from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, velocity_command
+from chair_runtime.hands import AssistantMode, CoupledState, HandParams
+from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, SharedPeriodStats
+from chair_runtime.negotiation import FeedbackCondition, FiniteDifference
 from chair_runtime.protocol import (
     AssistantInput,
     AssistSource,
@@ -118,16 +122,21 @@ class PeriodStats:
 
 
 def run_periodic(period_s: float, step: Callable[[float], None], stop: threading.Event,
-                 stats: PeriodStats | None = None, *, clock: Callable[[], float] = time.perf_counter) -> None:
+                 stats: PeriodStats | None = None, *, clock: Callable[[], float] = time.perf_counter,
+                 spin_s: float = 0.0) -> None:
     """Call ``step(now)`` every ``period_s`` on absolute deadlines until ``stop`` is set.
 
     Sleeping to a deadline (not for a period) keeps the rate exact whatever ``step`` costs; a loop
-    that fell more than one period behind skips the missed deadlines instead of bursting."""
+    that fell more than one period behind skips the missed deadlines instead of bursting. With
+    ``spin_s`` the sleep ends that long before the deadline and the rest is busy-waited: the
+    sleep's wake-up latency (tens of µs, more under load) is hidden, at the cost of a core."""
     deadline = clock() + period_s
     while not stop.is_set():
         delay = deadline - clock()
-        if delay > 0.0:
-            time.sleep(delay)
+        if delay > spin_s:
+            time.sleep(delay - spin_s)
+        while spin_s and clock() < deadline:
+            pass
         now = clock()
         if stats is not None:
             stats.wake(now)
@@ -156,6 +165,7 @@ class RuntimeConfig:
     recordings_dir: Path = Path("recordings")
     assistant_timeout_s: float = 0.2
     user_timeout_s: float = 0.1
+    haptic_process: HapticProcessConfig = field(default_factory=HapticProcessConfig)
 
     def __post_init__(self) -> None:
         if self.user_input not in ("sim", "network"):
@@ -259,7 +269,7 @@ class ChairRuntime:
         self.grid = self.sim.setting.grid
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
                                        user_timeout_s=config.user_timeout_s)
-        self.haptic_stats = PeriodStats(HAPTIC_DT)
+        self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
         self.control_stats = PeriodStats(PHYSICS_DT)
         self.events: deque[SafetyEvent] = deque(maxlen=1000)
         self.policy = None
@@ -272,8 +282,7 @@ class ChairRuntime:
         self._feedback = Feedback(cfg.feedback)
         if self._assist is AssistSource.LEARNED:
             raise InputError("runtime: start in assist none or human; learned needs a trained policy first")
-        self._haptics = self._new_haptics(self._assist)
-        self._pending_haptics: CoupledHaptics | None = None
+        self._haptic = self._new_haptic_process(self._assist)
         self._out: CoupledState | None = None
         self._command = np.zeros(2)
         self._decision: SafetyDecision | None = None
@@ -314,6 +323,8 @@ class ChairRuntime:
         self.close()
 
     def start(self) -> None:
+        self._haptic.start()  # first: when it cannot start, nothing else has been opened
+        self.haptic_stats = self._haptic.stats
         link = self.link.open()
         link.subscribe("assistant_input", self._on_assistant)
         link.subscribe("user_input", self._on_user)
@@ -325,7 +336,7 @@ class ChairRuntime:
         }
         for name, handler in handlers.items():
             link.serve(name, handler)
-        loops = [("haptics", HAPTIC_DT, self._haptic_step, self.haptic_stats),
+        loops = [("haptics", HAPTIC_DT, self._exchange_step, None),
                  ("simulation", PHYSICS_DT, self._sim_step, self.control_stats)]
         if self._camera is not None:
             loops.append(("camera", CAMERA_DT, self._camera_step, None))
@@ -354,6 +365,7 @@ class ChairRuntime:
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
+        self._haptic.close()
         with self._rec_lock:
             if self._writer is not None:
                 self._writer.close()
@@ -362,7 +374,16 @@ class ChairRuntime:
 
     @property
     def running(self) -> bool:
-        return bool(self._threads) and all(th.is_alive() for th in self._threads)
+        return bool(self._threads) and all(th.is_alive() for th in self._threads) and self._haptic.alive
+
+    @property
+    def haptic_mode(self) -> AssistantMode:
+        """The assistant mode the haptic process is running (a mode switch shows once applied)."""
+        return self._haptic.mode
+
+    @property
+    def haptic_pid(self) -> int | None:
+        return self._haptic.pid
 
     # -- inputs (zenoh threads: short, never raising) ----------------------------------------------
     def _on_assistant(self, msg: AssistantInput) -> None:
@@ -392,46 +413,53 @@ class ChairRuntime:
 
 
     # -- the 1 kHz loop ------------------------------------------------------------------------------
-    def _new_haptics(self, assist: AssistSource) -> CoupledHaptics:
+    def _new_haptic_process(self, assist: AssistSource) -> HapticProcess:
         user = self.sim.user.params
         helper = self.sim.assistant.params
-        return CoupledHaptics(
-            assistant=_MODES[assist],
+        return HapticProcess(
+            mode=_MODES[assist], period_s=HAPTIC_DT, config=self.config.haptic_process,
             user=HandParams(stiffness=user.hand_stiffness, damping=user.hand_damping),
             assistant_hand=HandParams(stiffness=helper.hand_stiffness, damping=helper.hand_damping),
         )
 
-    def _haptic_step(self, _: float) -> None:
+    def _exchange_step(self, _: float) -> None:
+        """Decide safety, hand the inputs to the haptic process, take its latest tick back.
+
+        The process applies the flags itself (release: the assistant's hand lets go; stopped:
+        command zero); the command is also zeroed here at once, and whenever the process is dead
+        or silent."""
         t = self.now()
         with self._lock:
-            if self._pending_haptics is not None:
-                old, self._haptics = self._haptics, self._pending_haptics
-                self._haptics.reset(nip=old.nip, hip1=old.hip1, hip2=old.hip2)
-                self._pending_haptics = None
             if self.config.user_input == "sim":
                 self._user_seq += 1
                 self.safety.accept_user(SIM_USER, self._user_seq, t)  # wired: fed every tick
             decision = self.safety.decide(t)
-            previous, self._decision = self._decision, decision
             inp, assist, feedback = self._inputs, self._assist, _FEEDBACK[self._feedback]
             intent1 = inp.intent1
-            hip2_vel, grip = None, 1.0
+            intent2, hip2_vel, grip = None, None, 1.0
             if assist is AssistSource.HUMAN:
-                if decision.assistant_released:
-                    intent2, grip = self._haptics.hip2, 0.0  # hands off: the device is let go
-                elif decision.controller == SIM_ASSISTANT:
+                if decision.controller == SIM_ASSISTANT:
                     intent2, grip = inp.sim_intent2, inp.sim_grip
                 else:
                     intent2 = inp.remote_hip
             elif assist is AssistSource.LEARNED:
                 intent2, hip2_vel = inp.policy_cmd, inp.policy_vel
-            else:
-                intent2 = None
-        self._log_transitions(t, previous, decision)
-        h = self._haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
-        command = np.zeros(2) if decision.chair_stopped else velocity_command(h.nip)
+        haptic = self._haptic
+        haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=_MODES[assist],
+                    feedback=feedback, chair_stopped=decision.chair_stopped,
+                    assistant_released=decision.assistant_released)
+        fresh = haptic.receive()
+        fault = haptic.fault()
+        if fault:
+            decision = replace(decision, chair_stopped=True,
+                               reason="; ".join(r for r in (fault, decision.reason) if r))
+        out = haptic.state() if fresh else None
         with self._lock:
-            self._out, self._command = h, command
+            previous, self._decision = self._decision, decision
+            if out is not None:
+                self._out = out
+            self._command = np.zeros(2) if decision.chair_stopped else haptic.command
+        self._log_transitions(t, previous, decision)
 
     def _log_transitions(self, t: float, before: SafetyDecision | None, now: SafetyDecision) -> None:
         def changed(attr: str) -> bool:
@@ -530,6 +558,7 @@ class ChairRuntime:
             counters["haptic_period_err_p99_us"] = round(p99 * 1e6)
         counters["haptic_ticks"] = self.haptic_stats.ticks
         counters["haptic_overruns"] = self.haptic_stats.overruns
+        counters.update(self._haptic.counters())
         counters["laps"] = len(self.sim.lap_summaries)
         counters["collisions"] = int(self.sim.chair.collisions if collisions is None else collisions)
         counters["pose_is_ground_truth"] = int(self._estimate is None)
@@ -579,8 +608,7 @@ class ChairRuntime:
         if req.assist is AssistSource.LEARNED and self.policy is None:
             return self.status(False, "no policy yet: record a demonstration and train first")
         with self._lock:
-            if req.assist is not self._assist:
-                self._pending_haptics = self._new_haptics(req.assist)
+            if req.assist is not self._assist:  # the haptic process switches on its next tick
                 self._hip2_fd = FiniteDifference(CONTROL_DT)
                 if self.policy is not None:
                     self.policy.reset()

@@ -6,7 +6,7 @@ import argparse
 
 HELP = "run the chair runtime (--sim: the simulated ARTA lab) and serve it over Zenoh"
 DESCRIPTION = """\
-Run the chair: haptic negotiation at 1 kHz on its own deadline-timed thread, people/policy at
+Run the chair: haptic negotiation at 1 kHz in its own deadline-timed process (SCHED_FIFO where allowed), people/policy at
 20 Hz, lasers + combiner + AMCL at 10 Hz, the front camera at 15 fps, and the safety rules
 (assistant input stale > 200 ms releases HIP2; user input stale > 100 ms stops the chair;
 E-stop; one assistant at a time). It publishes state, scan, particles, camera and laps under

@@ -18,6 +18,7 @@ import pytest
 import zenoh
 
 from chair_runtime import protocol as p
+from chair_runtime.hands import AssistantMode
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
@@ -263,7 +264,7 @@ def test_map_mode_and_status_services(runtime: ChairRuntime, console: ConsoleLin
     assert not refused.ok and "train" in refused.reason and refused.assist is p.AssistSource.HUMAN
     none = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.NONE, feedback=p.Feedback.NONE))
     assert none.ok and none.assist is p.AssistSource.NONE and none.feedback is p.Feedback.NONE
-    assert _until(lambda: runtime._pending_haptics is None and runtime._haptics.assistant.name == "NONE")
+    assert _until(lambda: runtime.haptic_mode is AssistantMode.NONE)  # applied by the haptic process
     assert _until(lambda: not runtime._out.hip2.any())  # no assistant: HIP2 held at 0
 
 
@@ -279,4 +280,4 @@ def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntim
     assert "trained on" in _ask(console, "status", p.StatusRequest()).reason
     learned = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC))
     assert learned.ok and learned.assist is p.AssistSource.LEARNED
-    assert _until(lambda: runtime._haptics.assistant.name == "POLICY")
+    assert _until(lambda: runtime.haptic_mode is AssistantMode.POLICY)
