@@ -37,6 +37,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--recordings", default="recordings", metavar="DIR", help="where recordings go (default recordings/)")
     p.add_argument("--no-camera", action="store_true", help="do not render the front camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    ros = p.add_argument_group("ROS 2 chair (zenoh-bridge-ros2dds; see docs/deployment.md)")
+    ros.add_argument("--ros2", action="store_true",
+                     help="talk to a ROS 2 chair through the bridge: in this build a bridge check (scans, odom, "
+                          "IMU received; cmd_vel held at zero) until the runtime takes a chair backend")
+    ros.add_argument("--namespace", default=None, metavar="NS", help="the bridge's ROS namespace (key prefix), e.g. /chair1")
+    ros.add_argument("--ros2-config", metavar="FILE", help="topics, frames, laser mounts, v_max/w_max (YAML)")
+    ros.add_argument("--bridge", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                     help="the bridge's Zenoh endpoint (default tcp/127.0.0.1:7447)")
     add_session_arguments(p)
     p.set_defaults(laps=1_000_000, func=run)
 
@@ -77,8 +85,10 @@ def run(args: argparse.Namespace) -> int:
     from map_tools.errors import InputError
     from webui.live_sim import SWITCH_INTERVAL_S, serve_until
 
+    if args.ros2:
+        return run_ros2_check(args)
     if not args.sim:
-        raise InputError("only the simulated chair exists in this build: pass --sim")
+        raise InputError("pass --sim (the simulated lab) or --ros2 (a ROS 2 chair through zenoh-bridge-ros2dds)")
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     transport = transport_config(args)
     with ChairRuntime(runtime_config(args, camera=not args.no_camera), transport) as chair:
@@ -86,6 +96,36 @@ def run(args: argparse.Namespace) -> int:
         print(f"chair {chair.chair_id} running on {where} (Ctrl-C to stop)", flush=True)
         try:
             serve_until(args.duration)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def run_ros2_check(args: argparse.Namespace) -> int:
+    """Connect to the bridge, report what the chair publishes once a second, hold cmd_vel at zero."""
+    import json
+    import time
+
+    import zenoh
+
+    from chair_runtime.ros2 import Ros2ChairIO, Ros2Topics
+
+    topics = (Ros2Topics.from_file(args.ros2_config, namespace=args.namespace) if args.ros2_config
+              else Ros2Topics(namespace=args.namespace or ""))
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([args.bridge]))
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    with zenoh.open(conf) as session, Ros2ChairIO(session, topics) as io:
+        print(f"ROS 2 chair via {args.bridge}, keys {', '.join(topics.key(t) for t in topics.scans)}, "
+              f"{topics.key(topics.odom)} → {topics.key(topics.cmd_vel)} (Ctrl-C to stop)", flush=True)
+        try:
+            while deadline is None or time.monotonic() < deadline:
+                io.stop()
+                merged = io.combined_scan()
+                beams = 0 if merged is None else int(merged.valid_mask().sum())
+                print(f"{io.summary()} · merged scan {beams} returns", flush=True)
+                time.sleep(1.0 if deadline is None else max(0.0, min(1.0, deadline - time.monotonic())))
         except KeyboardInterrupt:
             pass
     return 0
