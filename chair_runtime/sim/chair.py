@@ -9,6 +9,7 @@ so the localisation stack sees what it would see on the real chair.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -80,6 +81,7 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+@functools.lru_cache(maxsize=32)
 def footprint_samples(params: ChairParams, spacing: float, *, interior: bool) -> np.ndarray:
     """(k, 2) body-frame points on the footprint rectangle, at most ``spacing`` apart.
 
@@ -91,14 +93,18 @@ def footprint_samples(params: ChairParams, spacing: float, *, interior: bool) ->
     ys = np.linspace(-hw, hw, max(2, math.ceil(params.width / spacing) + 1))
     if interior:
         gx, gy = np.meshgrid(xs, ys)
-        return np.stack([gx.ravel(), gy.ravel()], axis=-1)
+        out = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+        out.setflags(write=False)  # cached: shared by every caller
+        return out
     edges = [
         np.stack([xs, np.full_like(xs, -hw)], -1),
         np.stack([xs, np.full_like(xs, hw)], -1),
         np.stack([np.full_like(ys, -hl), ys], -1),
         np.stack([np.full_like(ys, hl), ys], -1),
     ]
-    return np.concatenate(edges)
+    out = np.concatenate(edges)
+    out.setflags(write=False)  # cached: shared by every caller
+    return out
 
 
 def _to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -134,17 +140,19 @@ def footprint_clearance(grid: OccupancyGrid, pose: np.ndarray, params: ChairPara
     params = params or ChairParams()
     pose = _as_pose(pose, "footprint_clearance: pose")
     res = grid.resolution
-    if _collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose):
-        return 0.0
     if not grid.occupied.any():
-        return math.inf
+        return 0.0 if _collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose) else math.inf
     pts = _to_map(footprint_samples(params, 0.25 * res, interior=False), pose)
     x0, y0, yaw0 = grid.origin
     c, s = math.cos(yaw0), math.sin(yaw0)
     u = (c * (pts[:, 0] - x0) + s * (pts[:, 1] - y0)) / res - 0.5  # cell-centre coordinates
     v = (-s * (pts[:, 0] - x0) + c * (pts[:, 1] - y0)) / res - 0.5
     d = ndimage.map_coordinates(grid.distance_field, [v, u], order=1, mode="nearest")
-    return max(0.0, float(d.min()) - 0.5 * res)
+    clearance = max(0.0, float(d.min()) - 0.5 * res)
+    # The outline is well clear: nothing can be inside. Only near contact check the interior.
+    if clearance <= res and _collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose):
+        return 0.0
+    return clearance
 
 
 def _as_pose(pose: np.ndarray, what: str) -> np.ndarray:
