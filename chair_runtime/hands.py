@@ -327,9 +327,8 @@ class CoupledHaptics:
                 k = lim / math.sqrt(n2) - 1.0
                 nxt[HIP2] += (k * dx * f2x, k * dx * f2y)
                 nxt[HIP2_VEL] += (k * dv * f2x, k * dv * f2y)
-            if np.abs(nxt[::2]).max() > WORKSPACE_BOUND:  # rows NIP, HIP1, HIP2
-                for row in _POSITIONS:
-                    nxt[row], nxt[row + 1] = clip_to_workspace(nxt[row], nxt[row + 1])
+            if np.abs(nxt[::2]).max() > WORKSPACE_BOUND:  # rows NIP, HIP1, HIP2 at once
+                nxt[::2], nxt[1::2] = clip_to_workspace(nxt[::2], nxt[1::2])
             return nxt
 
         return single
