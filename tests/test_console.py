@@ -17,10 +17,16 @@ from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
 from webui.console_app import ConsoleApp
-from webui.panels import hip_from_pad
+from chair_runtime.density import DensityGeometry, assistance_density
+from chair_runtime.protocol import ChairState, LapEvent
+from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
+from console.screenshot_cmd import CHROMIUM_ARGS
+from map_tools.grid import OccupancyGrid
+from webui.panels import CommandHistory, LiveDensity, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
 
 
 def _until(done: Callable[[], bool], timeout_s: float = 5.0) -> bool:
@@ -84,23 +90,148 @@ def test_the_joystick_drives_hip2_until_released(system: tuple[ChairRuntime, Con
         lambda: "released" in app.status_panel.markdown.content)
 
 
+def _state(t: float, hip1=(0.0, 0.0), hip2=(0.0, 0.0), nip=(0.0, 0.0)) -> ChairState:
+    z = [0.0, 0.0]
+    return ChairState(t=t, seq=0, pose=[0.0, 0.0, 0.0], pose_cov=[0.0] * 9, hip1=list(hip1), hip2=list(hip2),
+                      nip=list(nip), f_h1n=z, f_h2n=z, f_on=z, f_d1=z, f_d2=z, command=z, velocity=z,
+                      assist="human", feedback="haptic")
+
+
+def test_pad_from_hip_inverts_hip_from_pad() -> None:
+    for hip in ([0.5, 0.0], [0.0, 0.2], [-0.3, 0.9]):
+        np.testing.assert_allclose(hip_from_pad(pad_from_hip(np.array(hip), 2.0), 2.0), hip)
+    np.testing.assert_allclose(pad_from_hip(np.array([1.0, 0.0]), 1.5), [0.0, 1.5])  # forward is up
+
+
+def test_live_density_equals_the_batch_density_of_the_same_samples() -> None:
+    grid = OccupancyGrid(np.zeros((40, 60), np.int8), 0.05, (-1.0, 0.5, 0.3))
+    geometry = DensityGeometry.from_grid(grid, 0.1)
+    rng = np.random.default_rng(3)
+    xy = rng.uniform([-2.0, -0.5], [3.0, 3.0], size=(300, 2))  # some fall off the rotated map
+    w = rng.uniform(0.0, 1.0, 300)
+    live = LiveDensity(geometry, sigma_m=0.2)
+    added = [live.add(p, wi) for p, wi in zip(xy, w)]
+    assert 0 < sum(added) < 300  # off-map samples are dropped, as in the batch version
+    assert not live.add(np.array([np.nan, 0.0]), 1.0) and not live.add(xy[0], float("inf"))
+    np.testing.assert_allclose(live.density(), assistance_density(xy, w, geometry, sigma_m=0.2, normalise="none"),
+                               atol=1e-12)
+    col, row = geometry.bin_index(xy[np.flatnonzero(added)[0]])
+    assert live.hist[row, col] >= w[np.flatnonzero(added)[0]]  # the weight went into its own bin
+
+
+def test_command_history_keeps_the_last_window_in_linear_angular_order() -> None:
+    h = CommandHistory(window_s=1.0)
+    for k in range(10):  # 2.25 s at 4 Hz (binary-exact times, so the window's edge is exact)
+        h.add(_state(0.25 * k, hip1=(0.1, 0.2), hip2=(0.3, -0.4), nip=(0.5, 0.6)))
+    t, v = h.arrays()
+    np.testing.assert_array_equal(t, [-1.0, -0.75, -0.5, -0.25, 0.0])  # the edge sample is kept
+    np.testing.assert_allclose(v[-1], [[0.1, 0.2], [0.3, -0.4], [0.5, 0.6]])
+
+
+def test_laps_markdown_counts_and_lists_newest_first() -> None:
+    assert laps_markdown([]).startswith("**laps 0**")
+    laps = [LapEvent(t=40.0 * k, lap=k, track="fig8", start_t=40.0 * (k - 1), lap_time_s=t, collisions=k - 1)
+            for k, t in ((1, 41.25), (2, 38.5))]
+    text = laps_markdown(laps)
+    assert text.splitlines()[0] == "**laps 2** · best 38.5 s"
+    assert text.index("| 2 | 38.5 | 1 |") < text.index("| 1 | 41.2 | 0 |")
+
+
+def test_the_feedback_force_is_drawn_on_the_pad(system: tuple[ChairRuntime, ConsoleApp]) -> None:
+    _, app = system
+    np.testing.assert_allclose(app.pad.show_force(np.array([4.5, -9.0])), [1.0, 0.5])  # half forward, full right
+    np.testing.assert_allclose(app.pad.force.points[0, 1, :2], [1.0, 0.5])
+    np.testing.assert_allclose(app.pad.show_force(np.array([30.0, 0.0])), [0.0, 1.0])  # beyond the limit: clipped
+
+
+def test_density_plot_and_laps_follow_the_state_stream(system: tuple[ChairRuntime, ConsoleApp]) -> None:
+    _, app = system
+    assert _until(lambda: app.density.samples > 20 and app.heatmap.renders >= 1, 10.0)
+    assert app.heatmap.handle.image.shape == app.density.geometry.shape + (4,)
+    app.heatmap.visible.value = False
+    assert _until(lambda: app.heatmap.handle.visible is False)
+    app.heatmap.visible.value = True
+    assert _until(lambda: app.heatmap.handle.visible is True)
+    t, _ = app.history.arrays()
+    assert len(t) > 20 and t[0] >= -app.history.window_s
+    assert _until(lambda: len(app.command_plot.handles[0].data[0]) > 20)
+    assert len(app.command_plot.handles[1].data) == 4  # t, HIP1, HIP2, NIP
+    rung = app.lap_panel.rung
+    app.laps(LapEvent(t=1.0, lap=99, track="fig8", start_t=0.0, lap_time_s=37.25, collisions=0))
+    assert _until(lambda: app.lap_panel.rung == rung + 1)
+    assert "| 99 | 37.2 | 0 |" in app.lap_panel.markdown.content
+
+
+def test_joystick_latency_benchmark_measures_every_move(system: tuple[ChairRuntime, ConsoleApp]) -> None:
+    chair, app = system
+    app.take_over()
+    lat = joystick_latency(chair, app, 5)
+    assert np.isfinite(lat).all() and (lat > 0).all()
+    put = zenoh_put_latency(5)
+    assert np.isfinite(put).all() and (put > 0).all()
+
+
+def _project(client: viser.ClientHandle, point: np.ndarray) -> np.ndarray:
+    """A world point → canvas pixel (x right, y down) through the client's pinhole camera."""
+    cam = client.camera
+    eye, target, up = (np.asarray(v, float) for v in (cam.position, cam.look_at, cam.up_direction))
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    d = np.asarray(point, float) - eye
+    x, y, z = d @ right, d @ true_up, d @ forward
+    f = 0.5 * cam.image_height / np.tan(0.5 * cam.fov)
+    return np.array([0.5 * cam.image_width + f * x / z, 0.5 * cam.image_height - f * y / z])
+
+
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium is not installed at /usr/bin/chromium")
 @pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
                     reason="the playwright Python package is not installed in the venv")
-def test_the_page_loads_in_headless_chromium(system: tuple[ChairRuntime, ConsoleApp], tmp_path: Path) -> None:
+def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRuntime, ConsoleApp]) -> None:
+    """Load the page, see map, pose and scan drawn, drag the pad's forward arrow with the mouse."""
     from playwright.sync_api import sync_playwright
 
-    _, app = system
+    chair, app = system
+    assert "ot1" in app.take_over()
+    app.pad.move(np.zeros(2))  # earlier tests left HIP2 forward: start from the centre
+    assert _until(lambda: np.allclose(chair._inputs.remote_hip, 0.0))
+    app.pad.release()
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=[
-            "--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader"])
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"{app.url}/?fixedDpr=1", timeout=30_000)
             assert _until(lambda: len(app.server.get_clients()) >= 1, timeout_s=30.0)
-            page.wait_for_timeout(2000)
-            page.screenshot(path=str(tmp_path / "console.png"))
+            client = next(iter(app.server.get_clients().values()))
+            assert _until(lambda: client.camera.image_width > 0, timeout_s=30.0)
+            page.wait_for_timeout(3000)  # the scene streams in after load
+            nodes = set(app.server.scene._handle_from_node_name)
+            assert {"/map/occupancy", "/chair", "/scan", "/map/heatmap_assistance", "/joystick/pad"} <= nodes
+            box = page.evaluate("""() => { const c = [...document.querySelectorAll('canvas')]
+                .sort((a, b) => b.width * b.height - a.width * a.height)[0].getBoundingClientRect();
+                return [c.left, c.top, c.width, c.height]; }""")
+            centre = np.array([*app.pad.centre, 0.1])
+            hit = None
+            for along in (0.6, 0.75, 0.45, 0.9):  # points on the +y (forward) arrow of the handle
+                start = np.array(box[:2]) + _project(client, centre + [0.0, along * 0.8 * app.pad.radius, 0.0])
+                page.mouse.move(*start)
+                page.mouse.down()
+                for k in range(1, 11):
+                    page.mouse.move(start[0], start[1] - 6 * k)
+                    page.wait_for_timeout(30)
+                reached = _until(lambda: chair._inputs.remote_hip[0] > 0.05 and app.pad.held, 1.5)
+                page.mouse.up()
+                if reached:
+                    hit = along
+                    break
+            page.wait_for_timeout(500)
+            ARTIFACT.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(ARTIFACT))
         finally:
             browser.close()
-    assert (tmp_path / "console.png").stat().st_size > 10_000
+    assert hit is not None, "no drag on the pad's forward arrow reached the chair"
+    assert abs(chair._inputs.remote_hip[1]) < 0.2  # a forward drag: little turn
+    assert _until(lambda: not app.pad.held)  # released: springs back, stops publishing
+    np.testing.assert_array_equal(app.pad.controls.position, [0.0, 0.0, 0.0])
+    assert ARTIFACT.stat().st_size > 10_000

@@ -1,7 +1,8 @@
 """The assistant console: a viser page that watches one chair over Zenoh and drives its HIP2.
 
-Zenoh callbacks only fill latest-value slots; one view thread redraws the scene at 20 Hz from
-them, and one input thread publishes the joystick at 50 Hz while it is held (steadily, so the
+Zenoh callbacks only fill latest-value slots (states also go into a small inbox, so the density
+and the command plot see every sample, not only the newest); one view thread redraws the scene
+at 20 Hz from them, the heatmap at 1 Hz and the command plot at 4 Hz, and one input thread publishes the joystick at 50 Hz while it is held (steadily, so the
 chair's 200 ms watchdog stays fed; when the pad is released it stops, and the chair lets go of
 HIP2 after 200 ms). Many browsers may watch one console; every page shows the same scene.
 """
@@ -36,12 +37,16 @@ from chair_runtime.protocol import (
 )
 from chair_runtime.transport import ConsoleLink, Inbox, Latest, QueryTimeout, TransportConfig, TransportError
 from map_tools.errors import InputError
-from webui.panels import CameraPanel, ControlPanel, JoystickPad, StatusPanel
+from chair_runtime.density import DensityGeometry
+from webui.panels import (CameraPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel, JoystickPad,
+                          LapPanel, LiveDensity, StatusPanel)
 from webui.scene import Z_PARTICLES, ChairLayer, MapLayer, PolylineLayer, ScanLayer, set_top_down_view, Z_TRAJECTORY
 
 VIEW_PERIOD_S = 0.05
 INPUT_PERIOD_S = 0.02  # 50 Hz assistant input while the pad is held
 TRAIL_POINTS = 1200  # 60 s at 20 Hz
+HEATMAP_EVERY = 20  # view ticks between heatmap redraws: 1 Hz (smoothing + PNG encode is ~ms)
+PLOT_EVERY = 5  # view ticks between command-plot updates: 4 Hz
 
 
 def scan_points_in_map(scan: CombinedScan, pose: np.ndarray) -> np.ndarray:
@@ -65,6 +70,7 @@ class ConsoleApp:
         self.particles: Latest[Particles] = Latest()
         self.camera: Latest[CameraFrame] = Latest()
         self.laps: Inbox[LapEvent] = Inbox()
+        self.states: Inbox[ChairState] = Inbox(maxlen=256)  # every sample, for density and plot
         self.server: viser.ViserServer | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -106,8 +112,14 @@ class ConsoleApp:
         self.status_panel = StatusPanel(server)
         self.controls = ControlPanel(server, on_mode=self.set_mode, on_takeover=self.take_over,
                                      on_estop=self.estop, on_record=self.record, on_train=self.train)
+        self.lap_panel = LapPanel(server)
+        self.density = LiveDensity(DensityGeometry.from_grid(grid))
+        self.heatmap = HeatmapPanel(server, self.map_layer, self.density)
+        self.history = CommandHistory()
+        self.command_plot = CommandPlot(server, self.history)
         self.camera_panel = CameraPanel(server)
-        self.pad = JoystickPad(server, self._on_pad, centre=(x1 + 1.5, y0 + 1.5), radius=1.0)
+        # below the map's left corner: on screen in the top-down view, clear of the GUI panel on the right
+        self.pad = JoystickPad(server, self._on_pad, centre=(x0 + 1.0, y0 - 1.5), radius=1.0)
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
@@ -207,6 +219,7 @@ class ConsoleApp:
     def _on_state(self, state: ChairState) -> None:
         self._state_times.append(time.monotonic())
         self.state(state)
+        self.states(state)
 
     @property
     def state_rate_hz(self) -> float:
@@ -221,6 +234,7 @@ class ConsoleApp:
 
         trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
         seen = {"state": 0, "scan": 0, "particles": 0, "camera": 0}
+        ticks = 0
 
         def fresh(name: str, slot: Latest) -> bool:
             if slot.count == seen[name]:
@@ -229,12 +243,23 @@ class ConsoleApp:
             return True
 
         def step(_: float) -> None:
+            nonlocal ticks
+            ticks += 1
             state = self.state.get()
             for lap in self.laps.drain():
                 self.status_panel.lap(lap)
+                self.lap_panel.lap(lap)
+            for s in self.states.drain():
+                self.density.add(np.asarray(s.pose), float(np.hypot(*s.hip2)))
+                self.history.add(s)
+            if ticks % HEATMAP_EVERY == 0:
+                self.heatmap.render()
+            if ticks % PLOT_EVERY == 0:
+                self.command_plot.update()
             if state is not None and fresh("state", self.state):
                 pose = np.asarray(state.pose)
                 self.chair.update(pose)
+                self.pad.show_force(np.asarray(state.f_d2))
                 trail.append((pose[0], pose[1]))
                 if state.seq % 5 == 0 and len(trail) > 1:
                     self.trail.update(np.asarray(trail))

@@ -7,14 +7,20 @@ thread pool); the joystick uses ``async`` callbacks so drag phases arrive in ord
 
 from __future__ import annotations
 
+import math
 import threading
+from collections import deque
 from collections.abc import Callable
 
 import cv2
 import numpy as np
 import viser
+from scipy.ndimage import gaussian_filter
 
+from chair_runtime.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent
+from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
+from webui.scene import MapLayer
 
 
 def hip_from_pad(position_xy: np.ndarray, radius: float) -> np.ndarray:
@@ -29,11 +35,15 @@ class JoystickPad:
     """A 2-D joystick in the scene: transform controls on two axes, limited to ±``radius``,
     springing back to the centre on release.
 
-    ``on_move(hip)`` gets the HIP while the pad is held and ``None`` once released."""
+    ``on_move(hip)`` gets the HIP while the pad is held and ``None`` once released. The feedback
+    force F_d2 is drawn as a segment from the pad's centre in the same axes, one radius at the
+    device's force limit, so the assistant sees which way the negotiation pulls."""
 
     def __init__(self, server: viser.ViserServer, on_move: Callable[[np.ndarray | None], None], *,
-                 centre: tuple[float, float], radius: float = 1.0, name: str = "/joystick") -> None:
+                 centre: tuple[float, float], radius: float = 1.0, name: str = "/joystick",
+                 force_limit: float = 9.0) -> None:
         self.radius = float(radius)
+        self.centre = (float(centre[0]), float(centre[1]))
         self._on_move = on_move
         server.scene.add_frame(name, show_axes=False, position=(centre[0], centre[1], 0.1))
         server.scene.add_box(f"{name}/base", color=(210, 215, 225), dimensions=(2 * radius, 2 * radius, 0.02),
@@ -43,6 +53,9 @@ class JoystickPad:
             f"{name}/pad", scale=0.8 * r, active_axes=(True, True, False), disable_rotations=True,
             translation_limits=((-r, r), (-r, r), (0.0, 0.0)), depth_test=False,
         )
+        self.force_limit = float(force_limit)
+        self.force = server.scene.add_line_segments(
+            f"{name}/force", np.zeros((1, 2, 3), np.float32), (220, 30, 160), thickness=0.06)
         self.held = False
 
         @self.controls.on_update
@@ -60,6 +73,15 @@ class JoystickPad:
         self.controls.position = (float(xy[0]), float(xy[1]), 0.0)
         self.held = True
         self._on_move(hip_from_pad(xy, self.radius))
+
+    def show_force(self, f_d2: np.ndarray) -> np.ndarray:
+        """Draw F_d2 (linear, angular) in N; returns the segment's end point on the pad (x, y)."""
+        f = np.asarray(f_d2, dtype=float)
+        tip = pad_from_hip(np.clip(f / self.force_limit, -1.0, 1.0), self.radius)
+        seg = np.zeros((1, 2, 3), np.float32)
+        seg[0, 1, :2] = tip
+        self.force.points = seg
+        return tip
 
     def release(self) -> None:
         self.held = False
@@ -148,3 +170,133 @@ class CameraPanel:
         frame = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         if frame is not None:
             self.image.image = frame[:, :, ::-1]
+
+
+def pad_from_hip(hip: np.ndarray, radius: float) -> np.ndarray:
+    """Inverse of ``hip_from_pad`` inside the box: (linear, angular) → pad offset (x right, y up)."""
+    v = np.asarray(hip, dtype=float)
+    return np.array([-v[..., 1], v[..., 0]]) * radius
+
+
+class LiveDensity:
+    """The assistance density (paper Fig. 9) built sample by sample from the state stream.
+
+    ``add`` bins one sample's weight ‖HIP2‖ in O(1); ``density`` smooths the histogram on demand,
+    so the Gaussian runs at the redraw rate, not the 20 Hz sample rate. The result equals
+    ``chair_runtime.density.assistance_density(..., normalise="none")`` of the same samples."""
+
+    def __init__(self, geometry: DensityGeometry, *, sigma_m: float = DEFAULT_SIGMA_M) -> None:
+        self.geometry = geometry
+        self.sigma_m = float(sigma_m)
+        self.hist = np.zeros(geometry.shape)
+        self.samples = 0
+
+    def add(self, xy: np.ndarray, weight: float) -> bool:
+        """Add ``weight`` at map point ``xy``; False (nothing added) off the map or for a non-finite sample."""
+        if not (math.isfinite(weight) and weight >= 0.0 and np.isfinite(xy[:2]).all()):
+            return False
+        col, row = self.geometry.bin_index(np.asarray(xy[:2], dtype=float))
+        if not (0 <= col < self.geometry.cols and 0 <= row < self.geometry.rows):
+            return False
+        self.hist[row, col] += weight
+        self.samples += 1
+        return True
+
+    def density(self) -> np.ndarray:
+        """(G_σ ∗ H) in units of weight × samples per bin, zero outside the map."""
+        if self.sigma_m <= 0:
+            return self.hist.copy()
+        return gaussian_filter(self.hist, self.sigma_m / self.geometry.bin_m, mode="constant")
+
+
+class HeatmapPanel:
+    """The live density as an RGBA overlay on the map, with a visibility checkbox."""
+
+    KEY = "assistance"
+
+    def __init__(self, server: viser.ViserServer, map_layer: MapLayer, density: LiveDensity) -> None:
+        self.density = density
+        self.visible = server.gui.add_checkbox("assistance heatmap", initial_value=True)
+        self.handle = map_layer.set_heatmap(self.KEY, density_rgba(density.density()), visible=True)
+        self.visible.on_update(lambda _: setattr(self.handle, "visible", self.visible.value))
+        self.renders = 0
+
+    def render(self) -> None:
+        """Smooth and redraw (about once a second: the Gaussian and PNG encode cost milliseconds)."""
+        self.handle.image = density_rgba(self.density.density())
+        self.renders += 1
+
+
+class CommandHistory:
+    """The last ``window_s`` seconds of HIP1, HIP2 and NIP, (linear, angular) each, for the live plot."""
+
+    def __init__(self, window_s: float = 20.0, rate_hz: float = 20.0) -> None:
+        self.window_s = float(window_s)
+        self._rows: deque[tuple[float, ...]] = deque(maxlen=int(math.ceil(window_s * rate_hz * 1.5)))
+
+    def add(self, state: ChairState) -> None:
+        self._rows.append((state.t, *state.hip1, *state.hip2, *state.nip))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t − t_now in s, (n,) ≤ 0; values (n, 3, 2) as [hip1, hip2, nip] × [linear, angular]) in the window."""
+        if not self._rows:
+            return np.zeros(0), np.zeros((0, 3, 2))
+        a = np.asarray(self._rows, dtype=float)
+        t = a[:, 0] - a[-1, 0]
+        keep = t >= -self.window_s
+        return t[keep], a[keep, 1:].reshape(-1, 3, 2)
+
+
+class CommandPlot:
+    """Two uPlots (linear, angular) of the user's HIP1, the assistant's HIP2 and the NIP."""
+
+    AXES = ("linear", "angular")
+    SERIES = (("user HIP1", USER_COLOUR), ("assistant HIP2", HUMAN_COLOUR), ("NIP (command)", MODEL_COLOUR))
+
+    def __init__(self, server: viser.ViserServer, history: CommandHistory) -> None:
+        self.history = history
+        series = ({"label": "t [s]"}, *({"label": n, "stroke": c, "width": 1.5} for n, c in self.SERIES))
+        self.handles = [
+            server.gui.add_uplot(self._data(axis), series, title=f"{name} (last {history.window_s:g} s)",
+                                 aspect=2.0, scales={"x": {"time": False}, "y": {"range": [-1.0, 1.0]}},
+                                 axes=({"label": "t [s]"}, {"label": name}))
+            for axis, name in enumerate(self.AXES)
+        ]
+
+    def _data(self, axis: int) -> tuple[np.ndarray, ...]:
+        t, v = self.history.arrays()
+        if len(t) < 2:  # uPlot needs an x range
+            t, v = np.array([-self.history.window_s, 0.0]), np.zeros((2, 3, 2))
+        return (t, *(v[:, k, axis] for k in range(3)))
+
+    def update(self) -> None:
+        for axis, handle in enumerate(self.handles):
+            handle.data = self._data(axis)
+
+
+def laps_markdown(laps: list[LapEvent]) -> str:
+    """Lap count and a table of the last ten laps (newest first)."""
+    if not laps:
+        return "**laps 0** · no lap completed yet"
+    lines = [f"**laps {len(laps)}** · best {min(e.lap_time_s for e in laps):.1f} s", "",
+             "| lap | time s | collisions |", "|--:|--:|--:|"]
+    lines += [f"| {e.lap} | {e.lap_time_s:.1f} | {e.collisions} |" for e in reversed(laps[-10:])]
+    return "\n".join(lines)
+
+
+class LapPanel:
+    """Lap counter and times; the bell: a notification on every open page at each completed lap."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self._server = server
+        self.laps: list[LapEvent] = []
+        self.markdown = server.gui.add_markdown(laps_markdown(self.laps))
+        self.rung = 0
+
+    def lap(self, event: LapEvent) -> None:
+        self.laps.append(event)
+        self.markdown.content = laps_markdown(self.laps)
+        for client in self._server.get_clients().values():
+            client.add_notification(f"🔔 Lap {event.lap}", f"{event.lap_time_s:.1f} s on {event.track}, "
+                                    f"{event.collisions} collisions", auto_close_seconds=4.0, color="green")
+        self.rung += 1

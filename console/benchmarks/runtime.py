@@ -7,6 +7,12 @@ sleep + spin, pinned, SCHED_FIFO when granted) — with a console connected from
 (``tandem console``), measured after the console is up. Period error is |Δt − 1 ms| between
 successive wake-ups. Also: the state rate a console sees (a subscriber in this process), against the
 nominal 20 Hz. The notes carry the 1-minute load average: other work on the machine moves the numbers.
+
+Joystick-to-chair latency: a console and a chair runtime in this process over Zenoh loopback; from
+the pad being moved on the console (``JoystickPad.move``, what a drag in the page calls) to the
+chair having applied the new assistant HIP (its input slot holds the new value). It includes the
+console's 50 Hz input publisher (up to 20 ms of waiting for the next tick). Peer: a raw Zenoh
+put → subscriber callback on a loopback link between two sessions in the same process.
 """
 
 from __future__ import annotations
@@ -17,6 +23,9 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+
+import numpy as np
+import zenoh
 
 from chair_runtime.haptic_process import HapticProcessConfig
 from chair_runtime.runtime import ChairRuntime, PeriodStats, RuntimeConfig, run_periodic
@@ -104,6 +113,71 @@ def runtime_loop(seconds: float, haptic: HapticProcessConfig | None = None) -> L
     return run
 
 
+def _wait_for(done, timeout_s: float, poll_s: float = 1e-4) -> float:
+    """perf_counter time at which ``done()`` first held (polled every ``poll_s``); NaN on timeout."""
+    deadline = time.perf_counter() + timeout_s
+    while time.perf_counter() < deadline:
+        if done():
+            return time.perf_counter()
+        time.sleep(poll_s)
+    return float("nan")
+
+
+def joystick_latency(chair: ChairRuntime, app, trials: int) -> np.ndarray:
+    """Seconds from ``app.pad.move(hip)`` to ``hip`` applied at ``chair``, one per trial (NaN: not seen
+    within 1 s). ``app`` (a started ``webui.console_app.ConsoleApp``) must be the controlling assistant."""
+    out = np.full(trials, np.nan)
+    for i in range(trials):
+        hip = np.array([0.2 + 0.6 * ((i * 0.37) % 1.0), 0.5 - 0.01 * (i % 50)])  # a new value each trial
+        time.sleep(0.003 * (i % 7))  # spread the moves over the publisher's 20 ms phase
+        t0 = time.perf_counter()
+        app.pad.move(hip)
+        t1 = _wait_for(lambda: np.allclose(chair._inputs.remote_hip, hip, atol=1e-9), 1.0)
+        out[i] = t1 - t0
+    app.pad.release()
+    return out
+
+
+def zenoh_put_latency(trials: int) -> np.ndarray:
+    """Seconds from a raw Zenoh put to its subscriber's callback, two sessions on a loopback link."""
+    port = free_tcp_port()
+    with TransportConfig.loopback("bench", listen_port=port).zenoh_config() as a_conf, \
+            TransportConfig.loopback("bench", connect_port=port).zenoh_config() as b_conf:
+        a, b = zenoh.open(a_conf), zenoh.open(b_conf)
+    try:
+        got: Latest = Latest()
+        sub = a.declare_subscriber("tandem/bench/latency", lambda s: got((time.perf_counter(), bytes(s.payload))))
+        pub = b.declare_publisher("tandem/bench/latency", congestion_control=zenoh.CongestionControl.BLOCK)
+        _wait_for(lambda: (pub.put(b"warm-up") or True) and got.count > 0, 5.0, poll_s=0.01)
+        out = np.full(trials, np.nan)
+        payload = b"x" * 200  # the size of an AssistantInput
+        for i in range(trials):
+            n = got.count
+            t0 = time.perf_counter()
+            pub.put(payload)
+            msg = got.wait(timeout_s=1.0, after=n)
+            out[i] = msg[0] - t0 if msg is not None else np.nan
+            time.sleep(0.002)
+        sub.undeclare()
+    finally:
+        b.close()
+        a.close()
+    return out
+
+
+def joystick_run(trials: int) -> np.ndarray:
+    """Start a simulated chair and a console (as assistant) on loopback, measure ``joystick_latency``."""
+    from webui.console_app import ConsoleApp
+
+    zport, wport = free_tcp_port(), free_tcp_port()
+    config = RuntimeConfig(session=SessionConfig(laps=1_000_000), camera=False, localise=False, recordings_dir="/tmp")
+    with ChairRuntime(config, TransportConfig.loopback("benchjoy", listen_port=zport)) as chair, \
+            ConsoleApp(TransportConfig.loopback("benchjoy", connect_port=zport), port=wport, sender="bench",
+                       connect_timeout_s=10.0) as app:
+        app.take_over()
+        return joystick_latency(chair, app, trials)
+
+
 def run(*, quick: bool) -> list[BenchResult]:
     seconds = 3.0 if quick else 15.0
     previous = sys.getswitchinterval()
@@ -116,6 +190,12 @@ def run(*, quick: bool) -> list[BenchResult]:
     finally:
         sys.setswitchinterval(previous)
     b50, b99 = peer.percentiles()
+    trials = 50 if quick else 300
+    joy, put = joystick_run(trials), zenoh_put_latency(trials)
+    lost = int(np.isnan(joy).sum())
+    joy_note = (f"{trials} moves, {lost} not seen within 1 s; includes the console's 50 Hz input tick "
+                "(≤ 20 ms wait); console and chair in one process over Zenoh loopback")
+    j50, j99, z50, z99 = (float(np.nanpercentile(x, q)) * 1e3 for x in (joy, put) for q in (50, 99))
     note = ("console connected from another process" if ours.console_up else "console failed to start: runtime alone")
     note += (f"; {ours.overruns} skipped deadlines of {ours.ticks + ours.overruns} (gaps are not periods: read"
              f" with the errors); {ours.scheduling}; haptic process uses {ours.cpu_share:.0%} of a core")
@@ -127,6 +207,10 @@ def run(*, quick: bool) -> list[BenchResult]:
                     peer_name="bare time.sleep deadline loop", note=f"target ≤ 0.5 ms; {where}"),
         BenchResult("runtime: state rate seen by a console", ours.state_rate, 20.0, "Hz", better="higher",
                     peer_name="nominal control rate"),
+        BenchResult("runtime: joystick-to-chair latency p50", j50, z50, "ms",
+                    peer_name="raw zenoh put → subscriber, loopback", note=joy_note),
+        BenchResult("runtime: joystick-to-chair latency p99", j99, z99, "ms",
+                    peer_name="raw zenoh put → subscriber, loopback", note=f"{where}"),
     ]
 
 
