@@ -52,7 +52,6 @@ from chair_runtime.protocol import (
     Particles,
     RecordingRequest,
     StatusReply,
-    StatusRequest,
     TakeOverRequest,
     TrainRequest,
     UserInput,

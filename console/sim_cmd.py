@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 HELP = "run a simulated session headless and record it as MCAP"
 DESCRIPTION = """\

@@ -8,8 +8,6 @@ identity fields of ``evdev.InputDevice``.
 from __future__ import annotations
 
 import os
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +34,7 @@ from chair_runtime.devices import (
 )
 from chair_runtime.transport import ChairLink, ConsoleLink, Inbox, TransportConfig, free_tcp_port
 from map_tools.errors import InputError
+from tests.helpers import until as _until
 
 CHAIR = f"dev-{os.getpid()}"
 
@@ -77,20 +76,6 @@ def frame(t: float, **axes: int) -> list[InputEvent]:
     sec, usec = int(t), round((t - int(t)) * 1e6)
     out = [InputEvent(sec, usec, ecodes.EV_ABS, ecodes.ecodes[name], value) for name, value in axes.items()]
     return out + [InputEvent(sec, usec, ecodes.EV_SYN, ecodes.SYN_REPORT, 0)]
-
-
-def _until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if send is not None:
-            send()
-        if done():
-            return True
-        time.sleep(0.01)
-    return done()
-
-
-# --- axis mapping ---------------------------------------------------------------------------------
 
 
 def test_normalise_axis_centres_scales_applies_the_rescaled_deadzone_and_inverts():

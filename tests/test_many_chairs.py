@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
 from contextlib import ExitStack
 
 import numpy as np
@@ -19,33 +18,13 @@ from chair_runtime import protocol as p
 from chair_runtime.fleet import RouterConfig, discover_chairs, open_router
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, Latest, QueryTimeout, TransportConfig, free_tcp_port
+from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
 from map_tools.errors import InputError
+from tests.helpers import until as _until, ask as _ask
 
 TAG = os.getpid()
 CHAIRS = (f"ward-a-{TAG}", f"ward-b-{TAG}")
 PUSH = {CHAIRS[0]: 0.8, CHAIRS[1]: -0.8}  # console A pushes its HIP forward, console B backward
-
-
-def _until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if send is not None:
-            send()
-        if done():
-            return True
-        time.sleep(0.02)
-    return done()
-
-
-def _ask(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 5.0) -> p.StatusReply:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return console.query(name, request, timeout_s=0.5)
-        except QueryTimeout:
-            if time.monotonic() > deadline:
-                raise
 
 
 def test_router_config_needs_an_endpoint():

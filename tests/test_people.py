@@ -10,7 +10,6 @@ import pytest
 
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.people import (
-    FOOTPRINT_LENGTH,
     FOOTPRINT_WIDTH,
     AssistantParams,
     DelayLine,

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -29,6 +28,7 @@ from chair_runtime.ros2 import (
 )
 from chair_runtime.transport import free_tcp_port
 from map_tools.errors import InputError
+from tests.helpers import until as _until
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
 T = TS.types
@@ -155,17 +155,6 @@ def _session(**endpoints: list[str]) -> zenoh.Session:
     for name, eps in endpoints.items():
         conf.insert_json5(f"{name}/endpoints", json.dumps(eps))
     return zenoh.open(conf)
-
-
-def _until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if send is not None:
-            send()
-        if done():
-            return True
-        time.sleep(0.01)
-    return done()
 
 
 @pytest.fixture

@@ -22,6 +22,7 @@ from chair_runtime.hands import AssistantMode
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
+from tests.helpers import until as _until, ask as _ask
 
 CHAIR = f"rt-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}
@@ -31,27 +32,6 @@ LOOP_MARGIN_S = 0.05  # scheduling slack of the 1 kHz loop on a loaded two-core 
 def _config(tmp_path: Path, **kw) -> RuntimeConfig:
     return RuntimeConfig(session=SessionConfig(laps=1000, assist="human"), camera=False, localise=False,
                          recordings_dir=tmp_path, **kw)
-
-
-def _until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if send is not None:
-            send()
-        if done():
-            return True
-        time.sleep(0.01)
-    return done()
-
-
-def _ask(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 5.0) -> p.StatusReply:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return console.query(name, request, timeout_s=0.5)
-        except QueryTimeout:
-            if time.monotonic() > deadline:
-                raise
 
 
 def _event_after(rt: ChairRuntime, kind: str, after: float, timeout_s: float = 3.0) -> SafetyEvent:
