@@ -314,22 +314,37 @@ class CoupledHaptics:
         dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
         human = self.assistant is AssistantMode.HUMAN
 
-        def single(s: np.ndarray) -> np.ndarray:
-            nxt = a @ s
+        def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
+            # Scalar element updates and a Python max: on (6, 2) arrays numpy's per-call overhead,
+            # not arithmetic, is the cost, and this runs for every clamped millisecond.
+            nxt = np.dot(a, s)
             nxt += bu
-            (f1x, f1y), (f2x, f2y) = (render @ s).tolist()  # rendered forces, device 1 and 2
+            (f1x, f1y), (f2x, f2y) = np.dot(render, s).tolist()  # rendered forces, device 1 and 2
             n1, n2 = f1x * f1x + f1y * f1y, f2x * f2x + f2y * f2y
+            acted = False
             if n1 > lim2:
                 k = lim / math.sqrt(n1) - 1.0
-                nxt[HIP1] += (k * dx * f1x, k * dx * f1y)
-                nxt[HIP1_VEL] += (k * dv * f1x, k * dv * f1y)
+                nxt[HIP1, 0] += k * dx * f1x
+                nxt[HIP1, 1] += k * dx * f1y
+                nxt[HIP1_VEL, 0] += k * dv * f1x
+                nxt[HIP1_VEL, 1] += k * dv * f1y
+                acted = True
             if human and n2 > lim2:
                 k = lim / math.sqrt(n2) - 1.0
-                nxt[HIP2] += (k * dx * f2x, k * dx * f2y)
-                nxt[HIP2_VEL] += (k * dv * f2x, k * dv * f2y)
-            if np.abs(nxt[::2]).max() > WORKSPACE_BOUND:  # rows NIP, HIP1, HIP2 at once
-                nxt[::2], nxt[1::2] = clip_to_workspace(nxt[::2], nxt[1::2])
-            return nxt
+                nxt[HIP2, 0] += k * dx * f2x
+                nxt[HIP2, 1] += k * dx * f2y
+                nxt[HIP2_VEL, 0] += k * dv * f2x
+                nxt[HIP2_VEL, 1] += k * dv * f2y
+                acted = True
+            positions = nxt[::2].ravel().tolist()  # rows NIP, HIP1, HIP2; (linear, angular) each
+            if max(positions) > WORKSPACE_BOUND or min(positions) < -WORKSPACE_BOUND:
+                for i, x in enumerate(positions):  # clip_to_workspace, element by element
+                    if abs(x) > WORKSPACE_BOUND:
+                        row, axis = divmod(i, 2)
+                        nxt[2 * row, axis] = math.copysign(WORKSPACE_BOUND, x)
+                        nxt[2 * row + 1, axis] = 0.0
+                acted = True
+            return nxt, acted
 
         return single
 

@@ -225,7 +225,7 @@ class AffineRecurrence:
         u: np.ndarray,
         n: int,
         violates: Callable[[np.ndarray, np.ndarray], np.ndarray],
-        single: Callable[[np.ndarray], np.ndarray],
+        single: Callable[[np.ndarray], tuple[np.ndarray, bool]],
         *,
         max_chunk: int = 1024,
     ) -> np.ndarray:
@@ -233,24 +233,25 @@ class AffineRecurrence:
 
         ``violates(starts, ends)`` gets (k, n_state, …) states at the start and end of k steps and
         marks (bool (k,)) the steps in which a nonlinearity (end stop, clamp) would act; everything
-        before the first marked step is exact. ``single(s)`` is the true, constrained one-step map.
-        After a marked step the chunk restarts small and doubles on success; while the
-        nonlinearity stays active the run of single steps doubles instead, so a long clamped stretch
-        costs little more than single stepping. Chunks bound the cached powers.
+        before the first marked step is exact. ``single(s)`` is the true, constrained one-step map
+        and says whether a nonlinearity acted in that step: single steps go on while one does
+        (a user holding the stick against its stop keeps the clamp on for seconds), and the LTI
+        path is tried again, in chunks that restart small and double, once a step was linear.
+        Chunks bound the cached powers.
         """
-        s, done, chunk, singles = s0, 0, max_chunk, 1
+        s, done, chunk = s0, 0, max_chunk
         while done < n:
             k = min(chunk, n - done)
             traj = self.trajectory(s, u, k)
             bad = np.flatnonzero(violates(traj[:-1], traj[1:]))
             if not bad.size:
-                s, done, chunk, singles = traj[k], done + k, min(2 * chunk, max_chunk), 1
+                s, done, chunk = traj[k], done + k, min(2 * chunk, max_chunk)
                 continue
             j = int(bad[0])
-            s, done = traj[j], done + j
-            for _ in range(min(singles, n - done)):
-                s, done = single(s), done + 1
-            singles = min(2 * singles, 64) if j == 0 else 1
+            s, done, acted = traj[j], done + j, True
+            while acted and done < n:
+                s, acted = single(s)
+                done += 1
             chunk = 16
         return s
 
@@ -360,10 +361,11 @@ class HapticNegotiation:
                 n_input=4,
             )
 
-        def single(s: np.ndarray) -> np.ndarray:
+        def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
             self._nip, self._nip_vel = s[0], s[1]
             self._step(h1, v1, h2, v2, feedback, assistant_active)
-            return np.stack([self._nip, self._nip_vel])
+            at_stop = bool(np.abs(self._nip).max() >= WORKSPACE_BOUND)
+            return np.stack([self._nip, self._nip_vel]), at_stop
 
         s = rec.run(
             np.stack([self._nip, self._nip_vel]),

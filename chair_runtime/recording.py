@@ -17,7 +17,7 @@ import json
 import math
 import struct
 from collections import defaultdict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -130,25 +130,28 @@ class SessionWriter:
         self.write_message(TOPIC_SESSION, info, t=0.0)
 
     # -- channels -------------------------------------------------------------------------
-    def _channel(self, topic: str, schema_name: str, schema: dict) -> int:
+    def _channel(self, topic: str, schema_name: str, schema: dict | Callable[[], dict]) -> int:
+        """The topic's channel, registered on first use; ``schema`` may be a factory so that a
+        pydantic schema is generated once per file, not once per message."""
         if topic not in self._channels:
             if schema_name not in self._schemas:
+                data = schema() if callable(schema) else schema
                 self._schemas[schema_name] = self._writer.register_schema(
-                    name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
+                    name=schema_name, encoding="jsonschema", data=json.dumps(data).encode()
                 )
             self._channels[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=self._schemas[schema_name]
             )
         return self._channels[topic]
 
-    def _write(self, topic: str, schema_name: str, schema: dict, payload: dict, t: float) -> None:
+    def _write(self, topic: str, schema_name: str, schema: dict | Callable[[], dict], payload: dict, t: float) -> None:
         channel = self._channel(topic, schema_name, schema)
         ns = int(round(t * 1e9))
         self._writer.add_message(channel, log_time=ns, publish_time=ns, data=json.dumps(payload).encode())
 
     # -- messages -------------------------------------------------------------------------
     def write_message(self, topic: str, message: Message, *, t: float) -> None:
-        self._write(topic, message.schema_name, message.json_schema(), message.model_dump(mode="json"), t)
+        self._write(topic, message.schema_name, message.json_schema, message.model_dump(mode="json"), t)
 
     def write_scan(self, topic: str, scan: LaserScan) -> None:
         ranges = np.where(np.isfinite(scan.ranges), scan.ranges, 0.0)

@@ -83,23 +83,24 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     out = np.full(n, np.inf)
     if n == 0:
         return out
-    occupied = grid.occupied
-    h, w = occupied.shape
-    dist_cells = grid.distance_field / grid.resolution  # inf everywhere when the map is empty
+    h, w = grid.cells.shape
+    # One lookup answers both questions: D is 0 exactly on obstacle cells (the distance to the
+    # nearest obstacle centre), so "hit" is D == 0 and the safe step is D − √2; inf on an empty map.
+    dist_cells = grid.distance_field / grid.resolution
 
     t_in, t_out = _slab(u0, v0, du, dv, w, h)  # a start inside the map has t_in ≤ 0
     t = np.maximum(t_in, 0.0)  # rays from off the map start where they enter it
-    step_u = np.where(du >= 0, 1.0, -1.0)
-    step_v = np.where(dv >= 0, 1.0, -1.0)
+    ahead_u, ahead_v = (du >= 0).astype(float), (dv >= 0).astype(float)  # next boundary: col + 1 or col
     with np.errstate(divide="ignore"):
         inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf)  # t between column boundaries
         inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf)
 
     idx = np.flatnonzero(t_in <= t_out)  # the others miss the map altogether
-    t = t[idx]
-    rays = np.stack([u0, v0, du, dv, step_u, step_v, inv_du, inv_dv])[:, idx]  # one gather per pass
     if idx.size == 0:
         return out
+    t = t[idx]
+    nudge_u, nudge_v = _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0)
+    rays = np.stack([u0, v0, du, dv, nudge_u, nudge_v, ahead_u, ahead_v, inv_du, inv_dv])[:, idx]
     t_max = t_max * (1.0 + 1e-12) + _EPS  # a wall exactly at max_range still counts
     t_dead = min(t_max, float(t_out[idx].max())) + 1.0  # finite: parks finished rays off range
     # Invariant: the ray is free up to t. Each pass looks at the cell the ray is in just past t
@@ -108,24 +109,22 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     while True:
         u = rays[0] + t * rays[2]
         v = rays[1] + t * rays[3]
-        col = np.floor(u + _EPS * rays[4]).astype(np.int64)
-        row = np.floor(v + _EPS * rays[5]).astype(np.int64)
-        # Leaving the map (the cell just past t is off it) or passing max_range ends a ray.
-        alive = (t <= t_max) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        col = np.floor(u + rays[4]).astype(np.int64)
+        row = np.floor(v + rays[5]).astype(np.int64)
+        # Leaving the map (the cell just past t is off it) or passing max_range ends a ray; seen
+        # as unsigned, a negative index is huge, so one comparison per axis tests both sides.
+        alive = (t <= t_max) & (col.view(np.uint64) < w) & (row.view(np.uint64) < h)
         if not alive.all():
             idx, t, u, v, col, row = (a[alive] for a in (idx, t, u, v, col, row))
             rays = rays[:, alive]
-        u0, v0, du, dv, step_u, step_v, inv_du, inv_dv = rays
-        if idx.size == 0:
-            return out
-        hit = occupied[row, col]
+            if idx.size == 0:
+                return out
+        d = dist_cells[row, col]
+        hit = d == 0.0
         out[idx[hit]] = t[hit] * grid.resolution
-        safe = dist_cells[row, col] - _SQRT2
-        # Exact traversal: advance to the nearer of the next column / row boundary.
-        to_boundary = np.minimum(
-            np.abs(np.where(step_u > 0, col + 1.0, col) - u) * inv_du,
-            np.abs(np.where(step_v > 0, row + 1.0, row) - v) * inv_dv,
-        )
+        # Exact traversal below one cell of safety: advance to the nearer next column / row boundary.
+        to_boundary = np.minimum(np.abs(col + rays[6] - u) * rays[8], np.abs(row + rays[7] - v) * rays[9])
+        safe = d - _SQRT2
         t = np.minimum(t + np.where(safe < _SPHERE_MIN, to_boundary, safe), t_dead)
         t[hit] = t_dead  # finished
 
