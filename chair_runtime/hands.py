@@ -129,6 +129,7 @@ class CoupledHaptics:
         self._s = np.zeros((6, 2))
         self._grip = 1.0
         self._recurrences: dict[tuple[FeedbackCondition, float], AffineRecurrence] = {}
+        self._force_matrices: dict[FeedbackCondition, np.ndarray] = {}
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -290,10 +291,17 @@ class CoupledHaptics:
 
         rec = self._recurrence(feedback)
         single = self._constrained_step(rec, u, feedback)
-        self._s = rec.run(
-            self._s, u, n - 1, lambda starts, ends: self._nonlinear(starts, ends, feedback), single
-        ).copy()
-        return self._step(u, feedback)
+        s = rec.run(self._s, u, n - 1, lambda starts, ends: self._nonlinear(starts, ends, feedback), single)
+        # The last tick also reports its forces: the same linear maps, then the clamp (as _step).
+        lim = self.params.force_limit
+        f_h1n, f_h2n, f_on, f_d1, f_d2 = np.dot(self._force_matrix(feedback), s)
+        self._s, _ = single(s)
+        return CoupledState(
+            nip=self._s[NIP].copy(), nip_vel=self._s[NIP_VEL].copy(),
+            f_h1n=f_h1n, f_h2n=f_h2n, f_on=f_on, f_d1=clamp_force(f_d1, lim), f_d2=clamp_force(f_d2, lim),
+            hip1=self._s[HIP1].copy(), hip1_vel=self._s[HIP1_VEL].copy(),
+            hip2=self._s[HIP2].copy(), hip2_vel=self._s[HIP2_VEL].copy(),
+        )
 
     def _constrained_step(self, rec: AffineRecurrence, u: np.ndarray, feedback: FeedbackCondition):
         """The one-step map with clamp and end stops, as matrices: equal to ``_step``, ~10× cheaper.
@@ -348,19 +356,27 @@ class CoupledHaptics:
 
         return single
 
+    def _force_matrix(self, feedback: FeedbackCondition) -> np.ndarray:
+        """(5, 6): F_H1N, F_H2N, F_ON, F_d1, F_d2 (pre-clamp) as linear maps of the state, per axis.
+
+        ``_forces`` applied to the identity, so the equations are written once; cached per condition.
+        """
+        m = self._force_matrices.get(feedback)
+        if m is None:
+            m = self._force_matrices[feedback] = np.stack(self._forces(np.eye(6), feedback))
+        return m
+
     def _render_rows(self, feedback: FeedbackCondition) -> np.ndarray:
         """(2, 6): rows giving the rendered forces f_d1, f_d2 (pre-clamp) as linear maps of the state."""
-        *_, f_d1, f_d2 = self._forces(np.eye(6), feedback)
-        return np.stack([f_d1, f_d2])
+        return self._force_matrix(feedback)[3:]
 
     def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: FeedbackCondition) -> np.ndarray:
         """(k,) steps in which the clamp or an end stop would act (both are no-ops otherwise)."""
-        hits = np.any(np.abs(ends[:, _POSITIONS]) > WORKSPACE_BOUND, axis=(1, 2))
+        hits = np.abs(ends[:, ::2]).max(axis=(1, 2)) > WORKSPACE_BOUND  # rows NIP, HIP1, HIP2
         lim = self.params.force_limit
         if lim is not None:
-            *_, f_d1, f_d2 = self._forces(np.moveaxis(starts, 0, 1), feedback)
-            for f in (f_d1, f_d2):
-                hits |= np.sum(f * f, axis=-1) > lim * lim
+            rendered = np.matmul(self._render_rows(feedback), starts)  # (k, device, axis)
+            hits |= np.einsum("kda,kda->kd", rendered, rendered).max(axis=1) > lim * lim
         return hits
 
     def equilibrium(

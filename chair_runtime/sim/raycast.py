@@ -26,7 +26,7 @@ from map_tools.grid import OccupancyGrid
 
 _SQRT2 = float(np.sqrt(2.0))
 _EPS = 1e-9  # cells: nudge onto the entered side of a boundary before floor()
-_SPHERE_MIN = 1.0  # cells: below this safe step, exact traversal is cheaper than tracing
+
 
 
 def _prepare(
@@ -125,7 +125,7 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
         # Exact traversal below one cell of safety: advance to the nearer next column / row boundary.
         to_boundary = np.minimum(np.abs(col + rays[6] - u) * rays[8], np.abs(row + rays[7] - v) * rays[9])
         safe = d - _SQRT2
-        t = np.minimum(t + np.where(safe < _SPHERE_MIN, to_boundary, safe), t_dead)
+        t = np.minimum(t + np.maximum(safe, to_boundary), t_dead)
         t[hit] = t_dead  # finished
 
 
