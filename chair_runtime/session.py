@@ -451,7 +451,12 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
 
     ``converged_after_s``: first time from which the position error stays under CONVERGED_M for
     at least 2 s; the RMSE is over the samples after it (before a kidnap, and again after the
-    recovery). ``recovered_after_s``: seconds from the kidnap to convergence again.
+    recovery). ``recovered_after_s``: seconds from the kidnap to convergence again;
+    ``recovered_within_30s``: whether that took at most 30 s (issue #4's criterion).
+
+    The times are the session clock, a running sum of PHYSICS_DT: two samples nominally 2 s apart
+    may differ by 2 s ± a few ulps, so the 2 s window is closed with a tolerance (without it the
+    window holds only 1.9 s from 2.5 s to 14.3 s, and convergence there was reported at 14.4 s).
     """
     if not errors:
         return {"position_rmse_m": None, "yaw_rmse_deg": None, "converged_after_s": None}
@@ -461,8 +466,8 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
     def converged_from(mask: np.ndarray) -> float | None:
         ok = (pos < CONVERGED_M) & mask
         for i in np.flatnonzero(ok):
-            window = mask & (t >= t[i]) & (t <= t[i] + 2.0)
-            if ok[window].all() and t[window][-1] - t[i] >= 2.0 - 1e-9:
+            window = mask & (t >= t[i]) & (t <= t[i] + 2.0 + 1e-6)
+            if ok[window].all() and t[window][-1] - t[i] >= 2.0 - 1e-6:
                 return float(t[i])
         return None
 
@@ -473,6 +478,7 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
     if kidnap_at_s is not None:
         t_rec = converged_from(t >= kidnap_at_s)
         out["recovered_after_s"] = None if t_rec is None else round(t_rec - kidnap_at_s, 2)
+        out["recovered_within_30s"] = t_rec is not None and t_rec - kidnap_at_s <= 30.0
         if t_rec is not None:
             use |= t >= t_rec
     out["position_rmse_m"] = round(float(np.sqrt(np.mean(pos[use] ** 2))), 4) if use.any() else None

@@ -112,6 +112,22 @@ def test_localisation_summary_finds_convergence_and_recovery() -> None:
     assert out["recovered_after_s"] == pytest.approx(10.0, abs=0.11)
     assert out["position_rmse_m"] == pytest.approx(0.03, abs=1e-9)
     assert out["yaw_rmse_deg"] == pytest.approx(np.degrees(0.01), abs=1e-3)
+    assert out["recovered_within_30s"] is True
+    late = localisation_summary([(ti, 2.0 if ti >= 30 else pi, 0.01) for ti, pi in zip(t, pos)], kidnap_at_s=30.0)
+    assert late["recovered_after_s"] is None and late["recovered_within_30s"] is False
+
+
+def test_localisation_summary_on_the_session_clock() -> None:
+    """Scan times as the session makes them, a running sum of PHYSICS_DT: a 2 s window may span
+    2 s minus an ulp, which must still count (it once pushed every convergence to 14.4 s)."""
+    t, times = 0.0, []
+    for k in range(1, 400):
+        t += 0.025
+        if k % 4 == 0:
+            times.append(t)
+    t = np.array(times)
+    errors = [(ti, 1.0 if ti < 3.6 - 1e-9 else 0.03, 0.01) for ti in t]
+    assert localisation_summary(errors)["converged_after_s"] == pytest.approx(3.6)
 
 
 @pytest.mark.parametrize(
