@@ -20,7 +20,8 @@ the chair's F_d back to devices that render force.
 Roles come from a device file (:func:`load_device_file`) that names each device by a stable
 identity — for evdev the USB serial (``uniq``), the port path (``phys``), vendor:product and name —
 never by ``/dev/input/eventN``, whose order changes with plug-in order and reboots (two-joystick
-rigs that bind by order swap user and assistant).
+rigs that bind by order swap user and assistant). :func:`open_gamepad` is the one-gamepad
+shortcut, and :class:`DeviceRig` puts a file's devices on a chair as their roles.
 """
 
 from __future__ import annotations
@@ -418,6 +419,11 @@ class NetworkHip:
 # --- devices → the wire -------------------------------------------------------------------------
 
 
+def _check_rate(rate_hz: float, where: str) -> None:
+    if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_RATE_HZ):
+        raise InputError(f"{where}: rate_hz must be in (0, {MAX_RATE_HZ:g}], got {rate_hz}")
+
+
 class HipPublisher:
     """Publish a device as the user (``cmd/user_input``) or assistant (``cmd/assistant_input``).
 
@@ -430,8 +436,7 @@ class HipPublisher:
                  clock: Callable[[], float] = time.monotonic) -> None:
         if role not in ROLES:
             raise InputError(f"device publisher: role must be user or assistant, got {role!r}")
-        if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_RATE_HZ):
-            raise InputError(f"device publisher: rate_hz must be in (0, {MAX_RATE_HZ:g}], got {rate_hz}")
+        _check_rate(rate_hz, "device publisher")
         self.link, self.device, self.role, self.sender = link, device, role, sender
         self.period_s = 1.0 / rate_hz
         self._clock = clock
@@ -605,29 +610,200 @@ def bind_roles(specs: Mapping[Role, DeviceSpec], devices: Sequence[Any]) -> dict
     return bound
 
 
+def input_nodes(directory: str | Path = "/dev/input") -> list[str]:
+    """Every ``eventN`` node in number order, readable or not (``evdev.list_devices`` silently
+    drops the ones we may not open, which would hide a permission problem as "no device")."""
+    def number(path: Path) -> int:
+        digits = path.name[len("event"):]
+        return int(digits) if digits.isdigit() else 1 << 30
+
+    return [str(n) for n in sorted(Path(directory).glob("event*"), key=number)]
+
+
+@dataclass
+class _Opened:
+    """The devices we could open, and why the others could not be."""
+
+    devices: list[Any]
+    denied: list[str]
+    failed: list[str]
+
+    def close(self, keep: Iterable[Any] = ()) -> None:
+        kept = {id(d) for d in keep}
+        for d in self.devices:
+            if id(d) not in kept:
+                d.close()
+
+    def why_not(self) -> str:
+        """A hint for a failed binding: unreadable nodes, or no nodes at all."""
+        if self.denied:
+            return (f"no permission to read {', '.join(self.denied)} "
+                    "(add yourself to group input: sudo usermod -aG input $USER, then log in again)")
+        if not self.devices and not self.failed:
+            return "no /dev/input/event* nodes on this machine"
+        return ""
+
+
+def _open_all(paths: Callable[[], Iterable[str]] | None, opener: Callable[[str], Any] | None) -> _Opened:
+    import evdev
+
+    opened = _Opened([], [], [])
+    for path in (paths or input_nodes)():
+        try:
+            opened.devices.append((opener or evdev.InputDevice)(path))
+        except PermissionError:
+            opened.denied.append(path)
+        except OSError:  # gone between listing and opening, or not an input device
+            opened.failed.append(path)
+    return opened
+
+
 def open_evdev_devices(specs: Mapping[Role, DeviceSpec], *,
                        paths: Callable[[], Iterable[str]] | None = None,
                        opener: Callable[[str], Any] | None = None) -> dict[Role, EvdevHip]:
     """Open every input device, bind the evdev roles by identity, close the others, start readers."""
-    import evdev
-
-    paths = paths or evdev.list_devices
-    opener = opener or evdev.InputDevice
-    opened = []
-    for path in paths():
-        try:
-            opened.append(opener(path))
-        except OSError:  # no permission on unrelated devices (add the user to group input)
-            continue
+    if not any(isinstance(s, EvdevSpec) for s in specs.values()):
+        return {}
+    opened = _open_all(paths, opener)
     try:
-        bound = bind_roles(specs, opened)
-    except InputError:
-        for d in opened:
-            d.close()
-        raise
-    keep = {id(d) for d in bound.values()}
-    for d in opened:
-        if id(d) not in keep:
-            d.close()
+        bound = bind_roles(specs, opened.devices)
+    except InputError as exc:
+        opened.close()
+        hint = opened.why_not()
+        raise InputError(f"{exc}; {hint}" if hint else str(exc)) from None
+    opened.close(keep=bound.values())
     return {role: EvdevHip(dev, specs[role].mapping).start() for role, dev in bound.items()}  # type: ignore[union-attr]
 
+
+def is_gamepad(device: Any) -> bool:
+    """A joystick or gamepad as udev's ``ID_INPUT_JOYSTICK`` sees one: X and Y axes and joystick or
+    gamepad buttons, and no touch (which would make it a touchpad or tablet)."""
+    from evdev import ecodes
+
+    try:
+        caps = device.capabilities(absinfo=False)
+    except (OSError, AttributeError):
+        return False
+    axes, keys = set(caps.get(ecodes.EV_ABS, ())), set(caps.get(ecodes.EV_KEY, ()))
+    buttons = any(ecodes.BTN_JOYSTICK <= k <= ecodes.BTN_THUMBR for k in keys)
+    return {ecodes.ABS_X, ecodes.ABS_Y} <= axes and buttons and ecodes.BTN_TOUCH not in keys
+
+
+def open_gamepad(name_contains: str | None = None, *, mapping: EvdevMapping | None = None,
+                 paths: Callable[[], Iterable[str]] | None = None,
+                 opener: Callable[[str], Any] | None = None) -> EvdevHip:
+    """The first gamepad (in event-node order) whose name contains ``name_contains``, started.
+
+    The one-gamepad shortcut: with one pad there is no order to get wrong; with two, use a device
+    file (:func:`load_device_file`), which binds each role by identity."""
+    opened = _open_all(paths, opener)
+    wanted = (name_contains or "").lower()
+    pads = [d for d in opened.devices if is_gamepad(d) and wanted in str(d.name or "").lower()]
+    if not pads:
+        opened.close()
+        which = f"gamepad with {name_contains!r} in its name" if name_contains else "gamepad"
+        seen = "; ".join(DeviceIdentity.of(d).identifier for d in opened.devices)
+        parts = [f"readable devices: {seen}" if seen else "", opened.why_not()]
+        raise InputError(f"no {which} (ABS_X/ABS_Y axes and joystick buttons): "
+                         + ("; ".join(x for x in parts if x) or "no input device could be opened"))
+    opened.close(keep=pads[:1])
+    return EvdevHip(pads[0], mapping).start()
+
+
+class ReleasedAtCentre:
+    """An assistant's gamepad whose centred stick means "hand off", as releasing the console's pad.
+
+    A gamepad stick springs back to centre when let go, so a centred stick would otherwise hold
+    HIP2 at zero and fight the user; instead it reads as no input, and the chair's watchdog
+    releases HIP2 after 200 ms (the existing safety rule) until the stick moves again."""
+
+    def __init__(self, device: HipDevice) -> None:
+        self.device = device
+
+    @property
+    def identifier(self) -> str:
+        return self.device.identifier
+
+    @property
+    def can_render_force(self) -> bool:
+        return self.device.can_render_force
+
+    def read(self) -> HipReading | None:
+        r = self.device.read()
+        return None if r is None or not np.any(r.pos) else r
+
+    def render(self, force: npt.ArrayLike) -> None:
+        self.device.render(force)
+
+    def close(self) -> None:
+        getattr(self.device, "close", lambda: None)()
+
+
+class DeviceRig:
+    """Devices driving one chair by role: each local device published by a :class:`HipPublisher`,
+    and the assistant — a local device or an external driver's ``sender`` — taking over HIP2 as the
+    console's "take over" button does.
+
+    Opened before the chair is reached (so a missing gamepad fails before anything starts), then
+    :meth:`start` ed on a link once it is."""
+
+    def __init__(self, local: Mapping[Role, HipDevice], remote: Mapping[Role, str] | None = None, *,
+                 sender_prefix: str = "gamepad", rate_hz: float = 200.0) -> None:
+        _check_rate(rate_hz, "devices")
+        both = set(local) & set(remote or {})
+        if both:
+            raise InputError(f"devices: {', '.join(sorted(both))} given twice")
+        self.local = {role: ReleasedAtCentre(d) if role == "assistant" else d for role, d in local.items()}
+        self.remote = dict(remote or {})
+        self.senders: dict[Role, str] = {role: f"{sender_prefix}-{role}" for role in self.local}
+        self.senders.update(self.remote)
+        self.rate_hz = rate_hz
+        self.publishers: list[HipPublisher] = []
+
+    @classmethod
+    def from_specs(cls, specs: Mapping[Role, DeviceSpec], *, paths: Callable[[], Iterable[str]] | None = None,
+                   opener: Callable[[str], Any] | None = None, **kwargs: Any) -> DeviceRig:
+        """A device file's roles: evdev opened and bound by identity, network by sender; a browser
+        assistant is the console's own pad (nothing to do here), and a console's pad is never the user's."""
+        if isinstance(specs.get("user"), BrowserSpec):
+            raise InputError("devices.user: kind browser: the console's pad drives the assistant only")
+        remote = {role: s.sender for role, s in specs.items() if isinstance(s, NetworkSpec)}
+        return cls(open_evdev_devices(specs, paths=paths, opener=opener), remote, **kwargs)
+
+    @property
+    def drives_user(self) -> bool:
+        """The chair must take HIP1 from ``cmd/user_input`` instead of its simulated user."""
+        return "user" in self.senders
+
+    def start(self, link: Any, *, timeout_s: float = 10.0) -> DeviceRig:
+        """Take over as the assistant (if there is one), then publish the local devices."""
+        from chair_runtime.protocol import TakeOverRequest
+
+        if "assistant" in self.senders:
+            reply = link.query("takeover", TakeOverRequest(sender=self.senders["assistant"]), timeout_s=timeout_s)
+            if not reply.ok:
+                raise InputError(f"devices.assistant: the chair refused the take-over: {reply.reason}")
+        for role, device in self.local.items():
+            self.publishers.append(HipPublisher(link, device, role, sender=self.senders[role],
+                                                rate_hz=self.rate_hz).start())
+        return self
+
+    def describe(self) -> list[str]:
+        """One line per role, for the console output."""
+        lines = [f"{role}: {d.identifier} as {self.senders[role]}" for role, d in self.local.items()]
+        return lines + [f"{role}: network driver {sender}" for role, sender in self.remote.items()]
+
+    def close(self) -> None:
+        """Stop publishing, then close the devices (once)."""
+        for pub in self.publishers:
+            pub.close()
+        self.publishers = []
+        local, self.local = self.local, {}
+        for device in local.values():
+            getattr(device, "close", lambda: None)()
+
+    def __enter__(self) -> DeviceRig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -2,17 +2,23 @@
 
 The two talk through a real Zenoh link on loopback (a TCP port of their own), exactly as a chair
 and a remote console do; only the process is shared. The simulated user drives the track, the
-simulated assistant helps until someone takes over from the page.
+simulated assistant helps until someone takes over from the page — or a gamepad
+(:class:`~chair_runtime.devices.DeviceRig`) is the user or the assistant, on a link of its own as a
+separate device driver would be.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, replace
 
+from chair_runtime.devices import DeviceRig
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.transport import TransportConfig, free_tcp_port
-from webui.console_app import ConsoleApp
+from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+from map_tools.errors import InputError
 
 SWITCH_INTERVAL_S = 2e-4
 """The GIL hand-over interval for a process hosting the 1 kHz loop (Python's default is 5 ms,
@@ -26,17 +32,54 @@ def serve_until(duration_s: float | None) -> None:
         time.sleep(0.2 if deadline is None else max(0.0, min(0.2, deadline - time.monotonic())))
 
 
+@dataclass(frozen=True)
+class DemoChair:
+    """The running demo chair, for the console (or a test) to connect to."""
+
+    runtime: ChairRuntime
+    chair_id: str
+    zenoh_port: int
+
+    def transport(self) -> TransportConfig:
+        return TransportConfig.loopback(self.chair_id, connect_port=self.zenoh_port)
+
+
+@contextmanager
+def demo_chair(config: RuntimeConfig, *, chair_id: str = "arta", rig: DeviceRig | None = None,
+               connect_timeout_s: float = 30.0) -> Iterator[DemoChair]:
+    """The demo's chair runtime on a loopback port, with ``rig``'s devices driving it (headless).
+
+    A rig with a user device makes the chair take HIP1 from ``cmd/user_input`` (with its 100 ms
+    watchdog) instead of from the simulated user. The rig is closed on the way out."""
+    with ExitStack() as stack:
+        if rig is not None:
+            stack.callback(rig.close)
+            if rig.drives_user:
+                config = replace(config, user_input="network")
+        port = free_tcp_port()
+        chair = stack.enter_context(ChairRuntime(config, TransportConfig.loopback(chair_id, listen_port=port)))
+        demo = DemoChair(chair, chair_id, port)
+        if rig is not None:
+            link = stack.enter_context(ConsoleLink(demo.transport()))
+            if not link.wait_for_chair(timeout_s=connect_timeout_s):
+                raise InputError(f"demo: chair {chair_id!r} not reachable on tcp/127.0.0.1:{port}")
+            stack.callback(rig.close)  # publishers stop before their link closes
+            rig.start(link)
+        yield demo
+
+
 def run_demo(config: RuntimeConfig, *, chair_id: str = "arta", host: str = "127.0.0.1", port: int = 8080,
-             duration_s: float | None = None) -> int:
+             duration_s: float | None = None, rig: DeviceRig | None = None) -> int:
     """Chair runtime + console on loopback; prints the URL once the page is being served."""
+    from webui.console_app import ConsoleApp
+
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    zenoh_port = free_tcp_port()
-    chair = ChairRuntime(config, TransportConfig.loopback(chair_id, listen_port=zenoh_port))
-    console = ConsoleApp(TransportConfig.loopback(chair_id, connect_port=zenoh_port), host=host, port=port,
-                         sender="browser")
-    with chair, console:
-        print(f"chair {chair_id} on tcp/127.0.0.1:{zenoh_port}; console at {console.url}  (Ctrl-C to stop)",
+    with demo_chair(config, chair_id=chair_id, rig=rig) as demo, \
+            ConsoleApp(demo.transport(), host=host, port=port, sender="browser") as console:
+        print(f"chair {chair_id} on tcp/127.0.0.1:{demo.zenoh_port}; console at {console.url}  (Ctrl-C to stop)",
               flush=True)
+        for line in rig.describe() if rig is not None else ():
+            print(f"  {line}", flush=True)
         try:
             serve_until(duration_s)
         except KeyboardInterrupt:
