@@ -5,8 +5,9 @@ process. Ours: the haptic loop of a full simulated chair runtime (physics, laser
 available, camera, state publishing) — which runs in its own process (``chair_runtime.haptic_process``:
 sleep + spin, pinned, SCHED_FIFO when granted) — with a console connected from another process
 (``tandem console``), measured after the console is up. Period error is |Δt − 1 ms| between
-successive wake-ups. Also: the state rate a console sees (a subscriber in this process), against the
-nominal 20 Hz. The notes carry the 1-minute load average: other work on the machine moves the numbers.
+successive wake-ups. Also: the state rate a console sees (a subscriber in this process), against a
+bare 20 Hz deadline loop putting a payload of the same size on a loopback Zenoh link, measured the
+same way right after. The notes carry the 1-minute load average: other work moves the numbers.
 
 Joystick-to-chair latency: a console and a chair runtime in this process over Zenoh loopback; from
 the pad being moved on the console (``JoystickPad.move``, what a drag in the page calls) to the
@@ -22,6 +23,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +32,8 @@ import zenoh
 
 from chair_runtime.haptic_process import HapticProcessConfig
 from chair_runtime.runtime import ChairRuntime, PeriodStats, RuntimeConfig, run_periodic
-from chair_runtime.session import HAPTIC_DT, SessionConfig
+from chair_runtime.protocol import encode
+from chair_runtime.session import CONTROL_DT, HAPTIC_DT, SessionConfig
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
 from console.benchmarks import BenchResult
 from webui.live_sim import SWITCH_INTERVAL_S
@@ -65,6 +69,7 @@ class LoopRun:
     ticks: int
     overruns: int
     state_rate: float
+    state_bytes: int  # size of the last state message on the wire
     console_up: bool
     scheduling: str
     cpu_share: float  # of one core, used by the haptic process over the window (NaN off Linux)
@@ -106,7 +111,9 @@ def runtime_loop(seconds: float, haptic: HapticProcessConfig | None = None) -> L
                 c = chair.health().counters
                 sched = (("SCHED_FIFO" if c.get("haptic_fifo") else f"nice {c.get('haptic_nice')}")
                          + (f", pinned to CPU {c['haptic_cpu']}" if c.get("haptic_cpu", -1) >= 0 else ", not pinned"))
-                run = LoopRun(p50, p99, stats.ticks, stats.overruns, rate, up, sched, cpu)
+                last = state.get()
+                size = len(encode(last)) if last is not None else 0
+                run = LoopRun(p50, p99, stats.ticks, stats.overruns, rate, size, up, sched, cpu)
         finally:
             console.terminate()
             console.wait(timeout=10)
@@ -138,13 +145,44 @@ def joystick_latency(chair: ChairRuntime, app, trials: int) -> np.ndarray:
     return out
 
 
-def zenoh_put_latency(trials: int) -> np.ndarray:
-    """Seconds from a raw Zenoh put to its subscriber's callback, two sessions on a loopback link."""
+@contextmanager
+def _zenoh_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """Two raw Zenoh sessions on a loopback link (the transport's own configuration)."""
     port = free_tcp_port()
     with TransportConfig.loopback("bench", listen_port=port).zenoh_config() as a_conf, \
             TransportConfig.loopback("bench", connect_port=port).zenoh_config() as b_conf:
         a, b = zenoh.open(a_conf), zenoh.open(b_conf)
     try:
+        yield a, b
+    finally:
+        b.close()
+        a.close()
+
+
+def zenoh_periodic_rate(seconds: float, *, rate_hz: float, payload_bytes: int) -> float:
+    """Messages per second a subscriber sees from a bare ``rate_hz`` deadline loop of raw puts."""
+    with _zenoh_pair() as (a, b):
+        got: Latest = Latest()
+        sub = a.declare_subscriber("tandem/bench/rate", lambda s: got(None))
+        pub = b.declare_publisher("tandem/bench/rate")
+        payload = b"x" * max(1, payload_bytes)
+        _wait_for(lambda: (pub.put(payload) or True) and got.count > 0, 5.0, poll_s=0.01)
+        stop = threading.Event()
+        th = threading.Thread(target=run_periodic, args=(1.0 / rate_hz, lambda _: pub.put(payload), stop,
+                                                          PeriodStats(1.0 / rate_hz)))
+        n0, t0 = got.count, time.perf_counter()
+        th.start()
+        time.sleep(seconds)
+        rate = (got.count - n0) / (time.perf_counter() - t0)
+        stop.set()
+        th.join()
+        sub.undeclare()
+    return rate
+
+
+def zenoh_put_latency(trials: int) -> np.ndarray:
+    """Seconds from a raw Zenoh put to its subscriber's callback, two sessions on a loopback link."""
+    with _zenoh_pair() as (a, b):
         got: Latest = Latest()
         sub = a.declare_subscriber("tandem/bench/latency", lambda s: got((time.perf_counter(), bytes(s.payload))))
         pub = b.declare_publisher("tandem/bench/latency", congestion_control=zenoh.CongestionControl.BLOCK)
@@ -159,9 +197,6 @@ def zenoh_put_latency(trials: int) -> np.ndarray:
             out[i] = msg[0] - t0 if msg is not None else np.nan
             time.sleep(0.002)
         sub.undeclare()
-    finally:
-        b.close()
-        a.close()
     return out
 
 
@@ -190,6 +225,7 @@ def run(*, quick: bool) -> list[BenchResult]:
     finally:
         sys.setswitchinterval(previous)
     b50, b99 = peer.percentiles()
+    state_peer = zenoh_periodic_rate(seconds, rate_hz=1.0 / CONTROL_DT, payload_bytes=ours.state_bytes)
     trials = 50 if quick else 300
     joy, put = joystick_run(trials), zenoh_put_latency(trials)
     lost = int(np.isnan(joy).sum())
@@ -205,8 +241,9 @@ def run(*, quick: bool) -> list[BenchResult]:
                     peer_name="bare time.sleep deadline loop", note=f"{note}; {where}"),
         BenchResult("runtime: 1 kHz loop period error p99", ours.p99 * 1e3, b99 * 1e3, "ms",
                     peer_name="bare time.sleep deadline loop", note=f"target ≤ 0.5 ms; {where}"),
-        BenchResult("runtime: state rate seen by a console", ours.state_rate, 20.0, "Hz", better="higher",
-                    peer_name="nominal control rate"),
+        BenchResult("runtime: state rate seen by a console", ours.state_rate, state_peer, "Hz", better="higher",
+                    peer_name=f"bare 20 Hz loop of raw zenoh puts ({ours.state_bytes} B), loopback",
+                    note=f"{seconds:.0f} s each; {where}"),
         BenchResult("runtime: joystick-to-chair latency p50", j50, z50, "ms",
                     peer_name="raw zenoh put → subscriber, loopback", note=joy_note),
         BenchResult("runtime: joystick-to-chair latency p99", j99, z99, "ms",
