@@ -29,6 +29,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "console.train_cmd",
     "console.evaluate_cmd",
     "console.protocol_cmd",
+    "console.experiment_cmd",
 )
 
 DESCRIPTION = """\

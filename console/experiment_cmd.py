@@ -1,0 +1,74 @@
+"""``tandem experiment``: the paper's whole user study (sections 5–7) on simulated subjects."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = "run the paper's study on simulated subjects: protocol, logs, ANOVA, mixed model, figures, report"
+
+DESCRIPTION = """\
+Run the paper's protocol (SPEC 2.5) for every simulated subject: practice (1 rectangle + 1 figure-8
+lap, unassisted), a demonstration lap with the human assistant, a GP model trained on it, and two
+experimental sessions in counterbalanced H/NH order (5 figure-8 + 3 rectangle laps each). Half the
+subjects are assisted by the simulated human throughout (HHI), half by their learned model (HRI).
+
+Then the analysis: DIR/laps.csv (every planned lap, with its status), DIR/model_eval.csv (the HHI
+group's model replayed against the human, Figs. 7-8), DIR/anova.csv (2x2x2 Type III ANOVA),
+DIR/mixed.csv (mixed model with a subject random intercept), DIR/figures/*.png (Figs. 6-12),
+DIR/report.md and DIR/summary.json.
+
+Resumable: a subject with DIR/subjects/NN/done.json is finished and skipped; any other subject
+directory is redone from scratch. Simulated subjects answer no questionnaire.
+"""
+
+EPILOG = """\
+examples:
+  tandem experiment --subjects 24 --seed 1 --out study/ --jobs 2     the paper's 24 subjects
+  tandem experiment --subjects 4 --out smoke/                         one subject per cell
+  tandem experiment --subjects 24 --seed 1 --out study/ --jobs 2     again: resumes / re-analyses
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "experiment", help=HELP, description=DESCRIPTION, epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--subjects", type=int, default=24, help="simulated subjects, a multiple of 4 (default 24)")
+    p.add_argument("--seed", type=int, default=0, help="the study's seed: assignment and every session's noise")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="study directory (created; resumed)")
+    p.add_argument("--jobs", type=int, default=1, help="subjects run in parallel processes (default 1)")
+    p.add_argument("--scaling", choices=("standardise", "none"), default="standardise",
+                   help="model input scaling: per-feature standardisation (default; HRI laps complete) or raw "
+                        "units as in the paper (the one-lap model then reverts to a constant push off the "
+                        "demonstrated states and HRI laps time out)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
+    p.set_defaults(func=run)
+
+
+def _say(message: str) -> None:
+    print(f"tandem experiment: {message}", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from console.study.protocol import plan_study, run_study
+    from console.study.report import write_outputs
+
+    plans = plan_study(args.subjects, args.seed, scaling=args.scaling)
+    t0 = time.perf_counter()
+    records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
+    t_subjects = time.perf_counter() - t0
+    _say(f"{len(computed)} subject(s) run, {len(records) - len(computed)} resumed, in {t_subjects:.1f} s")
+    t1 = time.perf_counter()
+    summary = write_outputs(args.out, records, seed=args.seed, figures=not args.no_figures,
+                            timings={"subjects_wall_s": t_subjects, "jobs": args.jobs,
+                                     "subjects_computed": computed})
+    _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {Path(args.out) / 'report.md'}")
+    agree = sum(1 for f in summary["findings"] if f["agree"])
+    print(f"{agree}/{len(summary['findings'])} of the paper's findings reproduced; see {Path(args.out) / 'report.md'}")
+    return 0

@@ -1,0 +1,332 @@
+"""Who does what in the simulated study, in which order, and running it (paper section 5, SPEC §2.5).
+
+Per subject (Table 1 of the paper):
+
+1. practice: 1 rectangle lap, then 1 figure-8 lap, **without assistance** — the paper introduces
+   the assistant's guidance only with the demonstration ("a single lap on the figure 8 track,
+   where the assistant provided remote guidance"), so practice is the user alone;
+2. demonstration: 1 figure-8 lap with the human assistant (haptic feedback, as the system runs by
+   default; the paper does not name a condition for it). A GP model is trained on it for every
+   subject: the HRI subject is then assisted by it, the HHI subject's model is only evaluated
+   against the human (section 6);
+3. two experimental sessions in counterbalanced order (H then NH, or NH then H), each 5 figure-8
+   laps then 3 rectangle laps. A session runs one track, so each experimental session is two
+   logs, ``sessionK_figure8.mcap`` and ``sessionK_rectangle.mcap``, both with phase ``sessionK``.
+
+Every simulated subject meets the same simulated assistant (id 0), as the paper's subjects met
+one experimenter. Groups and orders are a balanced random assignment: n/4 subjects in each of
+HHI/H-NH, HHI/NH-H, HRI/H-NH, HRI/NH-H.
+
+Resume: a subject is finished when ``subjects/NN/done.json`` exists; it is written last and
+atomically, so anything else in a subject directory is an interrupted run and is redone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from map_tools.errors import InputError
+
+GROUPS: tuple[str, ...] = ("HHI", "HRI")
+ORDERS: tuple[str, ...] = ("H-NH", "NH-H")
+FEEDBACK_CODE: dict[str, str] = {"haptic": "H", "none": "NH"}
+FEEDBACK_OF_CODE: dict[str, str] = {code: fb for fb, code in FEEDBACK_CODE.items()}
+ASSISTANT_ID = 0  # one assistant for everybody, as in the paper
+EXPERIMENT_TRACKS: tuple[tuple[str, int], ...] = (("figure8", 5), ("rectangle", 3))
+LAPS_PER_SESSION = sum(n for _, n in EXPERIMENT_TRACKS)
+DONE_FILE = "done.json"
+STUDY_FILE = "study.json"
+MODEL_FILE = "model.npz"
+SCALINGS: tuple[str, ...] = ("standardise", "none")
+# The paper feeds raw features (ranges in m, normalised velocities and joystick) to an isotropic
+# GP. Fitted on one lap, its length scale (≈ 0.5) makes it a memoriser: off the demonstrated
+# states it reverts to the mean command (≈ 0.4 forward, no steering) and the HRI chair drives into
+# the obstacles — no HRI lap completes. Per-feature standardisation (``tandem train --scaling
+# standardise``) gives a length scale ≈ 2.7 in units of each feature's spread and HRI laps of
+# ≈ 35 s, like the human's. It is the study's default; ``--scaling none`` is the paper-exact run.
+DEFAULT_SCALING = "standardise"
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """One recorded run: ``name`` is the log's file stem, ``phase`` goes into SessionInfo."""
+
+    name: str
+    phase: str
+    track: str
+    laps: int
+    assist: str  # none | human | learned
+    feedback: str  # haptic | none
+    seed: int
+
+    @property
+    def experimental(self) -> bool:
+        return self.phase.startswith("session")
+
+    @property
+    def session_index(self) -> int | None:
+        """1 or 2 for the experimental sessions, None otherwise."""
+        return int(self.phase.removeprefix("session")) if self.experimental else None
+
+
+@dataclass(frozen=True)
+class SubjectPlan:
+    """One simulated subject: id, group (HHI | HRI), feedback order (H-NH | NH-H), study seed, and
+    the input scaling of the model trained on the demonstration (see ``DEFAULT_SCALING``)."""
+
+    subject: int
+    group: str
+    order: str
+    study_seed: int
+    scaling: str = DEFAULT_SCALING
+
+    def __post_init__(self) -> None:
+        if self.group not in GROUPS:
+            raise InputError(f"group: must be one of {GROUPS}, got {self.group!r}")
+        if self.scaling not in SCALINGS:
+            raise InputError(f"scaling: must be one of {SCALINGS}, got {self.scaling!r}")
+        if self.order not in ORDERS:
+            raise InputError(f"order: must be one of {ORDERS}, got {self.order!r}")
+
+    def _seed(self, k: int) -> int:
+        """Session k's noise seed: independent per (study seed, subject, session)."""
+        return int(np.random.SeedSequence([self.study_seed, self.subject, k]).generate_state(1)[0])
+
+    @property
+    def feedback_order(self) -> tuple[str, str]:
+        """SessionConfig.feedback of experimental sessions 1 and 2."""
+        first, second = self.order.split("-")
+        return FEEDBACK_OF_CODE[first], FEEDBACK_OF_CODE[second]
+
+    @property
+    def sessions(self) -> tuple[SessionSpec, ...]:
+        specs = [
+            ("practice_rectangle", "practice", "rectangle", 1, "none", "haptic"),
+            ("practice_figure8", "practice", "figure8", 1, "none", "haptic"),
+            ("demonstration", "demonstration", "figure8", 1, "human", "haptic"),
+        ]
+        assist = "human" if self.group == "HHI" else "learned"
+        for k, feedback in enumerate(self.feedback_order, start=1):
+            specs += [(f"session{k}_{track}", f"session{k}", track, laps, assist, feedback)
+                      for track, laps in EXPERIMENT_TRACKS]
+        return tuple(SessionSpec(*s, seed=self._seed(i)) for i, s in enumerate(specs))
+
+    @property
+    def total_laps(self) -> int:
+        return sum(s.laps for s in self.sessions)
+
+
+def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING) -> list[SubjectPlan]:
+    """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
+    if n_subjects < 4 or n_subjects % 4:
+        raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
+    if seed < 0:
+        raise InputError(f"--seed: must be >= 0, got {seed}")
+    cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
+    perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
+    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling)
+            for i in range(n_subjects)]
+
+
+def subject_dir(root: Path, subject: int) -> Path:
+    return Path(root) / "subjects" / f"{subject:02d}"
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write JSON so a reader (or a resumed run) sees the whole file or none of it."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as stream:
+            json.dump(data, stream, indent=1, allow_nan=True)
+            stream.write("\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_done(root: Path, subject: int) -> dict | None:
+    path = subject_dir(root, subject) / DONE_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: unreadable ({exc}); delete it to redo the subject") from None
+
+
+def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
+    """Create ``root`` or check that it holds this very study (same subjects, seed, assignment)."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    study = {"subjects": [asdict(p) for p in plans]}
+    path = root / STUDY_FILE
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: unreadable ({exc})") from None
+        if old != study:
+            raise InputError(f"--out {root}: holds a different study (other --subjects or --seed); use a new directory")
+    else:
+        write_json_atomic(path, study)
+
+
+# ------------------------------------------------------------------------------------------
+# Running one subject
+# ------------------------------------------------------------------------------------------
+def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None] | None = None) -> dict:
+    """Drive every session of ``plan``, train the model, score the laps, then write done.json.
+
+    A partly filled subject directory is an interrupted run: it is wiped first. ``on_laps(n)``
+    is told how many planned laps each session has used up (driven, timed out or abandoned).
+    """
+    from chair_runtime.policy import FeatureOptions, save_model
+    from chair_runtime.policy.training import demonstration, train_policy
+    from chair_runtime.recording import read_session
+    from chair_runtime.session import SessionConfig, run_session
+    from console.study.analysis import subject_results
+
+    wall0 = time.perf_counter()
+    d = subject_dir(root, plan.subject)
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True)
+    policy, fit_s = None, 0.0
+    runs: list[dict] = []
+    for spec in plan.sessions:
+        path = d / f"{spec.name}.mcap"
+        learned = spec.assist == "learned"
+        config = SessionConfig(
+            track=spec.track, laps=spec.laps, assist=spec.assist, feedback=spec.feedback, subject=plan.subject,
+            assistant_id=ASSISTANT_ID, seed=spec.seed, phase=spec.phase,
+            model_path=str(d / MODEL_FILE) if learned else None,
+        )
+        result = run_session(config, out=path, policy=policy if learned else None)
+        runs.append({
+            "name": spec.name, "phase": spec.phase, "track": spec.track, "planned_laps": spec.laps,
+            "laps": len(result.laps), "completed": result.completed, "sim_time_s": result.sim_time_s,
+            "wall_time_s": result.wall_time_s, "collisions": result.collisions,
+        })
+        if on_laps is not None:
+            on_laps(spec.laps)
+        if spec.phase == "demonstration":
+            t0 = time.perf_counter()
+            options = FeatureOptions(scaling=plan.scaling)
+            policy = train_policy(demonstration([read_session(path)], options), feature_options=options)
+            fit_s = time.perf_counter() - t0
+            save_model(d / MODEL_FILE, policy)
+    laps, model_eval = subject_results(plan, d, policy)
+    done = {
+        "plan": asdict(plan),
+        "sessions": runs,
+        "laps": laps,
+        "model_eval": model_eval,
+        "model": {"n_samples": int(policy.gp.X_train_.shape[0]), "length_scale": policy.gp.length_scale_,
+                  "signal_variance": policy.gp.signal_variance_, "noise_variance": policy.gp.noise_variance_,
+                  "fit_time_s": fit_s},
+        "wall_time_s": time.perf_counter() - wall0,
+    }
+    write_json_atomic(d / DONE_FILE, _jsonable(done))
+    return done
+
+
+def _jsonable(obj: object) -> object:
+    """numpy scalars/arrays → plain Python, for json.dump."""
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# ------------------------------------------------------------------------------------------
+# Running the study
+# ------------------------------------------------------------------------------------------
+_QUEUE = None  # the worker's end of the progress queue (set by _init_worker)
+_BLAS_LIMIT = None  # keeps threadpoolctl's limit alive for the worker's lifetime
+
+
+def _init_worker(queue) -> None:
+    """One BLAS thread per worker: two processes on two cores must not oversubscribe them.
+
+    threadpoolctl limits only the libraries already loaded, and scipy brings its own OpenBLAS
+    when first imported: the environment covers libraries loaded later, the import loads
+    scipy's now. (Without both, the first GP fit of a worker ran ~8× slower.)
+    """
+    global _QUEUE, _BLAS_LIMIT
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    _QUEUE = queue
+    _BLAS_LIMIT = threadpool_limits(limits=1)
+
+
+def _worker(plan: SubjectPlan, root: str) -> dict:
+    return run_subject(plan, Path(root), on_laps=_QUEUE.put if _QUEUE is not None else None)
+
+
+def run_study(
+    plans: Sequence[SubjectPlan], root: Path, *, jobs: int = 1, progress: bool = True,
+) -> tuple[list[dict], list[int]]:
+    """Run every unfinished subject (``jobs`` in parallel processes); return all done records
+    in subject order, and the ids of the subjects computed in this call."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    import scipy.linalg  # noqa: F401  (its OpenBLAS loaded, so threadpool_limits reaches it)
+    from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
+
+    if jobs < 1:
+        raise InputError(f"--jobs: must be at least 1, got {jobs}")
+    root = Path(root)
+    prepare_root(root, plans)
+    done = {p.subject: rec for p in plans if (rec := load_done(root, p.subject)) is not None}
+    todo = [p for p in plans if p.subject not in done]
+    disable = None if progress else True
+    subjects_bar = tqdm(total=len(plans), initial=len(done), desc="subjects", unit="subj", position=0, disable=disable)
+    laps_bar = tqdm(total=sum(p.total_laps for p in todo), desc="laps", unit="lap", position=1, leave=False,
+                    disable=disable)
+    try:
+        if jobs == 1 or len(todo) <= 1:
+            with threadpool_limits(limits=1):
+                for plan in todo:
+                    done[plan.subject] = run_subject(plan, root, on_laps=laps_bar.update)
+                    subjects_bar.update(1)
+        else:
+            ctx = mp.get_context("fork")
+            queue = ctx.Queue()
+            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx,
+                                     initializer=_init_worker, initargs=(queue,)) as pool:
+                pending = {pool.submit(_worker, plan, str(root)): plan for plan in todo}
+                while pending:
+                    finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                    while not queue.empty():
+                        laps_bar.update(queue.get())
+                    for fut in finished:
+                        plan = pending.pop(fut)
+                        done[plan.subject] = fut.result()
+                        subjects_bar.update(1)
+    finally:
+        laps_bar.close()
+        subjects_bar.close()
+    return [done[p.subject] for p in plans], [p.subject for p in todo]

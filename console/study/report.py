@@ -1,0 +1,358 @@
+"""The study's outputs: CSV tables, figures, ``summary.json`` and ``report.md``.
+
+Every number in the report comes from this run's tables: the findings are computed into
+``summary.json`` first and the Markdown is rendered from that dictionary, so the two always agree.
+The paper's own numbers (its F values, 0.06, 0.5) are quotations of the paper, labelled as such.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from console.study import analysis as A
+
+RMSE_BOUND = 0.06  # the paper's "relatively low (< 0.06) errors"
+MAGNITUDE_TARGET, MAGNITUDE_TOLERANCE = 0.5, 0.1  # "slightly lower than 0.5": we accept 0.5 ± 0.1
+
+
+def _p(x: float) -> str:
+    return "p < .001" if x < 1e-3 else f"p = {x:.3f}"
+
+
+def _F(e: Mapping) -> str:
+    return f"F({int(e['df'])}, {int(e['df_resid'])}) = {e['F']:.3f}, {_p(e['p'])}"
+
+
+def _g(x: float, digits: int = 3) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def _mixed_p(mixed, measure: str, term_prefix: str) -> float:
+    rows = mixed[(mixed["measure"] == measure) & (mixed["term"].str.startswith(term_prefix + "["))
+                 & ~mixed["term"].str.contains(":")]
+    return float(rows["p"].iloc[0]) if len(rows) else math.nan
+
+
+def _group_finding(key, text, paper, laps, anova, mixed, measure, *, expect: str, explain: Mapping[str, str]) -> dict:
+    """A claim about the interaction type's main effect: ``expect`` 'HRI>HHI', 'HRI<HHI' or 'none'."""
+    e = A.effect(anova, measure, "group")
+    means = A.group_means(laps, measure)
+    p_mixed = _mixed_p(mixed, measure, "group")
+    significant = e["p"] < A.ALPHA
+    direction = "HRI>HHI" if means["HRI"] > means["HHI"] else "HRI<HHI"
+    agree = (not significant) if expect == "none" else (significant and direction == expect)
+    sim = (f"HHI {_g(means['HHI'], 4)}, HRI {_g(means['HRI'], 4)}; group {_F(e)}; "
+           f"mixed model {_p(p_mixed)}")
+    why = explain["agree" if agree else ("significant" if expect == "none" else
+                                         ("direction" if significant else "ns"))]
+    return {"key": key, "finding": text, "paper": paper, "simulation": sim, "agree": bool(agree),
+            "values": {"mean_HHI": means["HHI"], "mean_HRI": means["HRI"], "F": e["F"], "df": e["df"],
+                       "df_resid": e["df_resid"], "p": e["p"], "p_mixed": p_mixed},
+            "explanation": why}
+
+
+def findings(laps, evals, anova, mixed) -> list[dict]:
+    """The paper's findings beside the simulation's, each with agreement and an explanation."""
+    out: list[dict] = []
+    trials = A.per_trial(evals) if len(evals) else None
+    if trials is not None:
+        worst = {f"{axis}_{track}": float(trials.loc[trials["track"] == track, f"rmse_{axis}_mean"].max())
+                 for axis in ("linear", "angular") for track in ("figure8", "rectangle")}
+        overall = {axis: float(evals[f"rmse_{axis}"].mean()) for axis in ("linear", "angular")}
+        agree = max(worst.values()) < RMSE_BOUND
+        out.append({
+            "key": "rmse", "finding": "model RMSE against the human < 0.06 on both tracks (Fig. 7)",
+            "paper": "< 0.06 for linear and angular on both tracks",
+            "simulation": (f"worst per-trial mean: linear {_g(worst['linear_figure8'])} / {_g(worst['linear_rectangle'])}, "
+                           f"angular {_g(worst['angular_figure8'])} / {_g(worst['angular_rectangle'])} "
+                           f"(figure 8 / rectangle); pooled mean linear {_g(overall['linear'])}, "
+                           f"angular {_g(overall['angular'])}"),
+            "agree": bool(agree), "values": {"worst_trial_mean": worst, "mean": overall},
+            "explanation": (
+                "The simulated assistant's intent is a smooth, delayed function of the same 20-D observation "
+                "the GP sees (laser ranges, chair velocity, user command), so one lap is enough to learn it."
+                if agree else
+                "The simulated assistant reacts to situations the one-lap demonstration did not contain "
+                "(lapses of other laps, the rectangle track), and the GP extrapolates poorly there; her "
+                "reaction delay and noise also put a floor under any model's error."),
+        })
+        mag = {track: float(evals.loc[evals["track"] == track, "assist_magnitude_human"].mean())
+               for track in ("figure8", "rectangle")}
+        mag_model = {track: float(evals.loc[evals["track"] == track, "assist_magnitude_model"].mean())
+                     for track in ("figure8", "rectangle")}
+        agree = all(abs(v - MAGNITUDE_TARGET) <= MAGNITUDE_TOLERANCE for v in mag.values())
+        below = all(v < MAGNITUDE_TARGET for v in mag.values())
+        out.append({
+            "key": "assist_magnitude", "finding": "mean assistance magnitude ≈ 0.5, slightly lower (Fig. 8)",
+            "paper": "slightly lower than 0.5 on both tracks",
+            "simulation": (f"human {_g(mag['figure8'])} / {_g(mag['rectangle'])}, model {_g(mag_model['figure8'])} / "
+                           f"{_g(mag_model['rectangle'])} (figure 8 / rectangle)"),
+            "agree": bool(agree), "values": {"human": mag, "model": mag_model, "below_0_5": below,
+                                             "tolerance": MAGNITUDE_TOLERANCE},
+            "explanation": (
+                f"Within 0.5 ± {MAGNITUDE_TOLERANCE} on both tracks"
+                + (" and below 0.5, as in the paper." if below else ", but not below 0.5 on both tracks.")
+                + " The assistant's resting hand keeps HIP2 near the NIP, so ‖HIP2‖ tracks the driving "
+                  "command, not only the interventions."
+                if agree else
+                f"Outside 0.5 ± {MAGNITUDE_TOLERANCE}: ‖HIP2‖ of the simulated assistant follows the chair's "
+                "speed (her resting hand rides the NIP), so it reflects how fast the simulated users drive "
+                "rather than how often she intervenes."),
+        })
+    out.append(_group_finding(
+        "lap_time", "HRI laps slower than HHI (Fig. 10)", "F(1, 376) = 11.631, p < .005; HRI slower",
+        laps, anova, mixed, "lap_time_s", expect="HRI>HHI", explain={
+            "agree": "The learned policy intervenes where the demonstration did, also when the user is not in "
+                     "danger, and its command holds the chair back; the human only steps in when needed.",
+            "direction": "HRI laps are significantly faster: the learned command pushes along with the user "
+                         "where the human assistant would brake.",
+            "ns": "The simulated users' speed is set by their own pure-pursuit speed profile; the assistance "
+                  "(human or learned) changes it too little to show against the person-to-person spread.",
+        }))
+    out.append(_group_finding(
+        "proximity", "no difference in proximity to obstacles (Fig. 10)", "F(1, 376) = .677, p = .419",
+        laps, anova, mixed, "proximity_m", expect="none", explain={
+            "agree": "Both assistants keep the chair on the same path between the obstacles; the path is "
+                     "set by the track and the users' pure pursuit.",
+            "significant": "The learned policy does not reproduce the human's corrections near obstacles "
+                           "closely enough, so the mean clearance differs between the groups.",
+        }))
+    out.append(_group_finding(
+        "JU", "user's joystick smoother under HRI (Fig. 11)", "F(1, 376) = 4.317, p < .05; HRI smoother",
+        laps, anova, mixed, "JU", expect="HRI<HHI", explain={
+            "agree": "The policy's command is a smooth function of the features, the human's carries her "
+                     "noise and delayed corrections, which the coupling passes to the user's hand.",
+            "direction": "The user's hand is jerkier under HRI: the jerky learned HIP2 is fed back to the user "
+                         "through the coupling spring, and nothing in the simulated hand filters it.",
+            "ns": "The simulated user's motor noise (Ornstein–Uhlenbeck) dominates JU; the partner changes "
+                  "the hand's jerk too little to separate the groups.",
+        }))
+    out.append(_group_finding(
+        "JA", "assistant's joystick jerkier under HRI (Fig. 11)", "F(1, 376) = 13.690, p < .005; HRI jerkier",
+        laps, anova, mixed, "JA", expect="HRI>HHI", explain={
+            "agree": "Under HRI HIP2 is the policy output, updated at 20 Hz from scans that change at 10 Hz: "
+                     "a step-like signal; the human's HIP2 is a hand on a device with mass and damping.",
+            "direction": "The learned HIP2 is smoother than the simulated human's: the GP averages her "
+                         "noise out and the 10 Hz scan hold does not add enough high-frequency content.",
+            "ns": "Both HIP2 signals are low-passed by the 5 Hz jerk filter to similar jerk levels.",
+        }))
+    # user forces: simple effects of interaction type at H and at NH, and feedback's main effect
+    at_h = A.group_difference_at(laps, "FU", feedback="H")
+    at_nh = A.group_difference_at(laps, "FU", feedback="NH")
+    fb = A.effect(anova, "FU", "feedback")
+    fb_means = A.feedback_means(laps, "FU")
+    agree_h = at_h["p"] < A.ALPHA and at_h["estimate"] > 0
+    agree_nh = at_nh["p"] >= A.ALPHA
+    agree_fb = fb["p"] < A.ALPHA and fb_means["NH"] > fb_means["H"]
+    out.append({
+        "key": "FU_H", "finding": "user forces lower with a human assistant under H (Fig. 12)",
+        "paper": "simple effect of interaction type under H: F(1, 376) = 34.368, p < .001; HHI lower",
+        "simulation": f"HRI − HHI under H = {_g(at_h['estimate'])} N, {_F(at_h)}",
+        "agree": bool(agree_h), "values": at_h,
+        "explanation": (
+            "Under H the human's compliant, resting hand yields to the user, so the user's spring F_H1N "
+            "stretches less than against the policy's position-controlled HIP2, which does not yield."
+            if agree_h else
+            "In the simulation the user's spring force under H depends little on who holds HIP2: the "
+            "human assistant's hand is modelled stiff enough to hold her intent like the policy does."),
+    })
+    out.append({
+        "key": "FU_NH", "finding": "user forces similar for HHI and HRI under NH (Fig. 12)",
+        "paper": "no difference between HHI and HRI under NH (both higher)",
+        "simulation": f"HRI − HHI under NH = {_g(at_nh['estimate'])} N, {_F(at_nh)}",
+        "agree": bool(agree_nh), "values": at_nh,
+        "explanation": (
+            "Under NH the user's device renders no partner force, so the user's hand feels the same "
+            "either way, as in the paper."
+            if agree_nh else
+            "Under NH the user feels no partner, but F_H1N is still computed from the HIP2 position, which "
+            "differs between the human and the policy, so the user's force differs too."),
+    })
+    out.append({
+        "key": "FU_feedback", "finding": "user forces higher under NH than under H (Fig. 12)",
+        "paper": "main effect of feedback: F(1, 376) = 132.539, p < .001; NH higher",
+        "simulation": f"H {_g(fb_means['H'], 4)} N, NH {_g(fb_means['NH'], 4)} N; feedback {_F(fb)}",
+        "agree": bool(agree_fb), "values": {"mean_H": fb_means["H"], "mean_NH": fb_means["NH"], **fb},
+        "explanation": (
+            "Without rendered partner forces the user's HIP is not pulled towards the NIP, so it strays "
+            "further from it and the spring F_H1N is larger."
+            if agree_fb else
+            "In the simulated hand model the user's HIP settles at a similar distance from the NIP with "
+            "and without rendered forces, so the feedback condition barely changes F_H1N."),
+    })
+    out.append(_group_finding(
+        "FA", "assistant forces higher under HRI (Fig. 12)", "F(1, 376) = 104.697, p < .001; HRI higher",
+        laps, anova, mixed, "FA", expect="HRI>HHI", explain={
+            "agree": "The policy's HIP2 is position-controlled and never yields, so the spring between it "
+                     "and the NIP carries more force than the compliant human hand lets it.",
+            "direction": "The learned assistant's spring force is lower: its learned HIP2 stays closer to "
+                         "the NIP than the human's intervening hand.",
+            "ns": "The learned HIP2 sits about as far from the NIP as the human's, so F_H2N is similar.",
+        }))
+    return out
+
+
+def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dict:
+    import numpy
+    import scipy
+    import statsmodels
+
+    from console import __version__
+
+    sessions = [s for rec in records for s in rec["sessions"]]
+    counts = laps["status"].value_counts().to_dict()
+    groups = {}
+    for rec in records:
+        key = f"{rec['plan']['group']} {rec['plan']['order']}"
+        groups[key] = groups.get(key, 0) + 1
+    fits = [rec["model"] for rec in records]
+    return {
+        "subjects": len(records), "cells": groups, "seed": seed, "assistant_id": 0,
+        "software_version": __version__, "python": platform.python_version(),
+        "numpy": numpy.__version__, "scipy": scipy.__version__, "statsmodels": statsmodels.__version__,
+        "planned_experimental_laps": int(len(laps)),
+        "laps_by_status": {s: int(counts.get(s, 0)) for s in A.STATUSES},
+        "sessions_timed_out": sum(1 for s in sessions if not s["completed"]),
+        "simulated_time_s": float(sum(s["sim_time_s"] for s in sessions)),
+        "session_wall_time_s": float(sum(s["wall_time_s"] for s in sessions)),
+        "subject_wall_time_s": float(sum(rec["wall_time_s"] for rec in records)),
+        "model_samples_mean": float(np.mean([f["n_samples"] for f in fits])),
+        "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
+        **{k: v for k, v in timings.items()},
+    }
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _anova_markdown(anova) -> str:
+    rows = [(r.measure, r.effect, f"{r.F:.3f}", f"{int(r.df)}, {int(r.df_resid)}", _p(r.p), f"{r.partial_eta_sq:.3f}")
+            for r in anova.itertuples()]
+    return _table(("measure", "effect", "F", "df", "p", "partial η²"), rows)
+
+
+def _mixed_markdown(mixed) -> str:
+    mains = mixed[mixed["term"].str.match(r"^(group|feedback|track)\[\w+\]$")]
+    rows = [(r.measure, r.term, f"{r.coef:.4g}", f"{r.se:.3g}", f"{r.z:.2f}", _p(r.p), "yes" if r.converged else "no")
+            for r in mains.itertuples()]
+    return _table(("measure", "term (sum coding: level − grand mean)", "coef", "SE", "z", "p", "converged"), rows)
+
+
+def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> str:
+    s = summary["setup"]
+    cells = ", ".join(f"{k}: {v}" for k, v in sorted(s["cells"].items()))
+    status = s["laps_by_status"]
+    parts = [
+        "# Simulated reproduction of the paper's user study",
+        "",
+        "Kucukyilmaz & Demiris, *Learning Shared Control by Demonstration for Personalized Wheelchair "
+        "Assistance*, sections 5–7, run on simulated subjects by `tandem experiment`.",
+        "",
+        "## Setup",
+        "",
+        f"- {s['subjects']} simulated subjects (ids 0–{s['subjects'] - 1}), study seed {s['seed']}; cells {cells}. "
+        f"One simulated assistant (id {s['assistant_id']}) for everybody.",
+        "- Per subject: practice (1 rectangle + 1 figure-8 lap, unassisted), demonstration (1 figure-8 lap, "
+        "human assistant, haptic), a GP model trained on it (used live by HRI subjects, evaluated against the "
+        "human for HHI subjects), then two experimental sessions in counterbalanced H/NH order, each 5 figure-8 "
+        "+ 3 rectangle laps (two MCAP logs per session).",
+        f"- {s['planned_experimental_laps']} planned experimental laps: {status['completed']} completed, "
+        f"{status['timed_out']} timed out, {status['not_driven']} not driven after a time-out "
+        f"({s['sessions_timed_out']} session(s) stopped by the lap time limit). Only completed laps enter the statistics.",
+        f"- {s['simulated_time_s']:.0f} s simulated in {s['session_wall_time_s']:.0f} s of session wall time "
+        f"(summed over processes); the subjects took {s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}. "
+        f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s.",
+        f"- Software: tandem {s['software_version']}, Python {s['python']}, numpy {s['numpy']}, scipy {s['scipy']}, "
+        f"statsmodels {s['statsmodels']}.",
+        "- Statistics: 2×2×2 between-factors ANOVA on laps (interaction type × feedback × track), OLS with "
+        "sum-to-zero contrasts and Type III sums of squares, as the paper's F(1, N − 8); simple effects are "
+        "contrasts of the cell means on the same residual. Beside it a linear mixed model with a random "
+        "intercept per subject (REML), which does not treat a subject's laps as independent.",
+        f"- Questionnaire: {summary['questionnaire']['note']}",
+        "",
+        "## The paper's findings and the simulation's",
+        "",
+        _table(("finding", "paper", "simulation", "agrees", "why"),
+               [(f["finding"], f["paper"], f["simulation"], "**yes**" if f["agree"] else "**no**", f["explanation"])
+                for f in summary["findings"]]),
+        "",
+        f"{sum(f['agree'] for f in summary['findings'])} of {len(summary['findings'])} findings agree. "
+        "Agreement means the same direction and significance at α = 0.05 in the lap-level ANOVA (the paper's "
+        "test); the mixed model's p is shown beside it. The 'why' column is our reading of the simulated "
+        "people and devices (chair_runtime.sim.people, chair_runtime.hands), not a result of ablations.",
+        "",
+        "## ANOVA (anova.csv)",
+        "",
+        _anova_markdown(anova),
+        "",
+        "## Mixed model, main effects (mixed.csv)",
+        "",
+        _mixed_markdown(mixed),
+        "",
+        "## Figures",
+        "",
+    ]
+    parts += [f"![{Path(f).stem}]({f})" for f in figures]
+    parts.append("")
+    return "\n".join(parts)
+
+
+def _json_clean(obj):
+    if isinstance(obj, dict):
+        return {str(k): _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, (np.generic,)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures: bool = True,
+                  timings: Mapping | None = None) -> dict:
+    """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md."""
+    from console.study.protocol import write_json_atomic
+
+    root = Path(root)
+    laps, evals = A.frames(records)
+    laps.to_csv(root / "laps.csv", index=False)
+    evals.to_csv(root / "model_eval.csv", index=False)
+    anova = A.anova_table(laps)
+    anova.to_csv(root / "anova.csv", index=False)
+    mixed = A.mixed_table(laps)
+    mixed.to_csv(root / "mixed.csv", index=False)
+    means = A.condition_means(laps)
+    means.to_csv(root / "condition_means.csv", index=False)
+    answers = A.questionnaire_answers(root)
+    summary = {
+        "setup": _setup(records, laps, seed, timings or {}),
+        "findings": findings(laps, evals, anova, mixed),
+        "questionnaire": {
+            "answers": len(answers),
+            "note": ("simulated subjects answer no questionnaire, and none is made up; "
+                     + (f"{len(answers)} answer file(s) found beside the logs and listed in summary.json."
+                        if answers else "no answer files were found, so section 7.4 is not reproduced.")),
+            "files": [a["file"] for a in answers],
+        },
+        "anova": anova.to_dict(orient="records"),
+    }
+    paths = []
+    if figures:
+        from console.study.figures import study_figures
+
+        trials = A.per_trial(evals) if len(evals) else None
+        paths = [str(p.relative_to(root)) for p in study_figures(root, laps, evals, means, trials)]
+    summary["figures"] = paths
+    summary = _json_clean(summary)
+    write_json_atomic(root / "summary.json", summary)
+    (root / "report.md").write_text(render_markdown(summary, anova, mixed, paths))
+    return summary

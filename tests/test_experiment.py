@@ -1,0 +1,239 @@
+"""``tandem experiment``: the study protocol, its statistics, and the end-to-end smoke run.
+
+Fast tests check the design (counterbalancing, the per-subject protocol, seeds), the statistics
+against statsmodels and hand-worked values, and the resume bookkeeping. The two ``slow`` tests
+run the real 4-subject study (one subject per group × order cell; the full protocol, 19 laps per
+subject) and then resume it after deleting one subject's done.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from console.cli import main
+from console.study import analysis as A
+from console.study.protocol import (
+    DONE_FILE,
+    GROUPS,
+    ORDERS,
+    SubjectPlan,
+    plan_study,
+    prepare_root,
+    subject_dir,
+    write_json_atomic,
+)
+from map_tools.errors import InputError
+
+
+# ------------------------------------------------------------------------------------------
+# Design
+# ------------------------------------------------------------------------------------------
+def test_24_subjects_are_balanced_6_per_group_and_order_and_reproducible() -> None:
+    plans = plan_study(24, seed=3)
+    assert [p.subject for p in plans] == list(range(24))
+    cells = pd.Series([(p.group, p.order) for p in plans]).value_counts()
+    assert set(cells.index) == {(g, o) for g in GROUPS for o in ORDERS}
+    assert (cells == 6).all()
+    assert plan_study(24, seed=3) == plans
+    assert [(p.group, p.order) for p in plan_study(24, seed=4)] != [(p.group, p.order) for p in plans]
+
+
+@pytest.mark.parametrize("n", [0, 2, 6, 25])
+def test_subject_counts_that_cannot_be_counterbalanced_are_refused(n: int) -> None:
+    with pytest.raises(InputError, match="--subjects"):
+        plan_study(n, seed=0)
+
+
+def test_a_subjects_protocol_is_the_papers_table_1() -> None:
+    hri = SubjectPlan(subject=5, group="HRI", order="NH-H", study_seed=1)
+    s = hri.sessions
+    assert [(x.name, x.phase, x.track, x.laps, x.assist, x.feedback) for x in s] == [
+        ("practice_rectangle", "practice", "rectangle", 1, "none", "haptic"),
+        ("practice_figure8", "practice", "figure8", 1, "none", "haptic"),
+        ("demonstration", "demonstration", "figure8", 1, "human", "haptic"),
+        ("session1_figure8", "session1", "figure8", 5, "learned", "none"),
+        ("session1_rectangle", "session1", "rectangle", 3, "learned", "none"),
+        ("session2_figure8", "session2", "figure8", 5, "learned", "haptic"),
+        ("session2_rectangle", "session2", "rectangle", 3, "learned", "haptic"),
+    ]
+    assert hri.total_laps == 19
+    hhi = SubjectPlan(subject=5, group="HHI", order="H-NH", study_seed=1)
+    assert [x.assist for x in hhi.sessions[3:]] == ["human"] * 4
+    assert [x.feedback for x in hhi.sessions[3:]] == ["haptic", "haptic", "none", "none"]
+    # every session of every subject draws its own noise
+    seeds = [x.seed for p in plan_study(8, seed=1) for x in p.sessions]
+    assert len(set(seeds)) == len(seeds)
+    assert [x.session_index for x in s] == [None, None, None, 1, 1, 2, 2]
+
+
+def test_trial_numbers_run_1_to_16_over_the_experiment() -> None:
+    got = [A.trial_number(k, track, lap) for k in (1, 2) for track, n in (("figure8", 5), ("rectangle", 3))
+           for lap in range(1, n + 1)]
+    assert got == list(range(1, 17))
+
+
+def test_a_directory_holding_another_study_is_refused(tmp_path: Path) -> None:
+    prepare_root(tmp_path, plan_study(4, seed=1))
+    prepare_root(tmp_path, plan_study(4, seed=1))  # the same study: resumable
+    with pytest.raises(InputError, match="different study"):
+        prepare_root(tmp_path, plan_study(4, seed=2))
+
+
+def test_json_is_written_atomically_and_leaves_no_temporary(tmp_path: Path) -> None:
+    write_json_atomic(tmp_path / "done.json", {"a": [1, 2.5]})
+    assert json.loads((tmp_path / "done.json").read_text()) == {"a": [1, 2.5]}
+    assert [p.name for p in tmp_path.iterdir()] == ["done.json"]
+
+
+# ------------------------------------------------------------------------------------------
+# Statistics
+# ------------------------------------------------------------------------------------------
+CELL_EFFECTS = {"group": 2.0, "feedback": 0.0, "track": -3.0}
+
+
+def synthetic_laps(n_per_cell: int = 6, seed: int = 0) -> pd.DataFrame:
+    """Balanced laps with known effects (HRI +2 s, rectangle −3 s, no feedback effect)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    subject = 0
+    for g in A.LEVELS["group"]:
+        for fb in A.LEVELS["feedback"]:
+            for tr in A.LEVELS["track"]:
+                for _ in range(n_per_cell):
+                    y = 30.0 + 2.0 * (g == "HRI") - 3.0 * (tr == "rectangle") + rng.normal(0, 1.0)
+                    rows.append({"subject": subject % 8, "group": g, "feedback": fb, "track": tr,
+                                 "status": "completed", **{m: y + rng.normal(0, 0.1) for m in A.MEASURES}})
+                    subject += 1
+    return pd.DataFrame(rows)
+
+
+def test_anova_has_n_minus_8_residual_df_and_finds_the_planted_effects() -> None:
+    laps = synthetic_laps()
+    table = A.anova_table(laps, ["lap_time_s"])
+    assert set(table["df_resid"]) == {len(laps) - 8}
+    p = table.set_index("effect")["p"]
+    assert p["group"] < 1e-4 and p["track"] < 1e-6 and p["feedback"] > 0.01
+
+
+def test_a_main_effect_contrast_equals_the_anovas_F_in_a_balanced_design() -> None:
+    laps = synthetic_laps()
+    table = A.anova_table(laps, ["lap_time_s"]).set_index("effect")
+    c = A.group_difference_at(laps, "lap_time_s")
+    np.testing.assert_allclose(c["F"], table.loc["group", "F"], rtol=1e-9)
+    # the estimate is HRI − HHI of the means: hand-check against pandas
+    means = laps.groupby("group")["lap_time_s"].mean()
+    np.testing.assert_allclose(c["estimate"], means["HRI"] - means["HHI"], rtol=1e-12)
+    assert c["df_resid"] == len(laps) - 8
+
+
+def test_a_simple_effect_uses_only_its_cells_but_the_pooled_residual() -> None:
+    laps = synthetic_laps()
+    c = A.group_difference_at(laps, "FU", feedback="H", track="figure8")
+    cell = laps[(laps["feedback"] == "H") & (laps["track"] == "figure8")].groupby("group")["FU"]
+    diff = cell.mean()["HRI"] - cell.mean()["HHI"]
+    resid = laps["FU"] - laps.groupby(list(A.FACTORS))["FU"].transform("mean")
+    s2 = float((resid**2).sum()) / (len(laps) - 8)
+    np.testing.assert_allclose(c["F"], diff**2 / (s2 * (2 / 6)), rtol=1e-9)
+
+
+def test_not_completed_laps_are_kept_out_of_the_statistics() -> None:
+    laps = synthetic_laps()
+    extra = laps.iloc[:1].copy()
+    extra["status"], extra["lap_time_s"] = "timed_out", np.nan
+    table = A.anova_table(pd.concat([laps, extra]), ["lap_time_s"])
+    assert set(table["df_resid"]) == {len(laps) - 8}
+
+
+def test_the_mixed_model_recovers_the_group_effect_in_original_units() -> None:
+    laps = synthetic_laps()
+    mixed = A.mixed_table(laps, ["lap_time_s"]).set_index("term")
+    # sum coding: coef of group[HHI] is HHI − grand mean = −(HRI − HHI)/2 ≈ −1
+    np.testing.assert_allclose(mixed.loc["group[HHI]", "coef"], -1.0, atol=0.3)
+    np.testing.assert_allclose(mixed.loc["Intercept", "coef"], laps["lap_time_s"].mean(), atol=1e-6)
+
+
+def test_the_anova_needs_all_eight_cells() -> None:
+    laps = synthetic_laps()
+    with pytest.raises(InputError, match="8 cells"):
+        A.anova_table(laps[laps["group"] == "HHI"], ["lap_time_s"])
+
+
+def test_bad_subject_count_is_a_cli_error(tmp_path: Path, capsys) -> None:
+    assert main(["experiment", "--subjects", "6", "--out", str(tmp_path / "x")]) == 2
+    assert "--subjects" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# End to end (the CI smoke test): the real protocol, 4 subjects
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("study") / "smoke"
+    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(out), "--jobs", "2",
+                 "--no-progress"]) == 0
+    return out
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> None:
+    rows = _rows(study / "laps.csv")
+    assert len(rows) == 4 * 2 * 8
+    assert {"subject", "group", "feedback", "order", "track", "session", "lap", "status", "lap_time_s",
+            "proximity_m", "JU", "JA", "FU", "FA", "assist_magnitude", "rmse_linear", "rmse_angular"} <= set(rows[0])
+    per_subject = pd.DataFrame(rows).groupby("subject").size()
+    assert (per_subject == 16).all()
+    assert sum(r["status"] == "completed" for r in rows) > 32
+    for name in ("anova.csv", "mixed.csv"):
+        measures = set(pd.read_csv(study / name)["measure"])
+        assert measures == set(A.MEASURES), name
+    for k in range(4):
+        d = subject_dir(study, k)
+        assert (d / DONE_FILE).exists() and (d / "model.npz").exists()
+        assert {p.name for p in d.glob("*.mcap")} >= {"demonstration.mcap", "session1_figure8.mcap",
+                                                       "session1_rectangle.mcap", "session2_figure8.mcap",
+                                                       "session2_rectangle.mcap"}
+    figures = {p.name for p in (study / "figures").glob("*.png")}
+    assert {"fig6_assistance_over_time.png", "fig7_rmse_per_trial.png", "fig8_assistance_magnitude.png",
+            "fig9a_density_demonstration.png", "fig10_lap_time_proximity.png", "fig11_jerk.png",
+            "fig12_forces.png"} <= figures
+    summary = json.loads((study / "summary.json").read_text())
+    report = (study / "report.md").read_text()
+    assert len(summary["findings"]) == 10
+    assert "| finding | paper | simulation | agrees | why |" in report
+    for f in summary["findings"]:
+        assert f["simulation"] in report  # the table is rendered from summary.json
+        assert any(ch.isdigit() for ch in f["simulation"])
+    lap_time = next(f for f in summary["findings"] if f["key"] == "lap_time")["values"]
+    hhi = [float(r["lap_time_s"]) for r in rows if r["group"] == "HHI" and r["status"] == "completed"]
+    np.testing.assert_allclose(lap_time["mean_HHI"], np.mean(hhi), rtol=1e-9)
+    assert "questionnaire" in report.lower()
+
+
+@pytest.mark.slow
+def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> None:
+    before = _rows(study / "laps.csv")
+    stamps = {k: (subject_dir(study, k) / DONE_FILE).stat().st_mtime_ns for k in range(4)}
+    (subject_dir(study, 2) / DONE_FILE).unlink()
+    (subject_dir(study, 2) / "stale.tmp").write_text("an interrupted run")
+    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--jobs", "2",
+                 "--no-progress", "--no-figures"]) == 0
+    after = {k: (subject_dir(study, k) / DONE_FILE).stat().st_mtime_ns for k in range(4)}
+    assert [k for k in range(4) if after[k] != stamps[k]] == [2]
+    assert not (subject_dir(study, 2) / "stale.tmp").exists()  # redone from scratch
+    after_rows = _rows(study / "laps.csv")
+    assert [r for r in after_rows if r["subject"] != "2"] == [r for r in before if r["subject"] != "2"]
+    redone = [(r["session"], r["track"], r["lap"]) for r in after_rows if r["subject"] == "2"]
+    assert redone == [(r["session"], r["track"], r["lap"]) for r in before if r["subject"] == "2"]
+    # Not asserted: the redone laps equal the first run's to the bit. The first GP fit in a process
+    # differs from later ones in the last bits (BLAS warm-up), and the closed loop amplifies that.
