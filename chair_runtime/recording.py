@@ -110,6 +110,16 @@ def _pose_json(pose: np.ndarray) -> dict:
     }
 
 
+def _poses_from_json(poses: list[dict]) -> np.ndarray:
+    """(n, 3) planar poses of a PosesInFrame: one array op for the yaws (particle clouds are big)."""
+    if not poses:
+        return np.zeros((0, 3))
+    xyzw = np.array([(p["position"]["x"], p["position"]["y"], p["orientation"]["z"], p["orientation"]["w"])
+                     for p in poses], dtype=float)
+    yaw = 2.0 * np.arctan2(xyzw[:, 2], xyzw[:, 3])
+    return np.column_stack([xyzw[:, 0], xyzw[:, 1], np.arctan2(np.sin(yaw), np.cos(yaw))])
+
+
 def _pose_from_json(pose: dict) -> np.ndarray:
     q = pose["orientation"]
     yaw = 2.0 * math.atan2(q["z"], q["w"])
@@ -315,7 +325,7 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
             elif schema_name == "foxglove.PoseInFrame":
                 by_topic[topic].append((_unstamp(payload["timestamp"]), _pose_from_json(payload["pose"])))
             elif schema_name == "foxglove.PosesInFrame":
-                poses = np.array([_pose_from_json(p) for p in payload["poses"]]).reshape(-1, 3)
+                poses = _poses_from_json(payload["poses"])
                 by_topic[topic].append((_unstamp(payload["timestamp"]), poses))
             elif schema_name == "foxglove.CompressedImage":
                 by_topic[topic].append((_unstamp(payload["timestamp"]), base64.b64decode(payload["data"])))
