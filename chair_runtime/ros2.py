@@ -10,7 +10,9 @@ body) that ``rosbags`` reads and writes. Nothing here needs a ROS installation.
 the odometry pose and twist, the IMU yaw rate, and ``send_command`` turning the negotiated
 (linear, angular) command in [−1, 1] into a ``geometry_msgs/Twist`` — deadband (SPEC §2.1), then
 ``v_max`` / ``w_max``. The CDR codecs are pure functions; bad payloads are counted, never raised
-into zenoh's threads.
+into zenoh's threads. :meth:`Ros2ChairIO.stale_reason` says when odometry or a laser has gone quiet
+(arrival on the local clock, not the chair's header stamps, which may run on another clock), so the
+runtime stops the chair rather than drive it blind.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import collections
 import math
 import re
 import threading
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -162,7 +165,8 @@ class Ros2Topics:
     """Topic names, frames and limits of one ROS 2 chair.
 
     ``mounts`` maps each laser's ``header.frame_id`` to its pose (x, y, yaw) in ``base_frame``
-    (static TF is not bridged, so it is configured here); default: the ARTA rig's."""
+    (static TF is not bridged, so it is configured here); default: the ARTA rig's. Odometry or
+    any laser silent for ``stale_after_s`` stops the chair (:meth:`Ros2ChairIO.stale_reason`)."""
 
     namespace: str = ""
     scans: tuple[str, ...] = ("scan",)
@@ -178,13 +182,14 @@ class Ros2Topics:
     n_bins: int = 720
     range_max: float = 10.0
     scan_max_age_s: float = 0.5
+    stale_after_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.scans:
             raise InputError("ros2: scans: give at least one laser scan topic")
         for name in (*self.scans, self.odom, self.cmd_vel, *((self.imu,) if self.imu else ())):
             bridge_key(name, self.namespace)
-        for what in ("v_max", "w_max", "range_max", "scan_max_age_s"):
+        for what in ("v_max", "w_max", "range_max", "scan_max_age_s", "stale_after_s"):
             value = getattr(self, what)
             if not (math.isfinite(value) and value > 0.0):
                 raise InputError(f"ros2: {what} must be > 0, got {value}")
@@ -239,15 +244,20 @@ class Ros2ChairIO:
 
     Callbacks only decode and store (zenoh threads); the runtime's loops call :meth:`combined_scan`,
     :meth:`odometry`, :meth:`imu` and :meth:`send_command`. ``session`` may be shared with the
-    chair's :class:`~chair_runtime.transport.ChairLink`."""
+    chair's :class:`~chair_runtime.transport.ChairLink`. ``clock`` stamps arrivals and ages
+    them in :meth:`stale_reason` (local time: the chair's header stamps may run on another clock)."""
 
     ODOM_HISTORY = 200  # ~4 s at 50 Hz: covers the oldest scan the combiner is given
 
-    def __init__(self, session: Any, topics: Ros2Topics | None = None) -> None:
+    def __init__(self, session: Any, topics: Ros2Topics | None = None, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         import zenoh
 
         self.session = session
         self.topics = topics = topics or Ros2Topics()
+        self._clock = clock
+        self._arrived: dict[str, float] = {}
+        self.twists_sent = 0
         self.combiner = LaserCombiner(topics.mounts, n_bins=topics.n_bins, range_max=topics.range_max)
         self._lock = threading.Lock()
         self._scans: dict[str, LaserScan] = {}
@@ -283,6 +293,7 @@ class Ros2ChairIO:
                 return
             with self._lock:
                 self.received[topic] += 1
+                self._arrived[topic] = self._clock()
                 store(topic, msg)
 
         self._handles.append(self.session.declare_subscriber(k, on_sample))
@@ -347,7 +358,31 @@ class Ros2ChairIO:
             raise InputError("ros2: the chair I/O is closed")
         self._cmd.put(twist_to_cdr(v, w))
         self.last_twist = (v, w)
+        self.twists_sent += 1
         return v, w
+
+    def stale_reason(self) -> str:
+        """Why the chair must not move on these inputs, "" while they are fresh: odometry or any
+        laser never heard, or silent for longer than ``stale_after_s``. The IMU is not required
+        (only a scan-matcher prior)."""
+        limit = self.topics.stale_after_s
+        now = self._clock()
+        with self._lock:
+            ages = {t: now - self._arrived.get(t, -math.inf) for t in (self.topics.odom, *self.topics.scans)}
+        late = [f"ros2 {t} never received" if math.isinf(age)
+                else f"ros2 {t} stale ({age * 1e3:.0f} ms > {limit * 1e3:.0f} ms)" for t, age in ages.items() if age > limit]
+        return "; ".join(late)
+
+    def counters(self) -> dict[str, int]:
+        """Per-topic received / refused counts and the Twists sent, for the chair's health."""
+        with self._lock:
+            out = {f"ros2_{what}_{t}": int(c[t]) for t in self._topic_names()
+                   for what, c in (("received", self.received), ("rejected", self.rejected))}
+        out["ros2_twists_sent"] = self.twists_sent
+        return out
+
+    def _topic_names(self) -> tuple[str, ...]:
+        return (*self.topics.scans, self.topics.odom, *((self.topics.imu,) if self.topics.imu else ()))
 
     def stop(self) -> None:
         """A zero Twist: what the chair gets when the runtime stops or the safety supervisor says so."""
@@ -375,8 +410,7 @@ class Ros2ChairIO:
     def summary(self) -> str:
         """One line for a console: what arrived, what was refused, the last command."""
         odom, imu = self.odometry(), self.imu()
-        parts = [f"{t}: {self.received[t]} ok, {self.rejected[t]} refused"
-                 for t in (*self.topics.scans, self.topics.odom, *((self.topics.imu,) if self.topics.imu else ()))]
+        parts = [f"{t}: {self.received[t]} ok, {self.rejected[t]} refused" for t in self._topic_names()]
         if odom is not None:
             parts.append(f"odom pose ({odom.pose[0]:+.2f}, {odom.pose[1]:+.2f}, {odom.pose[2]:+.2f})")
         if imu is not None:

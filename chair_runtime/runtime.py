@@ -12,6 +12,13 @@ skip — and count — deadlines missed by more than a period):
   the simulated people; publishes state (20 Hz), scan and particles (10 Hz) and laps;
 - **camera, 15 fps** — renders the front camera from the latest pose and publishes it as JPEG.
 
+With ``chair_io`` (a :class:`~chair_runtime.ros2.Ros2ChairIO`: a real chair through
+zenoh-bridge-ros2dds) the 40 Hz loop drives that chair instead of the simulation: it sends the
+negotiated command as cmd_vel (zero whenever the supervisor stops the chair or odometry / a laser
+goes stale), takes the bridged, merged laser scans and the odometry pose and velocity, and there is
+no simulated user, assistant, camera or lap counter (HIP1 comes from the network, HIP2 from a
+console or the policy).
+
 The loops exchange only the latest values, under one short lock (with the haptic process: seqlocked
 shared memory). Zenoh callbacks stamp arrivals
 with the runtime clock and hand them to the supervisor; queryables answer at once (training runs
@@ -29,6 +36,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -71,9 +79,13 @@ from chair_runtime.session import (
     haptics_sample,
     record_tick,
 )
+from chair_runtime.sim.chair import ChairState as SimChairState
 from chair_runtime.sim.people import Observation
 from chair_runtime.transport import ChairLink, TransportConfig
 from map_tools.errors import InputError
+
+if TYPE_CHECKING:
+    from chair_runtime.ros2 import Ros2ChairIO
 
 SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the supervisor
 SIM_USER = "sim-user"
@@ -206,6 +218,13 @@ class SafetyEvent:
     reason: str
 
 
+def _stopped(decision: SafetyDecision, why: str) -> SafetyDecision:
+    """``decision`` with the chair stopped for ``why`` as well (unchanged when ``why`` is empty)."""
+    if not why:
+        return decision
+    return replace(decision, chair_stopped=True, reason="; ".join(r for r in (why, decision.reason) if r))
+
+
 def training_set(path: str | Path, lap: int = 1) -> tuple[np.ndarray, np.ndarray, str]:
     """Features (N, D) and the assistant's HIP2 (N, 2) at every scan of a recorded demonstration.
 
@@ -255,8 +274,12 @@ class ChairRuntime:
     """The chair: loops, safety and services. Use as a context manager (it owns a Zenoh session)."""
 
     def __init__(self, config: RuntimeConfig, transport: TransportConfig, *,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, chair_io: Ros2ChairIO | None = None) -> None:
+        if chair_io is not None and config.user_input != "network":
+            raise InputError("runtime: a real chair takes HIP1 from the network (user_input='network'), "
+                             "never from the simulated user")
         self.config = config
+        self.chair_io = chair_io
         self.chair_id = transport.chair_id
         self.link = ChairLink(transport)
         self._clock = clock
@@ -292,6 +315,9 @@ class ChairRuntime:
         self._steps = 0
         self._pose = np.asarray(self.sim.chair.pose, dtype=float).copy()
         self._estimate: np.ndarray | None = None
+        self._twist = (0.0, 0.0)  # the real chair's last cmd_vel (v m/s, ω rad/s)
+        self._scan: LaserScan | None = None  # the real chair's latest merged scan
+        self._scan_unrecorded = False
         self._writer: SessionWriter | None = None
         self._rec_lock = threading.Lock()  # held while writing a tick and while swapping the writer
         self.last_assistant_input_t = -math.inf  # runtime time of the last accepted remote input
@@ -301,12 +327,12 @@ class ChairRuntime:
         self._training: threading.Thread | None = None
         self.training_status = ""
         self._camera = None
-        if config.camera:
+        if config.camera and chair_io is None:  # the camera renders the simulated lab, not a real room
             from chair_runtime.sim.camera import FrontCamera
 
             setting = self.sim.setting
             self._camera = FrontCamera(setting.grid, colours=setting.colours, heights=setting.heights)
-        if self._assist is AssistSource.HUMAN:
+        if self._assist is AssistSource.HUMAN and chair_io is None:
             self.safety.take_over(SIM_ASSISTANT, 0.0)
 
     # -- clocks & lifetime -------------------------------------------------------------------------
@@ -336,7 +362,7 @@ class ChairRuntime:
         for name, handler in handlers.items():
             link.serve(name, handler)
         loops = [("haptics", HAPTIC_DT, self._exchange_step, None),
-                 ("simulation", PHYSICS_DT, self._sim_step, self.control_stats)]
+                 ("simulation" if self.chair_io is None else "chair", PHYSICS_DT, self._sim_step, self.control_stats)]
         if self._camera is not None:
             loops.append(("camera", CAMERA_DT, self._camera_step, None))
         for name, period, step, stats in loops:
@@ -360,10 +386,13 @@ class ChairRuntime:
         return guarded
 
     def close(self) -> None:
+        """Stop the loops, then the chair: a real chair's last cmd_vel is a zero Twist."""
         self._stop.set()
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
+        if self.chair_io is not None:
+            self.chair_io.close()
         self._haptic.close()
         with self._rec_lock:
             if self._writer is not None:
@@ -428,11 +457,12 @@ class ChairRuntime:
         command zero); the command is also zeroed here at once, and whenever the process is dead
         or silent."""
         t = self.now()
+        io_fault = self._io_fault()
         with self._lock:
             if self.config.user_input == "sim":
                 self._user_seq += 1
                 self.safety.accept_user(SIM_USER, self._user_seq, t)  # wired: fed every tick
-            decision = self.safety.decide(t)
+            decision = _stopped(self.safety.decide(t), io_fault)
             inp, assist, feedback = self._inputs, self._assist, _FEEDBACK[self._feedback]
             intent1 = inp.intent1
             intent2, hip2_vel, grip = None, None, 1.0
@@ -448,10 +478,7 @@ class ChairRuntime:
                     feedback=feedback, chair_stopped=decision.chair_stopped,
                     assistant_released=decision.assistant_released)
         fresh = haptic.receive()
-        fault = haptic.fault()
-        if fault:
-            decision = replace(decision, chair_stopped=True,
-                               reason="; ".join(r for r in (fault, decision.reason) if r))
+        decision = _stopped(decision, haptic.fault())
         out = haptic.state() if fresh else None
         with self._lock:
             previous, self._decision = self._decision, decision
@@ -475,8 +502,11 @@ class ChairRuntime:
     def _sim_step(self, _: float) -> None:
         with self._lock:
             command = self._command.copy()
-        scan = self.sim.physics_step(command)
-        self._pose = np.asarray(self.sim.chair.pose, dtype=float).copy()
+        if self.chair_io is None:
+            scan = self.sim.physics_step(command)
+            self._pose = np.asarray(self.sim.chair.pose, dtype=float).copy()
+        else:
+            command, scan = self._drive(command)
         if scan is not None:
             self._publish_scan(scan)
         self._steps += 1
@@ -488,7 +518,7 @@ class ChairRuntime:
         self.link.publish("scan", CombinedScan.from_scan(scan, t=t))
         if self.sim.localiser is None:
             return
-        estimate, particles = self.sim.localise(scan)
+        estimate, particles = self.sim.localise(scan) if self.chair_io is None else self._localise_real(scan)
         if estimate is not None:
             self._estimate = np.asarray(estimate, dtype=float)
         if particles is not None and len(particles):
@@ -497,14 +527,17 @@ class ChairRuntime:
                                                      weights=[1.0 / len(shown)] * len(shown)))
 
     def _control_tick(self, command: np.ndarray) -> None:
-        sim = self.sim
+        sim, real = self.sim, self.chair_io is not None
         with self._lock:
             out, assist = self._out, self._assist
         hip1 = out.hip1 if out is not None else np.zeros(2)
-        obs = sim.observe(hip1)
+        state = self._real_state() if real else sim.chair.state()
+        obs = self._real_observation(hip1, state) if real else sim.observe(hip1)
         intent1 = sim.user.step(obs, CONTROL_DT) if self.config.user_input == "sim" else None
-        sim_intent2 = sim.assistant.step(obs, CONTROL_DT)
-        grip = ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * sim.assistant.engagement
+        sim_intent2, grip = np.zeros(2), 1.0
+        if not real:  # a real chair's assistant is a person at a console, or the policy
+            sim_intent2 = sim.assistant.step(obs, CONTROL_DT)
+            grip = ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * sim.assistant.engagement
         policy_cmd = policy_vel = None
         if assist is AssistSource.LEARNED and self.policy is not None and obs.scan is not None:
             policy_cmd, ok = self.policy.predict_command(obs.scan, obs.velocity, hip1)
@@ -519,10 +552,9 @@ class ChairRuntime:
             if self.safety.controller == SIM_ASSISTANT:
                 self._sim_seq += 1
                 self.safety.accept_assistant(SIM_ASSISTANT, self._sim_seq, t)
-        if out is None:
+        if out is None or state is None:  # a real chair publishes no state before its first odometry
             return
-        state = sim.chair.state()
-        lap = sim.detect_lap(state)
+        lap = None if real else sim.detect_lap(state)
         if lap is not None:
             self.link.publish("lap", lap)
         self._publish_state(t, out, command, state)
@@ -530,16 +562,17 @@ class ChairRuntime:
             if self._writer is not None:
                 self._record(self._writer, out, intent1 if intent1 is not None else hip1, command, state, lap)
 
-    def _publish_state(self, t: float, h: CoupledState, command: np.ndarray, state) -> None:
+    def _publish_state(self, t: float, h: CoupledState, command: np.ndarray, state: SimChairState) -> None:
         v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
         pose = self._estimate if self._estimate is not None else state.pose
         cfg = self.config.session.chair
+        sent = self._twist if self.chair_io is not None else (command[0] * cfg.v_max, command[1] * cfg.w_max)
         self._state_seq += 1
         self.link.publish("state", ChairState(
             t=t, seq=self._state_seq, pose=[float(x) for x in pose], pose_cov=[0.0] * 9,
             hip1=v(h.hip1), hip2=v(h.hip2), nip=v(h.nip), f_h1n=v(h.f_h1n), f_h2n=v(h.f_h2n),
             f_on=v(h.f_on), f_d1=v(h.f_d1), f_d2=v(h.f_d2),
-            command=[float(command[0]) * cfg.v_max, float(command[1]) * cfg.w_max],
+            command=v(sent),
             velocity=v(state.odometry_velocity), assist=self._assist, feedback=self._feedback,
             health=self.health(collisions=int(state.collisions)),
         ))
@@ -560,7 +593,9 @@ class ChairRuntime:
         counters.update(self._haptic.counters())
         counters["laps"] = len(self.sim.lap_summaries)
         counters["collisions"] = int(self.sim.chair.collisions if collisions is None else collisions)
-        counters["pose_is_ground_truth"] = int(self._estimate is None)
+        counters["pose_is_ground_truth"] = int(self._estimate is None and self.chair_io is None)
+        if self.chair_io is not None:
+            counters.update(self.chair_io.counters())
         return ChairHealth(
             estop=bool(d and d.estop), chair_stopped=bool(d and d.chair_stopped),
             assistant_released=bool(d is None or d.assistant_released), localised=self._estimate is not None,
@@ -570,7 +605,7 @@ class ChairRuntime:
     def _record(self, writer: SessionWriter, h: CoupledState, intent1, command, state, lap) -> None:
         from chair_runtime.protocol import ChairSample
 
-        t = self.sim.t
+        t = self.sim.t if self.chair_io is None else state.stamp  # the real chair's clock, as its scans
         chair = ChairSample(
             t=t, pose=[float(x) for x in state.pose], odom_pose=[float(x) for x in state.odometry_pose],
             velocity=[float(x) for x in state.odometry_velocity], imu_yaw_rate=float(state.imu_yaw_rate),
@@ -579,8 +614,67 @@ class ChairRuntime:
         with self._lock:
             intent2 = self._inputs.remote_hip if self.safety.controller not in (None, SIM_ASSISTANT) else self._inputs.sim_intent2
         haptics = haptics_sample(t, h, intent1, intent2, command, self._assist is not AssistSource.NONE)
-        scan = self.sim.scan if self.sim.scan is not None and abs(self.sim.scan.stamp - t) < CONTROL_DT else None
+        scan = self._recorded_scan(t)
         record_tick(writer, Tick(t=t, haptics=haptics, chair=chair, scan=scan, lap=lap, estimate=self._estimate))
+
+    def _recorded_scan(self, t: float) -> LaserScan | None:
+        """The scan to log with this tick: the simulation's when taken within the tick, a real
+        chair's each time a new one has arrived (its lasers keep their own time)."""
+        if self.chair_io is None:
+            scan = self.sim.scan
+            return scan if scan is not None and abs(scan.stamp - t) < CONTROL_DT else None
+        fresh, self._scan_unrecorded = self._scan_unrecorded, False
+        return self._scan if fresh else None
+
+    # -- a real chair (ROS 2 through the bridge) ----------------------------------------------------
+    def _io_fault(self) -> str:
+        """Why a real chair must stand still whatever the people ask ("" when its inputs are fresh)."""
+        return self.chair_io.stale_reason() if self.chair_io is not None else ""
+
+    def _drive(self, command: np.ndarray) -> tuple[np.ndarray, LaserScan | None]:
+        """Send cmd_vel and take the chair's new scan. Staleness is checked here again, not only at
+        1 kHz: the Twist is the last place a stale input could still move the chair."""
+        io = self.chair_io
+        if self._io_fault():
+            command = np.zeros(2)
+        self._twist = io.send_command(command)
+        odom = io.odometry()
+        if odom is not None:
+            self._pose = odom.pose.copy()
+        scan = io.new_scan()
+        if scan is not None:
+            self._scan, self._scan_unrecorded = scan, True
+        return command, scan
+
+    def _real_state(self) -> SimChairState | None:
+        """The real chair in the simulated chair's terms: odometry as both pose and odometry
+        (no ground truth), the IMU's yaw rate (odometry's ω without an IMU)."""
+        odom = self.chair_io.odometry()
+        if odom is None:
+            return None
+        imu = self.chair_io.imu()
+        return SimChairState(stamp=odom.t, pose=odom.pose, velocity=odom.velocity, odometry_pose=odom.pose,
+                             odometry_velocity=odom.velocity,
+                             imu_yaw_rate=float(imu.yaw_rate if imu is not None else odom.velocity[1]),
+                             collisions=0, in_contact=False)
+
+    def _real_observation(self, hip1: np.ndarray, state: SimChairState | None) -> Observation:
+        pose, vel = (state.pose, state.odometry_velocity) if state is not None else (np.zeros(3), np.zeros(2))
+        return Observation(t=self.now(), pose=pose, velocity=vel, scan=self._scan, user_command=hip1)
+
+    def _localise_real(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """AMCL on the bridged scan and odometry (no ground truth to score it against)."""
+        state = self._real_state()
+        if state is None:
+            return None, None
+        loc = self.sim.localiser
+        try:
+            pose = loc.update(scan.stamp, scan, odom_pose=state.odometry_pose, imu_yaw_rate=state.imu_yaw_rate)
+        except InputError:  # e.g. a scan stamp replayed by the bridge: skip it, keep driving
+            with self._lock:
+                self.safety.counters["localise_rejected"] += 1
+            return None, None
+        return (None, None) if pose is None else (pose, loc.display_particles())
 
     # -- the camera loop ------------------------------------------------------------------------------
     def _camera_step(self, _: float) -> None:
@@ -612,7 +706,7 @@ class ChairRuntime:
                 if self.policy is not None:
                     self.policy.reset()
             self._assist, self._feedback = req.assist, req.feedback
-            if req.assist is AssistSource.HUMAN and self.safety.controller is None:
+            if req.assist is AssistSource.HUMAN and self.safety.controller is None and self.chair_io is None:
                 self.safety.take_over(SIM_ASSISTANT, self.now())
         return self.status(True, f"assist {req.assist.value}, feedback {req.feedback.value}")
 
