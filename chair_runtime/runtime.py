@@ -167,15 +167,20 @@ def run_periodic(period_s: float, step: Callable[[float], None], stop: threading
 @dataclass(frozen=True)
 class RuntimeConfig:
     """What the runtime runs. ``user_input``: ``sim`` (the simulated user, wired: never stale) or
-    ``network`` (HIP1 from ``cmd/user_input``, watched by the 100 ms watchdog)."""
+    ``network`` (HIP1 from ``cmd/user_input``, watched by the user watchdog).
+
+    The watchdogs fire ``timeout`` after the last input, and an input source dies up to one of its
+    periods after its last message: 150 ms for the assistant (50 Hz console) and 80 ms for the user
+    (100 Hz or faster devices) keep "released within 200 ms / stopped within 100 ms of the source
+    dying" with room for the 1 kHz loop's latency."""
 
     session: SessionConfig = field(default_factory=lambda: SessionConfig(laps=1_000_000, assist="human"))
     user_input: str = "sim"
     camera: bool = True
     localise: bool = True  # use chair_runtime.localisation.localiser when it is importable
     recordings_dir: Path = Path("recordings")
-    assistant_timeout_s: float = 0.2
-    user_timeout_s: float = 0.1
+    assistant_timeout_s: float = 0.15
+    user_timeout_s: float = 0.08
     haptic_process: HapticProcessConfig = field(default_factory=HapticProcessConfig)
 
     def __post_init__(self) -> None:

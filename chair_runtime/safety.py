@@ -3,9 +3,9 @@
 Pure logic with time passed in (no clocks inside), so every rule is tested with simulated
 times and the same code runs in the simulator and on the chair:
 
-- the assistant's input older than ``assistant_timeout_s`` (200 ms) → the assistant's HIP is
+- the assistant's input older than ``assistant_timeout_s`` (150 ms) → the assistant's HIP is
   released (the NIP then follows the user alone, as when the assistant lets go of the device);
-- the user's input older than ``user_timeout_s`` (100 ms) → the chair stops;
+- the user's input older than ``user_timeout_s`` (80 ms) → the chair stops;
 - an E-stop latches until an explicit reset;
 - only the assistant who took over explicitly drives HIP2; anyone else's inputs are rejected
   and counted.
@@ -71,7 +71,7 @@ class SafetySupervisor:
     """The chair's safety state machine. Feed it every input with its arrival time; ask
     ``decide(t)`` once per control tick."""
 
-    def __init__(self, *, assistant_timeout_s: float = 0.2, user_timeout_s: float = 0.1) -> None:
+    def __init__(self, *, assistant_timeout_s: float = 0.15, user_timeout_s: float = 0.08) -> None:
         self._assistant = Watchdog(assistant_timeout_s)
         self._user = Watchdog(user_timeout_s)
         self._controller: str | None = None

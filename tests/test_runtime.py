@@ -134,10 +134,13 @@ def test_killing_the_console_mid_drive_releases_the_assistant_within_200_ms(runt
     assert engaged.controller == "ot1"
     assert _until(lambda: runtime._out is not None and runtime._out.hip2[0] > 0.3)  # HIP2 follows the pad
     time.sleep(0.3)
-    stream.stop()
+    stream.stop()  # the console dies: its input stops
+    killed = runtime.now()
     last = runtime.last_assistant_input_t
     released = _event_after(runtime, "assistant_released", last)
-    assert 0.2 < released.t - last <= 0.2 + LOOP_MARGIN_S, (released, last)
+    timeout = runtime.config.assistant_timeout_s
+    assert timeout < released.t - last <= timeout + LOOP_MARGIN_S, (released, last)
+    assert released.t - killed <= 0.2, (released, killed)  # the bound, from the death
     assert "stale" in released.reason
     assert runtime.health().assistant_released and runtime.health().counters["assistant_timeouts"] >= 1
     assert runtime.status().controller == "ot1"  # released, not handed back: no silent take-over
@@ -153,10 +156,13 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
                          rate_hz=100.0)
         _event_after(rt, "chair_moving", 0.0)
         assert _until(lambda: rt._command[0] > 0.0)  # the NIP follows the user past the dead-band
-        stream.stop()
+        stream.stop()  # the user's device dies
+        killed = rt.now()
         last = rt.last_user_input_t
         stopped = _event_after(rt, "chair_stopped", last)
-        assert 0.1 < stopped.t - last <= 0.1 + LOOP_MARGIN_S, (stopped, last)
+        timeout = rt.config.user_timeout_s
+        assert timeout < stopped.t - last <= timeout + LOOP_MARGIN_S, (stopped, last)
+        assert stopped.t - killed <= 0.1, (stopped, killed)
         assert _until(lambda: not rt._command.any())
 
 

@@ -23,11 +23,25 @@ def test_watchdog_is_stale_until_fed_and_after_the_timeout() -> None:
 
 
 def _driving(t: float = 0.0) -> SafetySupervisor:
-    sup = SafetySupervisor()
+    """Both inputs fresh at ``t``; the rules are tested with round 200 / 100 ms timeouts."""
+    sup = SafetySupervisor(assistant_timeout_s=0.2, user_timeout_s=0.1)
     sup.take_over("ot1", t)
     sup.accept_assistant("ot1", 0, t)
     sup.accept_user("user", 0, t)
     return sup
+
+
+def test_default_timeouts_leave_room_for_a_source_period_within_the_200_and_100_ms_bounds() -> None:
+    # a 50 Hz console dies up to 20 ms after its last input, a 100 Hz device up to 10 ms
+    sup = SafetySupervisor()
+    sup.take_over("ot1", 0.0)
+    sup.accept_assistant("ot1", 0, 0.0)
+    sup.accept_user("user", 0, 0.0)
+    assert not sup.decide(0.079).chair_stopped
+    assert sup.decide(0.081).chair_stopped
+    sup.accept_user("user", 1, 0.1)
+    assert not sup.decide(0.149).assistant_released
+    assert sup.decide(0.151).assistant_released
 
 
 def test_fresh_inputs_drive_and_nothing_is_restricted() -> None:
