@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from chair_runtime.devices import HipPublisher
+    from chair_runtime.transport import TransportConfig
+    from webui.console_app import ConsoleApp
 
 HELP = "serve the assistant console for a chair (http://127.0.0.1:8080)"
 DESCRIPTION = """\
@@ -10,10 +16,16 @@ Connect to a chair runtime over Zenoh and serve its console as a web page: map, 
 particles, laser returns, trajectory, camera, status and watchdogs, mode and feedback, take-over,
 E-stop, recording, training, and a joystick pad that drives the assistant's HIP2 (50 Hz while
 held; releasing it lets go of the device, and the chair releases HIP2 after 200 ms).
+
+The page's Chair dropdown lists every chair whose liveliness token is reachable at --connect and
+switches to another one (releasing the current chair first). Without --chair-id (and without a
+--config naming one) the console starts on the only chair reachable, or on the first of several.
 """
 EPILOG = """\
 examples:
   tandem console --connect tcp/127.0.0.1:7447
+  tandem console --connect tcp/clinic-router:7447 --list-chairs
+  tandem console --connect tcp/clinic-router:7447 --chair-id ward-b
   tandem console --connect tls/chair.lab:7447 --config ot1.yaml --port 8090
 """
 
@@ -23,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", action="append", metavar="ENDPOINT", required=True,
                    help="the chair's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--chair-id", default=None, help="which chair (default arta, or the config's)")
+    p.add_argument("--chair-id", default=None,
+                   help="which chair to start on (default: the config's, else the only or first one reachable)")
     p.add_argument("--config", metavar="FILE", help="transport YAML with this console's user/password and TLS")
     p.add_argument("--sender", default="console", help="this assistant's id at the chair (default console)")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
@@ -43,22 +56,45 @@ def run(args: argparse.Namespace) -> int:
     from webui.console_app import ConsoleApp
     from webui.live_sim import serve_until
 
+    named = args.chair_id is not None or args.config is not None
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")
     cfg = replace(cfg, chair_id=args.chair_id or cfg.chair_id, connect=tuple(args.connect), listen=())
     if args.list_chairs:
         return list_chairs(cfg)
+    if not named:
+        chair_id, note = pick_chair(cfg)
+        print(note, flush=True)
+        if chair_id is None:
+            return 1
+        cfg = replace(cfg, chair_id=chair_id)
     with ConsoleApp(cfg, host=args.host, port=args.port, sender=args.sender) as app:
-        publishers = start_devices(app, args) if args.devices else []
+        devices = DeviceRig(app, args) if args.devices else None
         print(f"console for chair {cfg.chair_id} at {app.url}  (Ctrl-C to stop)", flush=True)
         try:
             serve_until(args.duration)
         except KeyboardInterrupt:
             pass
         finally:
-            for pub in publishers:
-                pub.close()
-                getattr(pub.device, "close", lambda: None)()
+            if devices is not None:
+                devices.close()
     return 0
+
+
+def pick_chair(cfg: TransportConfig, *, timeout_s: float = 2.0) -> tuple[str | None, str]:
+    """The chair to start on when none was named: the only one reachable, else the first (sorted)
+    of several, saying so; None with the reason when no chair is reachable."""
+    from chair_runtime.fleet import discover_chairs
+    from chair_runtime.transport import ConsoleLink
+
+    with ConsoleLink(cfg) as link:
+        chairs = discover_chairs(link.session, timeout_s=timeout_s)
+    where = ", ".join(cfg.connect) or "the configured endpoints"
+    if not chairs:
+        return None, f"no chair reachable at {where}: start one, or name it with --chair-id"
+    if len(chairs) == 1:
+        return chairs[0], f"one chair reachable: {chairs[0]}"
+    return chairs[0], (f"{len(chairs)} chairs reachable ({', '.join(chairs)}): starting on {chairs[0]}; "
+                       "pick another in the page's Chair dropdown or with --chair-id")
 
 
 def list_chairs(cfg) -> int:
@@ -71,16 +107,39 @@ def list_chairs(cfg) -> int:
     return 0 if chairs else 1
 
 
-def start_devices(app, args: argparse.Namespace) -> list:
-    """Publish the device file's evdev devices as their roles; the assistant also takes over."""
-    from chair_runtime.devices import HipPublisher, load_device_file, open_evdev_devices
+class DeviceRig:
+    """The device file's evdev devices, published as their roles to the chair on show; the
+    assistant also takes over. A chair switch stops them before the old chair is released and
+    starts them again on the new one (sequence numbers carry on: a chair drops older ones)."""
 
-    specs = load_device_file(args.devices)
-    publishers = []
-    for role, device in open_evdev_devices(specs).items():
-        sender = app.sender if role == "assistant" else f"{app.sender}-user"
-        if role == "assistant":  # the gamepad speaks as this console: its take-over covers it
-            print(app.take_over(), flush=True)
-        publishers.append(HipPublisher(app.link, device, role, sender=sender, rate_hz=args.device_rate).start())
-        print(f"{role}: {device.identifier} → {app.transport.chair_id} as {sender}", flush=True)
-    return publishers
+    def __init__(self, app: ConsoleApp, args: argparse.Namespace) -> None:
+        from chair_runtime.devices import load_device_file, open_evdev_devices
+
+        self.app, self.rate_hz = app, args.device_rate
+        self.devices = open_evdev_devices(load_device_file(args.devices))
+        self.publishers: dict[str, HipPublisher] = {}
+        self.start(app.chair_id)
+        app.on_leave_chair(self.stop)
+        app.on_join_chair(self.start)
+
+    def start(self, chair_id: str) -> None:
+        from chair_runtime.devices import HipPublisher
+
+        for role, device in self.devices.items():
+            sender = self.app.sender if role == "assistant" else f"{self.app.sender}-user"
+            if role == "assistant":  # the gamepad speaks as this console: its take-over covers it
+                print(self.app.take_over(), flush=True)
+            pub = HipPublisher(self.app.link, device, role, sender=sender, rate_hz=self.rate_hz)
+            old = self.publishers.get(role)
+            pub._seq = old._seq if old is not None else 0  # HipPublisher has no public seq setter
+            self.publishers[role] = pub.start()
+            print(f"{role}: {device.identifier} → {chair_id} as {sender}", flush=True)
+
+    def stop(self, chair_id: str = "") -> None:
+        for pub in self.publishers.values():
+            pub.close()
+
+    def close(self) -> None:
+        self.stop()
+        for device in self.devices.values():
+            getattr(device, "close", lambda: None)()

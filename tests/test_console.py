@@ -235,3 +235,14 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
     assert _until(lambda: not app.pad.held)  # released: springs back, stops publishing
     np.testing.assert_array_equal(app.pad.controls.position, [0.0, 0.0, 0.0])
     assert ARTIFACT.stat().st_size > 10_000
+
+
+def test_the_chair_dropdown_lists_the_one_chair_and_switching_to_it_changes_nothing(
+        system: tuple[ChairRuntime, ConsoleApp]) -> None:
+    from webui.panels import chair_header
+
+    _, app = system
+    assert _until(lambda: CHAIR in app.chair_panel.dropdown.options)
+    assert app.chair_panel.dropdown.value == CHAIR and app.chair_panel.header.content.startswith(chair_header(CHAIR))
+    assert app.switch_chair(CHAIR) == f"already on chair {CHAIR}" and app.switches == 0
+    assert chair_header(CHAIR, reachable=False, note="x") == f"## Tandem · chair `{CHAIR}` · **not reachable**\n\nx"

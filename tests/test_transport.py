@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from chair_runtime.transport import (
     free_tcp_port,
 )
 from map_tools.errors import InputError
+from tests.helpers import ask as _ask, until as _until
 
 USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}
 
@@ -36,28 +36,6 @@ def _state(seq: int = 0) -> p.ChairState:
 
 def _assist(seq: int = 0, sender: str = "ot1") -> p.AssistantInput:
     return p.AssistantInput(t=0.01 * seq, sender=sender, seq=seq, hip=[0.5, -0.25], hip_vel=[0.0, 0.0])
-
-
-def _until(send: Callable[[], None], done: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    """Send until ``done`` (the first sends may race the peers' declarations)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        send()
-        if done():
-            return True
-        time.sleep(0.02)
-    return done()
-
-
-def _first_reply(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 3.0) -> p.Message:
-    """Query until answered: a queryable declared a moment ago may not have reached the console yet."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return console.query(name, request, timeout_s=0.2)
-        except QueryTimeout:
-            if time.monotonic() > deadline:
-                raise
 
 
 @pytest.fixture
@@ -167,12 +145,12 @@ def test_from_file_names_what_is_wrong(tmp_path: Path, text: str, reason: str) -
 def test_state_reaches_console_and_input_reaches_chair(chair: ChairLink, console: ConsoleLink) -> None:
     state: Latest[p.ChairState] = Latest()
     console.subscribe("state", state)
-    assert _until(lambda: chair.publish("state", _state(3)), lambda: state.count > 0)
+    assert _until(lambda: state.count > 0, send=lambda: chair.publish("state", _state(3)))
     assert state.get() == _state(3)
 
     inbox: Inbox[p.AssistantInput] = Inbox()
     chair.subscribe("assistant_input", inbox)
-    assert _until(lambda: console.publish("assistant_input", _assist(1)), lambda: len(inbox) > 0)
+    assert _until(lambda: len(inbox) > 0, send=lambda: console.publish("assistant_input", _assist(1)))
     assert inbox.get(timeout_s=1.0) == _assist(1)
 
 
@@ -190,7 +168,7 @@ def test_links_refuse_the_wrong_direction_and_type(chair: ChairLink, console: Co
 def test_queries_answer_reject_and_time_out(chair: ChairLink, console: ConsoleLink) -> None:
     chair.serve("mode", lambda r: p.StatusReply(ok=True, chair_id="arta", assist=r.assist, feedback=r.feedback))
     req = p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.NONE)
-    reply = _first_reply(console, "mode", req)
+    reply = _ask(console, "mode", req)
     assert reply.ok and reply.assist == p.AssistSource.LEARNED and reply.feedback == p.Feedback.NONE
 
     # an invalid request gets an error reply naming why, and is counted on the chair
@@ -203,7 +181,7 @@ def test_queries_answer_reject_and_time_out(chair: ChairLink, console: ConsoleLi
 
     chair.serve("train", broken)
     with pytest.raises(TransportError, match="disk full"):
-        _first_reply(console, "train", p.TrainRequest(sender="ot1", recording="demo.mcap"))
+        _ask(console, "train", p.TrainRequest(sender="ot1", recording="demo.mcap"))
     with pytest.raises(QueryTimeout):  # nobody serves status
         console.query("status", p.StatusRequest(), timeout_s=0.2)
 
@@ -228,7 +206,7 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
         "estop": p.EStop(sender="ot1"),
     }
     for name in slots:  # make sure the chair's subscriber is known before flooding
-        assert _until(lambda: console.publish(name, good[name]), lambda: slots[name].count > 0)
+        assert _until(lambda: slots[name].count > 0, send=lambda: console.publish(name, good[name]))
     valid = json.loads(p.encode(_assist(2)))
     bad_values = [1e999, -1e999, 2.0, -1.5, None, "x", [], [float("nan")] * 2]
     n = 10_000
@@ -262,7 +240,7 @@ def test_a_raising_callback_is_counted_not_propagated(chair: ChairLink, console:
         raise ValueError("bug")
 
     chair.subscribe("estop", bad)
-    assert _until(lambda: console.publish("estop", p.EStop(sender="ot1")), lambda: chair.callback_errors["estop"] > 0)
+    assert _until(lambda: chair.callback_errors["estop"] > 0, send=lambda: console.publish("estop", p.EStop(sender="ot1")))
 
 
 # --- access control -----------------------------------------------------------------------------
@@ -292,8 +270,8 @@ def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
             assert viewer.wait_for_chair(timeout_s=5.0)
             state: Latest[p.ChairState] = Latest()
             viewer.subscribe("state", state)
-            assert _until(lambda: chair.publish("state", _state(1)), lambda: state.count > 0)
-            assert _first_reply(viewer, "status", p.StatusRequest()).ok
+            assert _until(lambda: state.count > 0, send=lambda: chair.publish("state", _state(1)))
+            assert _ask(viewer, "status", p.StatusRequest()).ok
             with pytest.raises(QueryTimeout):
                 viewer.query("mode", mode, timeout_s=0.3)
             for seq in range(20):
@@ -302,6 +280,6 @@ def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
         # the assistant gets through
         with console("ot1", "assist-pw") as assistant:
             assert assistant.wait_for_chair(timeout_s=5.0)
-            assert _until(lambda: assistant.publish("assistant_input", _assist(1)), lambda: len(inbox) > 0)
-            assert _first_reply(assistant, "mode", mode).ok
+            assert _until(lambda: len(inbox) > 0, send=lambda: assistant.publish("assistant_input", _assist(1)))
+            assert _ask(assistant, "mode", mode).ok
         assert {m.sender for m in inbox.drain()} == {"ot1"}

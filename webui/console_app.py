@@ -1,5 +1,8 @@
 """The assistant console: a viser page that watches one chair over Zenoh and drives its HIP2.
 
+The chair on show can change: a Chair dropdown lists the chairs whose liveliness token the console
+sees, and picking one releases the current chair, connects to the new one and resets every layer.
+
 Zenoh callbacks only fill latest-value slots (states also go into a small inbox, so the density
 and the command plot see every sample, not only the newest); one view thread redraws the scene
 at 20 Hz from them, the heatmap at 1 Hz and the command plot at 4 Hz, and one input thread publishes the joystick at 50 Hz while it is held (steadily, so the
@@ -13,6 +16,8 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import viser
@@ -30,7 +35,9 @@ from chair_runtime.protocol import (
     Message,
     ModeRequest,
     Particles,
+    ProtocolError,
     RecordingRequest,
+    StatusReply,
     StatusRequest,
     TakeOverRequest,
     TrainRequest,
@@ -38,8 +45,9 @@ from chair_runtime.protocol import (
 from chair_runtime.transport import ConsoleLink, Inbox, Latest, QueryTimeout, TransportConfig, TransportError
 from map_tools.errors import InputError
 from chair_runtime.density import DensityGeometry
-from webui.panels import (CameraPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel, JoystickPad,
-                          LapPanel, LiveDensity, StatusPanel)
+from map_tools.grid import OccupancyGrid
+from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
+                          JoystickPad, LapPanel, LiveDensity, StatusPanel)
 from webui.scene import Z_PARTICLES, ChairLayer, MapLayer, PolylineLayer, ScanLayer, set_top_down_view, Z_TRAJECTORY
 
 VIEW_PERIOD_S = 0.05
@@ -47,6 +55,7 @@ INPUT_PERIOD_S = 0.02  # 50 Hz assistant input while the pad is held
 TRAIL_POINTS = 1200  # 60 s at 20 Hz
 HEATMAP_EVERY = 20  # view ticks between heatmap redraws: 1 Hz (smoothing + PNG encode is ~ms)
 PLOT_EVERY = 5  # view ticks between command-plot updates: 4 Hz
+CHAIRS_EVERY = 10  # view ticks between refreshes of the Chair dropdown from liveliness: 2 Hz
 
 
 def scan_points_in_map(scan: CombinedScan, pose: np.ndarray) -> np.ndarray:
@@ -56,29 +65,156 @@ def scan_points_in_map(scan: CombinedScan, pose: np.ndarray) -> np.ndarray:
     return np.stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]], axis=-1)
 
 
+@dataclass
+class ChairFeed:
+    """One chair's link, its map, and the slots the link's zenoh callbacks fill.
+
+    A switch replaces the whole feed, so a late callback of the old chair can only write into
+    slots nobody reads any more."""
+
+    link: ConsoleLink
+    grid: OccupancyGrid
+    state: Latest[ChairState] = field(default_factory=Latest)
+    scan: Latest[CombinedScan] = field(default_factory=Latest)
+    particles: Latest[Particles] = field(default_factory=Latest)
+    camera: Latest[CameraFrame] = field(default_factory=Latest)
+    laps: Inbox[LapEvent] = field(default_factory=Inbox)
+    states: Inbox[ChairState] = field(default_factory=lambda: Inbox(maxlen=256))  # every sample: density, plot
+    state_times: deque[float] = field(default_factory=lambda: deque(maxlen=100))
+
+    @classmethod
+    def connect(cls, transport: TransportConfig, *, sender: str, timeout_s: float) -> ChairFeed:
+        """Open a link to ``transport.chair_id``, wait for its liveliness token, fetch its map and
+        subscribe to its streams; the link is closed again if any of that fails."""
+        link = ConsoleLink(transport).open()
+        try:
+            if not link.wait_for_chair(timeout_s=timeout_s):
+                raise InputError(f"console: chair {transport.chair_id!r} not reachable at "
+                                 f"{', '.join(transport.connect) or 'the configured endpoints'} "
+                                 f"within {timeout_s:g} s")
+            grid = query_retry(link, "map", MapRequest(sender=sender)).to_grid()
+            feed = cls(link, grid)
+            for name, slot in (("state", feed.on_state), ("scan", feed.scan), ("particles", feed.particles),
+                               ("camera", feed.camera), ("lap", feed.laps)):
+                link.subscribe(name, slot)
+            return feed
+        except BaseException:
+            link.close()
+            raise
+
+    def on_state(self, state: ChairState) -> None:
+        self.state_times.append(time.monotonic())
+        self.state(state)
+        self.states(state)
+
+    @property
+    def state_rate_hz(self) -> float:
+        """State messages per second over the last 100 (0 before two)."""
+        ts = list(self.state_times)
+        if len(ts) < 2 or ts[-1] == ts[0]:
+            return 0.0
+        return (len(ts) - 1) / (ts[-1] - ts[0])
+
+
+def query_retry(link: ConsoleLink, name: str, request: Message, timeout_s: float = 10.0) -> Message:
+    """A queryable just declared may not have reached us yet: ask until answered."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return link.query(name, request, timeout_s=1.0)
+        except QueryTimeout:
+            if time.monotonic() > deadline:
+                raise
+
+
+ChairHook = Callable[[str], None]
+
+
 class ConsoleApp:
-    """One console: a Zenoh link to chair ``transport.chair_id`` and a viser server on ``port``."""
+    """One console: a viser server on ``port`` showing one chair at a time over Zenoh, starting
+    with ``transport.chair_id``; :meth:`switch_chair` (the Chair dropdown) moves it to another."""
 
     def __init__(self, transport: TransportConfig, *, host: str = "127.0.0.1", port: int = 8080,
                  sender: str = "console", connect_timeout_s: float = 30.0) -> None:
         self.transport = transport
         self.host, self.port, self.sender = host, port, sender
         self.connect_timeout_s = connect_timeout_s
-        self.link = ConsoleLink(transport)
-        self.state: Latest[ChairState] = Latest()
-        self.scan: Latest[CombinedScan] = Latest()
-        self.particles: Latest[Particles] = Latest()
-        self.camera: Latest[CameraFrame] = Latest()
-        self.laps: Inbox[LapEvent] = Inbox()
-        self.states: Inbox[ChairState] = Inbox(maxlen=256)  # every sample, for density and plot
+        self.feed: ChairFeed | None = None
         self.server: viser.ViserServer | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._hip: np.ndarray | None = None  # the pad's HIP while held
         self._hip_lock = threading.Lock()
-        self._seq = 0
+        self._view_lock = threading.RLock()  # one view step, or a switch's swap and dropdown updates
+        self._switch_lock = threading.RLock()  # re-entrant: the dropdown's on_update fires inside a switch
+        self._switching = threading.Event()  # the pad publishes nothing while set
+        self._leave_hooks: list[ChairHook] = []
+        self._join_hooks: list[ChairHook] = []
+        self._seq = 0  # never reset: a chair we come back to drops inputs whose seq is not newer
         self.inputs_sent = 0
-        self._state_times: deque[float] = deque(maxlen=100)
+        self.switches = 0
+
+    # -- the chair on show ---------------------------------------------------------------------------
+    def _feed(self) -> ChairFeed:
+        if self.feed is None:
+            raise TransportError("console is not started (use it as a context manager)")
+        return self.feed
+
+    @property
+    def chair_id(self) -> str:
+        return self.transport.chair_id
+
+    @property
+    def link(self) -> ConsoleLink:
+        return self._feed().link
+
+    @property
+    def grid(self) -> OccupancyGrid:
+        return self._feed().grid
+
+    @property
+    def state(self) -> Latest[ChairState]:
+        return self._feed().state
+
+    @property
+    def scan(self) -> Latest[CombinedScan]:
+        return self._feed().scan
+
+    @property
+    def particles(self) -> Latest[Particles]:
+        return self._feed().particles
+
+    @property
+    def camera(self) -> Latest[CameraFrame]:
+        return self._feed().camera
+
+    @property
+    def laps(self) -> Inbox[LapEvent]:
+        return self._feed().laps
+
+    @property
+    def states(self) -> Inbox[ChairState]:
+        return self._feed().states
+
+    @property
+    def state_rate_hz(self) -> float:
+        return self._feed().state_rate_hz
+
+    def chairs(self) -> list[str]:
+        """The chairs this console can reach now (their liveliness tokens, seen by the current link)."""
+        return self.link.chairs()
+
+    def on_leave_chair(self, hook: ChairHook) -> ChairHook:
+        """Call ``hook(chair_id)`` when a switch leaves that chair, before its control is released
+        (e.g. stop a device that publishes as this console). Usable as a decorator."""
+        self._leave_hooks.append(hook)
+        return hook
+
+    def on_join_chair(self, hook: ChairHook) -> ChairHook:
+        """Call ``hook(chair_id)`` once a switch shows that chair (or comes back to the old one
+        when the new one could not be reached). Usable as a decorator."""
+        self._join_hooks.append(hook)
+        return hook
 
     # -- lifetime ------------------------------------------------------------------------------------
     def __enter__(self) -> ConsoleApp:
@@ -89,26 +225,16 @@ class ConsoleApp:
         self.close()
 
     def start(self) -> None:
-        link = self.link.open()
-        if not link.wait_for_chair(timeout_s=self.connect_timeout_s):
-            link.close()
-            raise InputError(f"console: chair {self.transport.chair_id!r} not reachable at "
-                             f"{', '.join(self.transport.connect) or 'the configured endpoints'} "
-                             f"within {self.connect_timeout_s:g} s")
-        grid = self._query_retry("map", MapRequest(sender=self.sender)).to_grid()
-        for name, slot in (("state", self._on_state), ("scan", self.scan), ("particles", self.particles),
-                           ("camera", self.camera), ("lap", self.laps)):
-            link.subscribe(name, slot)
+        self.feed = feed = ChairFeed.connect(self.transport, sender=self.sender, timeout_s=self.connect_timeout_s)
+        grid = feed.grid
         self.server = server = viser.ViserServer(host=self.host, port=self.port, label="Tandem console")
-        self.grid = grid
         self.map_layer = MapLayer(server, grid)
         self.trail = PolylineLayer(server, "/trajectory", z=Z_TRAJECTORY, color=(40, 110, 220), thickness=0.04)
         self.chair = ChairLayer(server)
         self.scan_layer = ScanLayer(server)
         self.particle_cloud = server.scene.add_point_cloud(
-            "/particles", np.zeros((1, 3), np.float32) - [0, 0, 10], (250, 150, 30), point_size=0.06)
-        x0, x1, y0, _ = grid.extent
-        server.gui.add_markdown(f"## Tandem · chair `{self.transport.chair_id}`")
+            "/particles", self._particle_points(np.zeros((0, 3))), (250, 150, 30), point_size=0.06)
+        self.chair_panel = ChairPanel(server, self.chair_id, self.switch_chair)
         self.status_panel = StatusPanel(server)
         self.controls = ControlPanel(server, on_mode=self.set_mode, on_takeover=self.take_over,
                                      on_estop=self.estop, on_record=self.record, on_train=self.train)
@@ -118,12 +244,12 @@ class ConsoleApp:
         self.history = CommandHistory()
         self.command_plot = CommandPlot(server, self.history)
         self.camera_panel = CameraPanel(server)
-        # below the map's left corner: on screen in the top-down view, clear of the GUI panel on the right
-        self.pad = JoystickPad(server, self._on_pad, centre=(x0 + 1.0, y0 - 1.5), radius=1.0)
+        self.pad = JoystickPad(server, self._on_pad, centre=pad_centre(grid), radius=1.0)
+        self._reset_view_cursor()
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            set_top_down_view(server, grid, client)
+            set_top_down_view(server, self.grid, client)
 
         for name, target in (("view", self._view_loop), ("input", self._input_loop)):
             th = threading.Thread(target=target, name=f"tandem-console-{name}", daemon=True)
@@ -138,22 +264,117 @@ class ConsoleApp:
         if self.server is not None:
             self.server.stop()
             self.server = None
-        self.link.close()
+        if self.feed is not None:
+            self.feed.link.close()
 
     @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
-    # -- requests ------------------------------------------------------------------------------------
-    def _query_retry(self, name: str, request: Message, timeout_s: float = 10.0) -> Message:
-        """A queryable just declared may not have reached us yet: ask until answered."""
-        deadline = time.monotonic() + timeout_s
-        while True:
+    # -- switching chairs ----------------------------------------------------------------------------
+    def switch_chair(self, chair_id: str, *, timeout_s: float = 10.0) -> str:
+        """Show and drive ``chair_id`` instead of the current chair; what the Chair dropdown calls.
+
+        Safety first: the pad stops publishing and the leave hooks run (devices), then, if this
+        console was the chair's assistant, we wait until the chair reports HIP2 released. Then the
+        new chair is connected (liveliness token, map, subscriptions); only once that worked is the
+        old link closed and every layer and panel that shows chair data reset. If the new chair
+        cannot be reached the console stays on the old one (released) and says why. Take over on the
+        new chair explicitly: a switch never takes control by itself. Returns what happened."""
+        with self._switch_lock:
+            old = self.chair_id
+            if chair_id == old:
+                return f"already on chair {chair_id}"
             try:
-                return self.link.query(name, request, timeout_s=1.0)
-            except QueryTimeout:
-                if time.monotonic() > deadline:
-                    raise
+                transport = replace(self.transport, chair_id=chair_id)
+            except (InputError, ProtocolError) as exc:
+                return self._show_chair(old, f"**cannot switch:** {exc}")
+            self._switching.set()
+            try:
+                self._show_chair(old, f"switching to `{chair_id}`…", select=False)
+                released = self._release_control()
+                try:
+                    feed = ChairFeed.connect(transport, sender=self.sender, timeout_s=timeout_s)
+                except (InputError, TransportError) as exc:
+                    return self._joined(old, f"**could not switch to `{chair_id}`:** {exc}; still on `{old}`")
+                with self._view_lock:
+                    old_feed, self.feed, self.transport = self.feed, feed, transport
+                    self._reset_view()
+                old_feed.link.close()
+                self.switches += 1
+                reply = self._ask_quietly("status", StatusRequest(sender=self.sender))
+                self.controls.show_chair(reply)
+                left = {None: "", True: f" (released HIP2 of `{old}`)",
+                        False: f" (`{old}` did not confirm the release: its watchdog lets go within 200 ms)"}[released]
+                return self._joined(chair_id, f"switched from `{old}`{left}")
+            finally:
+                self._switching.clear()
+
+    def _show_chair(self, chair_id: str, note: str, *, select: bool = True) -> str:
+        with self._view_lock:  # not while the view loop refreshes the list
+            self.chair_panel.show(chair_id, self.chairs(), note=note, select=select)
+        return note
+
+    def _joined(self, chair_id: str, note: str) -> str:
+        self._show_chair(chair_id, note)
+        for hook in self._join_hooks:
+            hook(chair_id)
+        return note
+
+    def _release_control(self, timeout_s: float = 1.0) -> bool | None:
+        """Let go of the current chair's HIP2: release the pad, run the leave hooks, and if this
+        console is the chair's assistant wait until a fresh state says HIP2 is released (no more
+        input: the chair's watchdog lets go within 200 ms). None when it did not hold control."""
+        self.pad.release()
+        for hook in self._leave_hooks:
+            hook(self.chair_id)
+        slot = self.state
+        held = slot.get()
+        if held is None or held.health.controller != self.sender or held.health.assistant_released:
+            return None
+        deadline = time.monotonic() + timeout_s
+        seen = slot.count
+        while (left := deadline - time.monotonic()) > 0:
+            state = slot.wait(timeout_s=left, after=seen)
+            if state is None:
+                break
+            seen = slot.count
+            if state.health.assistant_released or state.health.controller != self.sender:
+                return True
+        return False
+
+    def _reset_view(self) -> None:
+        """Another chair: nothing of the old one stays drawn (map, pose, trail, scan, particles,
+        heatmap, plots, camera, laps, status, pad), and every open page looks at the new map."""
+        grid = self.grid
+        self.map_layer.set_grid(grid)
+        self.density = LiveDensity(DensityGeometry.from_grid(grid))
+        self.heatmap.reset(self.map_layer, self.density)
+        self.trail.clear()
+        self.chair.reset()
+        self.scan_layer.clear()
+        self.particle_cloud.points = self._particle_points(np.zeros((0, 3)))
+        self.history.clear()
+        self.command_plot.update()
+        self.camera_panel.reset()
+        self.status_panel.reset()
+        self.lap_panel.reset()
+        self.pad.reset(pad_centre(grid))
+        self._reset_view_cursor()
+        if self.server is not None:
+            set_top_down_view(self.server, grid)
+
+    def _reset_view_cursor(self) -> None:
+        self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        self._seen = {"state": 0, "scan": 0, "particles": 0, "camera": 0}
+
+    # -- requests ------------------------------------------------------------------------------------
+    def _ask_quietly(self, name: str, request: Message) -> StatusReply | None:
+        try:
+            reply = self.link.query(name, request, timeout_s=2.0)
+        except TransportError:
+            return None
+        return reply if isinstance(reply, StatusReply) else None
 
     def _ask(self, name: str, request: Message) -> str:
         try:
@@ -193,7 +414,7 @@ class ConsoleApp:
             self._hip = None if hip is None else np.asarray(hip, dtype=float)
 
     def _input_loop(self) -> None:
-        """50 Hz while held, nothing when released; HIP velocity by finite difference."""
+        """50 Hz while held, nothing when released or switching; HIP velocity by finite difference."""
         from chair_runtime.runtime import run_periodic
 
         last: np.ndarray | None = None
@@ -201,7 +422,7 @@ class ConsoleApp:
         def step(_: float) -> None:
             nonlocal last
             with self._hip_lock:
-                hip = self._hip
+                hip = None if self._switching.is_set() else self._hip
             if hip is None:
                 last = None
                 return
@@ -216,66 +437,69 @@ class ConsoleApp:
         run_periodic(INPUT_PERIOD_S, step, self._stop)
 
     # -- the view -------------------------------------------------------------------------------------
-    def _on_state(self, state: ChairState) -> None:
-        self._state_times.append(time.monotonic())
-        self.state(state)
-        self.states(state)
-
-    @property
-    def state_rate_hz(self) -> float:
-        """State messages per second over the last 100 (0 before two)."""
-        ts = list(self._state_times)
-        if len(ts) < 2 or ts[-1] == ts[0]:
-            return 0.0
-        return (len(ts) - 1) / (ts[-1] - ts[0])
+    @staticmethod
+    def _particle_points(poses: np.ndarray) -> np.ndarray:
+        """Particle poses as cloud points just above the map; none → one point below the floor."""
+        poses = np.asarray(poses, dtype=np.float32).reshape(-1, 3)
+        pts = np.zeros((max(len(poses), 1), 3), np.float32)
+        pts[: len(poses), :2] = poses[:, :2]
+        pts[:, 2] = Z_PARTICLES if len(poses) else -10.0
+        return pts
 
     def _view_loop(self) -> None:
         from chair_runtime.runtime import run_periodic
 
-        trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
-        seen = {"state": 0, "scan": 0, "particles": 0, "camera": 0}
         ticks = 0
-
-        def fresh(name: str, slot: Latest) -> bool:
-            if slot.count == seen[name]:
-                return False
-            seen[name] = slot.count
-            return True
 
         def step(_: float) -> None:
             nonlocal ticks
             ticks += 1
-            state = self.state.get()
-            for lap in self.laps.drain():
-                self.status_panel.lap(lap)
-                self.lap_panel.lap(lap)
-            for s in self.states.drain():
-                self.density.add(np.asarray(s.pose), float(np.hypot(*s.hip2)))
-                self.history.add(s)
-            if ticks % HEATMAP_EVERY == 0:
-                self.heatmap.render()
-            if ticks % PLOT_EVERY == 0:
-                self.command_plot.update()
-            if state is not None and fresh("state", self.state):
-                pose = np.asarray(state.pose)
-                self.chair.update(pose)
-                self.pad.show_force(np.asarray(state.f_d2))
-                trail.append((pose[0], pose[1]))
-                if state.seq % 5 == 0 and len(trail) > 1:
-                    self.trail.update(np.asarray(trail))
-                if fresh("scan", self.scan):
-                    self.scan_layer.update(scan_points_in_map(self.scan.get(), pose))
-            if fresh("particles", self.particles):
-                poses = np.asarray(self.particles.get().poses, dtype=np.float32).reshape(-1, 3)
-                pts = np.zeros((max(len(poses), 1), 3), np.float32)
-                pts[: len(poses), :2] = poses[:, :2]
-                pts[:, 2] = Z_PARTICLES
-                self.particle_cloud.points = pts
-            if fresh("camera", self.camera):
-                self.camera_panel.update(self.camera.get().jpeg)
-            rejected = sum(self.link.rejected.values())
-            me = state is not None and state.health.controller == self.sender
-            self.status_panel.update(state, connected=self.link.wait_for_chair(timeout_s=0.0),
-                                     rejected=rejected, state_rate_hz=self.state_rate_hz, controller_is_me=me)
+            with self._view_lock:
+                self._view_step(ticks)
 
         run_periodic(VIEW_PERIOD_S, step, self._stop)
+
+    def _fresh(self, name: str, slot: Latest) -> bool:
+        if slot.count == self._seen[name]:
+            return False
+        self._seen[name] = slot.count
+        return True
+
+    def _view_step(self, ticks: int) -> None:
+        feed = self._feed()
+        state = feed.state.get()
+        for lap in feed.laps.drain():
+            self.status_panel.lap(lap)
+            self.lap_panel.lap(lap)
+        for s in feed.states.drain():
+            self.density.add(np.asarray(s.pose), float(np.hypot(*s.hip2)))
+            self.history.add(s)
+        if ticks % HEATMAP_EVERY == 0:
+            self.heatmap.render()
+        if ticks % PLOT_EVERY == 0:
+            self.command_plot.update()
+        if ticks % CHAIRS_EVERY == 0 and not self._switching.is_set():
+            self.chair_panel.show(self.chair_id, feed.link.chairs())
+        if state is not None and self._fresh("state", feed.state):
+            pose = np.asarray(state.pose)
+            self.chair.update(pose)
+            self.pad.show_force(np.asarray(state.f_d2))
+            self._trail.append((pose[0], pose[1]))
+            if state.seq % 5 == 0 and len(self._trail) > 1:
+                self.trail.update(np.asarray(self._trail))
+            if self._fresh("scan", feed.scan):
+                self.scan_layer.update(scan_points_in_map(feed.scan.get(), pose))
+        if self._fresh("particles", feed.particles):
+            self.particle_cloud.points = self._particle_points(np.asarray(feed.particles.get().poses))
+        if self._fresh("camera", feed.camera):
+            self.camera_panel.update(feed.camera.get().jpeg)
+        me = state is not None and state.health.controller == self.sender
+        self.status_panel.update(state, connected=feed.link.wait_for_chair(timeout_s=0.0),
+                                 rejected=sum(feed.link.rejected.values()), state_rate_hz=feed.state_rate_hz,
+                                 controller_is_me=me)
+
+
+def pad_centre(grid: OccupancyGrid) -> tuple[float, float]:
+    """Below the map's left corner: on screen in the top-down view, clear of the GUI panel on the right."""
+    x0, _, y0, _ = grid.extent
+    return (x0 + 1.0, y0 - 1.5)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -18,7 +18,7 @@ import viser
 from scipy.ndimage import gaussian_filter
 
 from chair_runtime.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
-from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent
+from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer
 
@@ -45,7 +45,7 @@ class JoystickPad:
         self.radius = float(radius)
         self.centre = (float(centre[0]), float(centre[1]))
         self._on_move = on_move
-        server.scene.add_frame(name, show_axes=False, position=(centre[0], centre[1], 0.1))
+        self.frame = server.scene.add_frame(name, show_axes=False, position=(centre[0], centre[1], 0.1))
         server.scene.add_box(f"{name}/base", color=(210, 215, 225), dimensions=(2 * radius, 2 * radius, 0.02),
                              opacity=0.6, position=(0.0, 0.0, -0.02))
         r = self.radius
@@ -88,6 +88,13 @@ class JoystickPad:
         self.controls.position = (0.0, 0.0, 0.0)
         self._on_move(None)
 
+    def reset(self, centre: tuple[float, float]) -> None:
+        """Another chair: released, no force drawn, moved to ``centre`` (below its map's corner)."""
+        self.release()
+        self.show_force(np.zeros(2))
+        self.centre = (float(centre[0]), float(centre[1]))
+        self.frame.position = (self.centre[0], self.centre[1], 0.1)
+
 
 class StatusPanel:
     """Mode, laps and lap times, collisions, safety, health and link counters as markdown."""
@@ -98,6 +105,10 @@ class StatusPanel:
 
     def lap(self, event: LapEvent) -> None:
         self.laps.append(event)
+
+    def reset(self) -> None:
+        self.laps = []
+        self.markdown.content = "waiting for the chair…"
 
     def update(self, state: ChairState | None, *, connected: bool, rejected: int, state_rate_hz: float,
                controller_is_me: bool) -> None:
@@ -158,13 +169,25 @@ class ControlPanel:
         self._recording = recording
         self.record.label = "stop recording" if recording else "start recording"
 
+    def show_chair(self, reply: StatusReply | None) -> None:
+        """Another chair: its mode and recording from a status reply (defaults without one)."""
+        self.reply.content = ""
+        self.assist.value = reply.assist.value if reply else AssistSource.HUMAN.value
+        self.feedback.value = reply.feedback.value if reply else Feedback.HAPTIC.value
+        self.set_recording(bool(reply and reply.recording))
+
 
 class CameraPanel:
     """The chair's front camera: JPEG frames shown in the GUI."""
 
+    BLANK = np.zeros((240, 320, 3), np.uint8)
+
     def __init__(self, server: viser.ViserServer) -> None:
-        self.image = server.gui.add_image(np.zeros((240, 320, 3), np.uint8), label="front camera", format="jpeg")
+        self.image = server.gui.add_image(self.BLANK, label="front camera", format="jpeg")
         self._lock = threading.Lock()
+
+    def reset(self) -> None:
+        self.image.image = self.BLANK
 
     def update(self, jpeg: bytes) -> None:
         frame = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -215,11 +238,15 @@ class HeatmapPanel:
     KEY = "assistance"
 
     def __init__(self, server: viser.ViserServer, map_layer: MapLayer, density: LiveDensity) -> None:
-        self.density = density
         self.visible = server.gui.add_checkbox("assistance heatmap", initial_value=True)
-        self.handle = map_layer.set_heatmap(self.KEY, density_rgba(density.density()), visible=True)
+        self.reset(map_layer, density)
         self.visible.on_update(lambda _: setattr(self.handle, "visible", self.visible.value))
         self.renders = 0
+
+    def reset(self, map_layer: MapLayer, density: LiveDensity) -> None:
+        """Draw ``density`` (another chair's, empty) over ``map_layer``'s current map."""
+        self.density = density
+        self.handle = map_layer.set_heatmap(self.KEY, density_rgba(density.density()), visible=self.visible.value)
 
     def render(self) -> None:
         """Smooth and redraw (about once a second: the Gaussian and PNG encode cost milliseconds)."""
@@ -236,6 +263,9 @@ class CommandHistory:
 
     def add(self, state: ChairState) -> None:
         self._rows.append((state.t, *state.hip1, *state.hip2, *state.nip))
+
+    def clear(self) -> None:
+        self._rows.clear()
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(t − t_now in s, (n,) ≤ 0; values (n, 3, 2) as [hip1, hip2, nip] × [linear, angular]) in the window."""
@@ -293,6 +323,10 @@ class LapPanel:
         self.markdown = server.gui.add_markdown(laps_markdown(self.laps))
         self.rung = 0
 
+    def reset(self) -> None:
+        self.laps = []
+        self.markdown.content = laps_markdown(self.laps)
+
     def lap(self, event: LapEvent) -> None:
         self.laps.append(event)
         self.markdown.content = laps_markdown(self.laps)
@@ -300,3 +334,47 @@ class LapPanel:
             client.add_notification(f"🔔 Lap {event.lap}", f"{event.lap_time_s:.1f} s on {event.track}, "
                                     f"{event.collisions} collisions", auto_close_seconds=4.0, color="green")
         self.rung += 1
+
+
+def chair_header(chair_id: str, *, reachable: bool = True, note: str = "") -> str:
+    """The page's header: which chair is on show, whether its liveliness token is seen, a note."""
+    text = f"## Tandem · chair `{chair_id}`" + ("" if reachable else " · **not reachable**")
+    return text + (f"\n\n{note}" if note else "")
+
+
+class ChairPanel:
+    """The header naming the chair on show, and the Chair dropdown of the chairs reachable now
+    (their liveliness tokens). Picking another chair calls ``on_select(chair_id)``.
+
+    The dropdown's options always keep the chair on show and the value picked: viser replaces a
+    value missing from new options with the first one and fires ``on_update``, which would switch
+    chairs by itself when a chair goes away."""
+
+    def __init__(self, server: viser.ViserServer, chair_id: str, on_select: Callable[[str], object]) -> None:
+        self.chair_id = chair_id
+        self.reachable: tuple[str, ...] = (chair_id,)
+        self.note = ""
+        self.header = server.gui.add_markdown(chair_header(chair_id))
+        self.dropdown = server.gui.add_dropdown("Chair", (chair_id,), initial_value=chair_id,
+                                                hint="the chairs this console can reach (liveliness)")
+
+        @self.dropdown.on_update
+        def _(_: object) -> None:
+            picked = self.dropdown.value  # read now: a switch in progress may set it back before we run
+            if picked != self.chair_id:
+                on_select(picked)
+
+    def show(self, chair_id: str, reachable: Iterable[str], *, note: str | None = None, select: bool = False) -> None:
+        """List ``reachable`` (chairs gone are dropped); ``note`` under the header (None keeps the
+        last one); ``select``: the dropdown shows ``chair_id``."""
+        self.chair_id = chair_id
+        self.note = self.note if note is None else note
+        self.reachable = tuple(sorted(set(reachable)))
+        options = tuple(sorted({*self.reachable, chair_id, self.dropdown.value}))
+        if options != self.dropdown.options:
+            self.dropdown.options = options
+        if select:
+            self.dropdown.value = chair_id  # on_update sees the chair on show: nothing to do
+        header = chair_header(chair_id, reachable=chair_id in self.reachable, note=self.note)
+        if header != self.header.content:
+            self.header.content = header

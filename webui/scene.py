@@ -56,14 +56,21 @@ class MapLayer:
 
     def __init__(self, server: viser.ViserServer, grid: OccupancyGrid, *, name: str = "/map") -> None:
         self._server = server
-        self._grid = grid
         self._name = name
+        self.heatmaps: dict[str, viser.ImageHandle] = {}
+        self.set_grid(grid)
+
+    def set_grid(self, grid: OccupancyGrid) -> None:
+        """Show ``grid`` instead (another chair's map); its heatmaps are removed: set them again."""
+        self._grid = grid
+        for handle in self.heatmaps.values():
+            handle.remove()
+        self.heatmaps.clear()
         cx, cy, w, h = _map_centre(grid)
-        self.image = server.scene.add_image(
-            f"{name}/occupancy", occupancy_image(grid), w, h,
+        self.image = self._server.scene.add_image(
+            f"{self._name}/occupancy", occupancy_image(grid), w, h,
             format="png", position=(cx, cy, Z_MAP), cast_shadow=False, receive_shadow=False,
         )
-        self.heatmaps: dict[str, viser.ImageHandle] = {}
 
     def set_heatmap(self, key: str, rgba: np.ndarray, *, visible: bool = True) -> viser.ImageHandle:
         """Show an RGBA heatmap (rows from the map's bottom, like the grid) over the map."""
@@ -87,10 +94,17 @@ class ChairLayer:
             f"{name}/body", color=color, dimensions=(length, width, 0.35), opacity=opacity,
             position=(0.0, 0.0, 0.2),
         )
+        self.posed = True  # drawn at the origin until the first pose, as before a reset
 
     def update(self, pose: np.ndarray) -> None:
         self.frame.position = (float(pose[0]), float(pose[1]), 0.0)
         self.frame.wxyz = yaw_to_wxyz(float(pose[2]))
+        if not self.posed:
+            self.frame.visible = self.posed = True
+
+    def reset(self) -> None:
+        """Hidden until the next pose (another chair's: nothing of the old pose stays drawn)."""
+        self.frame.visible = self.posed = False
 
 
 class ScanLayer:
@@ -102,6 +116,9 @@ class ScanLayer:
         self.cloud = server.scene.add_point_cloud(
             name, np.zeros((1, 3), dtype=np.float32), color, point_size=point_size, point_shape="circle",
         )
+
+    def clear(self) -> None:
+        self.update(np.zeros((0, 2)))
 
     def update(self, points_xy: np.ndarray) -> None:
         pts = np.zeros((max(len(points_xy), 1), 3), dtype=np.float32)
@@ -120,6 +137,11 @@ class PolylineLayer:
                  color: tuple[int, int, int] = (60, 160, 60), thickness: float = 0.04) -> None:
         self._server, self._name, self._z, self._color, self._thickness = server, name, z, color, thickness
         self.handle: viser.LineSegmentsHandle | None = None
+
+    def clear(self) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+            self.handle = None
 
     def update(self, xy: np.ndarray, *, colors: np.ndarray | None = None, closed: bool = False) -> None:
         xy = np.asarray(xy, dtype=np.float32)
