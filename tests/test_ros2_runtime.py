@@ -23,13 +23,14 @@ import pytest
 from chair_runtime import protocol as p
 from chair_runtime.devices import BrowserPad, HipPublisher
 from chair_runtime.ros2 import Ros2ChairIO, Ros2Topics, command_to_twist
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent, run_periodic
+from chair_runtime.recording import read_session
+from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent, run_periodic, training_set
 from chair_runtime.session import SessionConfig
 from chair_runtime.sim.chair import integrate_arc
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
 from console.cli import main
 from map_tools.errors import InputError
-from tests.helpers import until
+from tests.helpers import ask, until
 from tests.test_ros2 import MOUNTS, NS, TS, _session, beam_at, imu_cdr, odom_cdr, scan_cdr
 
 CHAIR = f"ros2-rt-{os.getpid()}"
@@ -98,6 +99,7 @@ class Rig:
     pad: BrowserPad
     state: Latest[p.ChairState]
     scan: Latest[p.CombinedScan]
+    console: ConsoleLink
 
 
 def _config(tmp_path: Path) -> RuntimeConfig:
@@ -120,7 +122,7 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
                 user.subscribe("scan", scan)
                 pad = BrowserPad("test-pad")
                 with HipPublisher(user, pad, "user", sender="rig", rate_hz=100.0):
-                    yield Rig(bridge, rt, pad, state, scan)
+                    yield Rig(bridge, rt, pad, state, scan, user)
         finally:
             bridge.close()
 
@@ -226,6 +228,21 @@ def test_stopping_the_runtime_sends_a_zero_twist_last(rig: Rig) -> None:
     n = len(rig.bridge.twists)
     time.sleep(0.2)
     assert len(rig.bridge.twists) == n  # nothing after the stop
+
+
+def test_a_recording_on_the_ros2_chair_keeps_odometry_and_each_scan_once_and_trains(rig: Rig) -> None:
+    _push(rig, (0.9, 0.0))
+    assert ask(rig.console, "recording", p.RecordingRequest(sender="ot1", action="start", label="ros2")).ok
+    time.sleep(1.5)
+    assert ask(rig.console, "recording", p.RecordingRequest(sender="ot1", action="stop")).ok
+    log = read_session(rig.runtime.last_recording)
+    stamps = np.array([s.stamp for s in log.scans])
+    assert len(stamps) >= 8 and np.all(np.diff(stamps) > 0)  # 10 Hz merged scans, none logged twice
+    assert stamps[0] > 1000.0 and np.all(log.chair["t"] > 1000.0)  # the chair's ROS clock, as its scans
+    poses = np.asarray(rig.bridge.poses)
+    assert all(np.abs(poses - pose).max(axis=1).min() < 1e-9 for pose in log.chair["pose"])  # odometry poses
+    features, targets, _ = training_set(rig.runtime.last_recording)
+    assert len(features) == len(targets) == len(stamps)
 
 
 def test_a_real_chair_refuses_the_simulated_user(tmp_path: Path) -> None:
