@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Mapping
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chair_runtime.files import atomic_write
 from chair_runtime.policy.features import FeatureOptions, InputScaling
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
@@ -99,17 +99,7 @@ def write_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray])
     A failure at any point leaves an existing file at ``path`` untouched. The name is used as
     given (np.savez would append ``.npz`` to a bare path; a file object keeps it exact).
     """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda stream: np.savez(stream, **arrays))
 
 
 def save_model(path: str | os.PathLike[str], policy: AssistancePolicy) -> None:

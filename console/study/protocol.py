@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chair_runtime.files import atomic_write
 from map_tools.errors import InputError
 
 GROUPS: tuple[str, ...] = ("HHI", "HRI")
@@ -143,18 +143,8 @@ def subject_dir(root: Path, subject: int) -> Path:
 
 def write_json_atomic(path: Path, data: object) -> None:
     """Write JSON so a reader (or a resumed run) sees the whole file or none of it."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as stream:
-            json.dump(data, stream, indent=1, allow_nan=True)
-            stream.write("\n")
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    text = json.dumps(data, indent=1, allow_nan=True) + "\n"
+    atomic_write(path, lambda stream: stream.write(text.encode()))
 
 
 def load_done(root: Path, subject: int) -> dict | None:
