@@ -14,14 +14,13 @@ explicitly rated before it validates, and answers are stored beside their sessio
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
+from chair_runtime.files import atomic_write
 from map_tools.errors import InputError
 
 LIKERT_MIN, LIKERT_MAX = 1, 7
@@ -129,19 +128,7 @@ def save_answers(answers: QuestionnaireAnswers, session_path: str | Path, *, for
         raise InputError(f"{path}: answers already stored (use --force to replace them)")
     text = json.dumps(answers.model_dump(mode="json"), indent=2) + "\n"
     try:
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as stream:
-                stream.write(text)
-                stream.flush()
-                os.fsync(stream.fileno())
-            if force:
-                os.replace(tmp, path)
-            else:
-                os.link(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write(path, lambda stream: stream.write(text.encode()), replace=force)
     except FileExistsError:
         raise InputError(f"{path}: answers already stored (use --force to replace them)") from None
     except OSError as exc:
