@@ -67,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     render.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
     render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write")
-    render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path")
+    render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path "
+                        "(default: MAP_world.yaml beside the map, when there is one)")
     render.set_defaults(func=run_render)
 
 
@@ -134,7 +135,11 @@ def run_render(args: argparse.Namespace) -> int:
     from map_tools.world import load_world
 
     grid = load_map(args.map)
-    world = load_world(args.world) if args.world else None
+    world_arg = args.world
+    beside = args.map.with_name(f"{args.map.stem}_world.yaml")  # what `tandem map lab` writes
+    if world_arg is None and beside.exists():
+        world_arg = str(beside)
+    world = load_world(world_arg) if world_arg else None
     out = render_map(grid, world=world, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
-    print(f"wrote {out}")
+    print(f"wrote {out}" + (f" (world from {beside}, found beside the map)" if world_arg and not args.world else ""))
     return 0

@@ -77,6 +77,15 @@ def test_map_render_with_world_draws_a_png(lab_dir: Path, tmp_path: Path) -> Non
     assert (hsv[..., 1] > 150).sum() > 500
 
 
+def test_map_render_finds_the_world_written_beside_the_lab(lab_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "lab.png"
+    result = tandem("render", lab_dir / "lab.yaml", "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "lab_world.yaml" in result.stdout
+    hsv = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2HSV)
+    assert (hsv[..., 1] > 150).sum() > 500  # the tracks are there without --world
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
