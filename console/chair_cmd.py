@@ -8,7 +8,7 @@ HELP = "run the chair runtime (--sim: the simulated ARTA lab; --ros2: a ROS 2 ch
 DESCRIPTION = """\
 Run the chair: haptic negotiation at 1 kHz in its own deadline-timed process (SCHED_FIFO where allowed), people/policy at
 20 Hz, lasers + combiner + AMCL at 10 Hz, the front camera at 15 fps, and the safety rules
-(assistant input stale > 200 ms releases HIP2; user input stale > 100 ms stops the chair;
+(assistant input stale > 150 ms releases HIP2; user input stale > 80 ms stops the chair;
 E-stop; one assistant at a time). It publishes state, scan, particles, camera and laps under
 tandem/<chair_id>/… and serves map, status, mode, take-over, initial pose, recording and
 training. Without --config it listens on loopback only; with one (see docs/protocol.md) it
@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
     p.add_argument("--config", metavar="FILE", help="transport YAML: users, roles, TLS (see docs/protocol.md)")
     p.add_argument("--user-input", choices=("sim", "network"), default=None,
-                   help="HIP1 from the simulated user, or from cmd/user_input (100 ms watchdog); "
+                   help="HIP1 from the simulated user, or from cmd/user_input (80 ms watchdog); "
                         "default sim, and always network with --ros2")
     p.add_argument("--recordings", default="recordings", metavar="DIR", help="where recordings go (default recordings/)")
     p.add_argument("--no-camera", action="store_true", help="do not render the front camera")

@@ -15,7 +15,7 @@ DESCRIPTION = """\
 Connect to a chair runtime over Zenoh and serve its console as a web page: map, AMCL pose and
 particles, laser returns, trajectory, camera, status and watchdogs, mode and feedback, take-over,
 E-stop, recording, training, and a joystick pad that drives the assistant's HIP2 (50 Hz while
-held; releasing it lets go of the device, and the chair releases HIP2 after 200 ms).
+held; releasing it lets go of the device, and the chair releases HIP2 after 150 ms).
 
 The page's Chair dropdown lists every chair whose liveliness token is reachable at --connect and
 switches to another one (releasing the current chair first). Without --chair-id (and without a

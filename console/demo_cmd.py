@@ -13,9 +13,9 @@ until you press "take over as assistant" and drive the joystick pad. From the pa
 demonstration, train the policy on it, switch assist to learned.
 
 A gamepad (Linux evdev; read access to /dev/input/event*, group input) can be either agent:
---gamepad user drives HIP1 instead of the simulated user (the chair stops 100 ms after the pad
+--gamepad user drives HIP1 instead of the simulated user (the chair stops 80 ms after the pad
 goes silent or is unplugged); --gamepad assistant takes over HIP2 from the simulated assistant
-at start (a centred stick is a released hand: HIP2 is let go after 200 ms until the stick moves;
+at start (a centred stick is a released hand: HIP2 is let go after 150 ms until the stick moves;
 the page's take-over button takes it back). For two pads, bind each role by identity with a
 device file (docs/deployment.md):
 

@@ -49,7 +49,7 @@ def demo_chair(config: RuntimeConfig, *, chair_id: str = "arta", rig: DeviceRig 
                connect_timeout_s: float = 30.0) -> Iterator[DemoChair]:
     """The demo's chair runtime on a loopback port, with ``rig``'s devices driving it (headless).
 
-    A rig with a user device makes the chair take HIP1 from ``cmd/user_input`` (with its 100 ms
+    A rig with a user device makes the chair take HIP1 from ``cmd/user_input`` (with its 80 ms
     watchdog) instead of from the simulated user. The rig is closed on the way out."""
     with ExitStack() as stack:
         if rig is not None:
