@@ -120,11 +120,12 @@ def test_the_dropdown_switches_back_and_an_unreachable_chair_keeps_the_console_w
         app.switch_chair(B)
     assert "ot1 took over" in app.take_over()
     app.pad.move(np.array([0.5, 0.0]))
-    assert until(lambda: _drives(b, [0.5, 0.0]), 8.0)
+    assert until(lambda: _drives(b, [0.5, 0.0]), 8.0), b.health()
 
     app.chair_panel.dropdown.value = A  # what a pick in the page does: on_update → switch_chair
-    assert app.chair_id == A and f"released HIP2 of `{B}`" in app.chair_panel.header.content
-    assert b.health().assistant_released
+    assert app.chair_id == A and f"released HIP2 of `{B}`" in app.chair_panel.header.content, (
+        app.chair_id, app.chair_panel.header.content)
+    assert b.health().assistant_released, b.health()
     assert "ot1 took over" in app.take_over()
     app.pad.move(np.array([0.4, -0.2]))  # A accepts: the pad's sequence numbers went on rising
     assert until(lambda: _drives(a, [0.4, -0.2]), 8.0), a.safety.counters
@@ -132,8 +133,8 @@ def test_the_dropdown_switches_back_and_an_unreachable_chair_keeps_the_console_w
 
     before = app.state.count
     note = app.switch_chair(f"sw-nowhere-{TAG}", timeout_s=0.5)
-    assert "could not switch" in note and app.chair_id == A and app.chair_panel.dropdown.value == A
-    assert until(lambda: app.state.count > before + 3)  # still watching A
+    assert "could not switch" in note and app.chair_id == A and app.chair_panel.dropdown.value == A, note
+    assert until(lambda: app.state.count > before + 3), (before, app.state.count)  # still watching A
     assert "cannot switch" in app.switch_chair("not a chair id")
 
 

@@ -55,6 +55,7 @@ INPUT_PERIOD_S = 0.02  # 50 Hz assistant input while the pad is held
 TRAIL_POINTS = 1200  # 60 s at 20 Hz
 HEATMAP_EVERY = 20  # view ticks between heatmap redraws: 1 Hz (smoothing + PNG encode is ~ms)
 PLOT_EVERY = 5  # view ticks between command-plot updates: 4 Hz
+RELEASE_AFTER_S = 0.2  # the chair releases a silent assistant's HIP2 within this
 CHAIRS_EVERY = 10  # view ticks between refreshes of the Chair dropdown from liveliness: 2 Hz
 
 
@@ -152,6 +153,7 @@ class ConsoleApp:
         self._join_hooks: list[ChairHook] = []
         self._seq = 0  # never reset: a chair we come back to drops inputs whose seq is not newer
         self.inputs_sent = 0
+        self._last_input_t = -math.inf  # monotonic time of the last pad input published
         self.switches = 0
 
     # -- the chair on show ---------------------------------------------------------------------------
@@ -321,25 +323,28 @@ class ConsoleApp:
             hook(chair_id)
         return note
 
-    def _release_control(self, timeout_s: float = 1.0) -> bool | None:
+    def _release_control(self, timeout_s: float = 2.0) -> bool | None:
         """Let go of the current chair's HIP2: release the pad, run the leave hooks, and if this
-        console is the chair's assistant wait until a fresh state says HIP2 is released (no more
-        input: the chair's watchdog lets go within 200 ms). None when it did not hold control."""
+        console is the chair's assistant (the last state says so, or the pad published within the
+        last second: that state may be older than the take-over) wait until a state received
+        after that says HIP2 is released (no more input: the chair's watchdog lets go within
+        200 ms). None when it did not hold control, False when the chair did not confirm in time."""
         self.pad.release()
         for hook in self._leave_hooks:
             hook(self.chair_id)
         slot = self.state
-        held = slot.get()
-        if held is None or held.health.controller != self.sender or held.health.assistant_released:
+        seen, last = slot.count, slot.get()
+        recently = time.monotonic() - self._last_input_t < 1.0
+        if not (recently or (last is not None and last.health.controller == self.sender)):
             return None
         deadline = time.monotonic() + timeout_s
-        seen = slot.count
         while (left := deadline - time.monotonic()) > 0:
             state = slot.wait(timeout_s=left, after=seen)
             if state is None:
                 break
             seen = slot.count
-            if state.health.assistant_released or state.health.controller != self.sender:
+            settled = time.monotonic() - self._last_input_t > RELEASE_AFTER_S  # not a state from before our last input
+            if settled and (state.health.assistant_released or state.health.controller != self.sender):
                 return True
         return False
 
@@ -433,6 +438,7 @@ class ConsoleApp:
                 t=time.monotonic(), sender=self.sender, seq=self._seq,
                 hip=[float(hip[0]), float(hip[1])], hip_vel=[float(vel[0]), float(vel[1])]))
             self.inputs_sent += 1
+            self._last_input_t = time.monotonic()
 
         run_periodic(INPUT_PERIOD_S, step, self._stop)
 
