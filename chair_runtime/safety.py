@@ -91,6 +91,9 @@ class SafetySupervisor:
         stale: HIP2 stays released until its first input arrives."""
         if not sender:
             raise InputError("take-over: sender id must be non-empty")
+        # A take-over starts the sender's input stream afresh: a console restarted under the same
+        # id counts its sequence numbers from 0 again and must not be rejected as out of order.
+        self._last_seq.pop(("assistant", sender), None)
         if sender != self._controller:
             self._controller = sender
             self._assistant.reset()

@@ -129,3 +129,11 @@ def test_decision_counters_are_a_snapshot() -> None:
     assert "assistant_rejected" not in d.counters
     with pytest.raises(TypeError):
         d.counters["x"] = 1  # type: ignore[index]
+
+
+def test_a_restarted_console_taking_over_again_may_count_from_zero() -> None:
+    sup = _driving()
+    assert sup.accept_assistant("ot1", 500, 0.01)
+    assert not sup.accept_assistant("ot1", 0, 0.02)  # out of order within one stream
+    sup.take_over("ot1", 0.03)  # the same console id, a new process
+    assert sup.accept_assistant("ot1", 0, 0.04)
