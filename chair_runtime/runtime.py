@@ -396,14 +396,16 @@ class ChairRuntime:
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
-        if self.chair_io is not None:
-            self.chair_io.close()
-        self._haptic.close()
-        with self._rec_lock:
-            if self._writer is not None:
-                self._writer.close()
-                self._writer = None
-        self.link.close()
+        try:
+            if self.chair_io is not None:
+                self.chair_io.close()
+        finally:  # a failing zero Twist (bridge gone) must not leave the haptic process or the log open
+            self._haptic.close()
+            with self._rec_lock:
+                if self._writer is not None:
+                    self._writer.close()
+                    self._writer = None
+            self.link.close()
 
     @property
     def running(self) -> bool:

@@ -224,3 +224,27 @@ def test_a_scan_from_an_unknown_frame_is_refused_not_merged(bridge_and_chair):
     unknown = scan_cdr("laser_top", 1.0, beam_at({0: 1.0}))
     assert _until(lambda: io.rejected["scan_front"] > 0, send=lambda: bridge.put(f"{NS}/scan_front", unknown))
     assert io.combined_scan() is None and "no mount" in io.last_rejection["scan_front"]
+
+
+def test_stale_reason_names_silent_odometry_and_lasers_on_the_local_clock(bridge_and_chair):
+    bridge, io, _ = bridge_and_chair
+    now = [100.0]
+    watched = Ros2ChairIO(io.session, io.topics, clock=lambda: now[0])  # arrivals aged on a clock we move
+    try:
+        assert watched.stale_reason() == ("ros2 odom never received; ros2 scan_front never received; "
+                                          "ros2 scan_back never received")
+        first = {"odom": odom_cdr(1.0, 0.0, 0.0, 0.0), "scan_front": scan_cdr("laser_front", 1.0, beam_at({})),
+                 "scan_back": scan_cdr("laser_back", 1.0, beam_at({}))}
+        for topic, payload in first.items():
+            assert _until(lambda: watched.received[topic] > 0, send=lambda: bridge.put(f"{NS}/{topic}", payload))
+        assert watched.stale_reason() == ""  # no IMU: it is not required
+        now[0] += 0.5
+        assert watched.stale_reason() == ""  # stale only beyond stale_after_s
+        now[0] += 0.1
+        assert watched.stale_reason() == ("ros2 odom stale (600 ms > 500 ms); ros2 scan_front stale (600 ms > 500 ms); "
+                                          "ros2 scan_back stale (600 ms > 500 ms)")
+        assert _until(lambda: watched.rejected["odom"] > 0, send=lambda: bridge.put(f"{NS}/odom", b"garbled"))
+        assert "ros2 odom stale" in watched.stale_reason()  # a refused message is not a sign of life
+        assert watched.counters()["ros2_rejected_odom"] == watched.rejected["odom"]
+    finally:
+        watched.close()

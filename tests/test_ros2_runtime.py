@@ -13,7 +13,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,8 +103,10 @@ class Rig:
 
 
 def _config(tmp_path: Path) -> RuntimeConfig:
+    """A user watchdog of 0.25 s: on this loaded shared machine a 100 Hz publisher misses the
+    default 80 ms now and then, and these tests are about the bridge's inputs, not the user's."""
     return RuntimeConfig(session=SessionConfig(laps=1000, assist="human"), camera=False, localise=False,
-                         recordings_dir=tmp_path, user_input="network")
+                         recordings_dir=tmp_path, user_input="network", user_timeout_s=0.25)
 
 
 @pytest.fixture
@@ -135,13 +137,23 @@ def _push(rig: Rig, hip: tuple[float, float]) -> None:
                  timeout_s=10.0), rig.bridge.twists[-5:]
 
 
-def _check_negotiated_twist(rig: Rig) -> p.ChairState:
-    """The next state's command is a Twist the bridge received, and is its NIP after deadband and scaling."""
-    state = rig.state.wait(timeout_s=1.0, after=rig.state.count)
-    assert state is not None
-    assert until(lambda: any(tw[1:] == tuple(state.command) for tw in rig.bridge.twists[-20:]), timeout_s=1.0)
-    expected = command_to_twist(state.nip, v_max=TOPICS.v_max, w_max=TOPICS.w_max)
-    assert state.command == pytest.approx(expected, abs=0.02)  # the NIP moves a little within a Twist period
+def _check_negotiated_twist(rig: Rig, moving: Callable[[p.ChairState], bool]) -> p.ChairState:
+    """A state whose command passes ``moving``: that command is a Twist the bridge received, and is
+    the NIP after deadband and scaling. The Twist was computed at most a control period or so before
+    the state's NIP, and the NIP moves (for a steady push it surges, ~0.07 per 50 ms), so it must
+    lie within the deadbanded, scaled NIPs of the last three states."""
+    states: list[p.ChairState] = []
+
+    def seen() -> bool:
+        states.append(rig.state.wait(timeout_s=1.0, after=rig.state.count))
+        return len(states) >= 3 and moving(states[-1])
+
+    assert until(seen, timeout_s=10.0), states[-3:]
+    state = states[-1]
+    assert until(lambda: any(tw[1:] == tuple(state.command) for tw in rig.bridge.twists[-40:]), timeout_s=1.0)
+    options = np.array([command_to_twist(s.nip, v_max=TOPICS.v_max, w_max=TOPICS.w_max) for s in states[-3:]])
+    lo, hi = options.min(axis=0) - 0.01, options.max(axis=0) + 0.01
+    assert np.all(lo <= state.command) and np.all(state.command <= hi), (state.command, options)
     return state
 
 
@@ -158,15 +170,15 @@ def test_a_network_user_drives_the_ros2_chair_with_the_negotiated_twist(rig: Rig
     assert all(tw[1:] == (0.0, 0.0) for tw in bridge.twists)  # nobody at the pad yet: the chair holds still
     assert rig.state.get().health.chair_stopped and "no user input yet" in rig.state.get().health.reason
     _push(rig, (0.9, 0.1))
-    state = _check_negotiated_twist(rig)
+    state = _check_negotiated_twist(rig, lambda s: s.command[0] > 0.3 * TOPICS.v_max)
     assert state.command[1] == 0.0  # ω = 0.1 is inside the 0.3 deadband
     _push(rig, (0.9, 0.7))  # a left turn past the deadband
-    state = _check_negotiated_twist(rig)
-    assert state.command[1] > 0.2
+    state = _check_negotiated_twist(
+        rig, lambda s: s.command[0] > 0.3 * TOPICS.v_max and s.command[1] > 0.3 * TOPICS.w_max)
     # the state's pose is the bridged odometry, verbatim (no map, no localiser on this chair)
     assert bridge.pose[0] > 0.05  # the chair has moved under the Twists
     assert min(np.abs(np.asarray(bridge.poses) - state.pose).max(axis=1)) < 1e-9
-    assert state.velocity[0] == pytest.approx(state.command[0], abs=0.05)
+    assert any(tw[1:] == tuple(state.velocity) for tw in bridge.twists)  # odometry's twist: the fake echoes cmd_vel
     assert state.health.counters["pose_is_ground_truth"] == 0
     # the console sees both lasers merged in base_link: the wall ahead and the thing behind
     scan = rig.scan.get().to_scan()
@@ -191,8 +203,10 @@ def test_a_garbled_payload_is_refused_and_counted_and_the_chair_goes_on(rig: Rig
     assert rt.health().counters["ros2_received_odom"] > 10 and "CDR" in rt.chair_io.last_rejection["odom"]
 
 
-def _stop_event(rt: ChairRuntime, why: str) -> SafetyEvent | None:
-    return next((e for e in list(rt.events) if e.kind == "chair_stopped" and why in e.reason), None)
+def _stop_event(rt: ChairRuntime, why: str, after: float) -> SafetyEvent | None:
+    """The first chair_stopped event for ``why`` after monotonic time ``after``."""
+    after_rt = after - (time.monotonic() - rt.now())
+    return next((e for e in list(rt.events) if e.kind == "chair_stopped" and why in e.reason and e.t > after_rt), None)
 
 
 @pytest.mark.parametrize("silent", ["odom", "scan_back"])
@@ -202,8 +216,8 @@ def test_stale_odometry_or_laser_sends_zero_twist_within_the_timeout(rig: Rig, s
     off = time.monotonic()
     bridge.on[silent] = False
     why = f"ros2 {silent} stale"
-    assert until(lambda: _stop_event(rt, why) is not None, timeout_s=3.0), list(rt.events)
-    stopped_at = _stop_event(rt, why).t + (time.monotonic() - rt.now())  # the runtime's clock → monotonic
+    assert until(lambda: _stop_event(rt, why, off) is not None, timeout_s=3.0), list(rt.events)
+    stopped_at = _stop_event(rt, why, off).t + (time.monotonic() - rt.now())  # the runtime's clock → monotonic
     last = bridge.last_put[silent]  # the stream's last message (just before ``off``, or just after)
     assert TOPICS.stale_after_s < stopped_at - last <= TOPICS.stale_after_s + STALE_MARGIN_S, stopped_at - last
     assert any(tw[1] > 0.3 for tw in bridge.twists_since(off) if tw[0] < stopped_at)  # drove until then
@@ -316,3 +330,4 @@ def test_tandem_chair_ros2_refuses_the_simulated_user_and_the_bridges_own_port(c
     assert main(["chair", "--ros2", "--bridge", "tcp/127.0.0.1:7447"]) == 2  # the chair's default listen
     assert "--listen with another port" in capsys.readouterr().err
     assert main(["chair", "--sim", "--ros2"]) == 2
+    assert "pass --sim (the simulated lab) or --ros2" in capsys.readouterr().err
