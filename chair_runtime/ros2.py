@@ -286,10 +286,11 @@ class Ros2ChairIO:
                 msg = decode(sample.payload.to_bytes())
                 if isinstance(msg, LaserScan) and msg.frame not in self.combiner.mounts:
                     raise InputError(f"ros2: scan frame {msg.frame!r} has no mount; known: {', '.join(self.combiner.mounts)}")
-            except InputError as exc:
+            except Exception as exc:  # noqa: BLE001 — InputError expected; anything else is refused too
+                why = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
                 with self._lock:
                     self.rejected[topic] += 1
-                    self.last_rejection[topic] = str(exc)
+                    self.last_rejection[topic] = why
                 return
             with self._lock:
                 self.received[topic] += 1
@@ -369,8 +370,8 @@ class Ros2ChairIO:
         now = self._clock()
         with self._lock:
             ages = {t: now - self._arrived.get(t, -math.inf) for t in (self.topics.odom, *self.topics.scans)}
-        late = [f"ros2 {t} never received" if math.isinf(age)
-                else f"ros2 {t} stale ({age * 1e3:.0f} ms > {limit * 1e3:.0f} ms)" for t, age in ages.items() if age > limit]
+        late = [f"ros2 {t} " + ("never received" if math.isinf(age) else f"stale ({age * 1e3:.0f} ms > {limit * 1e3:.0f} ms)")
+                for t, age in ages.items() if age > limit]
         return "; ".join(late)
 
     def counters(self) -> dict[str, int]:
