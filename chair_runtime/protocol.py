@@ -329,6 +329,13 @@ class TakeOverRequest(Message):
     sender: SenderId
 
 
+class ReleaseRequest(Message):
+    """The controlling assistant hands back control: HIP2 is released at once, not after the
+    watchdog, and nobody drives it until the next explicit take-over."""
+
+    sender: SenderId
+
+
 class InitialPoseRequest(Message):
     """Seed AMCL: a pose in the map frame with a Gaussian spread (σ in m and rad)."""
 
@@ -458,6 +465,7 @@ KEYS: dict[str, KeySpec] = {
     "estop": KeySpec("tandem/{chair_id}/cmd/estop", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant"),
     "mode": KeySpec("tandem/{chair_id}/srv/mode", CONSOLE_TO_CHAIR, "on request", ModeRequest, "queryable", "assistant", reply=StatusReply),
     "takeover": KeySpec("tandem/{chair_id}/srv/takeover", CONSOLE_TO_CHAIR, "on request", TakeOverRequest, "queryable", "assistant", reply=StatusReply),
+    "release": KeySpec("tandem/{chair_id}/srv/release", CONSOLE_TO_CHAIR, "on request", ReleaseRequest, "queryable", "assistant", reply=StatusReply),
     "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest, "queryable", "assistant", reply=StatusReply),
     "recording": KeySpec("tandem/{chair_id}/srv/recording", CONSOLE_TO_CHAIR, "on request", RecordingRequest, "queryable", "assistant", reply=StatusReply),
     "train": KeySpec("tandem/{chair_id}/srv/train", CONSOLE_TO_CHAIR, "on request", TrainRequest, "queryable", "assistant", reply=StatusReply),

@@ -60,6 +60,7 @@ from chair_runtime.protocol import (
     Particles,
     RecordingRequest,
     StatusReply,
+    ReleaseRequest,
     TakeOverRequest,
     TrainRequest,
     UserInput,
@@ -361,7 +362,8 @@ class ChairRuntime:
         link.subscribe("estop", self._on_estop)
         handlers: dict[str, Callable[[Message], Message]] = {
             "map": self._serve_map, "status": lambda r: self.status(), "mode": self._serve_mode,
-            "takeover": self._serve_takeover, "initial_pose": self._serve_initial_pose,
+            "takeover": self._serve_takeover, "release": self._serve_release,
+            "initial_pose": self._serve_initial_pose,
             "recording": self._serve_recording, "train": self._serve_train,
         }
         for name, handler in handlers.items():
@@ -722,6 +724,14 @@ class ChairRuntime:
             before = self.safety.controller
             self.safety.take_over(req.sender, self.now())
         return self.status(True, f"{req.sender} took over from {before or 'nobody'}")
+
+    def _serve_release(self, req: ReleaseRequest) -> StatusReply:
+        with self._lock:
+            controller = self.safety.controller
+            released = self.safety.release(req.sender)
+        if not released:
+            return self.status(False, f"{req.sender} is not in control (the controller is {controller or 'nobody'})")
+        return self.status(True, f"{req.sender} released control")
 
     def _serve_initial_pose(self, req: InitialPoseRequest) -> StatusReply:
         loc = self.sim.localiser

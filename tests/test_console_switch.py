@@ -88,6 +88,7 @@ def test_switching_releases_a_resets_the_page_and_the_pad_then_drives_b(fleet: F
 
     assert f"released HIP2 of `{A}`" in note, note
     assert a.health().assistant_released and not app.pad.held  # A has no console assistant any more
+    assert a.safety.controller is None  # released by request, not only by A's watchdog
     accepted = _accepted(a)
     # the page shows B: header, dropdown, map, states (B has feedback off), nothing of A left
     assert app.chair_id == B and app.link.config.chair_id == B and app.switches == 1

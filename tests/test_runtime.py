@@ -166,6 +166,26 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         assert _until(lambda: not rt._command.any())
 
 
+def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,
+                                                                                 console: ConsoleLink) -> None:
+    assert _ask(console, "takeover", p.TakeOverRequest(sender="ot1")).ok
+    stream = _Stream(console, "assistant_input", _assist)
+    engaged = _event_after(runtime, "assistant_engaged", 0.0)
+    try:
+        refused = _ask(console, "release", p.ReleaseRequest(sender="intruder"))
+        assert not refused.ok and "not in control" in refused.reason and runtime.status().controller == "ot1"
+        asked = runtime.now()
+        reply = _ask(console, "release", p.ReleaseRequest(sender="ot1"))
+        assert reply.ok, reply
+        released = _event_after(runtime, "assistant_released", max(asked, engaged.t))
+        assert released.t - asked < runtime.config.assistant_timeout_s  # not the watchdog: the request
+        assert runtime.status().controller == ""
+        time.sleep(0.1)
+        assert runtime.health().assistant_released  # its inputs no longer drive HIP2
+    finally:
+        stream.stop()
+
+
 def test_estop_latches_until_an_explicit_reset(runtime: ChairRuntime, console: ConsoleLink) -> None:
     assert _until(lambda: runtime.health().estop, send=lambda: console.publish("estop", p.EStop(sender="ot1", reason="test")))
     assert runtime.health().chair_stopped and "e-stop by ot1: test" in runtime.health().reason

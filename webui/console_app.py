@@ -6,8 +6,8 @@ sees, and picking one releases the current chair, connects to the new one and re
 Zenoh callbacks only fill latest-value slots (states also go into a small inbox, so the density
 and the command plot see every sample, not only the newest); one view thread redraws the scene
 at 20 Hz from them, the heatmap at 1 Hz and the command plot at 4 Hz, and one input thread publishes the joystick at 50 Hz while it is held (steadily, so the
-chair's 200 ms watchdog stays fed; when the pad is released it stops, and the chair lets go of
-HIP2 after 200 ms). Many browsers may watch one console; every page shows the same scene.
+chair's 150 ms watchdog stays fed; when the pad is released it stops, and the chair lets go of
+HIP2 after 150 ms; "release control" lets go at once). Many browsers may watch one console; every page shows the same scene.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from chair_runtime.protocol import (
     RecordingRequest,
     StatusReply,
     StatusRequest,
+    ReleaseRequest,
     TakeOverRequest,
     TrainRequest,
 )
@@ -238,7 +239,7 @@ class ConsoleApp:
             "/particles", self._particle_points(np.zeros((0, 3))), (250, 150, 30), point_size=0.06)
         self.chair_panel = ChairPanel(server, self.chair_id, self.switch_chair)
         self.status_panel = StatusPanel(server)
-        self.controls = ControlPanel(server, on_mode=self.set_mode, on_takeover=self.take_over,
+        self.controls = ControlPanel(server, on_mode=self.set_mode, on_takeover=self.take_over, on_release=self.release,
                                      on_estop=self.estop, on_record=self.record, on_train=self.train)
         self.lap_panel = LapPanel(server)
         self.density = LiveDensity(DensityGeometry.from_grid(grid))
@@ -307,7 +308,7 @@ class ConsoleApp:
                 reply = self._ask_quietly("status", StatusRequest(sender=self.sender))
                 self.controls.show_chair(reply)
                 left = {None: "", True: f" (released HIP2 of `{old}`)",
-                        False: f" (`{old}` did not confirm the release: its watchdog lets go within 200 ms)"}[released]
+                        False: f" (`{old}` did not confirm the release: its watchdog lets go within 150 ms)"}[released]
                 return self._joined(chair_id, f"switched from `{old}`{left}")
             finally:
                 self._switching.clear()
@@ -327,8 +328,8 @@ class ConsoleApp:
         """Let go of the current chair's HIP2: release the pad, run the leave hooks, and if this
         console is the chair's assistant (the last state says so, or the pad published within the
         last second: that state may be older than the take-over) wait until a state received
-        after that says HIP2 is released (no more input: the chair's watchdog lets go within
-        200 ms). None when it did not hold control, False when the chair did not confirm in time."""
+        after that says HIP2 is released (asked at once; failing that the chair's watchdog lets
+        go within 150 ms). None when it did not hold control, False when the chair did not confirm in time."""
         self.pad.release()
         for hook in self._leave_hooks:
             hook(self.chair_id)
@@ -337,6 +338,7 @@ class ConsoleApp:
         recently = time.monotonic() - self._last_input_t < 1.0
         if not (recently or (last is not None and last.health.controller == self.sender)):
             return None
+        self._ask_quietly("release", ReleaseRequest(sender=self.sender))  # at once; the watchdog is the fallback
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
             state = slot.wait(timeout_s=left, after=seen)
@@ -399,6 +401,11 @@ class ConsoleApp:
 
     def take_over(self) -> str:
         return self._ask("takeover", TakeOverRequest(sender=self.sender))
+
+    def release(self) -> str:
+        """Hand back control: the pad lets go and the chair releases HIP2 now, not at its watchdog."""
+        self.pad.release()
+        return self._ask("release", ReleaseRequest(sender=self.sender))
 
     def record(self, start: bool) -> str:
         return self._ask("recording", RecordingRequest(sender=self.sender, action="start" if start else "stop",

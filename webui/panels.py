@@ -138,16 +138,17 @@ class StatusPanel:
 
 
 class ControlPanel:
-    """Mode and feedback dropdowns, take-over, E-stop, recording and training buttons."""
+    """Mode and feedback dropdowns, take-over and release, E-stop, recording and training buttons."""
 
     def __init__(self, server: viser.ViserServer, *, on_mode: Callable[[AssistSource, Feedback], None],
-                 on_takeover: Callable[[], None], on_estop: Callable[[bool], None],
+                 on_takeover: Callable[[], None], on_release: Callable[[], None], on_estop: Callable[[bool], None],
                  on_record: Callable[[bool], None], on_train: Callable[[], None]) -> None:
         gui = server.gui
         self.assist = gui.add_dropdown("assist", [s.value for s in AssistSource], initial_value="human")
         self.feedback = gui.add_dropdown("feedback", [f.value for f in Feedback], initial_value="haptic")
         apply = gui.add_button("apply mode")
         takeover = gui.add_button("take over as assistant", color="blue")
+        release = gui.add_button("release control")
         estop = gui.add_button("E-STOP", color="red")
         reset = gui.add_button("reset E-stop")
         self.record = gui.add_button("start recording")
@@ -157,6 +158,7 @@ class ControlPanel:
 
         apply.on_click(lambda _: on_mode(AssistSource(self.assist.value), Feedback(self.feedback.value)))
         takeover.on_click(lambda _: on_takeover())
+        release.on_click(lambda _: on_release())
         estop.on_click(lambda _: on_estop(True))
         reset.on_click(lambda _: on_estop(False))
         train.on_click(lambda _: on_train())
