@@ -117,22 +117,25 @@ def test_likelihood_field_by_hand() -> None:
     cells[5, 7] = 100  # cell centre at (0.75, 0.55) with 0.1 m cells
     grid = OccupancyGrid(cells, 0.1)
     field = LikelihoodField(grid, max_dist=0.5, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+
+    def pz(d: float) -> float:
+        return 0.5 * np.exp(-(d**2) / 0.08) + 0.5 / 4.0
+
+    # d is measured to the obstacle cell's edge: centre-to-centre distance − half a cell (0.05 m).
     # From (0.05, 0.05, 0) a beam ending at base (0.3, 0.2) lands in cell (3, 2), centre (0.35, 0.25):
-    # 0.4 m and 0.3 m from the obstacle centre → d = 0.5 m = the cap.
+    # 0.4 m and 0.3 m from the obstacle centre → 0.5 m between centres → d = 0.45 m.
     particle = np.array([[0.05, 0.05, 0.0]])
-    pz_far = 0.5 * np.exp(-0.25 / 0.08) + 0.5 / 4.0
-    assert field.likelihood(particle, np.array([[0.3, 0.2]]), 4.0) == pytest.approx([1 + pz_far**3])
-    # Ending in cell (7, 4) (one cell below the obstacle): d = 0.1 m.
-    pz_near = 0.5 * np.exp(-0.01 / 0.08) + 0.5 / 4.0
-    assert field.likelihood(particle, np.array([[0.7, 0.4]]), 4.0) == pytest.approx([1 + pz_near**3])
-    # Two beams add; an end point off the map counts as the cap, as does one far inside free space.
-    beams = np.array([[0.7, 0.4], [-3.0, 0.0]])
-    assert field.likelihood(particle, beams, 4.0) == pytest.approx([1 + pz_near**3 + pz_far**3])
+    assert field.likelihood(particle, np.array([[0.3, 0.2]]), 4.0) == pytest.approx([1 + pz(0.45) ** 3])
+    # Ending in cell (7, 4) (one cell below the obstacle): d = 0.1 − 0.05 m; in the obstacle cell, 0.
+    assert field.likelihood(particle, np.array([[0.7, 0.4]]), 4.0) == pytest.approx([1 + pz(0.05) ** 3])
+    assert field.likelihood(particle, np.array([[0.72, 0.52]]), 4.0) == pytest.approx([1 + pz(0.0) ** 3])
+    # Two beams add; an end point off the map counts as the cap (0.5 m), as does one far inside free space.
+    beams = np.array([[0.7, 0.4], [-3.0, 0.0], [0.0, 0.9]])
+    assert field.likelihood(particle, beams, 4.0) == pytest.approx([1 + pz(0.05) ** 3 + 2 * pz(0.5) ** 3])
     # Rotating the particle by 90° turns base (0.4, −0.6) into map offset (0.6, 0.4) → cell (6, 4).
     turned = np.array([[0.05, 0.05, np.pi / 2]])
-    d = np.hypot(0.1, 0.1)
-    pz = 0.5 * np.exp(-(d**2) / 0.08) + 0.5 / 4.0
-    assert field.likelihood(turned, np.array([[0.4, -0.6]]), 4.0) == pytest.approx([1 + pz**3])
+    d = np.hypot(0.1, 0.1) - 0.05
+    assert field.likelihood(turned, np.array([[0.4, -0.6]]), 4.0) == pytest.approx([1 + pz(d) ** 3])
 
 
 def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
@@ -147,7 +150,8 @@ def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
     assert endpoints.shape == (60, 2)
     shifts = np.array([[0, 0, 0], [0.2, 0, 0], [0, -0.2, 0], [0.15, 0.15, 0], [0, 0, 0.1], [0, 0, -0.1]])
     scores = field.likelihood(truth + shifts, endpoints, RANGE_MAX)
-    assert np.argmax(scores) == 0 and (scores[1:] < 0.8 * scores[0]).all()
+    # (d is to the obstacle cell's edge, so 0.2 m off costs a little less than to its centre: 0.80)
+    assert np.argmax(scores) == 0 and (scores[1:] < 0.85 * scores[0]).all()
     rng = np.random.default_rng(2)
     cloud = truth + rng.normal(0, [1.0, 1.0, 0.5], (300, 3))
     cloud[:5, :2] += 40.0  # wholly off the map
@@ -222,6 +226,25 @@ def test_clusters_join_neighbouring_bins_and_wrap_yaw() -> None:
     assert len(set(labels[:300])) == 1 and len(set(labels[300:])) == 1 and labels[0] != labels[-1]
 
 
+def test_scan_consistent_random_poses_explain_the_scan() -> None:
+    """random_pose_candidates = 1 is nav2's uniform draw; 100 keeps the best 1 % of uniform poses
+    by the current scan, which finds the neighbourhood of the truth among 50 draws."""
+    grid = room()
+    truth = np.array([1.2, 2.0, 0.7])
+    scan = simulate(grid, truth, rng=np.random.default_rng(1))
+    scores = {}
+    for k in (1, 100):
+        amcl = Amcl(grid, AmclParams(random_pose_candidates=k), rng=np.random.default_rng(3))
+        endpoints = amcl.field.endpoints(scan, max_beams=60)
+        poses = amcl._scan_consistent_poses(50, endpoints, RANGE_MAX)
+        assert poses.shape == (50, 3) and grid.free[tuple(grid.world_to_cell(poses[:, :2])[:, ::-1].T)].all()
+        scores[k] = amcl.field.likelihood(poses, endpoints, RANGE_MAX)
+        errors = np.array([pose_error(p, truth) for p in poses])
+        near = (errors[:, 0] < 0.3) & (errors[:, 1] < np.radians(10))
+        assert near.any() == (k == 100)
+    assert np.median(scores[100]) > 2.0 * np.median(scores[1])
+
+
 def test_estimate_is_heaviest_cluster_mean_with_covariance_of_all() -> None:
     grid = room()
     amcl = Amcl(grid, rng=np.random.default_rng(6))
@@ -257,6 +280,37 @@ def test_global_localisation_converges() -> None:
     estimates = run_filter(amcl, grid, poses, rng)
     dist, ang = pose_error(estimates[-1].pose, poses[-1])
     assert dist < 0.15 and ang < 0.1
+
+
+def test_global_localisation_places_particles_at_the_first_scan_and_restarts_averages() -> None:
+    """The first scan replaces the uniform spread by scan-consistent poses (weights uniform, no
+    resample); once the filter converges w_slow / w_fast restart, so that w_slow is the tracking
+    likelihood and not the uniform cloud's."""
+    grid, rng = room(), np.random.default_rng(8)
+    poses = [loop(1, start=0.1 * i)[0] for i in range(80)]  # 0.1 m steps: nav2's converged test
+    # (every particle within 0.5 m of the mean) is not met with the room tests' 0.3 m ones
+    amcl = Amcl(grid, AmclParams(**LOW_NOISE, max_particles=3000, random_pose_candidates=20,
+                                 update_min_d=0.05, update_min_a=0.05,
+                                 recovery_alpha_slow=0.001, recovery_alpha_fast=0.1), rng=rng)
+    amcl.global_localisation()
+    uniform = amcl.particles.copy()
+    scan = simulate(grid, poses[0], rng=rng)
+    endpoints = amcl.field.endpoints(scan, max_beams=60)
+    amcl.update(np.zeros(3), scan)
+    assert amcl.particles.shape == (3000, 3) and np.all(amcl.weights == 1.0 / 3000)
+    before, after = (np.median(amcl.field.likelihood(p, endpoints, RANGE_MAX)) for p in (uniform, amcl.particles))
+    assert after > 1.5 * before
+    assert amcl._w_slow == 0.0  # that scan placed the particles; it did not weigh them
+    w_slow_at_start = None
+    for i, pose in enumerate(poses[1:-1], start=1):
+        estimate = amcl.update(between(poses[0], pose), simulate(grid, pose, rng=rng))
+        w_slow_at_start = amcl._w_slow if w_slow_at_start is None else w_slow_at_start
+        if estimate.converged:
+            break
+    assert estimate.converged and pose_error(estimate.pose, pose)[0] < 0.15
+    assert amcl._w_slow == amcl._w_fast == 0.0
+    amcl.update(between(poses[0], poses[i + 1]), simulate(grid, poses[i + 1], rng=rng))
+    assert amcl._w_slow == amcl._w_fast > 1.5 * w_slow_at_start  # restarted at the tracking level
 
 
 def test_kidnapped_robot_recovers_only_with_random_injection() -> None:

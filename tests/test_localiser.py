@@ -67,16 +67,18 @@ def test_gated_scans_move_the_pose_by_the_odometry_step() -> None:
     odom0 = np.array([0.3, -0.2, 0.4])  # the odom frame need not be where the map is
     pose0 = loc.update(0.0, simulate(GRID, START, rng=rng), odom_pose=odom0, imu_yaw_rate=0.0)
     amcl_pose = loc.estimate.pose.copy()
-    for k, step in enumerate([np.array([0.03, 0.0, 0.02]), np.array([0.06, 0.01, 0.05])], start=1):
+    gate = min(loc.params.amcl.update_min_d, loc.params.amcl.update_min_a)
+    assert gate >= 0.045  # the steps below stay under it
+    for k, step in enumerate([np.array([0.02, 0.0, 0.01]), np.array([0.04, 0.01, 0.04])], start=1):
         odom = compose(odom0, step)
         truth = compose(START, step)
         pose = loc.update(0.1 * k, simulate(GRID, truth, rng=rng), odom_pose=odom, imu_yaw_rate=0.0)
         np.testing.assert_allclose(loc.estimate.pose, amcl_pose)  # the filter was gated
         np.testing.assert_allclose(pose, compose(pose0, step), atol=1e-12)
-    # and by hand for the last step, pose0 = (x, y, θ): x + cos θ·0.06 − sin θ·0.01, ...
+    # and by hand for the last step, pose0 = (x, y, θ): x + cos θ·0.04 − sin θ·0.01, ...
     c, s = np.cos(pose0[2]), np.sin(pose0[2])
-    np.testing.assert_allclose(pose[:2], pose0[:2] + [c * 0.06 - s * 0.01, s * 0.06 + c * 0.01], atol=1e-12)
-    assert pose[2] == pytest.approx(float(wrap_angle(pose0[2] + 0.05)))
+    np.testing.assert_allclose(pose[:2], pose0[:2] + [c * 0.04 - s * 0.01, s * 0.04 + c * 0.01], atol=1e-12)
+    assert pose[2] == pytest.approx(float(wrap_angle(pose0[2] + 0.04)))
 
 
 def test_none_until_a_scan_with_returns() -> None:
@@ -112,13 +114,15 @@ def test_display_particles_decimates_to_at_most_200_of_the_set() -> None:
 @pytest.mark.parametrize("odometry", ["wheel", "scan"])
 def test_tracks_a_loop_from_the_known_start(odometry: str) -> None:
     loc = make(odometry=odometry)
-    poses = loop(25)
+    # 0.1 m / 0.1 rad per scan, 1.2 times round: the runtime filter steps every 0.05 m / 0.05 rad
+    # (with test_amcl's coarse 0.3 m steps its cloud spreads over 0.1 m and more, and the
+    # recovery trickle of a few % random poses a step makes the error spike to 0.15 m)
+    poses = [loop(1, start=0.1 * i)[0] for i in range(75)]
     estimates = drive(loc, poses, rng=np.random.default_rng(3))
     errors = np.array([pose_error(e, p) for e, p in zip(estimates, poses)])
-    # the room test's coarse steps (0.3 m, 0.3 rad per scan) give test_amcl's 0.15 m bound
-    assert errors[:, 0].max() < 0.15
-    assert np.sqrt(np.mean(errors[:, 0] ** 2)) < 0.1
-    assert np.degrees(np.sqrt(np.mean(errors[:, 1] ** 2))) < 3.0
+    assert errors[:, 0].max() < 0.1
+    assert np.sqrt(np.mean(errors[:, 0] ** 2)) < 0.05
+    assert np.degrees(np.sqrt(np.mean(errors[:, 1] ** 2))) < 1.5
 
 
 def test_global_localisation_converges_on_the_room() -> None:

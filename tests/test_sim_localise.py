@@ -1,11 +1,15 @@
 """End to end: the simulated chair localising itself (scan matcher / wheel odometry + AMCL) in a
-session, scored against ground truth by the session's own summary. Laps are cut short
-(max_lap_time_s) to keep this fast; full-lap numbers are in the issue report."""
+session, scored against ground truth by the session's own summary. The quick tests cut laps
+short (max_lap_time_s); the slow ones check issue #4's criteria on full laps: lab kidnap
+recovery within 30 s, global localisation within 15 s in the lab and in the nav2 depot, and
+≤ 5 cm tracking on the depot loop."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+import pytest
 
 from chair_runtime.session import SessionConfig, run_session
 from console.cli import main
@@ -32,3 +36,43 @@ def test_cli_localises_on_a_ros_map_with_a_csv_path(capsys) -> None:
     assert summary["collisions"] == 0
     assert loc["converged_after_s"] is not None and loc["converged_after_s"] < 1.0
     assert loc["position_rmse_m"] < 0.1 and loc["yaw_rmse_deg"] < 2.0
+
+
+# -- issue #4's criteria, full laps (slow: about 40 s together) -----------------------------------
+def _localisation(**config) -> dict:
+    return run_session(SessionConfig(assist="human", **config)).summary()["localisation"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_lab_kidnap_recovers_within_30_s(seed: int) -> None:
+    """Teleported at 20 s, in every seed: the first chair pose after 20 s is near the figure-8's
+    crossing, so the chair is carried little but turned 70–80°, and the lab is almost the same
+    room turned by 180° (only the table and the pillars' shapes tell them apart)."""
+    loc = _localisation(laps=2, localise="known", kidnap_at_s=20.0, seed=seed)
+    assert loc["recovered_within_30s"], loc
+    assert loc["position_rmse_m"] < 0.05 and loc["yaw_rmse_deg"] < 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lab_global_localisation_converges_within_15_s(seed: int) -> None:
+    loc = _localisation(laps=1, localise="global", seed=seed, max_lap_time_s=20.0)
+    assert loc["converged_after_s"] is not None and loc["converged_after_s"] < 15.0, loc
+    assert loc["position_rmse_m"] < 0.05
+
+
+@pytest.mark.slow
+def test_depot_loop_from_the_known_start_tracks_within_5_cm() -> None:
+    loc = _localisation(map_yaml=str(DEPOT), path_csv=str(DEPOT_LOOP), laps=1, localise="known")
+    assert loc["converged_after_s"] is not None and loc["converged_after_s"] < 1.0
+    assert loc["position_rmse_m"] <= 0.05 and loc["yaw_rmse_deg"] <= 2.0, loc
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depot_global_localisation_converges_within_15_s(seed: int) -> None:
+    loc = _localisation(map_yaml=str(DEPOT), path_csv=str(DEPOT_LOOP), laps=1, localise="global", seed=seed,
+                        max_lap_time_s=25.0)
+    assert loc["converged_after_s"] is not None and loc["converged_after_s"] < 15.0, loc
+    assert loc["position_rmse_m"] < 0.06

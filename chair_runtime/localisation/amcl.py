@@ -11,15 +11,34 @@ One filter step, as nav2's ``laserReceived``:
    (Probabilistic Robotics p. 258).
 4. Resample every ``resample_interval`` sensor updates with KLD-adaptive size (Fox 2001): draw
    until n > (k − 1)/(2ε) · (1 − 2/(9(k−1)) + √(2/(9(k−1)))·z)³ for the k occupied
-   0.5 m × 0.5 m × 10° bins, clamped to [min, max] particles. Each draw is a random free-space
-   pose with probability max(0, 1 − w_fast/w_slow) (recovery), otherwise a copy of an old
-   particle; copies are taken by low-variance (systematic) resampling.
+   0.5 m × 0.5 m × 10° bins, clamped to [min, max] particles. Each draw is a random pose with
+   probability max(0, 1 − w_fast/w_slow) (recovery), otherwise a copy of an old particle; copies
+   are taken by low-variance (systematic) resampling. The k random poses are the k best, by
+   1 + Σ pz³ on the current scan, of k · ``random_pose_candidates`` uniform free-space poses.
 5. Estimate: particles clustered by connected occupied bins (26-neighbourhood, yaw wrapping);
    pose = weighted mean of the heaviest cluster, covariance over all particles.
 
 Deliberate differences from nav2, each for a stated reason:
 
 - beams are subsampled among the valid ones (see ``LikelihoodField.endpoints``);
+- random poses are scan-consistent (the sensor-resetting idea of Lenser & Veloso 2000, the
+  "dual" proposal of Thrun et al.'s Mixture-MCL): nav2 draws them uniformly, which is
+  ``random_pose_candidates = 1``. Uniform draws land near the truth too rarely to matter: a
+  pose within 0.3 m / 10° of it is about 1 in 2500 in the lab and 1 in 22 000 in the 450 m²
+  depot, and 1 + Σ pz³ is flat (a random pose scores ~1.8 against ~9 at the truth), so the few
+  that do land get only a few copies. Such a pose is in the top 0.2 % of random poses by its
+  score, so the best 1 % of 100 candidates per draw contains it reliably. While tracking, the
+  few random poses of the w_fast dither now land near the truth too and join its cluster:
+  measured +0.3 cm tracking RMSE in the lab and the depot. (Passing over candidates next to the
+  reported cluster removed that, but then, whenever the truth is reported, the injections all
+  go to the best place that is not the truth, the lab's 180°-rotated twin, and 2 kidnaps in 12
+  took 21 and 27 s to recover instead of at most 6.5 s);
+- global localisation: the uniform spread is replaced at the first scan with returns by
+  ``max_particles`` scan-consistent random poses (that scan places them, the next weighs them),
+  and w_slow / w_fast restart when the filter first converges. Otherwise w_slow starts at the
+  uniform cloud's likelihood (~1.8 against ~7 when tracking) and, at α_slow = 0.001, is still
+  far below the tracking level minutes later, so w_fast never falls under it and a later kidnap
+  is never noticed;
 - w_avg is Σ wᵢ·pᵢ with normalised prior weights, the expected likelihood (nav2 divides again
   by the particle count, so its w_fast/w_slow ratio jumps whenever KLD changes the count);
 - copies use the low-variance sampler instead of amcl's multinomial one;
@@ -27,7 +46,10 @@ Deliberate differences from nav2, each for a stated reason:
   (w_fast dithering about w_slow) that happens every few updates, and a kidnap right after such
   a restart sets both to the kidnapped level and is never noticed (measured: no recovery at
   all). Here only w_fast restarts, from w_slow: the injection rate stays about
-  α_fast·(1 − w_avg/w_slow) (no runaway) and w_slow keeps its long memory;
+  α_fast·(1 − w_avg/w_slow) (no runaway) and w_slow keeps its long memory. (Without any restart,
+  as in Probabilistic Robotics, the depot loop fails: the likelihood is 30 % lower on its far
+  side, w_fast sits that far below w_slow, a third of the particles are random poses there and
+  an aliased aisle takes over: RMSE 1 m);
 - a scan without a single valid beam leaves the weights alone and does not resample (nav2 would
   resample on uniform likelihoods, which only adds variance);
 - yaw bins wrap at ±π when clustering.
@@ -76,6 +98,7 @@ class AmclParams:
     max_particles: int = 2000
     pf_err: float = 0.05
     pf_z: float = 0.99  # nav2 plugs this in as the quantile itself, not Φ⁻¹(0.99)
+    random_pose_candidates: int = 1  # not nav2's; 1 = nav2's uniform random poses (module doc)
     recovery_alpha_slow: float = 0.0
     recovery_alpha_fast: float = 0.0
     resample_interval: int = 1
@@ -101,7 +124,7 @@ class AmclParams:
         for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
-        for name in ("max_beams", "min_particles", "resample_interval"):
+        for name in ("max_beams", "min_particles", "random_pose_candidates", "resample_interval"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise InputError(f"amcl params: {name} must be an integer ≥ 1, got {getattr(self, name)}")
         if int(self.max_particles) != self.max_particles or self.max_particles < self.min_particles:
@@ -221,6 +244,8 @@ class Amcl:
         self._odom_ref: np.ndarray | None = None  # odom pose at the last filter step
         self._w_slow = self._w_fast = 0.0
         self._sensor_updates = 0
+        self._spread_pending = False  # global localisation: place the particles at the first scan
+        self._restart_pending = False  # global localisation: restart w_slow / w_fast once converged
         self._estimate: AmclEstimate | None = None
 
     # -- state ------------------------------------------------------------------------------
@@ -269,8 +294,10 @@ class Amcl:
         self._reset(particles)
 
     def global_localisation(self) -> None:
-        """Spread ``max_particles`` uniformly over the map's free space, yaw uniform."""
+        """Spread ``max_particles`` uniformly over the map's free space, yaw uniform; the first
+        scan with returns replaces them by as many scan-consistent random poses (module doc)."""
         self._reset(self._random_poses(self.params.max_particles))
+        self._spread_pending = self._restart_pending = True
 
     def _reset(self, particles: np.ndarray) -> None:
         self._particles = particles
@@ -279,6 +306,7 @@ class Amcl:
         self._w_slow = self._w_fast = 0.0
         self._odom_ref = None
         self._sensor_updates = 0
+        self._spread_pending = self._restart_pending = False
         self._estimate = None
 
     def _random_poses(self, n: int) -> np.ndarray:
@@ -286,6 +314,17 @@ class Amcl:
         cells = self._free_colrow[self.rng.integers(0, self._free_colrow.shape[0], size=n)]
         xy = self.grid.cell_to_world(cells + self.rng.uniform(-0.5, 0.5, size=(n, 2)))
         return np.column_stack([xy, self.rng.uniform(-np.pi, np.pi, size=n)])
+
+    def _scan_consistent_poses(self, n: int, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """The ``n`` of ``n · random_pose_candidates`` uniform random poses that best explain the
+        scan (highest 1 + Σ pz³), in random order; with one candidate each, just uniform poses."""
+        k = self.params.random_pose_candidates
+        if k == 1 or n == 0:
+            return self._random_poses(n)
+        candidates = self._random_poses(n * k)
+        score = self.field.likelihood(candidates, endpoints, range_max)
+        best = np.argpartition(-score, n - 1)[:n]
+        return candidates[self.rng.permutation(best)]
 
     # -- the filter step ------------------------------------------------------------------------
     def update(
@@ -313,12 +352,22 @@ class Amcl:
         endpoints = self.field.endpoints(
             scan, max_beams=p.max_beams, laser_pose=laser_pose, range_min=range_min, range_max=range_max
         )
-        if endpoints.shape[0] > 0:
-            self._sensor_update(self.field.likelihood(self._particles, endpoints, range_max))
-            self._sensor_updates += 1
-            if self._sensor_updates % p.resample_interval == 0:
-                self._resample()
-        return self.estimate()
+        if endpoints.shape[0] == 0:
+            return self.estimate()
+        if self._spread_pending:  # this scan places the particles; the next one weighs them
+            self._particles = self._scan_consistent_poses(p.max_particles, endpoints, range_max)
+            self._weights = np.full(p.max_particles, 1.0 / p.max_particles)
+            self._spread_pending = False
+            return self.estimate()
+        self._sensor_update(self.field.likelihood(self._particles, endpoints, range_max))
+        self._sensor_updates += 1
+        if self._sensor_updates % p.resample_interval == 0:
+            self._resample(endpoints, range_max)
+        estimate = self.estimate()
+        if self._restart_pending and estimate.converged:  # averages from now on describe tracking
+            self._w_slow = self._w_fast = 0.0
+            self._restart_pending = False
+        return estimate
 
     def _sensor_update(self, likelihood: np.ndarray) -> None:
         weighted = self._weights * likelihood
@@ -328,14 +377,14 @@ class Amcl:
         self._w_slow = w_avg if self._w_slow == 0.0 else self._w_slow + p.recovery_alpha_slow * (w_avg - self._w_slow)
         self._w_fast = w_avg if self._w_fast == 0.0 else self._w_fast + p.recovery_alpha_fast * (w_avg - self._w_fast)
 
-    def _resample(self) -> None:
+    def _resample(self, endpoints: np.ndarray, range_max: float) -> None:
         p, rng = self.params, self.rng
         w_diff = max(0.0, 1.0 - self._w_fast / self._w_slow) if self._w_slow > 0 else 0.0
         n_max = p.max_particles
         # amcl's draw stream in random order: each draw a random pose with probability w_diff.
         stream = self._particles[low_variance_resample(self._weights, n_max, rng)][rng.permutation(n_max)]
         injected = rng.random(n_max) < w_diff
-        stream[injected] = self._random_poses(int(injected.sum()))
+        stream[injected] = self._scan_consistent_poses(int(injected.sum()), endpoints, range_max)
         # Stop at the first draw whose count exceeds the KLD limit for the bins seen so far.
         _, codes, _ = _bin_codes(stream)
         new_bin = np.zeros(n_max, dtype=bool)

@@ -42,16 +42,27 @@ def _runtime_amcl_params() -> AmclParams:
     - alpha1..4 0.05 (nav2 0.2, tuned for slipping robot bases): the chair's odometry drifts
       about 1 cm and 0.4° per 5 s; 0.2 spreads the cloud far wider than that, and the RMSE
       is 5.5–6 cm instead of 3 cm;
-    - update_min_d / update_min_a 0.1 m / 0.1 rad (nav2 0.25 / 0.2): a slow chair otherwise
-      goes seconds between corrections;
+    - update_min_d / update_min_a 0.05 m / 0.05 rad (nav2 0.25 / 0.2): a slow chair otherwise
+      goes seconds between corrections, and since each step's noise σ grows with the step,
+      shorter steps spread the cloud less per metre. Depot loop, seeds 0–3: RMSE 4.4–5.3 cm at
+      0.1 m / 0.1 rad, 3.6–3.9 cm at 0.05 / 0.05 (lab 2.1–2.2 → 2.4–2.8 cm, still well inside
+      5 cm). A tracking update at 500 particles costs about 0.5 ms;
     - max_particles 5000 (nav2 2000): global localisation in the lab then converges at the
       first distinctive place; with 2000 it sometimes locks onto a wrong corridor. KLD brings
-      tracking back down to min_particles (500), so the per-scan cost is unchanged there.
+      tracking back down to min_particles (500), so the per-scan cost is unchanged there;
+    - random_pose_candidates 100 (nav2's uniform random poses are 1): each random pose, at
+      recovery and at the global start, is one of the best 1 % of uniform poses by the current
+      scan (see ``amcl``). With uniform poses a kidnap in the near-symmetric lab often locks onto
+      the 180°-rotated room (recovered in 2 of 4 seeds), and global localisation in the depot
+      took 12–34 s (or longer); with 20 candidates 1 kidnap in 8 still locked on. The price is
+      k · 100 likelihoods when k poses are injected: 0.5 M once at a global start (about 0.5 s),
+      a few thousand per scan just after a kidnap.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
-        update_min_d=0.1, update_min_a=0.1,
+        update_min_d=0.05, update_min_a=0.05,
         max_particles=5000,
+        random_pose_candidates=100,
         recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
     )
 

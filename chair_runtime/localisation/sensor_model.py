@@ -8,6 +8,13 @@ For a beam end point at distance d from the nearest obstacle (d capped at
 and a particle's weight is multiplied by 1 + Σ_beams pz³ (amcl's ad-hoc combination: robust to
 a few wrong beams, unlike the product). Beams at or beyond range max and NaN are skipped.
 
+The obstacle is the occupied cell, not its centre point: d = max(0, D − resolution/2) with D the
+distance between cell centres (nav2 uses D). With D a beam that ends on an obstacle's face
+scores best half a cell further on, inside the obstacle, so the pose is pulled half a cell
+(2.5 cm at 5 cm cells) towards whatever the scan sees on one side only. Measured on the depot
+loop (boxes on one side of the aisle): position RMSE 5.4 → 4.4 cm (seed 0), bias 4.5 → 3.4 cm
+across the aisle; in the lab 2.5–2.8 → 2.1–2.2 cm.
+
 Speed. pz depends only on the cell, so pz³ is tabulated once per (map, range_max) on a copy of
 the distance field padded by one cell of the cap; then an update is: transform the beam end
 points for all particles (in cell units, in the grid's own frame), truncate to integers, clip
@@ -22,6 +29,10 @@ from chair_runtime.scan import LaserScan
 from map_tools.grid import OccupancyGrid
 
 
+#: particles per block in ``LikelihoodField.likelihood``
+BLOCK = 1024
+
+
 class LikelihoodField:
     """The map's capped distance field turned into a per-cell pz³ table."""
 
@@ -34,7 +45,8 @@ class LikelihoodField:
         self.z_rand = float(z_rand)
         self.sigma_hit = float(sigma_hit)
         padded = np.full((grid.height + 2, grid.width + 2), self.max_dist)
-        padded[1:-1, 1:-1] = np.minimum(grid.distance_field, self.max_dist)
+        edge = np.maximum(grid.distance_field - 0.5 * grid.resolution, 0.0)  # to the cell's edge
+        padded[1:-1, 1:-1] = np.minimum(edge, self.max_dist)
         self.distance = padded  # metres, capped; row/col offset by one (the border)
         self._tables: dict[float, np.ndarray] = {}
 
@@ -78,7 +90,18 @@ class LikelihoodField:
         return np.stack([laser_pose[0] + c * lx - s * ly, laser_pose[1] + s * lx + c * ly], axis=-1)
 
     def likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
-        """(n,) factor 1 + Σ pz³ for (n, 3) map-frame particles and (m, 2) base-frame end points."""
+        """(n,) factor 1 + Σ pz³ for (n, 3) map-frame particles and (m, 2) base-frame end points.
+
+        Evaluated in blocks of BLOCK particles: the (block, m) temporaries then stay in cache
+        (measured: 5000 particles 2× faster, 50 000 particles 2–3× faster than in one piece).
+        """
+        if particles.shape[0] <= BLOCK:
+            return self._likelihood(particles, endpoints, range_max)
+        return np.concatenate(
+            [self._likelihood(particles[i : i + BLOCK], endpoints, range_max) for i in range(0, particles.shape[0], BLOCK)]
+        )
+
+    def _likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
         grid = self.grid
         res = grid.resolution
         # Particles into the grid frame, in cell units (folds the map origin and resolution in once).

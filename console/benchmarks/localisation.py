@@ -31,7 +31,8 @@ def per_particle_likelihood(
         ex, ey = endpoints[:, 0], endpoints[:, 1]
         hits = np.column_stack([x + c * ex - s * ey, y + s * ex + c * ey])
         cap = params.laser_likelihood_max_dist
-        d = np.minimum(grid.distance_at(hits, outside=cap), cap)
+        edge = grid.distance_at(hits, outside=np.inf) - grid.resolution / 2  # to the obstacle cell's edge
+        d = np.minimum(np.maximum(edge, 0.0), cap)
         pz = params.z_hit * np.exp(-(d**2) / (2 * params.sigma_hit**2)) + params.z_rand / range_max
         out[i] = 1.0 + np.sum(pz**3)
     return out
