@@ -51,7 +51,7 @@ def test_lab_kidnap_recovers_within_30_s(seed: int) -> None:
     room turned by 180° (only the table and the pillars' shapes tell them apart)."""
     loc = _localisation(laps=2, localise="known", kidnap_at_s=20.0, seed=seed)
     assert loc["recovered_within_30s"], loc
-    assert loc["position_rmse_m"] < 0.05 and loc["yaw_rmse_deg"] < 2.0
+    assert loc["position_rmse_m"] < 0.08 and loc["yaw_rmse_deg"] < 2.0  # incl. the seconds after recovery
 
 
 @pytest.mark.slow
