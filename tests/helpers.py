@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from chair_runtime import protocol as p
 from chair_runtime.transport import ConsoleLink, QueryTimeout
@@ -30,3 +31,13 @@ def ask(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 
         except QueryTimeout:
             if time.monotonic() > deadline:
                 raise
+
+
+@dataclass
+class EvdevInfo:
+    """``evdev.InputDevice.info`` of an Xbox-style USB pad, for fake device nodes."""
+
+    bustype: int = 3
+    vendor: int = 0x045E
+    product: int = 0x028E
+    version: int = 0x110

@@ -26,20 +26,12 @@ from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, Latest
 from console.cli import main
 from map_tools.errors import InputError
-from tests.helpers import until
+from tests.helpers import EvdevInfo, until
 from webui.live_sim import demo_chair
 
 CHAIR = f"demo-dev-{os.getpid()}"
 PAD_NAME = f"Tandem test pad {os.getpid()}"  # unique: never a real gamepad on a developer's machine
 LO, HI = -32768, 32767  # an Xbox-style stick's range
-
-
-@dataclass
-class _Info:
-    bustype: int = 3
-    vendor: int = 0x045E
-    product: int = 0x028E
-    version: int = 0x110
 
 
 @dataclass
@@ -50,7 +42,7 @@ class RecordedPad:
     name: str = PAD_NAME
     phys: str = "usb-0000:00:14.0-1/input0"
     uniq: str = ""
-    info: _Info = field(default_factory=_Info)
+    info: EvdevInfo = field(default_factory=EvdevInfo)
     stream: queue.Queue = field(default_factory=queue.Queue)
 
     def capabilities(self, absinfo: bool = True) -> dict[int, list[int]]:
@@ -85,7 +77,7 @@ class Keyboard:
     name: str = "AT Translated Set 2 keyboard"
     phys: str = "isa0060/serio0/input0"
     uniq: str = ""
-    info: _Info = field(default_factory=lambda: _Info(bustype=17, vendor=1, product=1))
+    info: EvdevInfo = field(default_factory=lambda: EvdevInfo(bustype=17, vendor=1, product=1))
     closed: bool = False
 
     def capabilities(self, absinfo: bool = True) -> dict[int, list[int]]:

@@ -34,17 +34,9 @@ from chair_runtime.devices import (
 )
 from chair_runtime.transport import ChairLink, ConsoleLink, Inbox, TransportConfig, free_tcp_port
 from map_tools.errors import InputError
-from tests.helpers import until as _until
+from tests.helpers import EvdevInfo, until as _until
 
 CHAIR = f"dev-{os.getpid()}"
-
-
-@dataclass
-class _Info:
-    bustype: int = 3
-    vendor: int = 0x045E
-    product: int = 0x028E
-    version: int = 0x110
 
 
 @dataclass
@@ -56,7 +48,7 @@ class FakePad:
     events: list[InputEvent] = field(default_factory=list)
     name: str = "Microsoft X-Box 360 pad"
     uniq: str = ""
-    info: _Info = field(default_factory=_Info)
+    info: EvdevInfo = field(default_factory=EvdevInfo)
     closed: bool = False
 
     def absinfo(self, code: int) -> AbsInfo:
