@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from chair_runtime.hands import AssistantMode, CoupledHaptics, CoupledState, HandParams
-from chair_runtime.negotiation import FeedbackCondition, velocity_command
+from chair_runtime.negotiation import FeedbackCondition, NegotiationParams, velocity_command
 from map_tools.errors import InputError
 
 MODES: tuple[AssistantMode, ...] = tuple(AssistantMode)  # coded by index in the records
@@ -293,9 +293,10 @@ class HapticLoop:
 
     def __init__(self, channel: HapticChannel, *, user: HandParams, assistant_hand: HandParams,
                  mode: AssistantMode, parent_pid: int | None, input_timeout_s: float,
-                 granted: Mapping[str, int] | None = None) -> None:
+                 granted: Mapping[str, int] | None = None, params: NegotiationParams | None = None) -> None:
         self.channel = channel
         self.user, self.assistant_hand = user, assistant_hand
+        self.params = params
         self.haptics = self._new(mode)
         self.parent_pid = parent_pid
         self.input_timeout_s = float(input_timeout_s)
@@ -312,7 +313,7 @@ class HapticLoop:
         self._last_input = -math.inf
 
     def _new(self, mode: AssistantMode) -> CoupledHaptics:
-        return CoupledHaptics(assistant=mode, user=self.user, assistant_hand=self.assistant_hand)
+        return CoupledHaptics(self.params, assistant=mode, user=self.user, assistant_hand=self.assistant_hand)
 
     def tick(self, now: float) -> None:
         if self.channel.stop_requested or (self.parent_pid is not None and os.getppid() != self.parent_pid):
@@ -356,7 +357,8 @@ class HapticLoop:
 
 
 def serve(channel_name: str, *, window: int, period_s: float, config: HapticProcessConfig,
-          user: HandParams, assistant_hand: HandParams, mode: AssistantMode, parent_pid: int) -> None:
+          user: HandParams, assistant_hand: HandParams, mode: AssistantMode, parent_pid: int,
+          params: NegotiationParams | None = None) -> None:
     """The child's main: attach, schedule, run the deadline loop until stopped or orphaned."""
     from chair_runtime.runtime import run_periodic  # here, not at import: runtime imports this module
 
@@ -364,7 +366,7 @@ def serve(channel_name: str, *, window: int, period_s: float, config: HapticProc
     channel = HapticChannel.attach(channel_name, window=window, period_s=period_s)
     try:
         loop = HapticLoop(channel, user=user, assistant_hand=assistant_hand, mode=mode, parent_pid=parent_pid,
-                          input_timeout_s=config.input_timeout_s, granted=apply_scheduling(config))
+                          input_timeout_s=config.input_timeout_s, granted=apply_scheduling(config), params=params)
         run_periodic(period_s, loop.tick, loop.stop, channel.stats, spin_s=config.spin_s)  # type: ignore[arg-type]
     finally:
         channel.close()
@@ -377,10 +379,11 @@ class HapticProcess:
     """Starts, feeds, reads and stops the haptic loop's process (the runtime's handle on it)."""
 
     def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistantMode,
-                 period_s: float = 1e-3, config: HapticProcessConfig | None = None) -> None:
+                 period_s: float = 1e-3, config: HapticProcessConfig | None = None,
+                 params: NegotiationParams | None = None) -> None:
         self.config = config if config is not None else HapticProcessConfig()
         self.period_s = float(period_s)
-        self._args = {"user": user, "assistant_hand": assistant_hand, "mode": mode}
+        self._args = {"user": user, "assistant_hand": assistant_hand, "mode": mode, "params": params}
         self.channel: HapticChannel | None = None
         self.process: mp.process.BaseProcess | None = None
         self._in = np.zeros(INPUTS.size)

@@ -42,7 +42,7 @@ import numpy as np
 
 from chair_runtime.hands import AssistantMode, CoupledState, HandParams
 from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, SharedPeriodStats
-from chair_runtime.negotiation import FeedbackCondition, FiniteDifference
+from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, NegotiationParams
 from chair_runtime.protocol import (
     AssistantInput,
     AssistSource,
@@ -183,6 +183,10 @@ class RuntimeConfig:
     assistant_timeout_s: float = 0.15
     user_timeout_s: float = 0.08
     haptic_process: HapticProcessConfig = field(default_factory=HapticProcessConfig)
+    # The paper's gains by default. Its NIP (m = 1, Kd 0.25 / 0.2) is damped at ζ ≈ 0.05: haptic
+    # devices held by hands absorb that; a position-only device (gamepad, network HIP) does not,
+    # and the NIP rings after a step (``tandem chair --nip-damping``).
+    negotiation: NegotiationParams = field(default_factory=NegotiationParams)
 
     def __post_init__(self) -> None:
         if self.user_input not in ("sim", "network"):
@@ -457,6 +461,7 @@ class ChairRuntime:
             mode=_MODES[assist], period_s=HAPTIC_DT, config=self.config.haptic_process,
             user=HandParams(stiffness=user.hand_stiffness, damping=user.hand_damping),
             assistant_hand=HandParams(stiffness=helper.hand_stiffness, damping=helper.hand_damping),
+            params=self.config.negotiation,
         )
 
     def _exchange_step(self, _: float) -> None:

@@ -47,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--recordings", default="recordings", metavar="DIR", help="where recordings go (default recordings/)")
     p.add_argument("--no-camera", action="store_true", help="do not render the front camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_nip_damping_argument(p)
     ros = p.add_argument_group("ROS 2 chair (zenoh-bridge-ros2dds; see docs/deployment.md)")
     mode = ros.add_mutually_exclusive_group()
     mode.add_argument("--ros2", action="store_true",
@@ -61,6 +62,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="the bridge's Zenoh endpoint (default tcp/127.0.0.1:7447)")
     add_session_arguments(p)
     p.set_defaults(laps=1_000_000, func=run)
+
+
+def add_nip_damping_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--nip-damping", type=float, default=None, metavar="KD",
+                   help="NIP-to-origin damping Kd_no in N·s per unit (default the paper's 0.2). The paper's NIP "
+                        "is damped at ζ ≈ 0.05 and relies on hands on haptic devices; with a gamepad or another "
+                        "position-only device it rings after a step (0.10-0.65 a second after a step to 0.9). "
+                        "5 takes the ringing out (0.39-0.44), 10 is about critical but slower (90%% in 0.75 s)")
+
+
+def _negotiation(args: argparse.Namespace):
+    import math
+
+    from chair_runtime.negotiation import NegotiationParams
+    from map_tools.errors import InputError
+
+    kd = getattr(args, "nip_damping", None)
+    if kd is None:
+        return NegotiationParams()
+    if not (math.isfinite(kd) and kd >= 0.0):
+        raise InputError(f"--nip-damping: must be a finite number >= 0, got {kd}")
+    return NegotiationParams(kd_no=kd)
 
 
 def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool = False):
@@ -81,7 +104,7 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
     args.model = None
     return RuntimeConfig(session=session_config(args), camera=camera and not ros2, user_input=user_input,
                          localise=not ros2 or getattr(args, "localise", None) is not None,
-                         recordings_dir=Path(getattr(args, "recordings", "recordings")))
+                         recordings_dir=Path(getattr(args, "recordings", "recordings")), negotiation=_negotiation(args))
 
 
 def transport_config(args: argparse.Namespace):

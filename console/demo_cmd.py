@@ -36,6 +36,7 @@ examples:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from console.chair_cmd import add_nip_damping_argument
     from console.sim_cmd import add_session_arguments
 
     p = subparsers.add_parser("demo", help=HELP, description=DESCRIPTION, epilog=EPILOG,
@@ -58,6 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="with --gamepad: the first gamepad whose name contains SUBSTR (case-insensitive)")
     dev.add_argument("--device-rate", type=float, default=200.0, metavar="HZ",
                      help="device publish rate (≤ 1000 Hz, default 200)")
+    add_nip_damping_argument(dev)
     p.set_defaults(func=run)
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from console import __version__
 from console.cli import COMMAND_MODULES, build_parser
 
@@ -21,3 +23,15 @@ def test_help_lists_every_subcommand() -> None:
     names = [m.rsplit(".", 1)[1].removesuffix("_cmd") for m in COMMAND_MODULES]
     for name in names:
         assert name in help_text
+
+
+def test_nip_damping_reaches_the_runtime_config_and_a_bad_value_is_refused() -> None:
+    from console.chair_cmd import runtime_config
+    from console.cli import build_parser
+    from map_tools.errors import InputError
+
+    parser = build_parser()
+    assert runtime_config(parser.parse_args(["chair", "--sim", "--nip-damping", "5"])).negotiation.kd_no == 5.0
+    assert runtime_config(parser.parse_args(["demo"])).negotiation.kd_no == 0.2  # the paper's gain
+    with pytest.raises(InputError, match="--nip-damping"):
+        runtime_config(parser.parse_args(["demo", "--nip-damping", "nan"]))

@@ -26,7 +26,7 @@ from chair_runtime.haptic_process import (
     HapticProcess,
     SeqlockBlock,
 )
-from chair_runtime.negotiation import FeedbackCondition, velocity_command
+from chair_runtime.negotiation import FeedbackCondition, NegotiationParams, velocity_command
 from chair_runtime.runtime import ChairRuntime, PeriodStats, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
@@ -177,6 +177,32 @@ def test_the_loop_applies_the_inputs_and_safety_flags_like_coupled_haptics() -> 
         assert not feeder.state().hip2.any()
         loop.tick(t + 0.2)  # nothing new for longer than input_timeout_s: the loop commands zero itself
         assert feeder.receive() and not feeder.command.any() and feeder.counters()["haptic_inputs_stale"] == 1
+    finally:
+        feeder.channel = None
+        channel.close()
+
+
+def test_the_loop_steps_the_negotiation_gains_it_is_given() -> None:
+    """A damped NIP (``--nip-damping``) reaches the loop: a step to 0.9 settles without ringing."""
+    params = NegotiationParams(kd_no=5.0)
+    channel = HapticChannel.create(window=8)
+    feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistantMode.NONE, params=params)
+    try:
+        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistantMode.NONE, parent_pid=None,
+                          input_timeout_s=1.0, params=params)
+        feeder.channel = channel
+        ref, paper = (CoupledHaptics(p, assistant=AssistantMode.NONE, user=USER) for p in (params, None))
+        nips, paper_nips = [], []
+        for k in range(2000):
+            feeder.send(intent1=(0.9, 0.0), intent2=None, grip=1.0, hip2_vel=None, mode=AssistantMode.NONE,
+                        feedback=FeedbackCondition.HAPTIC, chair_stopped=False, assistant_released=False)
+            loop.tick(0.001 * (k + 1))
+            assert feeder.receive()
+            nips.append(feeder.state().nip[0])
+            np.testing.assert_allclose(nips[-1], ref.step((0.9, 0.0), None, FeedbackCondition.HAPTIC).nip[0], atol=1e-12)
+            paper_nips.append(paper.step((0.9, 0.0), None, FeedbackCondition.HAPTIC).nip[0])
+        swing, paper_swing = np.ptp(nips[1000:]), np.ptp(paper_nips[1000:])
+        assert swing < 0.1 < paper_swing  # the paper's gains still ring one second after the step
     finally:
         feeder.channel = None
         channel.close()
