@@ -32,7 +32,10 @@ def discover_chairs(session: zenoh.Session, *, timeout_s: float = 1.0, settle_s:
     Both a liveliness query and a history subscriber are used: through a router, zenoh 1.10's
     query alone came back empty 2 times in 40 while the token was alive (the subscriber's history
     never missed). Returns once the query is done and no token arrived for ``settle_s``, or when
-    none arrived within ``timeout_s``."""
+    none arrived within ``timeout_s``. A snapshot: through a router it has also, in about one
+    run in three after other tests in the same process, kept listing a chair whose token a live
+    liveliness subscriber had already seen deleted. What a console shows comes from that live
+    subscriber (``ConsoleLink.chairs``); this is for listings and start-up choices."""
     if not (timeout_s > 0 and settle_s >= 0):
         raise InputError(f"discover_chairs: need timeout_s > 0 and settle_s >= 0, got {timeout_s}, {settle_s}")
     prefix, suffix = _ALIVE.split("{chair_id}")

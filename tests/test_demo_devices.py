@@ -183,7 +183,7 @@ def test_the_gamepad_is_the_demo_chairs_user(pad, tmp_path):
         _state_where(states, lambda s: s.hip1[1] > 0.5 and s.hip1[0] < 0.5)
         assert demo.runtime.last_user_input_t > 0.0
 
-        dev.unplug()  # the reader ends, publishing stops: the 100 ms user watchdog stops the chair
+        dev.unplug()  # the reader ends, publishing stops: the 80 ms user watchdog stops the chair
         stopped = _state_where(states, lambda s: s.health.chair_stopped)
         assert "user input stale" in stopped.health.reason
     assert not rig.publishers and not rig.local
@@ -203,10 +203,11 @@ def test_the_gamepad_takes_over_as_the_assistant_and_is_released_at_centre(pad, 
         assert idle.health.assistant_released and not idle.health.chair_stopped
 
         dev.move(HI, LO)  # forward and right
-        held = _state_where(states, lambda s: not s.health.assistant_released and s.hip2[0] > 0.3)
-        assert held.hip2[1] < -0.3 and held.health.controller == "gamepad-assistant"
+        # both axes of the device move at once: wait for the state where both are past 0.3
+        held = _state_where(states, lambda s: not s.health.assistant_released and s.hip2[0] > 0.3 and s.hip2[1] < -0.3)
+        assert held.health.controller == "gamepad-assistant"
 
-        dev.move(0, 0)  # let go: the stick springs back, the chair releases HIP2 after 200 ms
+        dev.move(0, 0)  # let go: the stick springs back, the chair releases HIP2 after 150 ms
         released = _state_where(states, lambda s: s.health.assistant_released)
         assert "gamepad-assistant input stale" in released.health.reason
         dev.move(0, HI)  # moving again re-engages (no second take-over needed)
