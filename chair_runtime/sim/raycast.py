@@ -1,8 +1,9 @@
 """Ray casting on an occupancy grid: sphere tracing on the distance field, exact near walls.
 
-Every ray is marched at once (numpy, no Python loop over rays). Far from obstacles a ray takes
-the largest step the Euclidean distance field proves safe; within about a cell of an obstacle it
-switches to exact grid traversal (Amanatides & Woo), stepping to the next cell boundary. The range
+Every ray is marched at once (numpy, no Python loop over rays). Each pass a ray takes the larger
+of two steps that cannot enter an obstacle: the one the Euclidean distance field proves safe, and
+the one to the next cell boundary (exact grid traversal, Amanatides & Woo), which is what moves it
+within a cell or two of an obstacle, where the safe step vanishes. The range
 returned is therefore the exact distance to the boundary of the first occupied cell the ray
 enters, up to float rounding, and no thin wall or clipped corner is ever skipped.
 
@@ -26,7 +27,6 @@ from map_tools.grid import OccupancyGrid
 
 _SQRT2 = float(np.sqrt(2.0))
 _EPS = 1e-9  # cells: nudge onto the entered side of a boundary before floor()
-
 
 
 def _prepare(
@@ -122,7 +122,8 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
         d = dist_cells[row, col]
         hit = d == 0.0
         out[idx[hit]] = t[hit] * grid.resolution
-        # Exact traversal below one cell of safety: advance to the nearer next column / row boundary.
+        # Advance by the larger safe step: to the nearer next column / row boundary (the current
+        # cell is free), or the distance field's bound.
         to_boundary = np.minimum(np.abs(col + rays[6] - u) * rays[8], np.abs(row + rays[7] - v) * rays[9])
         safe = d - _SQRT2
         t = np.minimum(t + np.maximum(safe, to_boundary), t_dead)
