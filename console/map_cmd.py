@@ -72,6 +72,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.set_defaults(func=run_render)
 
 
+def world_file_beside(map_yaml: Path) -> Path:
+    """Where a map's world spec goes: ``lab.yaml`` → ``lab_world.yaml`` (written by ``map lab``,
+    found by ``map render``)."""
+    return map_yaml.with_name(f"{map_yaml.stem}_world.yaml")
+
+
 def run_lab(args: argparse.Namespace) -> int:
     from map_tools.errors import InputError
     from map_tools.ros_map import save_map
@@ -82,16 +88,18 @@ def run_lab(args: argparse.Namespace) -> int:
     world = load_world("lab")
     grid = world.rasterise(args.resolution)
     out: Path = args.out
+    map_yaml = out / "lab.yaml"
+    world_yaml = world_file_beside(map_yaml)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        save_map(grid, out / "lab.yaml")
-        world.to_yaml(out / "lab_world.yaml")
+        save_map(grid, map_yaml)
+        world.to_yaml(world_yaml)
     except OSError as exc:
         raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
     counts = grid.counts()
     print(
-        f"wrote {out / 'lab.yaml'}, {out / 'lab.pgm'} ({grid.width} x {grid.height} cells @ {grid.resolution:g} m, "
-        f"{counts['occupied']} occupied) and {out / 'lab_world.yaml'}"
+        f"wrote {map_yaml}, {out / 'lab.pgm'} ({grid.width} x {grid.height} cells @ {grid.resolution:g} m, "
+        f"{counts['occupied']} occupied) and {world_yaml}"
     )
     return 0
 
@@ -135,11 +143,10 @@ def run_render(args: argparse.Namespace) -> int:
     from map_tools.world import load_world
 
     grid = load_map(args.map)
-    world_arg = args.world
-    beside = args.map.with_name(f"{args.map.stem}_world.yaml")  # what `tandem map lab` writes
-    if world_arg is None and beside.exists():
-        world_arg = str(beside)
+    beside = world_file_beside(args.map)
+    found = args.world is None and beside.exists()
+    world_arg = str(beside) if found else args.world
     world = load_world(world_arg) if world_arg else None
     out = render_map(grid, world=world, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
-    print(f"wrote {out}" + (f" (world from {beside}, found beside the map)" if world_arg and not args.world else ""))
+    print(f"wrote {out}" + (f" (world from {beside}, found beside the map)" if found else ""))
     return 0
