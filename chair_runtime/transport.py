@@ -21,6 +21,7 @@ import re
 import socket
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -624,3 +625,14 @@ class ConsoleLink(_Link):
         if errors:
             raise TransportError(f"{name}: {errors[0]}")
         raise QueryTimeout(f"{name}: no reply from chair {self.config.chair_id} within {timeout_s:g} s")
+
+    def query_retry(self, name: str, request: Message, *, timeout_s: float, attempt_s: float = 1.0) -> Message:
+        """``query``, asked again after each ``attempt_s`` without a reply until ``timeout_s`` has
+        passed: a queryable declared a moment ago may not have reached this link yet."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return self.query(name, request, timeout_s=attempt_s)
+            except QueryTimeout:
+                if time.monotonic() > deadline:
+                    raise

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from chair_runtime import protocol as p
-from chair_runtime.transport import ConsoleLink, QueryTimeout
+from chair_runtime.transport import ConsoleLink
 
 
 def until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:
@@ -24,13 +24,7 @@ def until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], N
 
 def ask(console: ConsoleLink, name: str, request: p.Message, timeout_s: float = 5.0) -> p.StatusReply:
     """Query the chair, retrying short timeouts until the chair's queryable has come up."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return console.query(name, request, timeout_s=0.5)
-        except QueryTimeout:
-            if time.monotonic() > deadline:
-                raise
+    return console.query_retry(name, request, timeout_s=timeout_s, attempt_s=0.5)
 
 
 @dataclass

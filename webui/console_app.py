@@ -43,7 +43,7 @@ from chair_runtime.protocol import (
     TakeOverRequest,
     TrainRequest,
 )
-from chair_runtime.transport import ConsoleLink, Inbox, Latest, QueryTimeout, TransportConfig, TransportError
+from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
 from map_tools.errors import InputError
 from chair_runtime.density import DensityGeometry
 from map_tools.grid import OccupancyGrid
@@ -94,7 +94,7 @@ class ChairFeed:
                 raise InputError(f"console: chair {transport.chair_id!r} not reachable at "
                                  f"{', '.join(transport.connect) or 'the configured endpoints'} "
                                  f"within {timeout_s:g} s")
-            grid = query_retry(link, "map", MapRequest(sender=sender)).to_grid()
+            grid = link.query_retry("map", MapRequest(sender=sender), timeout_s=10.0).to_grid()
             feed = cls(link, grid)
             for name, slot in (("state", feed.on_state), ("scan", feed.scan), ("particles", feed.particles),
                                ("camera", feed.camera), ("lap", feed.laps)):
@@ -116,17 +116,6 @@ class ChairFeed:
         if len(ts) < 2 or ts[-1] == ts[0]:
             return 0.0
         return (len(ts) - 1) / (ts[-1] - ts[0])
-
-
-def query_retry(link: ConsoleLink, name: str, request: Message, timeout_s: float = 10.0) -> Message:
-    """A queryable just declared may not have reached us yet: ask until answered."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return link.query(name, request, timeout_s=1.0)
-        except QueryTimeout:
-            if time.monotonic() > deadline:
-                raise
 
 
 ChairHook = Callable[[str], None]
