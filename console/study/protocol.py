@@ -24,6 +24,7 @@ atomically, so anything else in a subject directory is an interrupted run and is
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import time
@@ -229,20 +230,24 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
                   "fit_time_s": fit_s},
         "wall_time_s": time.perf_counter() - wall0,
     }
-    write_json_atomic(d / DONE_FILE, _jsonable(done))
+    write_json_atomic(d / DONE_FILE, plain_json(done))
     return done
 
 
-def _jsonable(obj: object) -> object:
-    """numpy scalars/arrays → plain Python, for json.dump."""
+def plain_json(obj: object, *, finite_only: bool = False) -> object:
+    """numpy scalars and arrays → plain Python, keys → str, for json.dump. ``finite_only`` turns
+    NaN and ±inf into None (strict JSON for summary.json); done.json keeps them, so a resumed
+    study reads back exactly the metrics it wrote."""
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return {str(k): plain_json(v, finite_only=finite_only) for k, v in obj.items()}
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        obj = obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [plain_json(v, finite_only=finite_only) for v in obj]
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if finite_only and isinstance(obj, float) and not math.isfinite(obj):
+        return None
     return obj
 
 

@@ -305,22 +305,10 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
     return "\n".join(parts)
 
 
-def _json_clean(obj):
-    if isinstance(obj, dict):
-        return {str(k): _json_clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_clean(v) for v in obj]
-    if isinstance(obj, (np.generic,)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures: bool = True,
                   timings: Mapping | None = None) -> dict:
     """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md."""
-    from console.study.protocol import write_json_atomic
+    from console.study.protocol import plain_json, write_json_atomic
 
     root = Path(root)
     laps, evals = A.frames(records)
@@ -352,7 +340,7 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
         trials = A.per_trial(evals) if len(evals) else None
         paths = [str(p.relative_to(root)) for p in study_figures(root, laps, evals, means, trials)]
     summary["figures"] = paths
-    summary = _json_clean(summary)
+    summary = plain_json(summary, finite_only=True)
     write_json_atomic(root / "summary.json", summary)
     (root / "report.md").write_text(render_markdown(summary, anova, mixed, paths))
     return summary
