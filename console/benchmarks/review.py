@@ -27,9 +27,11 @@ def _record(path: Path, laps: int) -> None:
 
 
 def _read_bytes(path: Path) -> int:
-    from chair_runtime.recording import _iter_raw
+    """Every message's payload through the mcap reader itself: no JSON, no arrays."""
+    from mcap.reader import make_reader
 
-    return sum(len(raw) for _, _, raw, _ in _iter_raw(path))
+    with open(path, "rb") as stream:
+        return sum(len(message.data) for _, _, message in make_reader(stream).iter_messages())
 
 
 def run(*, quick: bool) -> list[BenchResult]:
