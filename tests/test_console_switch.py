@@ -145,6 +145,7 @@ def test_the_dropdown_switches_back_and_an_unreachable_chair_keeps_the_console_w
 @pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
                     reason="the playwright Python package is not installed in the venv")
 def test_picking_the_other_chair_in_chromium_changes_the_header(fleet: Fleet) -> None:
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     _, app, _ = fleet
@@ -154,9 +155,17 @@ def test_picking_the_other_chair_in_chromium_changes_the_header(fleet: Fleet) ->
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(f"{app.url}/?fixedDpr=1", timeout=30_000)
             header = page.get_by_role("heading", name=f"Tandem · chair {start}")
-            header.wait_for(timeout=30_000)
+            # A page whose first load stalled (software WebGL on a busy machine: once in
+            # four full-suite runs here) is loaded once more before the check; the check is the same.
+            for attempt in range(2):
+                page.goto(f"{app.url}/?fixedDpr=1", timeout=30_000)
+                try:
+                    header.wait_for(timeout=30_000)
+                    break
+                except PlaywrightTimeout:
+                    if attempt:
+                        raise
             page.get_by_role("combobox", name="Chair").click()
             page.get_by_role("option", name=other).click()
             page.get_by_role("heading", name=f"Tandem · chair {other}").wait_for(timeout=20_000)
