@@ -12,7 +12,12 @@ boundary gets no filter or stencil edge effects.
   ``x'''ᵢ ≈ (xᵢ₊₂ − 2xᵢ₊₁ + 2xᵢ₋₁ − xᵢ₋₂) / (2h³)`` (error O(h²); for a sine of phase step
   θ = ωh it scales the amplitude by ``4 sin θ sin²(θ/2) / θ³``). Last, the integral is the
   trapezoid rule over the jerk samples in the window, and T is their time span.
-- ``FU``, ``FA``: mean ‖F_H1N‖, ‖F_H2N‖. ``assist_magnitude``: mean ‖HIP2‖. ``proximity_m``: mean
+- ``FU``, ``FA``: mean ‖F_H1N‖, ‖F_H2N‖ (SPEC §2.3). ``FU_device``: mean ‖F_d1‖, the force the
+  user's device renders — what the user's hand holds against, and all a Falcon can log as the
+  force at HIP1 (the paper's F_HIP1 in eq. 11 may be either). Under H it is ‖F_H1N‖ up to the 9 N
+  clamp; under NH it is eq. 8's ‖K x_HIP1 + D ẋ_HIP1‖, which differs from ‖F_H1N‖ whenever the
+  NIP is away from the origin. (The assistant always feels −F_H2N, so FA needs no such twin.)
+  ``assist_magnitude``: mean ‖HIP2‖. ``proximity_m``: mean
   ``clearance_m``. These are sample means, which equal time means because logging is uniform
   at 20 Hz.
 - ``rmse_linear``, ``rmse_angular``: √mean((ŷ − HIP2)²) per axis, where ŷ is a model's
@@ -48,6 +53,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "JA",
     "FU",
     "FA",
+    "FU_device",
     "assist_magnitude",
     "rmse_linear",
     "rmse_angular",
@@ -192,6 +198,7 @@ class LapMetrics:
     JA: float
     FU: float
     FA: float
+    FU_device: float
     assist_magnitude: float
     rmse_linear: float | None = None
     rmse_angular: float | None = None
@@ -204,7 +211,8 @@ class LapMetrics:
 class SessionSignals:
     """The columns the metrics need, on the haptics clock ``t`` and the chair clock ``chair_t``.
 
-    The chair columns may be empty (then proximity is NaN). ``source`` names the data in errors.
+    The chair columns may be empty (then proximity is NaN), and so may ``f_d1`` (logs without the
+    rendered forces: FU_device is NaN). ``source`` names the data in errors.
     """
 
     t: np.ndarray
@@ -212,6 +220,7 @@ class SessionSignals:
     hip2: np.ndarray
     f_h1n: np.ndarray
     f_h2n: np.ndarray
+    f_d1: np.ndarray | None = None
     chair_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clearance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     source: str = "session"
@@ -225,6 +234,7 @@ class SessionSignals:
         checked = {
             "t": t,
             **{k: _series(getattr(self, k), t.size, f"{s}: haptics.{k}") for k in ("hip1", "hip2", "f_h1n", "f_h2n")},
+            "f_d1": None if self.f_d1 is None else _series(self.f_d1, t.size, f"{s}: haptics.f_d1"),
             "chair_t": chair_t,
             "clearance_m": _series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
         }
@@ -240,7 +250,7 @@ class SessionSignals:
         if missing:
             raise InputError(f"{log.path}: haptics lack {', '.join(missing)}")
         return cls(
-            t=h["t"], hip1=h["hip1"], hip2=h["hip2"], f_h1n=h["f_h1n"], f_h2n=h["f_h2n"],
+            t=h["t"], hip1=h["hip1"], hip2=h["hip2"], f_h1n=h["f_h1n"], f_h2n=h["f_h2n"], f_d1=h.get("f_d1"),
             chair_t=c.get("t", np.zeros(0)), clearance_m=c.get("clearance_m", np.zeros(0)),
             source=str(log.path),
         )
@@ -285,6 +295,7 @@ def lap_metrics(
         JA=_jerk_cost_of(ta[ma], ja[ma]),
         FU=mean_norm(signals.f_h1n[m]),
         FA=mean_norm(signals.f_h2n[m]),
+        FU_device=float("nan") if signals.f_d1 is None else mean_norm(signals.f_d1[m]),
         assist_magnitude=mean_norm(signals.hip2[m]),
         rmse_linear=rmse[0],
         rmse_angular=rmse[1],

@@ -16,7 +16,9 @@ Compute the paper's per-lap measures (sections 6-7) from session logs (.mcap):
   JU, JA            jerk cost (1/T) integral |d3x/dt3|^2 dt of the user's (HIP1) and the
                     assistant's (HIP2) joystick, after a 4th-order 5 Hz Butterworth run
                     forwards and backwards [1/s^6]
-  FU, FA            mean |F_H1N|, |F_H2N|
+  FU, FA            mean |F_H1N|, |F_H2N| (the coupling springs on the NIP) [N]
+  FU_device         mean |F_d1|: the force the user's device renders, which the hand holds
+                    against (H: |F_H1N| up to the clamp; NH: eq. 8, |K x_HIP1 + D v_HIP1|) [N]
   assist_magnitude  mean |HIP2|
   rmse_linear, rmse_angular
                     with --model: RMSE per axis between the model's replayed prediction and
@@ -40,6 +42,7 @@ _TABLE = (  # (key, header, format); columns are right-aligned to their widest c
     ("JA", "JA", "{:.4g}"),
     ("FU", "FU", "{:.4f}"),
     ("FA", "FA", "{:.4f}"),
+    ("FU_device", "FU dev", "{:.4f}"),
     ("assist_magnitude", "|HIP2|", "{:.3f}"),
     ("rmse_linear", "rmse lin", "{:.4f}"),
     ("rmse_angular", "rmse ang", "{:.4f}"),

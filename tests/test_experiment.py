@@ -209,7 +209,14 @@ def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> 
             "fig12_forces.png"} <= figures
     summary = json.loads((study / "summary.json").read_text())
     report = (study / "report.md").read_text()
-    assert len(summary["findings"]) == 10
+    assert len(summary["findings"]) == 13
+    keys = {f["key"] for f in summary["findings"]}
+    assert {f"{m}_{c}" for m in ("FU", "FU_device") for c in ("H", "NH", "feedback")} <= keys
+    fb = next(f for f in summary["findings"] if f["key"] == "FU_device_feedback")["values"]
+    done = [r for r in rows if r["status"] == "completed"]
+    for cond in ("H", "NH"):
+        want = np.mean([float(r["FU_device"]) for r in done if r["feedback"] == cond])
+        np.testing.assert_allclose(fb[f"mean_{cond}"], want, rtol=1e-9)
     assert "| finding | paper | simulation | agrees | why |" in report
     for f in summary["findings"]:
         assert f["simulation"] in report  # the table is rendered from summary.json
@@ -219,6 +226,24 @@ def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> 
     np.testing.assert_allclose(lap_time["mean_HHI"], np.mean(hhi), rtol=1e-9)
     assert "questionnaire" in report.lower()
 
+
+
+@pytest.mark.slow
+def test_resume_rescores_a_subject_scored_by_an_older_version(study: Path) -> None:
+    # A done.json from before FU_device existed: the subject is scored again from its logs (the
+    # same numbers as the other lap columns say), not driven again and not left with NaN.
+    before = _rows(study / "laps.csv")
+    path = subject_dir(study, 1) / DONE_FILE
+    record = json.loads(path.read_text())
+    for row in record["laps"]:
+        del row["FU_device"]
+    path.write_text(json.dumps(record))
+    logs = {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")}
+    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--no-progress",
+                 "--no-figures"]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")} == logs  # not redriven
+    assert all("FU_device" in row for row in json.loads(path.read_text())["laps"])
+    assert _rows(study / "laps.csv") == before
 
 @pytest.mark.slow
 def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> None:

@@ -117,6 +117,21 @@ def test_feedback_changes_where_the_users_hand_settles() -> None:
         assert bool(np.ptp(x1) > 0.05) == moves, (fb, x1)
 
 
+
+def test_device_force_is_higher_under_nh_as_eq8_ties_the_device_to_the_origin() -> None:
+    # The rest points of the test above (K = 30, i₁ = 0.8, i₂ = 0). The force the user's device
+    # renders, what the hand holds against, is ‖F_d1‖:
+    #   H:  15 (x₁ − n) = 15 (64/105 − 8/35) = 40/7 = 5.714 N   (= ‖F_H1N‖)
+    #   NH: 15 x₁       = 15 · 8/15          = 8 N             (while ‖F_H1N‖ = 5 N)
+    # so the device force is higher under NH although the spring on the NIP is lower (the paper's
+    # direction for FU, from eq. 8 alone).
+    forces = {}
+    for fb in (H, NH):
+        s = CoupledHaptics(UNCLAMPED).advance(60_000, (0.8, 0.0), (0.0, 0.0), fb)
+        forces[fb] = (float(np.linalg.norm(s.f_d1)), float(np.linalg.norm(s.f_h1n)))
+    np.testing.assert_allclose(forces[H], (40 / 7, 40 / 7), atol=1e-6)
+    np.testing.assert_allclose(forces[NH], (8.0, 5.0), atol=1e-6)
+
 def test_user_force_h_vs_nh_follows_who_leads() -> None:
     # A consequence of the model, no rule added. At rest x₁ − n is K₁(i₁ − n)/(K₁ + 15) under H but
     # (K₁ i₁ − (K₁ + 15) n)/(K₁ + 15) under NH: H stretches the user's spring less exactly when the

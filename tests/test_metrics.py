@@ -42,17 +42,19 @@ def write_session(
     f_h2n: np.ndarray,
     clearance: np.ndarray,
     laps: Sequence[tuple[float, float, str]],
+    f_d1: np.ndarray | None = None,
     info: SessionInfo = INFO,
     scan_every: int = 0,
 ) -> None:
     """A synthetic session log: haptics and chair at every t, a 16-beam scan every ``scan_every`` samples."""
     z = [0.0, 0.0]
+    f_d1 = np.zeros((t.size, 2)) if f_d1 is None else f_d1
     with SessionWriter(path, info) as log:
         for i, ti in enumerate(t):
             ti = float(ti)
             log.write_message(TOPIC_HAPTICS, HapticsSample(
                 t=ti, hip1=list(hip1[i]), hip1_vel=z, hip2=list(hip2[i]), hip2_vel=z, nip=z, nip_vel=z,
-                f_h1n=list(f_h1n[i]), f_h2n=list(f_h2n[i]), f_on=z, f_d1=z, f_d2=z, user_intent=z,
+                f_h1n=list(f_h1n[i]), f_h2n=list(f_h2n[i]), f_on=z, f_d1=list(f_d1[i]), f_d2=z, user_intent=z,
                 assistant_intent=z, command=z, assistant_active=True,
             ), t=ti)
             velocity = [0.5 + 0.1 * np.sin(ti), 0.2 * np.cos(ti)]
@@ -80,11 +82,12 @@ def noisy_session(path: Path, *, seed: int = 0, scan_every: int = 0) -> dict[str
         "hip2": np.clip(0.4 * smooth[:, ::-1] + 0.05 * rng.standard_normal((t.size, 2)), -1, 1),
         "f_h1n": rng.normal(0.0, 1.0, (t.size, 2)),
         "f_h2n": rng.normal(0.5, 2.0, (t.size, 2)),
+        "f_d1": rng.normal(-0.5, 3.0, (t.size, 2)),
         "clearance": 0.5 + 0.3 * np.abs(np.sin(0.4 * t)),
     }
     laps = [(1.0, 12.0, "figure8"), (12.0, 21.5, "figure8"), (21.5, 29.0, "rectangle")]
     write_session(path, t, hip1=data["hip1"], hip2=data["hip2"], f_h1n=data["f_h1n"], f_h2n=data["f_h2n"],
-                  clearance=data["clearance"], laps=laps, scan_every=scan_every)
+                  f_d1=data["f_d1"], clearance=data["clearance"], laps=laps, scan_every=scan_every)
     data["laps"] = np.array([(a, b) for a, b, _ in laps])
     return data
 
@@ -179,6 +182,7 @@ def test_session_metrics_match_an_independent_scipy_computation(tmp_path: Path) 
         assert m.JA == pytest.approx(trap(ja[js]), rel=1e-8)
         assert m.FU == pytest.approx(np.hypot(*data["f_h1n"][sel].T).mean(), rel=1e-12)
         assert m.FA == pytest.approx(np.hypot(*data["f_h2n"][sel].T).mean(), rel=1e-12)
+        assert m.FU_device == pytest.approx(np.hypot(*data["f_d1"][sel].T).mean(), rel=1e-12)
         assert m.assist_magnitude == pytest.approx(np.hypot(*data["hip2"][sel].T).mean(), rel=1e-12)
         assert m.proximity_m == pytest.approx(data["clearance"][sel].mean(), rel=1e-12)
         assert m.rmse_linear is None and m.rmse_angular is None
@@ -197,6 +201,7 @@ def test_lap_window_includes_both_ends_and_nothing_outside() -> None:
         m = lap_metrics(s, (start, end), lap=lap)
         assert m.lap == lap and m.lap_time_s == pytest.approx(end - start)
         assert m.FU == level  # no sample of a neighbouring level leaks in
+        assert np.isnan(m.FU_device)  # signals without the rendered force: not made up
         # the mean of an evenly sampled ramp over [start, end] with both ends in is their midpoint
         assert m.assist_magnitude == pytest.approx((start + end) / 200, abs=1e-12)
         assert m.proximity_m == pytest.approx((start + end) / 2, abs=1e-9)

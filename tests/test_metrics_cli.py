@@ -43,7 +43,7 @@ def test_json_lists_every_lap_with_the_metric_keys(sessions: list[Path]) -> None
     for got, want in zip(laps, expected):
         assert set(got) == {"file", "lap", "track", *METRIC_KEYS} - {"rmse_linear", "rmse_angular"}
         assert got["file"] == str(sessions[0]) and got["lap"] == want.lap and got["track"] == want.track
-        for key in METRIC_KEYS[:7]:
+        for key in (k for k in METRIC_KEYS if not k.startswith("rmse")):
             assert got[key] == pytest.approx(getattr(want, key), rel=1e-12)
 
 

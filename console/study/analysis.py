@@ -30,14 +30,14 @@ import numpy as np
 
 from map_tools.errors import InputError
 
-MEASURES: tuple[str, ...] = ("lap_time_s", "proximity_m", "JU", "JA", "FU", "FA")
+MEASURES: tuple[str, ...] = ("lap_time_s", "proximity_m", "JU", "JA", "FU", "FA", "FU_device")
 FACTORS: tuple[str, ...] = ("group", "feedback", "track")
 LEVELS: dict[str, tuple[str, str]] = {"group": ("HHI", "HRI"), "feedback": ("H", "NH"), "track": ("figure8", "rectangle")}
 STATUSES: tuple[str, ...] = ("completed", "timed_out", "not_driven")
 ALPHA = 0.05
 
 
-def _laps_columns() -> tuple[str, ...]:
+def laps_columns() -> tuple[str, ...]:
     from chair_runtime.metrics import METRIC_KEYS
 
     return ("subject", "group", "feedback", "order", "track", "session", "lap", "trial", "status",
@@ -99,7 +99,7 @@ def subject_results(plan, directory: Path, policy) -> tuple[list[dict], list[dic
                               "assist_magnitude_model": score.assist_magnitude_model})
             row["collisions"] = events[lap].collisions if lap in events else math.nan
             row["file"] = f"subjects/{plan.subject:02d}/{spec.name}.mcap"
-            laps.append({key: (math.nan if row.get(key) is None else row[key]) for key in _laps_columns()})
+            laps.append({key: (math.nan if row.get(key) is None else row[key]) for key in laps_columns()})
     return laps, evals
 
 
@@ -110,7 +110,7 @@ def frames(records: Sequence[Mapping]):
     """(laps, model evaluation) DataFrames from the subjects' done records."""
     import pandas as pd
 
-    laps = pd.DataFrame([row for rec in records for row in rec["laps"]], columns=list(_laps_columns()))
+    laps = pd.DataFrame([row for rec in records for row in rec["laps"]], columns=list(laps_columns()))
     evals = pd.DataFrame([row for rec in records for row in rec["model_eval"]], columns=list(EVAL_COLUMNS))
     return laps, evals
 

@@ -14,7 +14,8 @@ import numpy as np
 CONDITIONS: tuple[tuple[str, str], ...] = (("HHI", "H"), ("HHI", "NH"), ("HRI", "H"), ("HRI", "NH"))
 COLOURS = {("HHI", "H"): "#1f77b4", ("HHI", "NH"): "#9ecae1", ("HRI", "H"): "#d62728", ("HRI", "NH"): "#fc9272"}
 LABELS = {"lap_time_s": "lap time [s]", "proximity_m": "proximity to obstacles [m]", "JU": "JU (user jerk cost)",
-          "JA": "JA (assistant jerk cost)", "FU": "FU (user force) [N]", "FA": "FA (assistant force) [N]"}
+          "JA": "JA (assistant jerk cost)", "FU": "FU (user force, ‖F_H1N‖) [N]", "FA": "FA (assistant force) [N]",
+          "FU_device": "user force at the device, ‖F_d1‖ [N]"}
 DPI = 110
 
 
@@ -32,9 +33,9 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def bar_figure(means, measures: tuple[str, str], path: Path, title: str) -> Path:
+def bar_figure(means, measures: tuple[str, ...], path: Path, title: str) -> Path:
     """Figs. 10–12: per track, one bar per (interaction type, feedback) with ± 1 SE."""
-    fig, axes = _figure(10, 4, 1, len(measures))
+    fig, axes = _figure(5 * len(measures), 4, 1, len(measures))
     tracks = ("figure8", "rectangle")
     width = 0.2
     for ax, measure in zip(axes[0], measures):
@@ -170,7 +171,7 @@ def study_figures(root: Path, laps, evals, means, trials) -> list[Path]:
         bar_figure(means, ("lap_time_s", "proximity_m"), out / "fig10_lap_time_proximity.png",
                    "Fig. 10: lap completion time and proximity to obstacles (± SE)"),
         bar_figure(means, ("JU", "JA"), out / "fig11_jerk.png", "Fig. 11: jerk cost of user and assistant (± SE)"),
-        bar_figure(means, ("FU", "FA"), out / "fig12_forces.png", "Fig. 12: forces of user and assistant (± SE)"),
+        bar_figure(means, ("FU", "FU_device", "FA"), out / "fig12_forces.png", "Fig. 12: forces of user and assistant (± SE)"),
     ]
     if len(evals):
         paths += [trial_figure(trials, out / "fig7_rmse_per_trial.png"),

@@ -158,6 +158,25 @@ def load_done(root: Path, subject: int) -> dict | None:
         raise InputError(f"{path}: unreadable ({exc}); delete it to redo the subject") from None
 
 
+def rescore_if_stale(plan: SubjectPlan, root: Path, record: dict) -> dict:
+    """A finished subject scored by an older tandem (a lap-table column missing) is scored again
+    from its session logs and model, and its done.json rewritten; the driving is not redone."""
+    from chair_runtime.policy import load_model
+    from console.study.analysis import laps_columns, subject_results
+
+    rows = record.get("laps") or [{}]
+    if all(set(laps_columns()) <= set(row) for row in rows):
+        return record
+    d = subject_dir(root, plan.subject)
+    try:
+        record["laps"], record["model_eval"] = subject_results(plan, d, load_model(d / MODEL_FILE))
+    except (OSError, InputError) as exc:
+        raise InputError(f"{d / DONE_FILE}: from an older tandem and cannot be re-scored ({exc}); "
+                         "delete it to redo the subject") from None
+    write_json_atomic(d / DONE_FILE, plain_json(record))
+    return record
+
+
 def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
     """Create ``root`` or check that it holds this very study (same subjects, seed, assignment)."""
     root = Path(root)
@@ -295,7 +314,7 @@ def run_study(
         raise InputError(f"--jobs: must be at least 1, got {jobs}")
     root = Path(root)
     prepare_root(root, plans)
-    done = {p.subject: rec for p in plans if (rec := load_done(root, p.subject)) is not None}
+    done = {p.subject: rescore_if_stale(p, root, rec) for p in plans if (rec := load_done(root, p.subject)) is not None}
     todo = [p for p in plans if p.subject not in done]
     disable = None if progress else True
     subjects_bar = tqdm(total=len(plans), initial=len(done), desc="subjects", unit="subj", position=0, disable=disable)

@@ -56,6 +56,63 @@ def _group_finding(key, text, paper, laps, anova, mixed, measure, *, expect: str
             "explanation": why}
 
 
+
+def _user_force_findings(laps, anova, measure: str, symbol: str, what: str) -> list[dict]:
+    """The paper's three user-force claims (Fig. 12) on one reading of F_HIP1 (eq. 11).
+
+    The paper's F_HIP1 may be the coupling spring on the NIP (F_H1N, as SPEC §2.3 reads it) or the
+    force at the user's device (F_d1, all a Falcon can log): the two differ only under NH, where
+    eq. 8 ties the device to the origin. Both are reported; each claim is judged on its own data.
+    """
+    at_h = A.group_difference_at(laps, measure, feedback="H")
+    at_nh = A.group_difference_at(laps, measure, feedback="NH")
+    fb = A.effect(anova, measure, "feedback")
+    fb_means = A.feedback_means(laps, measure)
+    agree_h = at_h["p"] < A.ALPHA and at_h["estimate"] > 0
+    agree_nh = at_nh["p"] >= A.ALPHA
+    agree_fb = fb["p"] < A.ALPHA and fb_means["NH"] > fb_means["H"]
+    device = measure == "FU_device"
+    return [{
+        "key": f"{measure}_H", "finding": f"user forces ({symbol}) lower with a human assistant under H (Fig. 12)",
+        "paper": "simple effect of interaction type under H: F(1, 376) = 34.368, p < .001; HHI lower",
+        "simulation": f"{measure}: HRI − HHI under H = {_g(at_h['estimate'])} N, {_F(at_h)}",
+        "agree": bool(agree_h), "values": at_h,
+        "explanation": (
+            f"Under H {what} is the user's spring to the NIP; the human's compliant, resting hand yields "
+            "to the user, so the spring stretches less than against the policy's position-held HIP2."
+            if agree_h else
+            f"Under H {what} depends little on who holds HIP2 in the simulation: the human assistant's "
+            "hand holds her intent about as firmly as the policy holds its command."),
+    }, {
+        "key": f"{measure}_NH", "finding": f"user forces ({symbol}) similar for HHI and HRI under NH (Fig. 12)",
+        "paper": "no difference between HHI and HRI under NH (both higher)",
+        "simulation": f"{measure}: HRI − HHI under NH = {_g(at_nh['estimate'])} N, {_F(at_nh)}",
+        "agree": bool(agree_nh), "values": at_nh,
+        "explanation": (
+            "Under NH the user's device renders no partner force, so the user's hand feels the same "
+            "either way, as in the paper."
+            if agree_nh else
+            f"Under NH the user feels no partner, but {symbol} still depends on where HIP2 holds the NIP, "
+            "which differs between the human and the policy."),
+    }, {
+        "key": f"{measure}_feedback", "finding": f"user forces ({symbol}) higher under NH than under H (Fig. 12)",
+        "paper": "main effect of feedback: F(1, 376) = 132.539, p < .001; NH higher",
+        "simulation": f"{measure}: H {_g(fb_means['H'], 4)} N, NH {_g(fb_means['NH'], 4)} N; feedback {_F(fb)}",
+        "agree": bool(agree_fb), "values": {"mean_H": fb_means["H"], "mean_NH": fb_means["NH"], **fb},
+        "explanation": (
+            ("Eq. 8 ties the user's device to the origin under NH, so it renders K‖x_HIP1‖ instead of "
+             "K‖x_HIP1 − x_NIP‖: larger whenever the NIP leans the user's way, as it does while driving."
+             if device else
+             "Without rendered partner forces the user's HIP is not pulled towards the NIP, so it strays "
+             "further from it and the spring F_H1N is larger.")
+            if agree_fb else
+            ("The user's device force barely changes with feedback: the 9 N clamp caps both conditions."
+             if device else
+             "The NIP dynamics are the same under H and NH (eq. 8 changes only what the user's device "
+             "renders), and the simulated users hold their sticks near the end stop in both, so F_H1N — "
+             "a function of x_HIP1 and x_NIP alone — barely changes with feedback.")),
+    }]
+
 def findings(laps, evals, anova, mixed) -> list[dict]:
     """The paper's findings beside the simulation's, each with agreement and an explanation."""
     out: list[dict] = []
@@ -141,50 +198,9 @@ def findings(laps, evals, anova, mixed) -> list[dict]:
                          "noise out and the 10 Hz scan hold does not add enough high-frequency content.",
             "ns": "Both HIP2 signals are low-passed by the 5 Hz jerk filter to similar jerk levels.",
         }))
-    # user forces: simple effects of interaction type at H and at NH, and feedback's main effect
-    at_h = A.group_difference_at(laps, "FU", feedback="H")
-    at_nh = A.group_difference_at(laps, "FU", feedback="NH")
-    fb = A.effect(anova, "FU", "feedback")
-    fb_means = A.feedback_means(laps, "FU")
-    agree_h = at_h["p"] < A.ALPHA and at_h["estimate"] > 0
-    agree_nh = at_nh["p"] >= A.ALPHA
-    agree_fb = fb["p"] < A.ALPHA and fb_means["NH"] > fb_means["H"]
-    out.append({
-        "key": "FU_H", "finding": "user forces lower with a human assistant under H (Fig. 12)",
-        "paper": "simple effect of interaction type under H: F(1, 376) = 34.368, p < .001; HHI lower",
-        "simulation": f"HRI − HHI under H = {_g(at_h['estimate'])} N, {_F(at_h)}",
-        "agree": bool(agree_h), "values": at_h,
-        "explanation": (
-            "Under H the human's compliant, resting hand yields to the user, so the user's spring F_H1N "
-            "stretches less than against the policy's position-controlled HIP2, which does not yield."
-            if agree_h else
-            "In the simulation the user's spring force under H depends little on who holds HIP2: the "
-            "human assistant's hand is modelled stiff enough to hold her intent like the policy does."),
-    })
-    out.append({
-        "key": "FU_NH", "finding": "user forces similar for HHI and HRI under NH (Fig. 12)",
-        "paper": "no difference between HHI and HRI under NH (both higher)",
-        "simulation": f"HRI − HHI under NH = {_g(at_nh['estimate'])} N, {_F(at_nh)}",
-        "agree": bool(agree_nh), "values": at_nh,
-        "explanation": (
-            "Under NH the user's device renders no partner force, so the user's hand feels the same "
-            "either way, as in the paper."
-            if agree_nh else
-            "Under NH the user feels no partner, but F_H1N is still computed from the HIP2 position, which "
-            "differs between the human and the policy, so the user's force differs too."),
-    })
-    out.append({
-        "key": "FU_feedback", "finding": "user forces higher under NH than under H (Fig. 12)",
-        "paper": "main effect of feedback: F(1, 376) = 132.539, p < .001; NH higher",
-        "simulation": f"H {_g(fb_means['H'], 4)} N, NH {_g(fb_means['NH'], 4)} N; feedback {_F(fb)}",
-        "agree": bool(agree_fb), "values": {"mean_H": fb_means["H"], "mean_NH": fb_means["NH"], **fb},
-        "explanation": (
-            "Without rendered partner forces the user's HIP is not pulled towards the NIP, so it strays "
-            "further from it and the spring F_H1N is larger."
-            if agree_fb else
-            "In the simulated hand model the user's HIP settles at a similar distance from the NIP with "
-            "and without rendered forces, so the feedback condition barely changes F_H1N."),
-    })
+    out += _user_force_findings(laps, anova, "FU", "F_H1N", "the coupling spring F_H1N (SPEC §2.3)")
+    out += _user_force_findings(laps, anova, "FU_device", "F_d1",
+                                "the user's device force F_d1 (= −F_H1N up to the clamp)")
     out.append(_group_finding(
         "FA", "assistant forces higher under HRI (Fig. 12)", "F(1, 376) = 104.697, p < .001; HRI higher",
         laps, anova, mixed, "FA", expect="HRI>HHI", explain={
