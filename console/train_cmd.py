@@ -24,6 +24,7 @@ examples:
   tandem train demo3.mcap --out s3.npz --json               fit summary as JSON
   tandem train later3.mcap --append s3.npz --out s3b.npz    grow a model with a new demonstration
   tandem train demo3.mcap --out s3c.npz --confidence --smoothing 0.2
+  tandem train demo3.mcap --out s3d.npz --every 4           fit on 5 Hz samples (less overfitting)
 """
 
 JSON_KEYS: tuple[str, ...] = (
@@ -50,6 +51,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scaling", choices=("none", "standardise"), default=None,
                    help="input scaling: per-feature standardisation (default: with one isotropic length-scale it "
                         "keeps the 16 ranges in metres from drowning the commands) or raw units (none, the paper)")
+    p.add_argument("--every", type=int, default=1, metavar="K",
+                   help="keep every K-th 20 Hz sample of the laps (default 1: all, the paper). ML-II reads "
+                        "consecutive samples as independent and overfits the lap; K = 4 (5 Hz) generalised "
+                        "better to later laps for 8 of 8 simulated subjects")
     p.add_argument("--confidence", action="store_true",
                    help="scale the learned command down where the GP's variance says the state is unfamiliar")
     p.add_argument("--smoothing", type=float, default=None, metavar="TAU",
@@ -93,7 +98,9 @@ def run(args: argparse.Namespace) -> int:
     for path in args.sessions:
         _progress(f"reading {path}")
         logs.append(read_session(path))
-    demo = demonstration(logs, options)
+    if args.every < 1:
+        raise InputError(f"--every: must be a positive integer, got {args.every}")
+    demo = demonstration(logs, options, every=args.every)
     grown = f" + {base.gp.X_train_.shape[0]} from {args.append}" if base is not None else ""
     _progress(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
 

@@ -69,6 +69,23 @@ def test_lap_mask_takes_every_sample_inside_a_lap_window(runs: dict[str, Path]) 
     np.testing.assert_array_equal(demo.commands, log.haptics["hip2"][mask])
 
 
+def test_every_keeps_each_kth_lap_sample(runs: dict[str, Path], tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    log = read_session(runs["demo"])
+    rows = np.flatnonzero(lap_mask(log))[::4]
+    demo = demonstration([log], FeatureOptions(), every=4)
+    assert demo.n_samples == len(rows) == (N_LAP_SAMPLES + 3) // 4
+    np.testing.assert_array_equal(demo.commands, log.haptics["hip2"][rows])
+    np.testing.assert_array_equal(demo.features, replay_features(log, FeatureOptions())[rows])
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(InputError, match="every"):
+            demonstration([log], FeatureOptions(), every=bad)
+    out = tmp_path / "m.npz"
+    code, stdout, _ = tandem(capsys, "train", runs["demo"], "--out", out, "--json", "--every", "4")
+    assert code == 0 and json.loads(stdout)["n_samples"] == len(rows)
+    code, _, stderr = tandem(capsys, "train", runs["demo"], "--out", tmp_path / "n.npz", "--every", "0")
+    assert code == 2 and "--every" in stderr and not (tmp_path / "n.npz").exists()
+
 def test_train_prints_the_summary_keys_and_writes_a_loadable_model(
     runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -63,20 +63,26 @@ def _require_human_laps(log: SessionLog, purpose: str) -> None:
         raise InputError(f"{log.path}: no haptics samples")
 
 
-def demonstration(logs: Sequence[SessionLog], options: FeatureOptions) -> Demonstration:
+def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every: int = 1) -> Demonstration:
     """The assisted-lap samples of every session, concatenated in the order given.
 
+    ``every`` keeps every k-th lap sample of each session (20 Hz / k). Why thin: ML-II reads the
+    20 Hz samples as independent, but 50 ms apart the assistant's stick barely moves, so the
+    likelihood finds a near noise-free function and the GP interpolates the lap (measured over 8
+    subjects: in-sample angular RMSE 0.011, later laps 0.15–0.37; every 4th sample: 0.11–0.28).
     A session without human assistance or without a completed lap is refused: training on it
     would teach the policy to do nothing.
     """
     if not logs:
         raise InputError("no demonstration sessions given")
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise InputError(f"every: must be a positive integer (keep every k-th sample), got {every!r}")
     features, commands, n_laps = [], [], 0
     for log in logs:
         _require_human_laps(log, "a demonstration")
-        mask = lap_mask(log)
-        features.append(replay_features(log, options)[mask])
-        commands.append(np.asarray(log.haptics["hip2"], dtype=float)[mask])
+        rows = np.flatnonzero(lap_mask(log))[::every]
+        features.append(replay_features(log, options)[rows])
+        commands.append(np.asarray(log.haptics["hip2"], dtype=float)[rows])
         n_laps += len(log.laps)
     return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps)
 
