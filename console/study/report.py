@@ -56,7 +56,6 @@ def _group_finding(key, text, paper, laps, anova, mixed, measure, *, expect: str
             "explanation": why}
 
 
-
 def _user_force_findings(laps, anova, measure: str, symbol: str, what: str) -> list[dict]:
     """The paper's three user-force claims (Fig. 12) on one reading of F_HIP1 (eq. 11).
 
@@ -112,6 +111,7 @@ def _user_force_findings(laps, anova, measure: str, symbol: str, what: str) -> l
              "renders), and the simulated users hold their sticks near the end stop in both, so F_H1N — "
              "a function of x_HIP1 and x_NIP alone — barely changes with feedback.")),
     }]
+
 
 def findings(laps, evals, anova, mixed) -> list[dict]:
     """The paper's findings beside the simulation's, each with agreement and an explanation."""
