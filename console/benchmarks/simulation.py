@@ -2,7 +2,9 @@
 
 The peer is the same session with the 1 kHz negotiation stepped tick by tick (the
 straightforward implementation) instead of the exact multi-step transition, measured in the
-same run; both drive the identical session (same subject, seed and result).
+same run; both drive the identical session (same subject, seed and result). Like every other
+entry (``time_per_call``), each figure is the best of a few repeats: on a shared machine noise
+only ever adds wall time, so the fastest run is the least noisy estimate of the code's speed.
 """
 
 from __future__ import annotations
@@ -12,14 +14,21 @@ import time
 from console.benchmarks import BenchResult
 
 
-def _speed(config, seconds: float) -> float:
+REPEATS = 3
+
+
+def _speed(config, seconds: float, repeats: int = REPEATS) -> float:
+    """Best of ``repeats`` fresh runs of the same (deterministic) session: simulated s per wall s."""
     from chair_runtime.session import SimulatedSession
 
-    session = SimulatedSession(config)
-    t0 = time.perf_counter()
-    while session.t < seconds:
-        session.tick()
-    return session.t / (time.perf_counter() - t0)
+    best = 0.0
+    for _ in range(repeats):
+        session = SimulatedSession(config)
+        t0 = time.perf_counter()
+        while session.t < seconds:
+            session.tick()
+        best = max(best, session.t / (time.perf_counter() - t0))
+    return best
 
 
 def run(*, quick: bool) -> list[BenchResult]:
@@ -33,6 +42,6 @@ def run(*, quick: bool) -> list[BenchResult]:
             name="full-stack simulation (camera off)",
             ours=ours, peer=peer, unit="x real time", better="higher",
             peer_name="same session, negotiation single-stepped",
-            note=f"{seconds:.0f} s simulated (peer {seconds / 4:.0f} s); target ≥ 20x real time",
+            note=f"best of {REPEATS} runs of {seconds:.0f} s simulated (peer {seconds / 4:.0f} s); target ≥ 20x real time",
         )
     ]
