@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="model input scaling: per-feature standardisation (default; HRI laps complete) or raw "
                         "units as in the paper (the one-lap model then reverts to a constant push off the "
                         "demonstrated states and HRI laps time out)")
+    p.add_argument("--every", type=int, default=1, metavar="K",
+                   help="fit each model on every K-th sample of the demonstration lap (default 1: all, "
+                        "the paper; see tandem train --every)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
     p.set_defaults(func=run)
@@ -58,8 +61,11 @@ def run(args: argparse.Namespace) -> int:
 
     from console.study.protocol import plan_study, run_study
     from console.study.report import write_outputs
+    from map_tools.errors import InputError
 
-    plans = plan_study(args.subjects, args.seed, scaling=args.scaling)
+    if args.every < 1:
+        raise InputError(f"--every: must be a positive integer, got {args.every}")
+    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every)
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0

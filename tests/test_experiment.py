@@ -83,6 +83,22 @@ def test_a_directory_holding_another_study_is_refused(tmp_path: Path) -> None:
     prepare_root(tmp_path, plan_study(4, seed=1))  # the same study: resumable
     with pytest.raises(InputError, match="different study"):
         prepare_root(tmp_path, plan_study(4, seed=2))
+    with pytest.raises(InputError, match="different study"):
+        prepare_root(tmp_path, plan_study(4, seed=1, every=4))  # models fitted on other samples
+
+
+def test_a_study_written_before_a_plan_field_existed_is_still_itself(tmp_path: Path) -> None:
+    prepare_root(tmp_path, plan_study(4, seed=1))
+    path = tmp_path / "study.json"
+    old = json.loads(path.read_text())
+    for subject in old["subjects"]:
+        del subject["every"]  # as written before --every existed (it ran with every = 1)
+    path.write_text(json.dumps(old))
+    prepare_root(tmp_path, plan_study(4, seed=1))
+    with pytest.raises(InputError, match="different study"):
+        prepare_root(tmp_path, plan_study(4, seed=1, every=2))
+    with pytest.raises(InputError, match="every"):
+        SubjectPlan(subject=0, group="HHI", order="H-NH", study_seed=1, every=0)
 
 
 def test_json_is_written_atomically_and_leaves_no_temporary(tmp_path: Path) -> None:

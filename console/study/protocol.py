@@ -29,7 +29,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -82,19 +82,23 @@ class SessionSpec:
 @dataclass(frozen=True)
 class SubjectPlan:
     """One simulated subject: id, group (HHI | HRI), feedback order (H-NH | NH-H), study seed, and
-    the input scaling of the model trained on the demonstration (see ``DEFAULT_SCALING``)."""
+    the input scaling of the model trained on the demonstration (see ``DEFAULT_SCALING``) and
+    which of its samples it is fitted on (every k-th: ``tandem train --every``)."""
 
     subject: int
     group: str
     order: str
     study_seed: int
     scaling: str = DEFAULT_SCALING
+    every: int = 1
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS:
             raise InputError(f"group: must be one of {GROUPS}, got {self.group!r}")
         if self.scaling not in SCALINGS:
             raise InputError(f"scaling: must be one of {SCALINGS}, got {self.scaling!r}")
+        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
+            raise InputError(f"every: must be a positive integer, got {self.every!r}")
         if self.order not in ORDERS:
             raise InputError(f"order: must be one of {ORDERS}, got {self.order!r}")
 
@@ -126,7 +130,7 @@ class SubjectPlan:
         return sum(s.laps for s in self.sessions)
 
 
-def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING) -> list[SubjectPlan]:
+def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -134,7 +138,7 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING) ->
         raise InputError(f"--seed: must be >= 0, got {seed}")
     cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
-    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling)
+    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling, every=every)
             for i in range(n_subjects)]
 
 
@@ -177,6 +181,14 @@ def rescore_if_stale(plan: SubjectPlan, root: Path, record: dict) -> dict:
     return record
 
 
+def _with_defaults(study: object) -> object:
+    """A study.json read back, each subject completed with SubjectPlan's defaults: a study
+    written before a plan field existed (it ran with that field's default) is still itself."""
+    if not isinstance(study, dict) or not isinstance(study.get("subjects"), list):
+        return study
+    defaults = {f.name: f.default for f in fields(SubjectPlan) if f.default is not MISSING}
+    return {**study, "subjects": [{**defaults, **s} if isinstance(s, dict) else s for s in study["subjects"]]}
+
 def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
     """Create ``root`` or check that it holds this very study (same subjects, seed, assignment)."""
     root = Path(root)
@@ -188,7 +200,7 @@ def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
             old = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: unreadable ({exc})") from None
-        if old != study:
+        if _with_defaults(old) != study:
             raise InputError(f"--out {root}: holds a different study (other --subjects or --seed); use a new directory")
     else:
         write_json_atomic(path, study)
@@ -235,7 +247,8 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
         if spec.phase == "demonstration":
             t0 = time.perf_counter()
             options = FeatureOptions(scaling=plan.scaling)
-            policy = train_policy(demonstration([read_session(path)], options), feature_options=options)
+            policy = train_policy(demonstration([read_session(path)], options, every=plan.every),
+                                  feature_options=options)
             fit_s = time.perf_counter() - t0
             save_model(d / MODEL_FILE, policy)
     laps, model_eval = subject_results(plan, d, policy)
