@@ -121,6 +121,21 @@ def findings(laps, evals, anova, mixed) -> list[dict]:
         worst = {f"{axis}_{track}": float(trials.loc[trials["track"] == track, f"rmse_{axis}_mean"].max())
                  for axis in ("linear", "angular") for track in ("figure8", "rectangle")}
         overall = {axis: float(evals[f"rmse_{axis}"].mean()) for axis in ("linear", "angular")}
+        # the distribution, not only the mean: per-lap quartiles, and subjects under the bound
+        quartiles = {f"{axis}_{track}": [float(q) for q in
+                                         evals.loc[evals["track"] == track, f"rmse_{axis}"].quantile([0.25, 0.5, 0.75])]
+                     for axis in ("linear", "angular") for track in ("figure8", "rectangle")}
+        per_subject = evals.groupby("subject")[["rmse_linear", "rmse_angular"]].median()
+        under = {"linear": int((per_subject["rmse_linear"] < RMSE_BOUND).sum()),
+                 "angular": int((per_subject["rmse_angular"] < RMSE_BOUND).sum()),
+                 "both": int(((per_subject["rmse_linear"] < RMSE_BOUND)
+                              & (per_subject["rmse_angular"] < RMSE_BOUND)).sum()),
+                 "subjects": int(len(per_subject))}
+        spread = "; ".join(
+            f"{axis} median [IQR] {_g(quartiles[f'{axis}_figure8'][1])} [{_g(quartiles[f'{axis}_figure8'][0])}–"
+            f"{_g(quartiles[f'{axis}_figure8'][2])}] / {_g(quartiles[f'{axis}_rectangle'][1])} "
+            f"[{_g(quartiles[f'{axis}_rectangle'][0])}–{_g(quartiles[f'{axis}_rectangle'][2])}]"
+            for axis in ("linear", "angular"))
         agree = max(worst.values()) < RMSE_BOUND
         out.append({
             "key": "rmse", "finding": "model RMSE against the human < 0.06 on both tracks (Fig. 7)",
@@ -128,15 +143,19 @@ def findings(laps, evals, anova, mixed) -> list[dict]:
             "simulation": (f"worst per-trial mean: linear {_g(worst['linear_figure8'])} / {_g(worst['linear_rectangle'])}, "
                            f"angular {_g(worst['angular_figure8'])} / {_g(worst['angular_rectangle'])} "
                            f"(figure 8 / rectangle); pooled mean linear {_g(overall['linear'])}, "
-                           f"angular {_g(overall['angular'])}"),
-            "agree": bool(agree), "values": {"worst_trial_mean": worst, "mean": overall},
+                           f"angular {_g(overall['angular'])}; per lap {spread}; subjects whose median lap is "
+                           f"< {RMSE_BOUND}: linear {under['linear']}, angular {under['angular']}, both "
+                           f"{under['both']} of {under['subjects']}"),
+            "agree": bool(agree), "values": {"worst_trial_mean": worst, "mean": overall, "lap_quartiles": quartiles,
+                                             "subjects_under_bound": under},
             "explanation": (
                 "The simulated assistant's intent is a smooth, delayed function of the same 20-D observation "
                 "the GP sees (laser ranges, chair velocity, user command), so one lap is enough to learn it."
                 if agree else
-                "The simulated assistant reacts to situations the one-lap demonstration did not contain "
-                "(lapses of other laps, the rectangle track), and the GP extrapolates poorly there; her "
-                "reaction delay and noise also put a floor under any model's error."),
+                "The simulated assistant's HIP2 rides the NIP, whose angular state depends on the history of "
+                "the user's stick, and carries her delayed corrections: not a function of the 20-D input to "
+                "0.06 (measured in docs/results.md: even trained on the test laps the GP stays near 0.15); "
+                "braking in states the one demonstration lap did not hold drives the linear failures."),
         })
         mag = {track: float(evals.loc[evals["track"] == track, "assist_magnitude_human"].mean())
                for track in ("figure8", "rectangle")}
