@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import sys
@@ -45,8 +46,11 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--only: unknown topic(s) {', '.join(unknown)}; choose from {', '.join(_topics())}")
         modules = [m for m in modules if m.rsplit(".", 1)[1] in args.only]
     results = []
-    for name in tqdm(modules, desc="bench", unit="topic", file=sys.stderr, disable=None):
-        results.extend(importlib.import_module(name).run(quick=args.quick))
+    # stdout carries only the results: what the benchmarked code prints (viser's address banner,
+    # which its verbose flag does not silence) goes to stderr, so `--json` stays pipeable.
+    with contextlib.redirect_stdout(sys.stderr):
+        for name in tqdm(modules, desc="bench", unit="topic", file=sys.stderr, disable=None):
+            results.extend(importlib.import_module(name).run(quick=args.quick))
     if args.json:
         print(json.dumps([r.as_dict() for r in results], indent=2))
         return 0

@@ -17,8 +17,7 @@ def test_bench_quick_json_has_a_measured_peer_for_every_entry() -> None:
     out = subprocess.run([sys.executable, "-m", "console", "bench", "--quick", "--json"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    start = out.stdout.index("[")  # viser prints its banner on stdout before the JSON
-    entries = json.loads(out.stdout[start:])
+    entries = json.loads(out.stdout)  # stdout is the JSON alone (no viser banner): pipeable to jq
     assert len(entries) >= 2 * len(BENCH_MODULES)
     for e in entries:
         assert {"name", "ours", "peer", "ratio", "unit", "peer_name"} <= set(e), e
