@@ -47,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K",
                    help="fit each model on every K-th sample of the demonstration lap (default 1: all, "
                         "the paper; see tandem train --every)")
+    p.add_argument("--confidence", action="store_true",
+                   help="confidence-aware models: scale the learned command down where the GP's variance says "
+                        "the state was not demonstrated (see tandem train --confidence; default off, the paper)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
     p.set_defaults(func=run)
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
-    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every)
+    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence)
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0

@@ -99,6 +99,10 @@ def test_a_study_written_before_a_plan_field_existed_is_still_itself(tmp_path: P
         prepare_root(tmp_path, plan_study(4, seed=1, every=2))
     with pytest.raises(InputError, match="every"):
         SubjectPlan(subject=0, group="HHI", order="H-NH", study_seed=1, every=0)
+    with pytest.raises(InputError, match="confidence"):
+        SubjectPlan(subject=0, group="HHI", order="H-NH", study_seed=1, confidence="yes")
+    with pytest.raises(InputError, match="different study"):
+        prepare_root(tmp_path, plan_study(4, seed=1, confidence=True))
 
 
 def test_json_is_written_atomically_and_leaves_no_temporary(tmp_path: Path) -> None:

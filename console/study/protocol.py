@@ -83,7 +83,9 @@ class SessionSpec:
 class SubjectPlan:
     """One simulated subject: id, group (HHI | HRI), feedback order (H-NH | NH-H), study seed, and
     the input scaling of the model trained on the demonstration (see ``DEFAULT_SCALING``) and
-    which of its samples it is fitted on (every k-th: ``tandem train --every``)."""
+    which of its samples it is fitted on (every k-th: ``tandem train --every``), and whether it
+    scales its command down where its variance says the state was not demonstrated
+    (``tandem train --confidence``)."""
 
     subject: int
     group: str
@@ -91,6 +93,7 @@ class SubjectPlan:
     study_seed: int
     scaling: str = DEFAULT_SCALING
     every: int = 1
+    confidence: bool = False
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS:
@@ -99,6 +102,8 @@ class SubjectPlan:
             raise InputError(f"scaling: must be one of {SCALINGS}, got {self.scaling!r}")
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
             raise InputError(f"every: must be a positive integer, got {self.every!r}")
+        if not isinstance(self.confidence, bool):
+            raise InputError(f"confidence: must be true or false, got {self.confidence!r}")
         if self.order not in ORDERS:
             raise InputError(f"order: must be one of {ORDERS}, got {self.order!r}")
 
@@ -130,7 +135,8 @@ class SubjectPlan:
         return sum(s.laps for s in self.sessions)
 
 
-def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1) -> list[SubjectPlan]:
+def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
+               confidence: bool = False) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -138,7 +144,8 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
         raise InputError(f"--seed: must be >= 0, got {seed}")
     cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
-    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling, every=every)
+    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling, every=every,
+                        confidence=confidence)
             for i in range(n_subjects)]
 
 
@@ -215,7 +222,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
     A partly filled subject directory is an interrupted run: it is wiped first. ``on_laps(n)``
     is told how many planned laps each session has used up (driven, timed out or abandoned).
     """
-    from chair_runtime.policy import FeatureOptions, save_model
+    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, save_model
     from chair_runtime.policy.training import demonstration, train_policy
     from chair_runtime.recording import read_session
     from chair_runtime.session import SessionConfig, run_session
@@ -248,7 +255,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
             t0 = time.perf_counter()
             options = FeatureOptions(scaling=plan.scaling)
             policy = train_policy(demonstration([read_session(path)], options, every=plan.every),
-                                  feature_options=options)
+                                  feature_options=options, confidence=ConfidenceOptions(enabled=plan.confidence))
             fit_s = time.perf_counter() - t0
             save_model(d / MODEL_FILE, policy)
     laps, model_eval = subject_results(plan, d, policy)
