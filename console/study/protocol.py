@@ -144,8 +144,8 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
         raise InputError(f"--seed: must be >= 0, got {seed}")
     cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
-    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed, scaling=scaling, every=every,
-                        confidence=confidence)
+    return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
+                        scaling=scaling, every=every, confidence=confidence)
             for i in range(n_subjects)]
 
 
@@ -196,6 +196,7 @@ def _with_defaults(study: object) -> object:
     defaults = {f.name: f.default for f in fields(SubjectPlan) if f.default is not MISSING}
     return {**study, "subjects": [{**defaults, **s} if isinstance(s, dict) else s for s in study["subjects"]]}
 
+
 def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
     """Create ``root`` or check that it holds this very study (same subjects, seed, assignment)."""
     root = Path(root)
@@ -208,7 +209,8 @@ def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
         except (OSError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: unreadable ({exc})") from None
         if _with_defaults(old) != study:
-            raise InputError(f"--out {root}: holds a different study (other --subjects or --seed); use a new directory")
+            raise InputError(f"--out {root}: holds a different study (other --subjects, --seed or model "
+                             "options); use a new directory")
     else:
         write_json_atomic(path, study)
 
