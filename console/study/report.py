@@ -258,9 +258,22 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "subject_wall_time_s": float(sum(rec["wall_time_s"] for rec in records)),
         "model_samples_mean": float(np.mean([f["n_samples"] for f in fits])),
         "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
+        # how the models were built (the same for every subject of a study: study.json holds it)
+        "model_options": {k: records[0]["plan"].get(k, d) for k, d in (("scaling", "standardise"), ("every", 1),
+                                                                      ("confidence", False))} if records else {},
         **{k: v for k, v in timings.items()},
     }
 
+
+def _resumed(n: int) -> str:
+    return f" and took {n} finished subject(s) from an earlier run" if n else ""
+
+def _model_options(options: Mapping) -> str:
+    """'input scaling standardise, every sample (the paper), confidence-aware assistance off'."""
+    every = int(options.get("every", 1))
+    return (f"input scaling {options.get('scaling', 'standardise')}, "
+            + ("every sample of the lap (the paper)" if every == 1 else f"every {every}th sample of the lap")
+            + f", confidence-aware assistance {'on' if options.get('confidence') else 'off'}")
 
 def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
@@ -303,8 +316,11 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"{status['timed_out']} timed out, {status['not_driven']} not driven after a time-out "
         f"({s['sessions_timed_out']} session(s) stopped by the lap time limit). Only completed laps enter the statistics.",
         f"- {s['simulated_time_s']:.0f} s simulated in {s['session_wall_time_s']:.0f} s of session wall time "
-        f"(summed over processes); the subjects took {s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}. "
-        f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s.",
+        f"(summed over processes); this run drove {len(s['subjects_computed'])} subject(s) in "
+        f"{s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}"
+        f"{_resumed(s['subjects'] - len(s['subjects_computed']))}. "
+        f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s; "
+        f"{_model_options(s['model_options'])}.",
         f"- Software: tandem {s['software_version']}, Python {s['python']}, numpy {s['numpy']}, scipy {s['scipy']}, "
         f"statsmodels {s['statsmodels']}.",
         "- Statistics: 2×2×2 between-factors ANOVA on laps (interaction type × feedback × track), OLS with "
