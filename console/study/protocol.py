@@ -188,12 +188,18 @@ def rescore_if_stale(plan: SubjectPlan, root: Path, record: dict) -> dict:
     return record
 
 
+def plan_defaults() -> dict[str, object]:
+    """SubjectPlan's optional fields and their defaults: what a plan written before a field
+    existed ran with."""
+    return {f.name: f.default for f in fields(SubjectPlan) if f.default is not MISSING}
+
+
 def _with_defaults(study: object) -> object:
-    """A study.json read back, each subject completed with SubjectPlan's defaults: a study
-    written before a plan field existed (it ran with that field's default) is still itself."""
+    """A study.json read back, each subject completed with ``plan_defaults``: a study written
+    before a plan field existed is still itself."""
     if not isinstance(study, dict) or not isinstance(study.get("subjects"), list):
         return study
-    defaults = {f.name: f.default for f in fields(SubjectPlan) if f.default is not MISSING}
+    defaults = plan_defaults()
     return {**study, "subjects": [{**defaults, **s} if isinstance(s, dict) else s for s in study["subjects"]]}
 
 

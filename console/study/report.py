@@ -238,6 +238,7 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
     import statsmodels
 
     from console import __version__
+    from console.study.protocol import plan_defaults
 
     sessions = [s for rec in records for s in rec["sessions"]]
     counts = laps["status"].value_counts().to_dict()
@@ -259,8 +260,7 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_samples_mean": float(np.mean([f["n_samples"] for f in fits])),
         "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
         # how the models were built (the same for every subject of a study: study.json holds it)
-        "model_options": {k: records[0]["plan"].get(k, d) for k, d in (("scaling", "standardise"), ("every", 1),
-                                                                      ("confidence", False))} if records else {},
+        "model_options": {k: records[0]["plan"].get(k, d) for k, d in plan_defaults().items()} if records else {},
         **{k: v for k, v in timings.items()},
     }
 
