@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "console.screenshot_cmd",
     "console.train_cmd",
     "console.evaluate_cmd",
+    "console.learnability_cmd",
     "console.protocol_cmd",
     "console.experiment_cmd",
 )

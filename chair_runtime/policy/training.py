@@ -13,7 +13,7 @@ a fitted policy: no file I/O, no printing (the CLI does that).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +21,7 @@ import numpy as np
 from chair_runtime.metrics import replay_features, rmse_per_axis, window_mask
 from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
+from chair_runtime.policy.learnability import Learnability, assess_learnability, block_folds
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import SessionLog
@@ -193,3 +194,35 @@ def evaluate(policy: AssistancePolicy, logs: Sequence[SessionLog]) -> tuple[list
     tracks = sorted({s.track for s in laps})
     overall = _score(",".join(files), None, ",".join(tracks), np.vstack(pooled_pred), np.vstack(pooled_true))
     return laps, overall
+
+
+def learnability(
+    logs: Sequence[SessionLog],
+    options: FeatureOptions = FeatureOptions(),
+    *,
+    block_s: float = 10.0,
+    n_folds: int = 5,
+    on_fit: Callable[[], None] | None = None,
+) -> Learnability:
+    """How well the features of these sessions' laps determine the assistant's HIP2 at all.
+
+    Every lap sample with a scan, block cross-validated within the sessions (see
+    :mod:`chair_runtime.policy.learnability`); the assistant's logged aim gives the with-aim row.
+    """
+    if not logs:
+        raise InputError("no sessions given")
+    features, commands, aims, times, groups = [], [], [], [], []
+    for k, log in enumerate(logs):
+        _require_human_laps(log, "a learnability check")
+        X = replay_features(log, options)
+        rows = np.flatnonzero(lap_mask(log) & np.isfinite(X).all(axis=1))
+        features.append(X[rows])
+        commands.append(np.asarray(log.haptics["hip2"], dtype=float)[rows])
+        aims.append(np.asarray(log.haptics["assistant_intent"], dtype=float)[rows])
+        times.append(np.asarray(log.haptics["t"], dtype=float)[rows])
+        groups.append(np.full(rows.size, k))
+    t, group = np.concatenate(times), np.concatenate(groups)
+    folds = block_folds(t, group, block_s=block_s, n_folds=n_folds)
+    return assess_learnability(
+        np.vstack(features), np.vstack(commands), folds, aim=np.vstack(aims), block_s=block_s, on_fit=on_fit
+    )
