@@ -10,19 +10,11 @@ from scipy.optimize import approx_fprime
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-from threadpoolctl import threadpool_limits
 
 from chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
 from console.benchmarks.gp import synthetic_demonstration
 from map_tools.errors import InputError
 
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_blas_thread():
-    """Test processes share the CPUs; threaded BLAS then spins on these small matrices."""
-    with threadpool_limits(1):
-        yield
 
 
 HYPER = dict(length_scale=7.0, signal_variance=1.7, noise_variance=0.03)

@@ -15,7 +15,6 @@ from chair_runtime.policy.model_file import REQUIRED_KEYS, checksum, load_model,
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from console.benchmarks.gp import synthetic_demonstration
 from map_tools.errors import InputError
-from tests.test_gp import one_blas_thread  # noqa: F401  (autouse fixture)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ from chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, Confi
 from chair_runtime.scan import LaserScan
 from console.benchmarks.gp import synthetic_demonstration
 from map_tools.errors import InputError
-from tests.test_gp import one_blas_thread  # noqa: F401  (autouse fixture)
 
 DEG = np.pi / 180.0
 
