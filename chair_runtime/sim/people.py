@@ -12,8 +12,11 @@ elsewhere; these models only decide what a person would push.
   policy also sees — laser ranges, the chair's (v, w) and the user's command, never the pose, map
   or track — and steps in only when driving gets dangerous (the paper's instruction: "assist the
   user only if his/her operation may lead to dangerous situations, e.g. too fast or prone to
-  collisions"). Her intent is a smooth function of the observation, delayed, low-passed and
-  slightly noisy, so a GP on the 20-D features can learn it.
+  collisions"). Her intent is a continuous function of the observation, delayed, low-passed and
+  slightly noisy. She judges the whole combined scan, not the policy's 16 sampled ranges, and
+  her delay, lag and resting hand carry state: measured with ``tandem learnability``, no learner
+  of the 20-D feature predicts her angular command below ≈ 0.07–0.15 RMSE even on her own
+  sessions, while adding her logged aim brings it to ≈ 0.03.
 
 People draw their randomness from a ``numpy.random.Generator`` passed in (the run's seed); who
 they are comes from ``UserParams.draw(subject_id)`` / ``AssistantParams.draw(assistant_id)``.
