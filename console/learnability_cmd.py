@@ -17,7 +17,8 @@ sessions recorded with --assist human, this cross-validates learners in interlea
              in-distribution data, so an optimistic bound for a model trained on one earlier lap
   linear     ridge regression on the same feature
   with_aim   gradient boosting with the assistant's logged aim (where her hand pushes the stick;
-             in simulation her hidden judgement) as two extra inputs: what the feature lacks
+             in simulation her hidden judgement) as two extra inputs: what the feature lacks.
+             Generous: while she rests, her aim is her own stick, so it holds part of the target
   target_std the spread of HIP2 itself (predicting its mean scores this)
 
 Compare with `tandem evaluate` of a one-lap model on the same sessions (paper: < 0.06).

@@ -12,7 +12,8 @@ own stick), no model of the feature gets below that floor. This module estimates
     linear    ridge regression on the same folds: how much of it is a linear function
     with_aim  the ceiling again with the assistant's aim (``assistant_intent``: where her hand
               pushes the stick, in simulation her hidden judgement) as two extra inputs: what the
-              feature is missing, if it drops far below the ceiling
+              feature is missing, if it drops far below the ceiling (an upper bound on that:
+              while she rests her aim is her own stick, so it holds part of the target)
 
 Contiguous blocks, not shuffled samples: at 20 Hz neighbouring samples are nearly equal, so a
 shuffled split would test on copies of the training rows. Pure: arrays in, numbers out.
