@@ -28,6 +28,7 @@ examples:
   tandem experiment --subjects 24 --seed 1 --out study/ --jobs 2     the paper's 24 subjects
   tandem experiment --subjects 4 --out smoke/                         one subject per cell
   tandem experiment --subjects 24 --seed 1 --out study/ --jobs 2     again: resumes / re-analyses
+  tandem experiment --subjects 24 --seed 1 --out study/ --ceiling    + whether 0.06 was reachable at all
 """
 
 
@@ -50,6 +51,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--confidence", action="store_true",
                    help="confidence-aware models: scale the learned command down where the GP's variance says "
                         "the state was not demonstrated (see tandem train --confidence; default off, the paper)")
+    p.add_argument("--ceiling", action="store_true",
+                   help="also measure each HHI subject's learnability ceiling (tandem learnability on its figure-8 "
+                        "sessions, about 15 s a subject, cached): the report then says whether RMSE < 0.06 was "
+                        "reachable on this data by any learner of the 20-D feature; writes DIR/learnability.csv")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
     p.set_defaults(func=run)
@@ -74,9 +79,15 @@ def run(args: argparse.Namespace) -> int:
     t_subjects = time.perf_counter() - t0
     _say(f"{len(computed)} subject(s) run, {len(records) - len(computed)} resumed, in {t_subjects:.1f} s")
     t1 = time.perf_counter()
+    ceilings = None
+    if args.ceiling:
+        from console.study.ceiling import study_ceilings
+
+        ceilings = study_ceilings(args.out, records, progress=not args.no_progress)
+        _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")
     summary = write_outputs(args.out, records, seed=args.seed, figures=not args.no_figures,
                             timings={"subjects_wall_s": t_subjects, "jobs": args.jobs,
-                                     "subjects_computed": computed})
+                                     "subjects_computed": computed}, ceilings=ceilings)
     _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {Path(args.out) / 'report.md'}")
     agree = sum(1 for f in summary["findings"] if f["agree"])
     print(f"{agree}/{len(summary['findings'])} of the paper's findings reproduced; see {Path(args.out) / 'report.md'}")

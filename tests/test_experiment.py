@@ -267,6 +267,28 @@ def test_resume_rescores_a_subject_scored_by_an_older_version(study: Path) -> No
     assert all("FU_device" in row for row in json.loads(path.read_text())["laps"])
     assert _rows(study / "laps.csv") == before
 
+
+@pytest.mark.slow
+def test_ceiling_measures_each_hhi_subject_once_and_the_report_cites_it(study: Path) -> None:
+    args = ["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--no-progress", "--no-figures"]
+    assert main([*args, "--ceiling"]) == 0
+    rows = _rows(study / "learnability.csv")
+    hhi = sorted({int(r["subject"]) for r in _rows(study / "laps.csv") if r["group"] == "HHI"})
+    assert [int(r["subject"]) for r in rows] == hhi
+    for r in rows:
+        assert 0.0 < float(r["with_aim_angular"]) < float(r["ceiling_angular"]) < float(r["target_std_angular"])
+    rmse = next(f for f in json.loads((study / "summary.json").read_text())["findings"] if f["key"] == "rmse")
+    ceiling = rmse["values"]["ceiling"]
+    np.testing.assert_allclose(ceiling["ceiling_angular"][0], np.median([float(r["ceiling_angular"]) for r in rows]))
+    assert ceiling["subjects"] == len(hhi) and "learnability ceiling" in rmse["explanation"]
+    cached = {k: (subject_dir(study, k) / "learnability.json").stat().st_mtime_ns for k in hhi}
+    assert main([*args, "--ceiling"]) == 0  # a re-analysis reads the cache
+    assert {k: (subject_dir(study, k) / "learnability.json").stat().st_mtime_ns for k in hhi} == cached
+    assert main(args) == 0  # without --ceiling the report says how to measure it
+    rmse = next(f for f in json.loads((study / "summary.json").read_text())["findings"] if f["key"] == "rmse")
+    assert rmse["values"]["ceiling"] is None and "--ceiling" in rmse["explanation"]
+
+
 @pytest.mark.slow
 def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> None:
     before = _rows(study / "laps.csv")

@@ -113,8 +113,46 @@ def _user_force_findings(laps, anova, measure: str, symbol: str, what: str) -> l
     }]
 
 
-def findings(laps, evals, anova, mixed) -> list[dict]:
-    """The paper's findings beside the simulation's, each with agreement and an explanation."""
+def _ceiling_summary(ceilings: Sequence[Mapping]) -> dict:
+    """Median [min–max] of each subject's learnability numbers, and who is under the bound."""
+    import numpy as np
+
+    out: dict = {"subjects": len(ceilings)}
+    for key in ("ceiling", "with_aim"):
+        for axis in ("linear", "angular"):
+            values = np.array([c[f"{key}_{axis}"] for c in ceilings], dtype=float)
+            out[f"{key}_{axis}"] = [float(np.median(values)), float(values.min()), float(values.max())]
+        out[f"{key}_under_bound"] = sum(
+            c[f"{key}_linear"] < RMSE_BOUND and c[f"{key}_angular"] < RMSE_BOUND for c in ceilings)
+    return out
+
+
+def _rmse_explanation(agree: bool, ceiling: Mapping | None) -> str:
+    if ceiling is None:
+        measured = ("`tandem experiment --ceiling` (or `tandem learnability` on a subject's sessions) measures how far "
+                    "any learner of the 20-D feature gets on this data")
+    else:
+        def spread(key: str, axis: str) -> str:
+            median, low, high = ceiling[f"{key}_{axis}"]
+            return f"{_g(median)} [{_g(low)}–{_g(high)}]"
+
+        measured = (f"the learnability ceiling (gradient boosting trained in-distribution on each HHI subject's "
+                    f"figure-8 sessions, block cross-validated) is linear {spread('ceiling', 'linear')}, angular "
+                    f"{spread('ceiling', 'angular')}, under {RMSE_BOUND} on both axes for {ceiling['ceiling_under_bound']} "
+                    f"of {ceiling['subjects']} subjects; with the assistant's logged aim added, angular "
+                    f"{spread('with_aim', 'angular')} and {ceiling['with_aim_under_bound']} of {ceiling['subjects']}")
+    if agree:
+        return f"The one-lap GP predicts the simulated assistant within the paper's bound; {measured}."
+    return ("The simulated assistant judges the whole scan, with a reaction delay and lag, and her resting hand "
+            "rides the NIP, whose angular state depends on the history of the user's stick; "
+            f"{measured}. Braking in states the one demonstration lap did not hold drives the linear failures.")
+
+
+def findings(laps, evals, anova, mixed, ceilings: Sequence[Mapping] | None = None) -> list[dict]:
+    """The paper's findings beside the simulation's, each with agreement and an explanation.
+
+    ``ceilings``: per-HHI-subject learnability numbers (``console.study.ceiling``), if measured.
+    """
     out: list[dict] = []
     trials = A.per_trial(evals) if len(evals) else None
     if trials is not None:
@@ -137,6 +175,7 @@ def findings(laps, evals, anova, mixed) -> list[dict]:
             f"[{_g(quartiles[f'{axis}_rectangle'][0])}–{_g(quartiles[f'{axis}_rectangle'][2])}]"
             for axis in ("linear", "angular"))
         agree = max(worst.values()) < RMSE_BOUND
+        ceiling = _ceiling_summary(ceilings) if ceilings else None
         out.append({
             "key": "rmse", "finding": "model RMSE against the human < 0.06 on both tracks (Fig. 7)",
             "paper": "< 0.06 for linear and angular on both tracks",
@@ -147,15 +186,8 @@ def findings(laps, evals, anova, mixed) -> list[dict]:
                            f"< {RMSE_BOUND}: linear {under['linear']}, angular {under['angular']}, both "
                            f"{under['both']} of {under['subjects']}"),
             "agree": bool(agree), "values": {"worst_trial_mean": worst, "mean": overall, "lap_quartiles": quartiles,
-                                             "subjects_under_bound": under},
-            "explanation": (
-                "The simulated assistant's intent is a smooth, delayed function of the same 20-D observation "
-                "the GP sees (laser ranges, chair velocity, user command), so one lap is enough to learn it."
-                if agree else
-                "The simulated assistant's HIP2 rides the NIP, whose angular state depends on the history of "
-                "the user's stick, and carries her delayed corrections: not a function of the 20-D input to "
-                "0.06 (measured in docs/results.md: even trained on the test laps the GP stays near 0.15); "
-                "braking in states the one demonstration lap did not hold drives the linear failures."),
+                                             "subjects_under_bound": under, "ceiling": ceiling},
+            "explanation": _rmse_explanation(bool(agree), ceiling),
         })
         mag = {track: float(evals.loc[evals["track"] == track, "assist_magnitude_human"].mean())
                for track in ("figure8", "rectangle")}
@@ -357,8 +389,9 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
 
 
 def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures: bool = True,
-                  timings: Mapping | None = None) -> dict:
-    """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md."""
+                  timings: Mapping | None = None, ceilings: Sequence[Mapping] | None = None) -> dict:
+    """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md, and with
+    ``ceilings`` learnability.csv."""
     from console.study.protocol import plain_json, write_json_atomic
 
     root = Path(root)
@@ -369,12 +402,16 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
     anova.to_csv(root / "anova.csv", index=False)
     mixed = A.mixed_table(laps)
     mixed.to_csv(root / "mixed.csv", index=False)
+    if ceilings:
+        import pandas as pd
+
+        pd.DataFrame(list(ceilings)).to_csv(root / "learnability.csv", index=False)
     means = A.condition_means(laps)
     means.to_csv(root / "condition_means.csv", index=False)
     answers = A.questionnaire_answers(root)
     summary = {
         "setup": _setup(records, laps, seed, timings or {}),
-        "findings": findings(laps, evals, anova, mixed),
+        "findings": findings(laps, evals, anova, mixed, ceilings),
         "questionnaire": {
             "answers": len(answers),
             "note": ("simulated subjects answer no questionnaire, and none is made up; "

@@ -1,0 +1,43 @@
+"""The learnability ceiling of each HHI subject (``tandem experiment --ceiling``).
+
+For every subject assisted by the simulated human, ``tandem learnability`` on its two figure-8
+experimental sessions: how far any learner of the 20-D feature gets, trained in-distribution.
+The report's RMSE finding then says whether the paper's bound was reachable on this data at all.
+Each subject's result is cached beside its logs (a finished subject's logs never change).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from console.study.protocol import subject_dir, write_json_atomic
+
+SESSIONS: tuple[str, ...] = ("session1_figure8", "session2_figure8")
+CACHE = "learnability.json"
+
+
+def subject_ceiling(directory: Path) -> dict:
+    """``Learnability.as_dict()`` of one subject's figure-8 sessions, from the cache if there."""
+    from chair_runtime.policy.training import learnability
+    from chair_runtime.recording import read_session
+
+    cache = directory / CACHE
+    if cache.exists():
+        return json.loads(cache.read_text())
+    result = learnability([read_session(directory / f"{name}.mcap") for name in SESSIONS]).as_dict()
+    write_json_atomic(cache, result)
+    return result
+
+
+def study_ceilings(root: Path, records: Sequence[Mapping], *, progress: bool = True) -> list[dict]:
+    """One row per HHI subject: ``subject`` and the learnability numbers, in subject order."""
+    from tqdm import tqdm
+
+    hhi = [r["plan"]["subject"] for r in records if r["plan"]["group"] == "HHI"]
+    rows = []
+    for subject in tqdm(hhi, desc="ceiling", unit="subject", file=sys.stderr, disable=None if progress else True):
+        rows.append({"subject": subject, **subject_ceiling(subject_dir(Path(root), subject))})
+    return rows
