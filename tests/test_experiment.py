@@ -284,6 +284,10 @@ def test_ceiling_measures_each_hhi_subject_once_and_the_report_cites_it(study: P
     cached = {k: (subject_dir(study, k) / "learnability.json").stat().st_mtime_ns for k in hhi}
     assert main([*args, "--ceiling"]) == 0  # a re-analysis reads the cache
     assert {k: (subject_dir(study, k) / "learnability.json").stat().st_mtime_ns for k in hhi} == cached
+    stale = subject_dir(study, hhi[0]) / "learnability.json"
+    stale.write_text(json.dumps({**json.loads(stale.read_text()), "cache_version": 0, "ceiling_angular": -1.0}))
+    assert main([*args, "--ceiling"]) == 0  # an old cache is measured again, not trusted
+    np.testing.assert_allclose(json.loads(stale.read_text())["ceiling_angular"], float(rows[0]["ceiling_angular"]), rtol=1e-6)
     assert main(args) == 0  # without --ceiling the report says how to measure it
     rmse = next(f for f in json.loads((study / "summary.json").read_text())["findings"] if f["key"] == "rmse")
     assert rmse["values"]["ceiling"] is None and "--ceiling" in rmse["explanation"]

@@ -3,7 +3,8 @@
 For every subject assisted by the simulated human, ``tandem learnability`` on its two figure-8
 experimental sessions: how far any learner of the 20-D feature gets, trained in-distribution.
 The report's RMSE finding then says whether the paper's bound was reachable on this data at all.
-Each subject's result is cached beside its logs (a finished subject's logs never change).
+Each subject's result is cached beside its logs (a finished subject's logs never change), with a
+version so that a changed measurement is not read from an old cache.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from console.study.protocol import subject_dir, write_json_atomic
 
 SESSIONS: tuple[str, ...] = ("session1_figure8", "session2_figure8")
 CACHE = "learnability.json"
+CACHE_VERSION = 1  # bump when chair_runtime.policy.learnability changes what it computes
 
 
 def subject_ceiling(directory: Path) -> dict:
@@ -26,9 +28,11 @@ def subject_ceiling(directory: Path) -> dict:
 
     cache = directory / CACHE
     if cache.exists():
-        return json.loads(cache.read_text())
+        cached = json.loads(cache.read_text())
+        if cached.pop("cache_version", None) == CACHE_VERSION:
+            return cached
     result = learnability([read_session(directory / f"{name}.mcap") for name in SESSIONS]).as_dict()
-    write_json_atomic(cache, result)
+    write_json_atomic(cache, {"cache_version": CACHE_VERSION, **result})
     return result
 
 
