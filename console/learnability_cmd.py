@@ -55,13 +55,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
+    import math
 
     from tqdm import tqdm
 
-    from chair_runtime.policy.learnability import n_fits
+    from chair_runtime.policy.learnability import MIN_FOLDS, n_fits
     from chair_runtime.policy.training import learnability
     from chair_runtime.recording import read_session
+    from map_tools.errors import InputError
 
+    if args.folds < MIN_FOLDS:
+        raise InputError(f"--folds: must be at least {MIN_FOLDS}, got {args.folds}")
+    if not (math.isfinite(args.block) and args.block > 0):
+        raise InputError(f"--block: must be > 0 seconds, got {args.block:g}")
     logs = [read_session(path) for path in args.sessions]
     with tqdm(total=n_fits(args.folds, True), desc="fits", unit="fit", file=sys.stderr,
               disable=True if args.no_progress or args.json else None) as bar:

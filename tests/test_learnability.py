@@ -93,3 +93,15 @@ def test_cli_reports_every_row_and_refuses_unassisted_sessions(tmp_path: Path, c
     assert "ceiling" in text and "with_aim" in text and f"{N_LAP_SAMPLES} lap samples" in text
     assert main(["learnability", str(none)]) == 2
     assert "human assistance" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["--folds", "1"], "--folds: must be at least 2"), (["--block", "0"], "--block: must be > 0"),
+     (["--block", "1000"], "fill only 1 of 5 folds of 1000 s blocks")],
+)
+def test_cli_names_the_bad_option(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str) -> None:
+    demo = tmp_path / "demo.mcap"
+    tiny_session(demo, seed=0)
+    assert main(["learnability", str(demo), "--no-progress", *args]) == 2
+    assert message in capsys.readouterr().err

@@ -223,6 +223,10 @@ def learnability(
         groups.append(np.full(rows.size, k))
     t, group = np.concatenate(times), np.concatenate(groups)
     folds = block_folds(t, group, block_s=block_s, n_folds=n_folds)
+    filled = int(np.unique(folds).size)
+    if filled < n_folds:
+        raise InputError(f"the laps' {t.size} samples fill only {filled} of {n_folds} folds of {block_s:g} s blocks; "
+                         "use shorter blocks or fewer folds")
     return assess_learnability(
         np.vstack(features), np.vstack(commands), folds, aim=np.vstack(aims), block_s=block_s, on_fit=on_fit
     )
