@@ -10,7 +10,7 @@ import pytest
 
 from chair_runtime.metrics import replay_features
 from chair_runtime.policy import FeatureOptions, load_model
-from chair_runtime.policy.training import SCORE_KEYS, demonstration, lap_mask
+from chair_runtime.policy.training import BASELINE_KEYS, SCORE_KEYS, RidgeBaseline, demonstration, lap_mask
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import read_session
 from console.cli import main
@@ -135,6 +135,38 @@ def test_evaluate_reports_per_lap_and_pooled_scores(
     # the table form prints both laps and the pooled row
     code, stdout, _ = tandem(capsys, "evaluate", path, runs["later"])
     assert code == 0 and "rmse lin" in stdout and any(line.split()[:1] == ["all"] for line in stdout.splitlines())
+
+
+def test_evaluate_baseline_is_sklearns_ridge_on_the_models_own_rows(
+    runs: dict[str, Path], model: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sklearn.linear_model import Ridge
+    from sklearn.preprocessing import StandardScaler
+
+    code, stdout, stderr = tandem(capsys, "evaluate", model, runs["later"], "--json", "--baseline")
+    assert code == 0, stderr
+    report = json.loads(stdout)
+    for row in (*report["laps"], report["overall"]):
+        assert set(BASELINE_KEYS) <= set(row)
+    # reference: standardise the model's training rows by hand, fit sklearn's Ridge, replay
+    policy, log = load_model(model), read_session(runs["later"])
+    scaler = StandardScaler().fit(policy.training_features)
+    ridge = Ridge(alpha=RidgeBaseline.ALPHA).fit(scaler.transform(policy.training_features), policy.gp.Y_train_)
+    features = replay_features(log, policy.feature_options)
+    ok = np.isfinite(features).all(axis=1)
+    pred = np.zeros((features.shape[0], 2))
+    pred[ok] = np.clip(ridge.predict(scaler.transform(features[ok])), -1.0, 1.0)
+    t, hip2 = log.haptics["t"], log.haptics["hip2"]
+    inside = (t >= 0.5) & (t <= 9.0)
+    want = np.sqrt(np.mean((pred[inside] - hip2[inside]) ** 2, axis=0))
+    np.testing.assert_allclose([report["overall"][k] for k in BASELINE_KEYS], want, rtol=1e-9)
+    # the model's own numbers do not change with the baseline beside them, nor without it
+    code, stdout, _ = tandem(capsys, "evaluate", model, runs["later"], "--json")
+    plain = json.loads(stdout)
+    assert not set(BASELINE_KEYS) & set(plain["overall"])
+    assert {k: plain["overall"][k] for k in SCORE_KEYS} == {k: report["overall"][k] for k in SCORE_KEYS}
+    code, stdout, _ = tandem(capsys, "evaluate", model, runs["later"], "--baseline")
+    assert code == 0 and "ridge ang" in stdout
 
 
 def test_a_session_without_assistance_is_refused_and_out_is_untouched(
