@@ -241,6 +241,10 @@ def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> 
     for f in summary["findings"]:
         assert f["simulation"] in report  # the table is rendered from summary.json
         assert any(ch.isdigit() for ch in f["simulation"])
+    evals = pd.read_csv(study / "model_eval.csv")
+    assert evals[["rmse_linear_ridge", "rmse_angular_ridge"]].notna().all().all()  # the baseline beside the GP
+    rmse = next(f for f in summary["findings"] if f["key"] == "rmse")["values"]
+    np.testing.assert_allclose(rmse["ridge_median"]["angular"], evals["rmse_angular_ridge"].median(), rtol=1e-9)
     lap_time = next(f for f in summary["findings"] if f["key"] == "lap_time")["values"]
     hhi = [float(r["lap_time_s"]) for r in rows if r["group"] == "HHI" and r["status"] == "completed"]
     np.testing.assert_allclose(lap_time["mean_HHI"], np.mean(hhi), rtol=1e-9)
@@ -253,19 +257,29 @@ def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> 
 @pytest.mark.slow
 def test_resume_rescores_a_subject_scored_by_an_older_version(study: Path) -> None:
     # A done.json from before FU_device existed: the subject is scored again from its logs (the
-    # same numbers as the other lap columns say), not driven again and not left with NaN.
-    before = _rows(study / "laps.csv")
+    # same numbers as the other lap columns say), not driven again and not left with NaN; likewise an
+    # HHI subject scored before the ridge baseline existed.
     path = subject_dir(study, 1) / DONE_FILE
     record = json.loads(path.read_text())
     for row in record["laps"]:
         del row["FU_device"]
     path.write_text(json.dumps(record))
+    hhi = next(k for k in range(4) if json.loads((subject_dir(study, k) / DONE_FILE).read_text())["model_eval"])
+    hhi_path = subject_dir(study, hhi) / DONE_FILE
+    hhi_record = json.loads(hhi_path.read_text())
+    for row in hhi_record["model_eval"]:  # from before the ridge baseline existed
+        del row["rmse_angular_ridge"]
+    hhi_path.write_text(json.dumps(hhi_record))
+    laps_before, evals_before = pd.read_csv(study / "laps.csv"), pd.read_csv(study / "model_eval.csv")
     logs = {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")}
     assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--no-progress",
                  "--no-figures"]) == 0
     assert {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")} == logs  # not redriven
     assert all("FU_device" in row for row in json.loads(path.read_text())["laps"])
-    assert _rows(study / "laps.csv") == before
+    assert all("rmse_angular_ridge" in row for row in json.loads(hhi_path.read_text())["model_eval"])
+    # equal up to the last bits of a GP replay in another process (BLAS warm-up)
+    pd.testing.assert_frame_equal(pd.read_csv(study / "laps.csv"), laps_before, rtol=1e-9)
+    pd.testing.assert_frame_equal(pd.read_csv(study / "model_eval.csv"), evals_before, rtol=1e-9)
 
 
 @pytest.mark.slow

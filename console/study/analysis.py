@@ -45,7 +45,8 @@ def laps_columns() -> tuple[str, ...]:
 
 
 EVAL_COLUMNS: tuple[str, ...] = ("subject", "feedback", "session", "track", "lap", "trial", "n_samples",
-                                 "rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
+                                 "rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model",
+                                 "rmse_linear_ridge", "rmse_angular_ridge")
 
 
 def trial_number(session: int, track: str, lap: int) -> int:
@@ -80,7 +81,7 @@ def subject_results(plan, directory: Path, policy) -> tuple[list[dict], list[dic
         events = {ev.lap: ev for ev in log.laps}
         scores = {}
         if plan.group == "HHI" and log.laps:
-            scores = {s.lap: s for s in evaluate(policy, [log])[0]}
+            scores = {s.lap: s for s in evaluate(policy, [log], baseline=True)[0]}
         feedback = FEEDBACK_CODE[spec.feedback]
         k = spec.session_index
         for lap in range(1, spec.laps + 1):
@@ -96,7 +97,9 @@ def subject_results(plan, directory: Path, policy) -> tuple[list[dict], list[dic
                               "lap": lap, "trial": trial, "n_samples": score.n_samples,
                               "rmse_linear": score.rmse_linear, "rmse_angular": score.rmse_angular,
                               "assist_magnitude_human": score.assist_magnitude_human,
-                              "assist_magnitude_model": score.assist_magnitude_model})
+                              "assist_magnitude_model": score.assist_magnitude_model,
+                              "rmse_linear_ridge": score.rmse_linear_ridge,
+                              "rmse_angular_ridge": score.rmse_angular_ridge})
             row["collisions"] = events[lap].collisions if lap in events else math.nan
             row["file"] = f"subjects/{plan.subject:02d}/{spec.name}.mcap"
             laps.append({key: (math.nan if row.get(key) is None else row[key]) for key in laps_columns()})

@@ -170,13 +170,15 @@ def load_done(root: Path, subject: int) -> dict | None:
 
 
 def rescore_if_stale(plan: SubjectPlan, root: Path, record: dict) -> dict:
-    """A finished subject scored by an older tandem (a lap-table column missing) is scored again
-    from its session logs and model, and its done.json rewritten; the driving is not redone."""
+    """A finished subject scored by an older tandem (a lap-table or model-evaluation column
+    missing) is scored again from its session logs and model, and its done.json rewritten; the
+    driving is not redone."""
     from chair_runtime.policy import load_model
-    from console.study.analysis import laps_columns, subject_results
+    from console.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
 
     rows = record.get("laps") or [{}]
-    if all(set(laps_columns()) <= set(row) for row in rows):
+    evals = record.get("model_eval") or []
+    if all(set(laps_columns()) <= set(row) for row in rows) and all(set(EVAL_COLUMNS) <= set(row) for row in evals):
         return record
     d = subject_dir(root, plan.subject)
     try:

@@ -176,6 +176,12 @@ def findings(laps, evals, anova, mixed, ceilings: Sequence[Mapping] | None = Non
             for axis in ("linear", "angular"))
         agree = max(worst.values()) < RMSE_BOUND
         ceiling = _ceiling_summary(ceilings) if ceilings else None
+        # the linear baseline on the same lap: does the GP's non-linearity pay for itself?
+        ridge_subject = evals.groupby("subject")[["rmse_linear_ridge", "rmse_angular_ridge"]].median()
+        ridge = {axis: float(evals[f"rmse_{axis}_ridge"].median()) for axis in ("linear", "angular")}
+        gp_median = {axis: float(evals[f"rmse_{axis}"].median()) for axis in ("linear", "angular")}
+        ridge_wins = {axis: int((ridge_subject[f"rmse_{axis}_ridge"] < per_subject[f"rmse_{axis}"]).sum())
+                      for axis in ("linear", "angular")}
         out.append({
             "key": "rmse", "finding": "model RMSE against the human < 0.06 on both tracks (Fig. 7)",
             "paper": "< 0.06 for linear and angular on both tracks",
@@ -184,9 +190,13 @@ def findings(laps, evals, anova, mixed, ceilings: Sequence[Mapping] | None = Non
                            f"(figure 8 / rectangle); pooled mean linear {_g(overall['linear'])}, "
                            f"angular {_g(overall['angular'])}; per lap {spread}; subjects whose median lap is "
                            f"< {RMSE_BOUND}: linear {under['linear']}, angular {under['angular']}, both "
-                           f"{under['both']} of {under['subjects']}"),
+                           f"{under['both']} of {under['subjects']}; ridge regression on the same lap: per-lap median "
+                           f"linear {_g(ridge['linear'])}, angular {_g(ridge['angular'])} (GP {_g(gp_median['linear'])}, "
+                           f"{_g(gp_median['angular'])}), lower than the GP's for linear {ridge_wins['linear']}, angular "
+                           f"{ridge_wins['angular']} of {under['subjects']} subjects"),
             "agree": bool(agree), "values": {"worst_trial_mean": worst, "mean": overall, "lap_quartiles": quartiles,
-                                             "subjects_under_bound": under, "ceiling": ceiling},
+                                             "subjects_under_bound": under, "ceiling": ceiling,
+                                             "ridge_median": ridge, "ridge_lower_for_subjects": ridge_wins},
             "explanation": _rmse_explanation(bool(agree), ceiling),
         })
         mag = {track: float(evals.loc[evals["track"] == track, "assist_magnitude_human"].mean())
