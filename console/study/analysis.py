@@ -238,7 +238,8 @@ def condition_means(laps, measures: Sequence[str] = MEASURES):
 
 def per_trial(evals):
     """Figs. 7–8: per trial and track, mean and sd over HHI subjects of RMSE and assistance magnitude."""
-    cols = ["rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model"]
+    cols = ["rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model",
+            "rmse_linear_ridge", "rmse_angular_ridge"]
     g = evals.groupby(["trial", "track"])[cols]
     return g.mean().add_suffix("_mean").join(g.std().add_suffix("_sd")).reset_index()
 

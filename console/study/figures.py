@@ -54,10 +54,11 @@ def bar_figure(means, measures: tuple[str, ...], path: Path, title: str) -> Path
 
 
 def trial_figure(trials, path: Path) -> Path:
-    """Fig. 7: RMSE of the model against the human per trial (mean ± sd over HHI subjects)."""
+    """Fig. 7: RMSE of the model against the human per trial (mean ± sd over HHI subjects), with
+    the ridge baseline on the same lap dotted beside it."""
     from console.study.protocol import LAPS_PER_SESSION
 
-    fig, axes = _figure(9, 4)
+    fig, axes = _figure(9, 5)
     ax = axes[0][0]
     for axis, marker in (("linear", "o"), ("angular", "s")):
         for track, colour in (("figure8", "#d62728"), ("rectangle", "#1f77b4")):
@@ -66,10 +67,13 @@ def trial_figure(trials, path: Path) -> Path:
             ax.errorbar(d["trial"], d[f"rmse_{axis}_mean"], yerr=d[f"rmse_{axis}_sd"], fmt=marker + "-",
                         color=colour, alpha=0.85 if axis == "linear" else 0.55, capsize=2,
                         label=f"{axis}, {track}")
+            # the linear baseline fit on the same lap (tandem evaluate --baseline), mean only
+            ax.plot(d["trial"], d[f"rmse_{axis}_ridge_mean"], ls=":", marker="x", ms=4, color=colour,
+                    alpha=0.85 if axis == "linear" else 0.55, label=f"{axis}, {track}, ridge baseline")
     ax.axhline(0.06, ls="--", color="k", lw=0.8, label="paper's bound 0.06")
     ax.set_xlabel("trial (lap of the experiment)")
     ax.set_ylabel("RMSE (model vs human HIP2)")
-    ax.legend(fontsize=8, ncol=3)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, ncol=3, loc="outside lower center")
     ax.grid(alpha=0.3)
     fig.suptitle("Fig. 7: model estimation error over the trials (HHI group)")
     return _save(fig, path)
