@@ -98,12 +98,16 @@ def _boosting() -> object:
     return HistGradientBoostingRegressor(max_iter=300, random_state=0)
 
 
-def _ridge() -> object:
+RIDGE_ALPHA = 1.0
+
+
+def ridge_regressor() -> object:
+    """Standardised ridge regression: the linear learner here and the baseline of ``tandem evaluate``."""
     from sklearn.linear_model import Ridge
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    return make_pipeline(StandardScaler(), Ridge(alpha=1.0))
+    return make_pipeline(StandardScaler(), Ridge(alpha=RIDGE_ALPHA))
 
 
 @dataclass(frozen=True)
@@ -157,7 +161,7 @@ def assess_learnability(
         n_folds=int(np.unique(folds).size),
         block_s=float(block_s),
         ceiling=cross_validated_rmse(F, Y, folds, _boosting, on_fit=on_fit),
-        linear=cross_validated_rmse(F, Y, folds, _ridge, on_fit=on_fit),
+        linear=cross_validated_rmse(F, Y, folds, ridge_regressor, on_fit=on_fit),
         with_aim=with_aim,
         target_std=Y.std(axis=0),
     )

@@ -21,7 +21,13 @@ import numpy as np
 from chair_runtime.metrics import replay_features, rmse_per_axis, window_mask
 from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.policy.learnability import Learnability, assess_learnability, block_folds
+from chair_runtime.policy.learnability import (
+    RIDGE_ALPHA,
+    Learnability,
+    assess_learnability,
+    block_folds,
+    ridge_regressor,
+)
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import SessionLog
@@ -146,14 +152,10 @@ class RidgeBaseline:
     of the 24-subject study it beats the one-lap GP on the angular axis for all 12.
     """
 
-    ALPHA = 1.0
+    ALPHA = RIDGE_ALPHA
 
     def __init__(self, policy: AssistancePolicy) -> None:
-        from sklearn.linear_model import Ridge
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
-
-        self.model = make_pipeline(StandardScaler(), Ridge(alpha=self.ALPHA))
+        self.model = ridge_regressor()
         self.model.fit(policy.training_features, policy.gp.Y_train_)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
@@ -225,22 +227,24 @@ def evaluate(
         _require_human_laps(log, "evaluation against the assistant")
         features = replay_features(log, policy.feature_options)
         predicted = policy.predict(features)
-        based = ridge.predict(features) if ridge is not None else np.full_like(predicted, np.nan)
+        based = ridge.predict(features) if ridge is not None else None
         actual = np.asarray(log.haptics["hip2"], dtype=float)
         t = np.asarray(log.haptics["t"], dtype=float)
         for ev in sorted(log.laps, key=lambda e: e.t):
             m = window_mask(t, (ev.start_t, ev.t))
             if m.sum() < 1:
                 raise InputError(f"{log.path}: lap {ev.lap} [{ev.start_t:g}, {ev.t:g}] s holds no haptics samples")
-            laps.append(_score(str(log.path), ev.lap, ev.track, predicted[m], actual[m], based[m] if ridge else None))
+            laps.append(_score(str(log.path), ev.lap, ev.track, predicted[m], actual[m],
+                               based[m] if based is not None else None))
         m = lap_mask(log)
         pooled_pred.append(predicted[m])
-        pooled_base.append(based[m])
         pooled_true.append(actual[m])
+        if based is not None:
+            pooled_base.append(based[m])
     files = sorted({str(log.path) for log in logs})
     tracks = sorted({s.track for s in laps})
     overall = _score(",".join(files), None, ",".join(tracks), np.vstack(pooled_pred), np.vstack(pooled_true),
-                     np.vstack(pooled_base) if ridge else None)
+                     np.vstack(pooled_base) if pooled_base else None)
     return laps, overall
 
 
