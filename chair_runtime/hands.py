@@ -19,17 +19,16 @@ exact LTI transition and single-steps only the ticks where one of those acts.
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.negotiation import (
     WORKSPACE_BOUND,
     AffineRecurrence,
-    FeedbackCondition,
     NegotiationParams,
     NegotiationState,
     check_number,
@@ -47,14 +46,6 @@ from map_tools.errors import InputError
 NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)
 _POSITIONS = [NIP, HIP1, HIP2]
 GRIP_LEVELS = 20  # assistant grip is quantised to 1/20
-
-
-class AssistantMode(enum.Enum):
-    """Who holds HIP₂."""
-
-    HUMAN = "human"  # HHI: a second device driven by the assistant's hand, feeling −F_H2N
-    POLICY = "policy"  # HRI: the device is off; the policy's command is x_HIP2 (velocity given)
-    NONE = "none"  # no assistant: the HIP₂ spring is absent and the NIP follows the user alone
 
 
 @dataclass(frozen=True)
@@ -117,10 +108,10 @@ class CoupledHaptics:
         user: HandParams | None = None,
         assistant_hand: HandParams | None = None,
         device: DeviceParams | None = None,
-        assistant: AssistantMode = AssistantMode.HUMAN,
+        assistant: AssistSource = AssistSource.HUMAN,
     ):
-        if not isinstance(assistant, AssistantMode):
-            raise InputError(f"assistant: must be an AssistantMode, got {assistant!r}")
+        if not isinstance(assistant, AssistSource):
+            raise InputError(f"assistant: must be an AssistSource, got {assistant!r}")
         self.params = params if params is not None else NegotiationParams()
         self.user = user if user is not None else HandParams()
         self.assistant_hand = assistant_hand if assistant_hand is not None else HandParams()
@@ -128,8 +119,8 @@ class CoupledHaptics:
         self.assistant = assistant
         self._s = np.zeros((6, 2))
         self._grip = 1.0
-        self._recurrences: dict[tuple[FeedbackCondition, float], AffineRecurrence] = {}
-        self._force_matrices: dict[FeedbackCondition, np.ndarray] = {}
+        self._recurrences: dict[tuple[Feedback, float], AffineRecurrence] = {}
+        self._force_matrices: dict[Feedback, np.ndarray] = {}
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -156,20 +147,20 @@ class CoupledHaptics:
         self._s = np.zeros((6, 2))
         self._s[NIP] = np.clip(as_vec2(nip, "nip"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
         self._s[HIP1] = np.clip(as_vec2(hip1, "hip1"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
-        if self.assistant is not AssistantMode.NONE:
+        if self.assistant is not AssistSource.NONE:
             self._s[HIP2] = np.clip(as_vec2(hip2, "hip2"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
 
     # -- the model (shape-agnostic in the trailing axes) ------------------------------------
-    def _forces(self, s: np.ndarray, feedback: FeedbackCondition):
+    def _forces(self, s: np.ndarray, feedback: Feedback):
         """Eq. 1 and the rendered forces (before the clamp) at state ``s``."""
         p = self.params
         f_h1n, f_h2n, f_on = coupling_forces(
             p, s[HIP1], s[HIP1_VEL], s[HIP2], s[HIP2_VEL], s[NIP], s[NIP_VEL]
         )
-        if self.assistant is AssistantMode.NONE:
+        if self.assistant is AssistSource.NONE:
             f_h2n = np.zeros_like(f_h2n)
         f_d1, f_d2 = rendered_forces(p, feedback, s[HIP1], s[HIP1_VEL], f_h1n, f_h2n)
-        if self.assistant is not AssistantMode.HUMAN:  # nothing renders on an absent / off device
+        if self.assistant is not AssistSource.HUMAN:  # nothing renders on an absent / off device
             f_d2 = np.zeros_like(f_d2)
         return f_h1n, f_h2n, f_on, f_d1, f_d2
 
@@ -184,14 +175,14 @@ class CoupledHaptics:
         nip, nip_vel = semi_implicit_euler(s[NIP], s[NIP_VEL], (f_h1n + f_h2n + f_on) / p.mass, p.dt)
         a1 = self._device_accel(self.user, u[0], s[HIP1], s[HIP1_VEL], f_d1)
         hip1, hip1_vel = semi_implicit_euler(s[HIP1], s[HIP1_VEL], a1, p.dt)
-        if self.assistant is AssistantMode.HUMAN:
+        if self.assistant is AssistSource.HUMAN:
             a2 = self._device_accel(self._gripping_hand(), u[1], s[HIP2], s[HIP2_VEL], f_d2)
             hip2, hip2_vel = semi_implicit_euler(s[HIP2], s[HIP2_VEL], a2, p.dt)
         else:  # held: the policy's command for this control tick, or 0 without an assistant
             hip2, hip2_vel = s[HIP2], s[HIP2_VEL]
         return np.stack([nip, nip_vel, hip1, hip1_vel, hip2, hip2_vel])
 
-    def _linear_step(self, feedback: FeedbackCondition):
+    def _linear_step(self, feedback: Feedback):
         def step(s: np.ndarray, u: np.ndarray) -> np.ndarray:
             return self._integrate(s, u, *self._forces(s, feedback))
 
@@ -204,7 +195,7 @@ class CoupledHaptics:
         h = self.assistant_hand
         return HandParams(stiffness=h.stiffness * self._grip, damping=h.damping * self._grip)
 
-    def _recurrence(self, feedback: FeedbackCondition) -> AffineRecurrence:
+    def _recurrence(self, feedback: Feedback) -> AffineRecurrence:
         key = (feedback, self._grip)
         rec = self._recurrences.get(key)
         if rec is None:
@@ -226,16 +217,16 @@ class CoupledHaptics:
         """(2, 2) held inputs (intent1, intent2); in POLICY mode also writes x_HIP2, v_HIP2."""
         u = np.zeros((2, 2))
         u[0] = as_vec2(intent1, "intent1")
-        if self.assistant is AssistantMode.HUMAN:
+        if self.assistant is AssistSource.HUMAN:
             u[1] = as_vec2(intent2, "intent2")
-        elif self.assistant is AssistantMode.POLICY:
+        elif self.assistant is AssistSource.LEARNED:
             if hip2_vel is None:
                 raise InputError("hip2_vel: required in POLICY mode (finite difference of the policy command)")
             self._s[HIP2] = np.clip(as_vec2(intent2, "intent2"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
             self._s[HIP2_VEL] = as_vec2(hip2_vel, "hip2_vel")
         return u
 
-    def _step(self, u: np.ndarray, feedback: FeedbackCondition) -> CoupledState:
+    def _step(self, u: np.ndarray, feedback: Feedback) -> CoupledState:
         lim = self.params.force_limit
         f_h1n, f_h2n, f_on, f_d1, f_d2 = self._forces(self._s, feedback)
         f_d1, f_d2 = clamp_force(f_d1, lim), clamp_force(f_d2, lim)
@@ -261,7 +252,7 @@ class CoupledHaptics:
         self,
         intent1: npt.ArrayLike,
         intent2: npt.ArrayLike | None,
-        feedback: FeedbackCondition,
+        feedback: Feedback,
         *,
         hip2_vel: npt.ArrayLike | None = None,
         assistant_grip: float = 1.0,
@@ -275,7 +266,7 @@ class CoupledHaptics:
         n_steps: int,
         intent1: npt.ArrayLike,
         intent2: npt.ArrayLike | None,
-        feedback: FeedbackCondition,
+        feedback: Feedback,
         *,
         hip2_vel: npt.ArrayLike | None = None,
         assistant_grip: float = 1.0,
@@ -303,7 +294,7 @@ class CoupledHaptics:
             hip2=self._s[HIP2].copy(), hip2_vel=self._s[HIP2_VEL].copy(),
         )
 
-    def _constrained_step(self, rec: AffineRecurrence, u: np.ndarray, feedback: FeedbackCondition):
+    def _constrained_step(self, rec: AffineRecurrence, u: np.ndarray, feedback: Feedback):
         """The one-step map with clamp and end stops, as matrices: equal to ``_step``, ~10× cheaper.
 
         Everything in a tick is linear except two corrections, both exact:
@@ -320,7 +311,7 @@ class CoupledHaptics:
         lim2 = math.inf if lim is None else lim * lim
         dt, mass = self.params.dt, self.device.mass
         dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
-        human = self.assistant is AssistantMode.HUMAN
+        human = self.assistant is AssistSource.HUMAN
 
         def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
             # Scalar element updates and a Python max: on (6, 2) arrays numpy's per-call overhead,
@@ -356,7 +347,7 @@ class CoupledHaptics:
 
         return single
 
-    def _force_matrix(self, feedback: FeedbackCondition) -> np.ndarray:
+    def _force_matrix(self, feedback: Feedback) -> np.ndarray:
         """(5, 6): F_H1N, F_H2N, F_ON, F_d1, F_d2 (pre-clamp) as linear maps of the state, per axis.
 
         ``_forces`` applied to the identity, so the equations are written once; cached per condition.
@@ -366,11 +357,11 @@ class CoupledHaptics:
             m = self._force_matrices[feedback] = np.stack(self._forces(np.eye(6), feedback))
         return m
 
-    def _render_rows(self, feedback: FeedbackCondition) -> np.ndarray:
+    def _render_rows(self, feedback: Feedback) -> np.ndarray:
         """(2, 6): rows giving the rendered forces f_d1, f_d2 (pre-clamp) as linear maps of the state."""
         return self._force_matrix(feedback)[3:]
 
-    def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: FeedbackCondition) -> np.ndarray:
+    def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: Feedback) -> np.ndarray:
         """(k,) steps in which the clamp or an end stop would act (both are no-ops otherwise)."""
         hits = np.abs(ends[:, ::2]).max(axis=(1, 2)) > WORKSPACE_BOUND  # rows NIP, HIP1, HIP2
         lim = self.params.force_limit
@@ -383,7 +374,7 @@ class CoupledHaptics:
         self,
         intent1: npt.ArrayLike,
         intent2: npt.ArrayLike | None,
-        feedback: FeedbackCondition,
+        feedback: Feedback,
         *,
         hip2_vel: npt.ArrayLike | None = None,
     ) -> np.ndarray:
@@ -399,7 +390,7 @@ class CoupledHaptics:
         rec = self._recurrence(feedback)
         m = rec.matrix
         a, b = m[:6, :6], m[:6, 6:]
-        if self.assistant is AssistantMode.HUMAN:
+        if self.assistant is AssistSource.HUMAN:
             return np.linalg.solve(np.eye(6) - a, b @ u)
         # HIP₂ rows are identity (held): solve for the other four with HIP₂ as an input
         free = [NIP, NIP_VEL, HIP1, HIP1_VEL]

@@ -42,12 +42,15 @@ from multiprocessing import shared_memory
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.hands import AssistantMode, CoupledHaptics, CoupledState, HandParams
-from chair_runtime.negotiation import FeedbackCondition, NegotiationParams, velocity_command
+from chair_runtime.control import applied_command
+from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
+from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.negotiation import NegotiationParams, velocity_command
+from chair_runtime.periodic import run_periodic
 from map_tools.errors import InputError
 
-MODES: tuple[AssistantMode, ...] = tuple(AssistantMode)  # coded by index in the records
-FEEDBACKS: tuple[FeedbackCondition, ...] = tuple(FeedbackCondition)
+MODES: tuple[AssistSource, ...] = tuple(AssistSource)  # coded by index in the records
+FEEDBACKS: tuple[Feedback, ...] = tuple(Feedback)
 STATE_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(CoupledState))
 
 INPUT_FIELDS: tuple[tuple[str, int], ...] = (
@@ -283,6 +286,39 @@ def apply_scheduling(config: HapticProcessConfig) -> dict[str, int]:
     return granted
 
 
+class NegotiationTick:
+    """What the 1 kHz loop does with its inputs, wherever it runs (its own process, or inline).
+
+    A mode switch keeps the devices where they are; a released assistant's hand lets go of her
+    device (grip 0, target where it is); only the policy's HIP₂ carries a given velocity."""
+
+    def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistSource,
+                 params: NegotiationParams | None = None) -> None:
+        self.user, self.assistant_hand, self.params = user, assistant_hand, params
+        self.haptics = self._new(mode)
+
+    def _new(self, mode: AssistSource) -> CoupledHaptics:
+        return CoupledHaptics(self.params, assistant=mode, user=self.user, assistant_hand=self.assistant_hand)
+
+    @property
+    def mode(self) -> AssistSource:
+        return self.haptics.assistant
+
+    def __call__(self, *, mode: AssistSource, intent1: np.ndarray, intent2: np.ndarray, grip: float,
+                 hip2_vel: np.ndarray | None, feedback: Feedback, assistant_released: bool,
+                 n_steps: int = 1) -> CoupledState:
+        if mode is not self.haptics.assistant:
+            old, self.haptics = self.haptics, self._new(mode)
+            self.haptics.reset(nip=old.nip, hip1=old.hip1, hip2=old.hip2)
+        if mode is AssistSource.HUMAN and assistant_released:
+            intent2, grip = self.haptics.hip2, 0.0  # hands off: the device is let go
+        if mode is not AssistSource.LEARNED:
+            hip2_vel = None
+        if n_steps == 1:
+            return self.haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
+        return self.haptics.advance(n_steps, intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
+
+
 # --- the loop (the child process) --------------------------------------------------------------
 
 
@@ -292,12 +328,10 @@ class HapticLoop:
     Pure of clocks: ``tick(now)`` takes the time, so it can be driven in-process too."""
 
     def __init__(self, channel: HapticChannel, *, user: HandParams, assistant_hand: HandParams,
-                 mode: AssistantMode, parent_pid: int | None, input_timeout_s: float,
+                 mode: AssistSource, parent_pid: int | None, input_timeout_s: float,
                  granted: Mapping[str, int] | None = None, params: NegotiationParams | None = None) -> None:
         self.channel = channel
-        self.user, self.assistant_hand = user, assistant_hand
-        self.params = params
-        self.haptics = self._new(mode)
+        self.negotiate = NegotiationTick(user=user, assistant_hand=assistant_hand, mode=mode, params=params)
         self.parent_pid = parent_pid
         self.input_timeout_s = float(input_timeout_s)
         self.stop = threading.Event()
@@ -311,9 +345,6 @@ class HapticLoop:
             self._outv[key][0] = value
         self._seen: int | None = None
         self._last_input = -math.inf
-
-    def _new(self, mode: AssistantMode) -> CoupledHaptics:
-        return CoupledHaptics(self.params, assistant=mode, user=self.user, assistant_hand=self.assistant_hand)
 
     def tick(self, now: float) -> None:
         if self.channel.stop_requested or (self.parent_pid is not None and os.getppid() != self.parent_pid):
@@ -332,36 +363,24 @@ class HapticLoop:
             out["errors"][0] += 1.0
         out["command"][:] = command
         out["inputs_stale"][0] = float(stale)
-        out["mode"][0] = MODES.index(self.haptics.assistant)
+        out["mode"][0] = MODES.index(self.negotiate.mode)
         self.channel.outputs.write(self._out)
 
     def _step(self, *, stopped: bool) -> np.ndarray:
         v = self._inv
-        mode = MODES[int(v["mode"][0])]
-        if mode is not self.haptics.assistant:  # a mode switch keeps the devices where they are
-            old, self.haptics = self.haptics, self._new(mode)
-            self.haptics.reset(nip=old.nip, hip1=old.hip1, hip2=old.hip2)
-        intent2, grip, hip2_vel = v["intent2"], float(v["grip"][0]), None
-        if mode is AssistantMode.HUMAN and v["assistant_released"][0]:
-            intent2, grip = self.haptics.hip2, 0.0  # hands off: the device is let go
-        elif mode is AssistantMode.POLICY:
-            hip2_vel = v["hip2_vel"]
-        h = self.haptics.step(v["intent1"], intent2, FEEDBACKS[int(v["feedback"][0])],
-                              hip2_vel=hip2_vel, assistant_grip=grip)
+        h = self.negotiate(mode=MODES[int(v["mode"][0])], intent1=v["intent1"], intent2=v["intent2"],
+                           grip=float(v["grip"][0]), hip2_vel=v["hip2_vel"], feedback=FEEDBACKS[int(v["feedback"][0])],
+                           assistant_released=bool(v["assistant_released"][0]))
         out = self._outv
         for name in STATE_FIELDS:
             out[name][:] = getattr(h, name)
-        if stopped or v["chair_stopped"][0]:
-            return np.zeros(2)
-        return velocity_command(h.nip)
+        return applied_command(velocity_command(h.nip), chair_stopped=stopped or bool(v["chair_stopped"][0]))
 
 
 def serve(channel_name: str, *, window: int, period_s: float, config: HapticProcessConfig,
-          user: HandParams, assistant_hand: HandParams, mode: AssistantMode, parent_pid: int,
+          user: HandParams, assistant_hand: HandParams, mode: AssistSource, parent_pid: int,
           params: NegotiationParams | None = None) -> None:
     """The child's main: attach, schedule, run the deadline loop until stopped or orphaned."""
-    from chair_runtime.runtime import run_periodic  # here, not at import: runtime imports this module
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the runtime stops us
     channel = HapticChannel.attach(channel_name, window=window, period_s=period_s)
     try:
@@ -378,7 +397,7 @@ def serve(channel_name: str, *, window: int, period_s: float, config: HapticProc
 class HapticProcess:
     """Starts, feeds, reads and stops the haptic loop's process (the runtime's handle on it)."""
 
-    def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistantMode,
+    def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistSource,
                  period_s: float = 1e-3, config: HapticProcessConfig | None = None,
                  params: NegotiationParams | None = None) -> None:
         self.config = config if config is not None else HapticProcessConfig()
@@ -443,7 +462,7 @@ class HapticProcess:
 
     # -- exchange -----------------------------------------------------------------------------------
     def send(self, *, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, grip: float,
-             hip2_vel: npt.ArrayLike | None, mode: AssistantMode, feedback: FeedbackCondition,
+             hip2_vel: npt.ArrayLike | None, mode: AssistSource, feedback: Feedback,
              chair_stopped: bool, assistant_released: bool) -> None:
         """Publish the latest inputs (one writer: call from one thread)."""
         v = self._inv
@@ -480,7 +499,7 @@ class HapticProcess:
         return self._outv["command"].copy()
 
     @property
-    def mode(self) -> AssistantMode:
+    def mode(self) -> AssistSource:
         """The mode the loop is running (a switch shows here once applied)."""
         return MODES[int(self._outv["mode"][0])]
 
@@ -505,3 +524,68 @@ class HapticProcess:
             return ("haptic process starting" if self._seen is None
                     else f"haptic process output stale ({age * 1e3:.0f} ms > {self.config.output_timeout_s * 1e3:.0f} ms)")
         return ""
+
+
+class InlineHaptics:
+    """The haptic loop stepped in the caller's thread when asked: the lockstep twin of
+    :class:`HapticProcess` (same exchange calls, same :class:`NegotiationTick`), so a test can drive
+    the live runtime tick for tick against the simulator. Never for a chair someone sits in."""
+
+    alive = True
+    pid = None
+    stats = None
+
+    def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistSource,
+                 params: NegotiationParams | None = None) -> None:
+        self.negotiate = NegotiationTick(user=user, assistant_hand=assistant_hand, mode=mode, params=params)
+        self._inputs: dict | None = None
+        self._state: CoupledState | None = None
+        self._command = np.zeros(2)
+        self._fresh = False
+
+    def start(self) -> None:
+        pass
+
+    def close(self, timeout_s: float = 0.0) -> None:
+        pass
+
+    def send(self, *, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, grip: float,
+             hip2_vel: npt.ArrayLike | None, mode: AssistSource, feedback: Feedback,
+             chair_stopped: bool, assistant_released: bool) -> None:
+        self._inputs = {"intent1": np.asarray(intent1, dtype=float),
+                        "intent2": np.zeros(2) if intent2 is None else np.asarray(intent2, dtype=float),
+                        "hip2_vel": None if hip2_vel is None else np.asarray(hip2_vel, dtype=float),
+                        "grip": grip, "mode": mode, "feedback": feedback,
+                        "chair_stopped": chair_stopped, "assistant_released": assistant_released}
+
+    def advance(self, n_steps: int) -> None:
+        """``n_steps`` haptic ticks on the inputs last sent (the exact multi-step transition)."""
+        if self._inputs is None:
+            raise RuntimeError("InlineHaptics.advance before any inputs were sent")
+        i = dict(self._inputs)
+        stopped = i.pop("chair_stopped")
+        self._state = self.negotiate(**i, n_steps=n_steps)
+        self._command = applied_command(velocity_command(self._state.nip), chair_stopped=stopped)
+        self._fresh = True
+
+    def receive(self) -> bool:
+        fresh, self._fresh = self._fresh, False
+        return fresh
+
+    def state(self) -> CoupledState | None:
+        return self._state
+
+    @property
+    def command(self) -> np.ndarray:
+        return self._command.copy()
+
+    @property
+    def mode(self) -> AssistSource:
+        return self.negotiate.mode
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+    def fault(self) -> str:
+        return ""
+

@@ -27,7 +27,6 @@ two cannot disagree; the fast path only runs while no clip or clamp would act.
 
 from __future__ import annotations
 
-import enum
 import math
 import numbers
 from collections.abc import Callable
@@ -37,18 +36,12 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from chair_runtime.modes import Feedback
 from map_tools.errors import InputError
 
 WORKSPACE_BOUND = 1.0  # normalised device / NIP range, per axis
 
 DeadbandMode = Literal["axis", "norm"]
-
-
-class FeedbackCondition(enum.Enum):
-    """What the user's device renders (paper §5.1)."""
-
-    HAPTIC = "H"  # F_d1 = −F_H1N: the user feels the partner through the NIP
-    NON_HAPTIC = "NH"  # F_d1 = −Kp_hn x_HIP1 − Kd_hn v_HIP1 (eq. 8): as if tied to the origin
 
 
 @dataclass(frozen=True)
@@ -113,19 +106,19 @@ def coupling_forces(
 
 def rendered_forces(
     p: NegotiationParams,
-    feedback: FeedbackCondition,
+    feedback: Feedback,
     hip1: np.ndarray,
     hip1_vel: np.ndarray,
     f_h1n: np.ndarray,
     f_h2n: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(F_d1, F_d2) before the clamp: H renders the reaction −F_HiN; NH ties HIP₁ to the origin (eq. 8)."""
-    if feedback is FeedbackCondition.HAPTIC:
+    if feedback is Feedback.HAPTIC:
         f_d1 = -f_h1n
-    elif feedback is FeedbackCondition.NON_HAPTIC:
+    elif feedback is Feedback.NONE:
         f_d1 = -p.kp_hn * hip1 - p.kd_hn * hip1_vel
     else:
-        raise InputError(f"feedback: must be a FeedbackCondition, got {feedback!r}")
+        raise InputError(f"feedback: must be a Feedback, got {feedback!r}")
     return f_d1, -f_h2n
 
 
@@ -309,7 +302,7 @@ class HapticNegotiation:
         hip1_vel: npt.ArrayLike,
         hip2: npt.ArrayLike,
         hip2_vel: npt.ArrayLike,
-        feedback: FeedbackCondition,
+        feedback: Feedback,
         *,
         assistant_active: bool = True,
     ) -> NegotiationState:
@@ -341,7 +334,7 @@ class HapticNegotiation:
         hip1_vel: npt.ArrayLike,
         hip2: npt.ArrayLike,
         hip2_vel: npt.ArrayLike,
-        feedback: FeedbackCondition,
+        feedback: Feedback,
         *,
         assistant_active: bool = True,
     ) -> NegotiationState:

@@ -14,12 +14,12 @@ import json
 import math
 import re
 from dataclasses import dataclass
-from enum import Enum
 from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.scan import LaserScan
 
 if TYPE_CHECKING:
@@ -60,17 +60,6 @@ class Message(BaseModel):
         schema = cls.model_json_schema()
         schema["$id"] = f"{cls.schema_name}/v{PROTOCOL_VERSION}"
         return schema
-
-
-class AssistSource(str, Enum):
-    NONE = "none"
-    HUMAN = "human"
-    LEARNED = "learned"
-
-
-class Feedback(str, Enum):
-    HAPTIC = "haptic"
-    NONE = "none"
 
 
 class SessionInfo(Message):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from chair_runtime.chair_io import ChairReading
 from chair_runtime.localisation.combiner import LaserCombiner, pose_at
 from chair_runtime.negotiation import DeadbandMode, velocity_command
 from chair_runtime.scan import LaserScan
@@ -248,6 +249,7 @@ class Ros2ChairIO:
     them in :meth:`stale_reason` (local time: the chair's header stamps may run on another clock)."""
 
     ODOM_HISTORY = 200  # ~4 s at 50 Hz: covers the oldest scan the combiner is given
+    ground_truth = False  # ``reading().pose`` is the odometry's: a real chair knows no truth
 
     def __init__(self, session: Any, topics: Ros2Topics | None = None, *,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -321,6 +323,20 @@ class Ros2ChairIO:
     def imu(self) -> ImuSample | None:
         with self._lock:
             return self._imu
+
+    def reading(self) -> ChairReading | None:
+        """Odometry in the chair layer's terms: its pose as the pose (no ground truth), the IMU's
+        yaw rate (odometry's ω without an IMU), no collisions or contact."""
+        odom, imu = self.odometry(), self.imu()
+        if odom is None:
+            return None
+        return ChairReading(stamp=odom.t, pose=odom.pose, velocity=odom.velocity, odometry_pose=odom.pose,
+                            odometry_velocity=odom.velocity,
+                            imu_yaw_rate=float(imu.yaw_rate if imu is not None else odom.velocity[1]),
+                            collisions=0, in_contact=False)
+
+    def advance(self, dt: float) -> None:
+        """Nothing to do: a real chair's world moves by itself."""
 
     @property
     def scans_received(self) -> int:

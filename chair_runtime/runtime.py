@@ -1,28 +1,27 @@
-"""The live chair runtime: real-time loops around the (simulated) chair, served over Zenoh.
+"""The live chair runtime: real-time loops around a chair, served over Zenoh.
 
-Three loops with absolute-deadline timing (sleep until the next period, never accumulate drift,
-skip — and count — deadlines missed by more than a period):
+The chair is whatever stands behind :class:`~chair_runtime.chair_io.ChairIO` — the simulated ARTA
+lab (:class:`~chair_runtime.sim.lab.SimChairIO`, the default) or a ROS 2 chair
+(:class:`~chair_runtime.ros2.Ros2ChairIO`) — and the control tick is the study's own
+:class:`~chair_runtime.control.ControlStep`. Three loops with absolute-deadline timing
+(:mod:`chair_runtime.periodic`):
 
 - **haptics, 1 kHz** — :class:`CoupledHaptics` (eq. 1–2 one tick at a time) in a process of its
   own (:mod:`chair_runtime.haptic_process`: no GIL shared with lasers and camera), fed through
   shared memory by an exchange thread here that owns the :class:`SafetySupervisor` decision at the
   same rate, so a stale assistant is released and a stale user stopped within a tick or so of the
   watchdog expiring, and a dead haptic process stops the chair;
-- **simulation, 40 Hz physics / 20 Hz control** — owns the chair, lasers, combiner, localiser and
-  the simulated people; publishes state (20 Hz), scan and particles (10 Hz) and laps;
-- **camera, 15 fps** — renders the front camera from the latest pose and publishes it as JPEG.
-
-With ``chair_io`` (a :class:`~chair_runtime.ros2.Ros2ChairIO`: a real chair through
-zenoh-bridge-ros2dds) the 40 Hz loop drives that chair instead of the simulation: it sends the
-negotiated command as cmd_vel (zero whenever the supervisor stops the chair or odometry / a laser
-goes stale), takes the bridged, merged laser scans and the odometry pose and velocity, and there is
-no simulated user, assistant, camera or lap counter (HIP1 comes from the network, HIP2 from a
-console or the policy).
+- **chair, 40 Hz I/O / 20 Hz control** — sends the command (zero whenever the supervisor stops the
+  chair or the chair's inputs go stale), lets the chair advance, takes odometry and the combined
+  scan, localises, and every other period runs the control step: laps, state (20 Hz), the log,
+  and HIP₂'s plan for the next tick (the simulated people, where there are any, or the policy);
+- **camera, 15 fps** — where the chair has a camera: renders and publishes it as JPEG.
 
 The loops exchange only the latest values, under one short lock (with the haptic process: seqlocked
-shared memory). Zenoh callbacks stamp arrivals
-with the runtime clock and hand them to the supervisor; queryables answer at once (training runs
-on a worker thread and reports progress in the status reply).
+shared memory). Zenoh callbacks stamp arrivals with the runtime clock and hand them to the
+supervisor; queryables answer at once (training runs on a worker thread and reports progress in the
+status reply). ``lockstep=True`` runs no loop and no process: :meth:`ChairRuntime.step` then
+advances everything one I/O period in the simulator's order, for the equivalence test.
 """
 
 from __future__ import annotations
@@ -36,22 +35,34 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-from chair_runtime.hands import AssistantMode, CoupledState, HandParams
-from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, SharedPeriodStats
-from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, NegotiationParams
+from chair_runtime.chair_io import ChairIO, ChairReading
+from chair_runtime.control import (
+    CONTROL_DT,
+    HAPTIC_DT,
+    PHYSICS_DT,
+    ControlStep,
+    Hip2Plan,
+    Hip2Source,
+    LapTracker,
+    applied_command,
+    hip2_inputs,
+)
+from chair_runtime.hands import CoupledState
+from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
+from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.negotiation import NegotiationParams
+from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.protocol import (
     AssistantInput,
-    AssistSource,
     CameraFrame,
     ChairHealth,
     ChairState,
     CombinedScan,
     EStop,
-    Feedback,
     InitialPoseRequest,
     MapReply,
     MapRequest,
@@ -69,97 +80,26 @@ from chair_runtime.recording import SessionWriter, read_session
 from chair_runtime.safety import SafetyDecision, SafetySupervisor
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import (
-    ASSISTANT_REST_GRIP,
-    CAMERA_DT,
-    CONTROL_DT,
-    HAPTIC_DT,
-    PHYSICS_DT,
     SessionConfig,
-    SimulatedSession,
     Tick,
+    chair_sample,
+    hand_params,
     haptics_sample,
+    load_setting,
+    make_localiser,
     record_tick,
+    session_info,
 )
-from chair_runtime.sim.chair import ChairState as SimChairState
-from chair_runtime.sim.people import Observation
+from chair_runtime.sim.lab import CAMERA_DT, SimChairIO, SimulatedPeople, session_rngs
 from chair_runtime.transport import ChairLink, TransportConfig
 from map_tools.errors import InputError
-
-if TYPE_CHECKING:
-    from chair_runtime.ros2 import Ros2ChairIO
+from map_tools.grid import OccupancyGrid
 
 SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the supervisor
 SIM_USER = "sim-user"
 COMMAND_KEYS = ("assistant_input", "user_input", "estop")
 _PARTICLES_SHOWN = 500
 _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
-
-
-# --- deadline loops ------------------------------------------------------------------------------
-
-
-class PeriodStats:
-    """Period error of a periodic loop: |Δt_k − T| between successive wake-ups, over a window.
-
-    Kept in a ring of the last ``window`` periods (numbers for the health message, not a log)."""
-
-    def __init__(self, period_s: float, window: int = 10_000) -> None:
-        self.period_s = float(period_s)
-        self._errors: deque[float] = deque(maxlen=window)
-        self._last: float | None = None
-        self.ticks = 0
-        self.overruns = 0  # deadlines skipped because the loop fell more than a period behind
-
-    def wake(self, t: float) -> None:
-        if self._last is not None:
-            self._errors.append(abs((t - self._last) - self.period_s))
-        self._last = t
-        self.ticks += 1
-
-    def reset(self) -> None:
-        """Start a new measurement window (e.g. once a console is connected)."""
-        self._errors.clear()
-        self._last = None
-        self.ticks = self.overruns = 0
-
-    def skipped(self, n: int) -> None:
-        self.overruns += n
-        self._last = None  # the next interval spans the gap: not a period
-
-    def percentiles(self, q: tuple[float, ...] = (50.0, 99.0)) -> tuple[float, ...]:
-        """Period error percentiles in seconds (NaN before two wake-ups)."""
-        if not self._errors:
-            return tuple(math.nan for _ in q)
-        return tuple(float(v) for v in np.percentile(np.fromiter(self._errors, float), q))
-
-
-def run_periodic(period_s: float, step: Callable[[float], None], stop: threading.Event,
-                 stats: PeriodStats | None = None, *, clock: Callable[[], float] = time.perf_counter,
-                 spin_s: float = 0.0) -> None:
-    """Call ``step(now)`` every ``period_s`` on absolute deadlines until ``stop`` is set.
-
-    Sleeping to a deadline (not for a period) keeps the rate exact whatever ``step`` costs; a loop
-    that fell more than one period behind skips the missed deadlines instead of bursting. With
-    ``spin_s`` the sleep ends that long before the deadline and the rest is busy-waited: the
-    sleep's wake-up latency (tens of µs, more under load) is hidden, at the cost of a core."""
-    deadline = clock() + period_s
-    while not stop.is_set():
-        delay = deadline - clock()
-        if delay > spin_s:
-            time.sleep(delay - spin_s)
-        while spin_s and clock() < deadline:
-            pass
-        now = clock()
-        if stats is not None:
-            stats.wake(now)
-        step(now)
-        deadline += period_s
-        behind = clock() - deadline
-        if behind > period_s:  # resume on the first deadline still ahead
-            missed = int(behind // period_s) + 1
-            deadline += missed * period_s
-            if stats is not None:
-                stats.skipped(missed)
 
 
 # --- configuration -----------------------------------------------------------------------------
@@ -201,21 +141,13 @@ def _localiser_available() -> bool:
     return True
 
 
-_MODES = {AssistSource.NONE: AssistantMode.NONE, AssistSource.HUMAN: AssistantMode.HUMAN,
-          AssistSource.LEARNED: AssistantMode.POLICY}
-_FEEDBACK = {Feedback.HAPTIC: FeedbackCondition.HAPTIC, Feedback.NONE: FeedbackCondition.NON_HAPTIC}
+class Camera(Protocol):
+    """A camera the runtime can publish: its frame size and a JPEG of what it sees now."""
 
+    width: int
+    height: int
 
-@dataclass
-class _Inputs:
-    """What the haptic loop reads each tick (written by the sim thread and zenoh callbacks)."""
-
-    intent1: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    sim_intent2: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    sim_grip: float = 1.0
-    remote_hip: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    policy_cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    policy_vel: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    def render_jpeg(self) -> bytes: ...
 
 
 @dataclass(frozen=True)
@@ -260,74 +192,81 @@ def training_set(path: str | Path, lap: int = 1) -> tuple[np.ndarray, np.ndarray
     return features, log.haptics["hip2"][ih], what
 
 
-class _LiveSimulation(SimulatedSession):
-    """The simulated lab split for real time: physics steps and people ticks called separately.
-
-    The parent's ``tick`` does haptics inline; here haptics belong to the 1 kHz loop, so the
-    chair is stepped with whatever command the negotiation holds at that instant."""
-
-    def physics_step(self, command: np.ndarray) -> LaserScan | None:
-        self.chair.step(command, PHYSICS_DT)
-        self.t += PHYSICS_DT
-        return self.sense()
-
-    def observe(self, hip1: np.ndarray) -> Observation:
-        state = self.chair.state()
-        return Observation(t=self.t, pose=state.pose, velocity=state.odometry_velocity, scan=self.scan,
-                           user_command=hip1)
-
-
 # --- the runtime -------------------------------------------------------------------------------
 
 
 class ChairRuntime:
-    """The chair: loops, safety and services. Use as a context manager (it owns a Zenoh session)."""
+    """The chair: loops, safety and services. Use as a context manager (it owns a Zenoh session).
+
+    Without ``chair_io`` it drives the simulated lab of ``config.session`` (with its simulated
+    people, its camera and its track's laps); with one (a real chair) HIP₁ comes from the network,
+    HIP₂ from a console or the policy, and ``grid`` is the map it localises on (default: the
+    session's world)."""
 
     def __init__(self, config: RuntimeConfig, transport: TransportConfig, *,
-                 clock: Callable[[], float] = time.monotonic, chair_io: Ros2ChairIO | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, chair_io: ChairIO | None = None,
+                 grid: OccupancyGrid | None = None, lockstep: bool = False) -> None:
         if chair_io is not None and config.user_input != "network":
             raise InputError("runtime: a real chair takes HIP1 from the network (user_input='network'), "
                              "never from the simulated user")
         self.config = config
-        self.chair_io = chair_io
         self.chair_id = transport.chair_id
         self.link = ChairLink(transport)
         self._clock = clock
         self._t0 = clock()
         cfg = config.session
-        self.localised = config.localise and _localiser_available()
-        self.sim = _LiveSimulation(replace(cfg, assist="human", camera=False,
-                                           localise="known" if self.localised else None))
-        self.grid = self.sim.setting.grid
+        setting = load_setting(cfg)
+        rngs = session_rngs(cfg.seed, cfg.subject)
+        camera: Camera | None = None
+        if chair_io is None:  # the simulated lab and the people in it
+            lab = SimChairIO(setting, chair=cfg.chair, rngs=rngs, camera=config.camera)
+            chair_io, camera = lab, (lab.camera_view() if config.camera else None)
+            self.people = SimulatedPeople.draw(setting.track, subject=cfg.subject, assistant_id=cfg.assistant_id,
+                                               chair=cfg.chair, rngs=rngs, with_user=config.user_input == "sim")
+            laps = LapTracker(setting.grid, setting.track, cfg.chair, name=cfg.track)
+        else:
+            self.people = SimulatedPeople(None, None)
+            laps = None
+        self.chair_io: ChairIO = chair_io
+        self.grid = grid if grid is not None else setting.grid
+        self._world = setting.name
+        self.localiser = None
+        if config.localise and _localiser_available():
+            self.localiser = make_localiser(self.grid, mode="known", start_pose=setting.track.start_pose,
+                                            rng=rngs["localisation"])
+        self.control = ControlStep(laps=laps)
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
                                        user_timeout_s=config.user_timeout_s)
         self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
         self.control_stats = PeriodStats(PHYSICS_DT)
         self.events: deque[SafetyEvent] = deque(maxlen=1000)
-        self.policy = None
+        self.lockstep = lockstep
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.last_loop_error = ""
-        self._inputs = _Inputs()
         self._assist = AssistSource(cfg.assist)
         self._feedback = Feedback(cfg.feedback)
         if self._assist is AssistSource.LEARNED:
             raise InputError("runtime: start in assist none or human; learned needs a trained policy first")
-        self._haptic = self._new_haptic_process(self._assist)
+        self._haptic = self._new_haptics(self._assist)
+        self._plan = Hip2Plan(Hip2Source.NOBODY, None, None)
+        self._network_hip1 = np.zeros(2)  # the user's device, from cmd/user_input
+        self._remote_hip = np.zeros(2)  # the controlling console's or device's HIP₂
+        self._sent: tuple[np.ndarray, np.ndarray | None] = (np.zeros(2), None)
         self._out: CoupledState | None = None
         self._command = np.zeros(2)
         self._decision: SafetyDecision | None = None
         self._user_seq = 0
         self._sim_seq = 0
-        self._hip2_fd = FiniteDifference(CONTROL_DT)
         self._state_seq = 0
         self._steps = 0
-        self._pose = np.asarray(self.sim.chair.pose, dtype=float).copy()
+        self._reading: ChairReading | None = chair_io.reading()
         self._estimate: np.ndarray | None = None
-        self._twist = (0.0, 0.0)  # the real chair's last cmd_vel (v m/s, ω rad/s)
-        self._scan: LaserScan | None = None  # the real chair's latest merged scan
-        self._scan_unrecorded = False
+        self._estimate_unrecorded = False
+        self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
+        self._scan: LaserScan | None = chair_io.new_scan()  # the latest combined scan
+        self._scan_unrecorded = self._scan is not None
         self._writer: SessionWriter | None = None
         self._rec_lock = threading.Lock()  # held while writing a tick and while swapping the writer
         self.last_assistant_input_t = -math.inf  # runtime time of the last accepted remote input
@@ -336,14 +275,52 @@ class ChairRuntime:
         self.last_recording: Path | None = None
         self._training: threading.Thread | None = None
         self.training_status = ""
-        self._camera = None
-        if config.camera and chair_io is None:  # the camera renders the simulated lab, not a real room
-            from chair_runtime.sim.camera import FrontCamera
-
-            setting = self.sim.setting
-            self._camera = FrontCamera(setting.grid, colours=setting.colours, heights=setting.heights)
-        if self._assist is AssistSource.HUMAN and chair_io is None:
+        self._camera = camera
+        if self._assist is AssistSource.HUMAN and self.people.assistant is not None:
             self.safety.take_over(SIM_ASSISTANT, 0.0)
+
+    # -- public state ------------------------------------------------------------------------------
+    @property
+    def policy(self):
+        """The learned policy the control step asks in assist learned (None before training)."""
+        return self.control.policy
+
+    @policy.setter
+    def policy(self, policy) -> None:
+        self.control.policy = policy
+
+    @property
+    def command(self) -> np.ndarray:
+        """The command applied now: the negotiation's, or zero while the chair is stopped."""
+        with self._lock:
+            return self._command.copy()
+
+    @property
+    def haptic_state(self) -> CoupledState | None:
+        """The negotiation's latest tick (None before the first)."""
+        with self._lock:
+            return self._out
+
+    @property
+    def remote_hip(self) -> np.ndarray:
+        """The controlling remote assistant's latest accepted HIP₂."""
+        with self._lock:
+            return self._remote_hip.copy()
+
+    @property
+    def plan(self) -> Hip2Plan:
+        """The control step's plan for HIP₂ this tick."""
+        with self._lock:
+            return self._plan
+
+    @property
+    def state_seq(self) -> int:
+        """How many state messages have been published."""
+        return self._state_seq
+
+    @property
+    def laps(self) -> int:
+        return self.control.laps.laps if self.control.laps is not None else 0
 
     # -- clocks & lifetime -------------------------------------------------------------------------
     def now(self) -> float:
@@ -359,7 +336,8 @@ class ChairRuntime:
 
     def start(self) -> None:
         self._haptic.start()  # first: when it cannot start, nothing else has been opened
-        self.haptic_stats = self._haptic.stats
+        if self._haptic.stats is not None:
+            self.haptic_stats = self._haptic.stats
         link = self.link.open()
         link.subscribe("assistant_input", self._on_assistant)
         link.subscribe("user_input", self._on_user)
@@ -372,8 +350,10 @@ class ChairRuntime:
         }
         for name, handler in handlers.items():
             link.serve(name, handler)
+        if self.lockstep:
+            return  # no loops: ``step`` drives
         loops = [("haptics", HAPTIC_DT, self._exchange_step, None),
-                 ("simulation" if self.chair_io is None else "chair", PHYSICS_DT, self._sim_step, self.control_stats)]
+                 ("chair", PHYSICS_DT, self._chair_step, self.control_stats)]
         if self._camera is not None:
             loops.append(("camera", CAMERA_DT, self._camera_step, None))
         for name, period, step, stats in loops:
@@ -381,6 +361,17 @@ class ChairRuntime:
                                   name=f"tandem-{name}", daemon=True)
             th.start()
             self._threads.append(th)
+
+    def step(self) -> None:
+        """Lockstep only: one I/O period, everything in this thread, in the simulator's order —
+        the control tick when due, the inputs to the negotiation, its haptic ticks, the chair."""
+        if not self.lockstep:
+            raise RuntimeError("ChairRuntime.step drives a lockstep runtime only (its loops run by themselves)")
+        self._control_if_due()
+        decision = self._send_inputs(self.now())
+        self._haptic.advance(round(PHYSICS_DT / HAPTIC_DT))
+        self._take_outputs(self.now(), decision)
+        self._io_step()
 
     def _guard(self, name: str, step: Callable[[float], None]) -> Callable[[float], None]:
         """A failing step is counted and the chair commanded to stop; the loop goes on."""
@@ -403,8 +394,7 @@ class ChairRuntime:
             th.join(timeout=2.0)
         self._threads.clear()
         try:
-            if self.chair_io is not None:
-                self.chair_io.close()
+            self.chair_io.close()
         finally:  # a failing zero Twist (bridge gone) must not leave the haptic process or the log open
             self._haptic.close()
             with self._rec_lock:
@@ -415,12 +405,18 @@ class ChairRuntime:
 
     @property
     def running(self) -> bool:
-        return bool(self._threads) and all(th.is_alive() for th in self._threads) and self._haptic.alive
+        loops = self.lockstep or (bool(self._threads) and all(th.is_alive() for th in self._threads))
+        return loops and self._haptic.alive
 
     @property
-    def haptic_mode(self) -> AssistantMode:
-        """The assistant mode the haptic process is running (a mode switch shows once applied)."""
+    def haptic_mode(self) -> AssistSource:
+        """The assistant mode the haptic loop is running (a mode switch shows once applied)."""
         return self._haptic.mode
+
+    @property
+    def haptics(self) -> HapticProcess | InlineHaptics:
+        """The haptic loop's handle (its process, or the inline twin in lockstep)."""
+        return self._haptic
 
     @property
     def haptic_pid(self) -> int | None:
@@ -431,7 +427,7 @@ class ChairRuntime:
         t = self.now()
         with self._lock:
             if self.safety.accept_assistant(msg.sender, msg.seq, t):
-                self._inputs.remote_hip = np.asarray(msg.hip, dtype=float)
+                self._remote_hip = np.asarray(msg.hip, dtype=float)
                 self.last_assistant_input_t = t
 
     def _on_user(self, msg: UserInput) -> None:
@@ -442,7 +438,7 @@ class ChairRuntime:
         t = self.now()
         with self._lock:
             if self.safety.accept_user(msg.sender, msg.seq, t):
-                self._inputs.intent1 = np.asarray(msg.hip, dtype=float)
+                self._network_hip1 = np.asarray(msg.hip, dtype=float)
                 self.last_user_input_t = t
 
     def _on_estop(self, msg: EStop) -> None:
@@ -452,17 +448,13 @@ class ChairRuntime:
             else:
                 self.safety.reset_estop(msg.sender)
 
-
     # -- the 1 kHz loop ------------------------------------------------------------------------------
-    def _new_haptic_process(self, assist: AssistSource) -> HapticProcess:
-        user = self.sim.user.params
-        helper = self.sim.assistant.params
-        return HapticProcess(
-            mode=_MODES[assist], period_s=HAPTIC_DT, config=self.config.haptic_process,
-            user=HandParams(stiffness=user.hand_stiffness, damping=user.hand_damping),
-            assistant_hand=HandParams(stiffness=helper.hand_stiffness, damping=helper.hand_damping),
-            params=self.config.negotiation,
-        )
+    def _new_haptics(self, assist: AssistSource) -> HapticProcess | InlineHaptics:
+        user, assistant_hand = hand_params(self.people)
+        if self.lockstep:
+            return InlineHaptics(mode=assist, user=user, assistant_hand=assistant_hand, params=self.config.negotiation)
+        return HapticProcess(mode=assist, period_s=HAPTIC_DT, config=self.config.haptic_process, user=user,
+                             assistant_hand=assistant_hand, params=self.config.negotiation)
 
     def _exchange_step(self, _: float) -> None:
         """Decide safety, hand the inputs to the haptic process, take its latest tick back.
@@ -471,26 +463,27 @@ class ChairRuntime:
         command zero); the command is also zeroed here at once, and whenever the process is dead
         or silent."""
         t = self.now()
-        io_fault = self._io_fault()
+        self._take_outputs(t, self._send_inputs(t))
+
+    def _send_inputs(self, t: float) -> SafetyDecision:
+        io_fault = self.chair_io.stale_reason()
         with self._lock:
             if self.config.user_input == "sim":
                 self._user_seq += 1
                 self.safety.accept_user(SIM_USER, self._user_seq, t)  # wired: fed every tick
             decision = _stopped(self.safety.decide(t), io_fault)
-            inp, assist, feedback = self._inputs, self._assist, _FEEDBACK[self._feedback]
-            intent1 = inp.intent1
-            intent2, hip2_vel, grip = None, None, 1.0
-            if assist is AssistSource.HUMAN:
-                if decision.controller == SIM_ASSISTANT:
-                    intent2, grip = inp.sim_intent2, inp.sim_grip
-                else:
-                    intent2 = inp.remote_hip
-            elif assist is AssistSource.LEARNED:
-                intent2, hip2_vel = inp.policy_cmd, inp.policy_vel
+            plan, assist, feedback = self._plan, self._assist, self._feedback
+            intent1 = plan.intent1 if plan.intent1 is not None else self._network_hip1
+            remote = decision.controller not in (None, SIM_ASSISTANT)
+            intent2, grip, hip2_vel = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None)
+            self._sent = (intent1, intent2)
+        self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=assist,
+                          feedback=feedback, chair_stopped=decision.chair_stopped,
+                          assistant_released=decision.assistant_released)
+        return decision
+
+    def _take_outputs(self, t: float, decision: SafetyDecision) -> None:
         haptic = self._haptic
-        haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=_MODES[assist],
-                    feedback=feedback, chair_stopped=decision.chair_stopped,
-                    assistant_released=decision.assistant_released)
         fresh = haptic.receive()
         decision = _stopped(decision, haptic.fault())
         out = haptic.state() if fresh else None
@@ -498,7 +491,7 @@ class ChairRuntime:
             previous, self._decision = self._decision, decision
             if out is not None:
                 self._out = out
-            self._command = np.zeros(2) if decision.chair_stopped else haptic.command
+            self._command = applied_command(haptic.command, chair_stopped=decision.chair_stopped)
         self._log_transitions(t, previous, decision)
 
     def _log_transitions(self, t: float, before: SafetyDecision | None, now: SafetyDecision) -> None:
@@ -512,83 +505,94 @@ class ChairRuntime:
             kind = "chair_stopped" if now.chair_stopped else "chair_moving"
             self.events.append(SafetyEvent(t, kind, now.controller, now.reason))
 
-    # -- the simulation loop (40 Hz physics, 20 Hz control) -----------------------------------------
-    def _sim_step(self, _: float) -> None:
-        with self._lock:
-            command = self._command.copy()
-        if self.chair_io is None:
-            scan = self.sim.physics_step(command)
-            self._pose = np.asarray(self.sim.chair.pose, dtype=float).copy()
-        else:
-            command, scan = self._drive(command)
-        if scan is not None:
-            self._publish_scan(scan)
-        self._steps += 1
-        if self._steps % round(CONTROL_DT / PHYSICS_DT) == 0:
-            self._control_tick(command)
+    # -- the chair loop (40 Hz I/O, 20 Hz control) --------------------------------------------------
+    def _chair_step(self, _: float) -> None:
+        self._control_if_due()
+        self._io_step()
 
-    def _publish_scan(self, scan: LaserScan) -> None:
+    def _io_step(self) -> None:
+        """Send the command, let the chair advance, take its odometry and scan. Staleness is
+        checked here again, not only at 1 kHz: this is the last place a stale input could still
+        move the chair."""
+        io = self.chair_io
+        with self._lock:
+            command = applied_command(self._command.copy(), chair_stopped=bool(io.stale_reason()))
+        self._twist = io.send_command(command)
+        io.advance(PHYSICS_DT)
+        reading = io.reading()
+        if reading is not None:
+            self._reading = reading
+        scan = io.new_scan()
+        if scan is not None:
+            self._scan, self._scan_unrecorded = scan, True
+            self._publish_scan(scan, reading)
+        self._steps += 1
+
+    def _publish_scan(self, scan: LaserScan, reading: ChairReading | None) -> None:
         t = self.now()
         self.link.publish("scan", CombinedScan.from_scan(scan, t=t))
-        if self.sim.localiser is None:
+        if self.localiser is None or reading is None:
             return
-        estimate, particles = self.sim.localise(scan) if self.chair_io is None else self._localise_real(scan)
-        if estimate is not None:
-            self._estimate = np.asarray(estimate, dtype=float)
+        try:
+            estimate = self.localiser.update(scan.stamp, scan, odom_pose=reading.odometry_pose,
+                                             imu_yaw_rate=reading.imu_yaw_rate)
+        except InputError:  # e.g. a scan stamp replayed by a bridge: skip it, keep driving
+            with self._lock:
+                self.safety.counters["localise_rejected"] += 1
+            return
+        if estimate is None:
+            return
+        self._estimate = np.asarray(estimate, dtype=float)
+        self._estimate_unrecorded = True
+        particles = self.localiser.display_particles()
         if particles is not None and len(particles):
             shown = np.asarray(particles, dtype=float)[:_PARTICLES_SHOWN]
             self.link.publish("particles", Particles(t=t, poses=shown.tolist(),
                                                      weights=[1.0 / len(shown)] * len(shown)))
 
-    def _control_tick(self, command: np.ndarray) -> None:
-        sim, real = self.sim, self.chair_io is not None
+    def _control_if_due(self) -> None:
+        if self._steps % round(CONTROL_DT / PHYSICS_DT) == 0:
+            self._control_tick()
+
+    def _control_tick(self) -> None:
+        """The end of one control tick (laps, state, the log) and the plan for the next."""
+        reading = self._reading
+        if reading is None:  # a real chair publishes no state before its first odometry
+            return
         with self._lock:
-            out, assist = self._out, self._assist
+            out, assist, sent, command = self._out, self._assist, self._sent, self._command.copy()
+        if self._steps > 0 and out is not None:
+            clearance, lap = self.control.finish(reading.stamp, reading)
+            if lap is not None:
+                self.link.publish("lap", lap)
+            self._publish_state(self.now(), out, reading)
+            with self._rec_lock:
+                if self._writer is not None:
+                    self._record(self._writer, out, sent, command, reading, clearance, lap)
         hip1 = out.hip1 if out is not None else np.zeros(2)
-        state = self._real_state() if real else sim.chair.state()
-        obs = self._real_observation(hip1, state) if real else sim.observe(hip1)
-        intent1 = sim.user.step(obs, CONTROL_DT) if self.config.user_input == "sim" else None
-        sim_intent2, grip = np.zeros(2), 1.0
-        if not real:  # a real chair's assistant is a person at a console, or the policy
-            sim_intent2 = sim.assistant.step(obs, CONTROL_DT)
-            grip = ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * sim.assistant.engagement
-        policy_cmd = policy_vel = None
-        if assist is AssistSource.LEARNED and self.policy is not None and obs.scan is not None:
-            policy_cmd, ok = self.policy.predict_command(obs.scan, obs.velocity, hip1)
-            policy_vel = self._hip2_fd(policy_cmd)
+        hip2 = out.hip2 if out is not None else np.zeros(2)
+        intent1, assistant = self.people.step(reading.stamp, reading, self._scan, hip1=hip1, hip2=hip2, dt=CONTROL_DT)
+        sim_in_control = self.safety.controller == SIM_ASSISTANT
+        plan = self.control.plan(assist, user_intent=intent1, hip1=hip1, reading=reading, scan=self._scan,
+                                 assistant=assistant if sim_in_control else None)
         t = self.now()
         with self._lock:
-            if intent1 is not None:
-                self._inputs.intent1 = intent1
-            self._inputs.sim_intent2, self._inputs.sim_grip = sim_intent2, grip
-            if policy_cmd is not None:
-                self._inputs.policy_cmd, self._inputs.policy_vel = np.asarray(policy_cmd), np.asarray(policy_vel)
-            if self.safety.controller == SIM_ASSISTANT:
+            self._plan = plan
+            if sim_in_control and assistant is not None:
                 self._sim_seq += 1
                 self.safety.accept_assistant(SIM_ASSISTANT, self._sim_seq, t)
-        if out is None or state is None:  # a real chair publishes no state before its first odometry
-            return
-        lap = None if real else sim.detect_lap(state)
-        if lap is not None:
-            self.link.publish("lap", lap)
-        self._publish_state(t, out, command, state)
-        with self._rec_lock:
-            if self._writer is not None:
-                self._record(self._writer, out, intent1 if intent1 is not None else hip1, command, state, lap)
 
-    def _publish_state(self, t: float, h: CoupledState, command: np.ndarray, state: SimChairState) -> None:
+    def _publish_state(self, t: float, h: CoupledState, reading: ChairReading) -> None:
         v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
-        pose = self._estimate if self._estimate is not None else state.pose
-        cfg = self.config.session.chair
-        sent = self._twist if self.chair_io is not None else (command[0] * cfg.v_max, command[1] * cfg.w_max)
+        pose = self._estimate if self._estimate is not None else reading.pose
         self._state_seq += 1
         self.link.publish("state", ChairState(
             t=t, seq=self._state_seq, pose=[float(x) for x in pose], pose_cov=[0.0] * 9,
             hip1=v(h.hip1), hip2=v(h.hip2), nip=v(h.nip), f_h1n=v(h.f_h1n), f_h2n=v(h.f_h2n),
             f_on=v(h.f_on), f_d1=v(h.f_d1), f_d2=v(h.f_d2),
-            command=v(sent),
-            velocity=v(state.odometry_velocity), assist=self._assist, feedback=self._feedback,
-            health=self.health(collisions=int(state.collisions)),
+            command=v(self._twist),
+            velocity=v(reading.odometry_velocity), assist=self._assist, feedback=self._feedback,
+            health=self.health(collisions=int(reading.collisions)),
         ))
 
     def health(self, *, collisions: int | None = None) -> ChairHealth:
@@ -605,95 +609,33 @@ class ChairRuntime:
         counters["haptic_ticks"] = self.haptic_stats.ticks
         counters["haptic_overruns"] = self.haptic_stats.overruns
         counters.update(self._haptic.counters())
-        counters["laps"] = len(self.sim.lap_summaries)
-        counters["collisions"] = int(self.sim.chair.collisions if collisions is None else collisions)
-        counters["pose_is_ground_truth"] = int(self._estimate is None and self.chair_io is None)
-        if self.chair_io is not None:
-            counters.update(self.chair_io.counters())
+        counters["laps"] = self.laps
+        reading = self._reading
+        counters["collisions"] = int(collisions if collisions is not None else (reading.collisions if reading else 0))
+        counters["pose_is_ground_truth"] = int(self._estimate is None and self.chair_io.ground_truth)
+        counters["policy_rejected"] = self.control.policy_rejected
+        counters.update(self.chair_io.counters())
         return ChairHealth(
             estop=bool(d and d.estop), chair_stopped=bool(d and d.chair_stopped),
             assistant_released=bool(d is None or d.assistant_released), localised=self._estimate is not None,
             controller=(d.controller or "") if d else "", reason=d.reason if d else "starting", counters=counters,
         )
 
-    def _record(self, writer: SessionWriter, h: CoupledState, intent1, command, state, lap) -> None:
-        from chair_runtime.protocol import ChairSample
-
-        t = self.sim.t if self.chair_io is None else state.stamp  # the real chair's clock, as its scans
-        chair = ChairSample(
-            t=t, pose=[float(x) for x in state.pose], odom_pose=[float(x) for x in state.odometry_pose],
-            velocity=[float(x) for x in state.odometry_velocity], imu_yaw_rate=float(state.imu_yaw_rate),
-            collisions=int(state.collisions), in_contact=bool(state.in_contact), clearance_m=0.0,
-        )
-        with self._lock:
-            intent2 = self._inputs.remote_hip if self.safety.controller not in (None, SIM_ASSISTANT) else self._inputs.sim_intent2
-        haptics = haptics_sample(t, h, intent1, intent2, command, self._assist is not AssistSource.NONE)
-        scan = self._recorded_scan(t)
-        record_tick(writer, Tick(t=t, haptics=haptics, chair=chair, scan=scan, lap=lap, estimate=self._estimate))
-
-    def _recorded_scan(self, t: float) -> LaserScan | None:
-        """The scan to log with this tick: the simulation's when taken within the tick, a real
-        chair's each time a new one has arrived (its lasers keep their own time)."""
-        if self.chair_io is None:
-            scan = self.sim.scan
-            return scan if scan is not None and abs(scan.stamp - t) < CONTROL_DT else None
-        fresh, self._scan_unrecorded = self._scan_unrecorded, False
-        return self._scan if fresh else None
-
-    # -- a real chair (ROS 2 through the bridge) ----------------------------------------------------
-    def _io_fault(self) -> str:
-        """Why a real chair must stand still whatever the people ask ("" when its inputs are fresh)."""
-        return self.chair_io.stale_reason() if self.chair_io is not None else ""
-
-    def _drive(self, command: np.ndarray) -> tuple[np.ndarray, LaserScan | None]:
-        """Send cmd_vel and take the chair's new scan. Staleness is checked here again, not only at
-        1 kHz: the Twist is the last place a stale input could still move the chair."""
-        io = self.chair_io
-        if self._io_fault():
-            command = np.zeros(2)
-        self._twist = io.send_command(command)
-        odom = io.odometry()
-        if odom is not None:
-            self._pose = odom.pose.copy()
-        scan = io.new_scan()
-        if scan is not None:
-            self._scan, self._scan_unrecorded = scan, True
-        return command, scan
-
-    def _real_state(self) -> SimChairState | None:
-        """The real chair in the simulated chair's terms: odometry as both pose and odometry
-        (no ground truth), the IMU's yaw rate (odometry's ω without an IMU)."""
-        odom = self.chair_io.odometry()
-        if odom is None:
-            return None
-        imu = self.chair_io.imu()
-        return SimChairState(stamp=odom.t, pose=odom.pose, velocity=odom.velocity, odometry_pose=odom.pose,
-                             odometry_velocity=odom.velocity,
-                             imu_yaw_rate=float(imu.yaw_rate if imu is not None else odom.velocity[1]),
-                             collisions=0, in_contact=False)
-
-    def _real_observation(self, hip1: np.ndarray, state: SimChairState | None) -> Observation:
-        pose, vel = (state.pose, state.odometry_velocity) if state is not None else (np.zeros(3), np.zeros(2))
-        return Observation(t=self.now(), pose=pose, velocity=vel, scan=self._scan, user_command=hip1)
-
-    def _localise_real(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """AMCL on the bridged scan and odometry (no ground truth to score it against)."""
-        state = self._real_state()
-        if state is None:
-            return None, None
-        loc = self.sim.localiser
-        try:
-            pose = loc.update(scan.stamp, scan, odom_pose=state.odometry_pose, imu_yaw_rate=state.imu_yaw_rate)
-        except InputError:  # e.g. a scan stamp replayed by the bridge: skip it, keep driving
-            with self._lock:
-                self.safety.counters["localise_rejected"] += 1
-            return None, None
-        return (None, None) if pose is None else (pose, loc.display_particles())
+    def _record(self, writer: SessionWriter, h: CoupledState, sent: tuple[np.ndarray, np.ndarray | None],
+                command: np.ndarray, reading: ChairReading, clearance: float, lap) -> None:
+        t = reading.stamp  # the chair's clock, as its scans
+        intent1, intent2 = sent
+        haptics = haptics_sample(t, h, intent1, np.zeros(2) if intent2 is None else intent2, command,
+                                 self._assist is not AssistSource.NONE)
+        scan, self._scan_unrecorded = (self._scan if self._scan_unrecorded else None), False
+        estimate, self._estimate_unrecorded = (self._estimate if self._estimate_unrecorded else None), False
+        record_tick(writer, Tick(t=t, haptics=haptics, chair=chair_sample(t, reading, clearance), scan=scan, lap=lap,
+                                 estimate=estimate))
 
     # -- the camera loop ------------------------------------------------------------------------------
     def _camera_step(self, _: float) -> None:
         cam = self._camera
-        jpeg = cam.render_jpeg(self._pose)
+        jpeg = cam.render_jpeg()
         self.link.publish("camera", CameraFrame(t=self.now(), width=cam.width, height=cam.height,
                                                 jpeg_b64=base64.b64encode(jpeg).decode()))
 
@@ -712,17 +654,20 @@ class ChairRuntime:
         return MapReply.from_grid(self.grid)
 
     def _serve_mode(self, req: ModeRequest) -> StatusReply:
-        if req.assist is AssistSource.LEARNED and self.policy is None:
+        return self.set_mode(req.assist, req.feedback)
+
+    def set_mode(self, assist: AssistSource, feedback: Feedback) -> StatusReply:
+        """Switch who may hold HIP₂ and what the user's device renders (the haptic loop follows on
+        its next tick); learned needs a policy."""
+        if assist is AssistSource.LEARNED and self.policy is None:
             return self.status(False, "no policy yet: record a demonstration and train first")
         with self._lock:
-            if req.assist is not self._assist:  # the haptic process switches on its next tick
-                self._hip2_fd = FiniteDifference(CONTROL_DT)
-                if self.policy is not None:
-                    self.policy.reset()
-            self._assist, self._feedback = req.assist, req.feedback
-            if req.assist is AssistSource.HUMAN and self.safety.controller is None and self.chair_io is None:
+            if assist is not self._assist:
+                self.control.reset_policy()
+            self._assist, self._feedback = assist, feedback
+            if assist is AssistSource.HUMAN and self.safety.controller is None and self.people.assistant is not None:
                 self.safety.take_over(SIM_ASSISTANT, self.now())
-        return self.status(True, f"assist {req.assist.value}, feedback {req.feedback.value}")
+        return self.status(True, f"assist {assist.value}, feedback {feedback.value}")
 
     def _serve_takeover(self, req: TakeOverRequest) -> StatusReply:
         with self._lock:
@@ -739,7 +684,7 @@ class ChairRuntime:
         return self.status(True, f"{req.sender} released control")
 
     def _serve_initial_pose(self, req: InitialPoseRequest) -> StatusReply:
-        loc = self.sim.localiser
+        loc = self.localiser
         if loc is None or not hasattr(loc, "set_initial_pose"):
             return self.status(False, "no localiser running: the pose is ground truth")
         cov = np.diag([req.std_xy ** 2, req.std_xy ** 2, req.std_yaw ** 2])
@@ -747,17 +692,23 @@ class ChairRuntime:
         return self.status(True, f"initial pose set to {req.pose}")
 
     def _serve_recording(self, req: RecordingRequest) -> StatusReply:
+        return self.start_recording(req.label) if req.action == "start" else self.stop_recording()
+
+    def start_recording(self, label: str = "") -> StatusReply:
+        """Record the session from the next control tick to ``recordings_dir/LABEL-TIME.mcap``."""
         with self._rec_lock:
-            if req.action == "start":
-                if self._writer is not None:
-                    return self.status(False, f"already recording to {self.recording_path}")
-                label = _LABEL.sub("_", req.label)[:60] or "session"
-                self.config.recordings_dir.mkdir(parents=True, exist_ok=True)
-                path = self.config.recordings_dir / f"{label}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-                info = self.sim.session_info().model_copy(
-                    update={"assist": self._assist, "feedback": self._feedback, "phase": label})
-                self._writer, self.recording_path = SessionWriter(path, info), path
-                return self.status(True, f"recording to {path}")
+            if self._writer is not None:
+                return self.status(False, f"already recording to {self.recording_path}")
+            label = _LABEL.sub("_", label)[:60] or "session"
+            self.config.recordings_dir.mkdir(parents=True, exist_ok=True)
+            path = self.config.recordings_dir / f"{label}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+            info = session_info(self.config.session, self._world, assist=self._assist, feedback=self._feedback,
+                                phase=label)
+            self._writer, self.recording_path = SessionWriter(path, info), path
+        return self.status(True, f"recording to {path}")
+
+    def stop_recording(self) -> StatusReply:
+        with self._rec_lock:
             if self._writer is None:
                 return self.status(False, "not recording")
             self._writer.close()

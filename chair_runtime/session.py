@@ -1,26 +1,36 @@
-"""A whole simulated session in one process: the chair, its lasers, two people, negotiation.
+"""A whole simulated session in one process: the simulated lab, two people, the control step.
 
 This is the wiring, not the algorithms: it steps the simulated ARTA lab on a fixed schedule
-(control at 20 Hz; haptics at 1 kHz through the exact multi-step transition; chair physics at
-100 Hz; lasers at their own rates), asks the simulated people for their intents, detects laps
-and records everything to an MCAP session log. Time is simulated, so it runs as fast as the
-machine allows; ``SimulatedSession.tick`` is also what the live demo paces in real time.
+(control at 20 Hz through :class:`~chair_runtime.control.ControlStep`, the same step the live
+chair runs; haptics at 1 kHz through the exact multi-step transition; the chair's I/O at 40 Hz;
+lasers at their own rates), asks the simulated people for their intents, and records everything
+to an MCAP session log. Time is simulated, so it runs as fast as the machine allows.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.hands import AssistantMode, CoupledHaptics, CoupledState, HandParams
-from chair_runtime.localisation.combiner import LaserCombiner
-from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, velocity_command
-from chair_runtime.protocol import AssistSource, ChairSample, Feedback, HapticsSample, LapEvent, SessionInfo
+from chair_runtime.chair_io import ChairReading
+from chair_runtime.control import (
+    CONTROL_DT,
+    HAPTIC_DT,
+    PHYSICS_DT,
+    ControlStep,
+    LapSummary,
+    LapTracker,
+    Policy,
+)
+from chair_runtime.footprint import ChairParams
+from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
+from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.negotiation import velocity_command
+from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
 from chair_runtime.recording import (
     TOPIC_AMCL_POSE,
     TOPIC_CAMERA,
@@ -33,30 +43,9 @@ from chair_runtime.recording import (
     SessionWriter,
 )
 from chair_runtime.scan import LaserScan
-from chair_runtime.sim.chair import ChairParams, SimulatedChair, footprint_clearance
-from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
-from chair_runtime.sim.people import (
-    AssistantParams,
-    Observation,
-    SimulatedAssistant,
-    SimulatedUser,
-    UserParams,
-)
+from chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
 from map_tools.errors import InputError
-from map_tools.grid import OccupancyGrid
-from map_tools.tracks import LapCounter, Track
-
-CONTROL_DT = 0.05  # s: people, policy and logging at 20 Hz (the paper logs at 20 Hz)
-PHYSICS_DT = 0.025  # s: chair dynamics at 40 Hz (the chair sub-steps its own collision checks)
-SCAN_DT = 0.1  # s: the combined scan at the URG's 10 Hz
-LASER_STAGGER_STEPS = 1  # physics steps between consecutive lasers' scans (unsynchronised lasers)
-HAPTIC_DT = 0.001  # s: negotiation at 1 kHz (the paper's Δt)
-CAMERA_DT = 1.0 / 15.0  # s: 15 fps
-ASSISTANT_REST_GRIP = 0.15  # a resting hand on the device when the assistant is not intervening
-
-# Deterministic, independent random streams per concern, so e.g. turning the camera on does
-# not change the people's noise.
-_STREAMS = {"chair": 1, "lasers": 2, "user": 3, "assistant": 4, "localisation": 5}
+from map_tools.tracks import Track
 
 
 @dataclass(frozen=True)
@@ -65,8 +54,8 @@ class SessionConfig:
 
     track: str = "figure8"
     laps: int = 2
-    assist: str = "human"  # none | human | learned
-    feedback: str = "haptic"  # haptic | none
+    assist: AssistSource = AssistSource.HUMAN  # a string is taken too: none | human | learned
+    feedback: Feedback = Feedback.HAPTIC  # haptic | none
     subject: int = 1
     assistant_id: int = 0
     seed: int = 0
@@ -83,27 +72,16 @@ class SessionConfig:
     chair: ChairParams = field(default_factory=ChairParams)
 
     def __post_init__(self) -> None:
-        if self.assist not in ("none", "human", "learned"):
-            raise InputError(f"assist: must be none, human or learned, got {self.assist!r}")
-        if self.feedback not in ("haptic", "none"):
-            raise InputError(f"feedback: must be haptic or none, got {self.feedback!r}")
+        try:
+            object.__setattr__(self, "assist", AssistSource(self.assist))
+        except ValueError:
+            raise InputError(f"assist: must be none, human or learned, got {self.assist!r}") from None
+        try:
+            object.__setattr__(self, "feedback", Feedback(self.feedback))
+        except ValueError:
+            raise InputError(f"feedback: must be haptic or none, got {self.feedback!r}") from None
         if self.laps < 1:
             raise InputError(f"laps: must be at least 1, got {self.laps}")
-
-    @property
-    def feedback_condition(self) -> FeedbackCondition:
-        return FeedbackCondition.HAPTIC if self.feedback == "haptic" else FeedbackCondition.NON_HAPTIC
-
-
-@dataclass
-class Setting:
-    """Where a session takes place: the map, the track, and how the camera sees it."""
-
-    name: str
-    grid: OccupancyGrid
-    track: Track
-    colours: np.ndarray | None = None
-    heights: np.ndarray | None = None
 
 
 def load_setting(config: SessionConfig) -> Setting:
@@ -124,23 +102,6 @@ def load_setting(config: SessionConfig) -> Setting:
     return Setting(name=world.name, grid=grid, track=world.track(config.track), colours=colours, heights=heights)
 
 
-@dataclass(frozen=True)
-class LapSummary:
-    lap: int
-    lap_time_s: float
-    collisions: int
-    mean_obstacle_distance_m: float
-    min_obstacle_distance_m: float
-
-    def as_dict(self) -> dict:
-        return {
-            "lap_time_s": round(self.lap_time_s, 3),
-            "collisions": self.collisions,
-            "mean_obstacle_distance_m": round(self.mean_obstacle_distance_m, 4),
-            "min_obstacle_distance_m": round(self.min_obstacle_distance_m, 4),
-        }
-
-
 @dataclass
 class Tick:
     """What one control tick produced (for the recorder and the live views)."""
@@ -155,101 +116,73 @@ class Tick:
     particles: np.ndarray | None = None  # (k, 3) particle poses, decimated for display/logging
 
 
-class SimulatedSession:
-    """The simulated chair and its two people, stepped one control tick at a time."""
+def hand_params(people: SimulatedPeople) -> tuple[HandParams, HandParams]:
+    """The user's and the assistant's grips on their devices (the negotiation's hands)."""
+    user, helper = people.user_params, people.assistant_params
+    return (HandParams(stiffness=user.hand_stiffness, damping=user.hand_damping),
+            HandParams(stiffness=helper.hand_stiffness, damping=helper.hand_damping))
 
-    def __init__(self, config: SessionConfig, *, setting: Setting | None = None, policy: object | None = None) -> None:
+
+def chair_sample(t: float, reading: ChairReading, clearance: float) -> ChairSample:
+    """A reading as the session log stores it (clearance NaN where the chair could not know it)."""
+    return ChairSample(
+        t=t, pose=list(map(float, reading.pose)), odom_pose=list(map(float, reading.odometry_pose)),
+        velocity=list(map(float, reading.odometry_velocity)), imu_yaw_rate=float(reading.imu_yaw_rate),
+        collisions=int(reading.collisions), in_contact=bool(reading.in_contact),
+        clearance_m=float(min(clearance, 1e3)) if math.isfinite(clearance) else 0.0,
+    )
+
+
+def make_localiser(grid, *, mode: str, start_pose: np.ndarray, rng: np.random.Generator):
+    """AMCL on ``grid`` (the localisation stack is imported only when a session localises)."""
+    from chair_runtime.localisation.localiser import Localiser
+
+    return Localiser(grid, mode=mode, initial_pose=start_pose, rng=rng)
+
+
+class SimulatedSession:
+    """The simulated lab and its two people, stepped one control tick at a time."""
+
+    def __init__(self, config: SessionConfig, *, setting: Setting | None = None, policy: Policy | None = None) -> None:
         self.config = config
         self.setting = setting if setting is not None else load_setting(config)
-        grid, track = self.setting.grid, self.setting.track
-        seeds = np.random.SeedSequence([config.seed, config.subject])
-        rngs = {name: np.random.default_rng(seeds.spawn(1)[0]) for name in _STREAMS}
-        self._rngs = rngs
-        p = config.chair
-        self.chair = SimulatedChair(grid, p, pose=track.start_pose, rng=rngs["chair"])
-        self.lasers = list(ARTA_RIG.lasers)
-        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=LASER_STAGGER_STEPS * len(self.lasers) + 1)
-        self._next_scan = 0.0
-        self.combiner = LaserCombiner(ARTA_RIG.poses_by_frame())
-        self.scan: LaserScan | None = None
-        self.user = SimulatedUser(track, UserParams.draw(config.subject), rngs["user"], v_max=p.v_max, w_max=p.w_max)
-        self.assistant = (
-            SimulatedAssistant(AssistantParams.draw(config.assistant_id), rngs["assistant"])
-            if config.assist == "human" else None
-        )
-        self.policy = policy
-        if config.assist == "learned" and policy is None:
+        rngs = session_rngs(config.seed, config.subject)
+        self.io = SimChairIO(self.setting, chair=config.chair, rngs=rngs, camera=config.camera)
+        self.people = SimulatedPeople.draw(
+            self.setting.track, subject=config.subject, chair=config.chair, rngs=rngs,
+            assistant_id=config.assistant_id if config.assist is AssistSource.HUMAN else None)
+        if config.assist is AssistSource.LEARNED and policy is None:
             raise InputError("assist learned: a policy is required (load one with --model)")
-        mode = {"none": AssistantMode.NONE, "human": AssistantMode.HUMAN, "learned": AssistantMode.POLICY}
-        user_params = self.user.params
-        assistant_params = self.assistant.params if self.assistant is not None else AssistantParams()
-        self.haptics = CoupledHaptics(
-            assistant=mode[config.assist],
-            user=HandParams(stiffness=user_params.hand_stiffness, damping=user_params.hand_damping),
-            assistant_hand=HandParams(stiffness=assistant_params.hand_stiffness, damping=assistant_params.hand_damping),
-        )
-        self._hip2_fd = FiniteDifference(CONTROL_DT)
-        self.laps = LapCounter(track)
+        user_hand, assistant_hand = hand_params(self.people)
+        self.haptics = CoupledHaptics(assistant=config.assist, user=user_hand, assistant_hand=assistant_hand)
+        laps = LapTracker(self.setting.grid, self.setting.track, config.chair, name=config.track)
+        self.control = ControlStep(policy=policy, laps=laps)
         self.t = 0.0
-        self._camera = None
-        self._camera_due = 0.0
-        if config.camera:
-            from chair_runtime.sim.camera import FrontCamera
-
-            self._camera = FrontCamera(grid, colours=self.setting.colours, heights=self.setting.heights)
-        self.lap_summaries: list[LapSummary] = []
-        self._lap_clearances: list[float] = []
-        self._lap_start_collisions = 0
-        self.policy_rejected = 0
         self.localiser = None
         if config.localise is not None:
-            from chair_runtime.localisation.localiser import Localiser
-
-            self.localiser = Localiser(
-                grid, mode=config.localise, initial_pose=track.start_pose, rng=rngs["localisation"],
-            )
+            self.localiser = make_localiser(self.setting.grid, mode=config.localise,
+                                            start_pose=self.setting.track.start_pose, rng=rngs["localisation"])
         self.localisation_errors: list[tuple[float, float, float]] = []  # (t, position m, yaw rad)
         self._kidnapped = False
-        self._first_scan = self.sense()  # the first scans at t = 0, so every observation has one
+        self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
+        self._first_scan = self.scan
 
-    # -- sensors ----------------------------------------------------------------------------
-    def sense(self) -> LaserScan | None:
-        """Every SCAN_DT: the three lasers' latest scans, combined, motion-compensated to now.
+    @property
+    def lap_summaries(self) -> list[LapSummary]:
+        return self.control.laps.summaries
 
-        The lasers are not synchronised: laser k scanned (n − 1 − k)·LASER_STAGGER ago, from
-        where the chair was then. Each is cast from that past pose (one batched ray cast) and
-        stamped with its time; the combiner moves them to now with the odometry poses at those
-        stamps, as on the real chair. Each laser is simulated at the combiner's rate: the
-        LMS-200's faster scans would be superseded before the next combination anyway.
-        """
-        self._history.append((self.t, self.chair.pose.copy(), self.chair.odometry_pose.copy()))
-        if self.t + 1e-9 < self._next_scan:
-            return None
-        self._next_scan += SCAN_DT
-        n = len(self.lasers)
-        past = [self._history[max(0, len(self._history) - 1 - (n - 1 - k) * LASER_STAGGER_STEPS)] for k in range(n)]
-        scans = scan_lasers(self.lasers, self.setting.grid, [p[1] for p in past], [p[0] for p in past],
-                            self._rngs["lasers"])
-        self.scan = self.combiner.combine(
-            scans, scan_poses=[p[2] for p in past], target_pose=self.chair.odometry_pose, stamp=self.t,
-        )
-        return self.scan
+    @property
+    def policy_rejected(self) -> int:
+        return self.control.policy_rejected
 
     # -- one control tick -------------------------------------------------------------------
     def tick(self) -> Tick:
         cfg = self.config
-        state = self.chair.state()
-        hip1 = self.haptics.hip1
-        obs = Observation(t=self.t, pose=state.pose, velocity=state.odometry_velocity, scan=self.scan,
-                          user_command=hip1, own_command=self.haptics.hip2)
-        intent1 = self.user.step(obs, CONTROL_DT)
-        intent2, hip2_vel, grip = np.zeros(2), None, 1.0
-        if self.assistant is not None:
-            intent2 = self.assistant.step(obs, CONTROL_DT)
-            grip = ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * self.assistant.engagement
-        elif cfg.assist == "learned":
-            intent2 = self._policy_command(obs)
-            hip2_vel = self._hip2_fd(intent2)
+        reading = self.io.reading()
+        intent1, assistant = self.people.step(self.t, reading, self.scan, hip1=self.haptics.hip1,
+                                              hip2=self.haptics.hip2, dt=CONTROL_DT)
+        plan = self.control.plan(cfg.assist, user_intent=intent1, hip1=self.haptics.hip1, reading=reading,
+                                 scan=self.scan, assistant=assistant)
         n_phys = round(CONTROL_DT / PHYSICS_DT)
         n_hap = round(PHYSICS_DT / HAPTIC_DT)
         new_scan, jpeg, estimate, particles = self._first_scan, None, None, None
@@ -258,44 +191,37 @@ class SimulatedSession:
         for _ in range(n_phys):
             if cfg.haptics_single_step:
                 for _ in range(n_hap):
-                    h = self.haptics.step(intent1, intent2, cfg.feedback_condition,
-                                          hip2_vel=hip2_vel, assistant_grip=grip)
+                    h = self.haptics.step(plan.intent1, plan.intent2, cfg.feedback,
+                                          hip2_vel=plan.hip2_vel, assistant_grip=plan.grip)
             else:  # exact multi-step transition, equal to the loop above (tested)
-                h = self.haptics.advance(n_hap, intent1, intent2, cfg.feedback_condition,
-                                         hip2_vel=hip2_vel, assistant_grip=grip)
+                h = self.haptics.advance(n_hap, plan.intent1, plan.intent2, cfg.feedback,
+                                         hip2_vel=plan.hip2_vel, assistant_grip=plan.grip)
             command = velocity_command(h.nip)
-            self.chair.step(command, PHYSICS_DT)
+            self.io.send_command(command)
+            self.io.advance(PHYSICS_DT)
             self.t += PHYSICS_DT
-            scan = self.sense()
+            scan = self.io.new_scan()
             if scan is not None:
-                new_scan = scan
+                self.scan = new_scan = scan
                 if self.localiser is not None:
                     estimate, particles = self.localise(scan)
-            if self._camera is not None and self.t + 1e-9 >= self._camera_due:
-                jpeg = self._camera.render_jpeg(self.chair.pose)
-                self._camera_due += CAMERA_DT
-        state = self.chair.state()
-        clearance = footprint_clearance(self.setting.grid, state.pose, self.config.chair)
-        self._lap_clearances.append(clearance)
-        haptics_msg = haptics_sample(self.t, h, intent1, intent2, command, cfg.assist != "none")
-        chair_msg = ChairSample(
-            t=self.t, pose=list(map(float, state.pose)), odom_pose=list(map(float, state.odometry_pose)),
-            velocity=list(map(float, state.odometry_velocity)), imu_yaw_rate=float(state.imu_yaw_rate),
-            collisions=int(state.collisions), in_contact=bool(state.in_contact),
-            clearance_m=float(min(clearance, 1e3)),
-        )
-        lap = self.detect_lap(state)
-        return Tick(t=self.t, haptics=haptics_msg, chair=chair_msg, scan=new_scan, lap=lap, camera_jpeg=jpeg,
-                    estimate=estimate, particles=particles)
+            frame = self.io.camera_frame()
+            if frame is not None:
+                jpeg = frame
+        reading = self.io.reading()
+        clearance, lap = self.control.finish(self.t, reading)
+        haptics_msg = haptics_sample(self.t, h, plan.intent1, plan.intent2, command, cfg.assist is not AssistSource.NONE)
+        return Tick(t=self.t, haptics=haptics_msg, chair=chair_sample(self.t, reading, clearance), scan=new_scan,
+                    lap=lap, camera_jpeg=jpeg, estimate=estimate, particles=particles)
 
     def localise(self, scan: LaserScan) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Feed the localiser one combined scan; record its error against ground truth."""
-        state = self.chair.state()
-        pose = self.localiser.update(self.t, scan, odom_pose=state.odometry_pose, imu_yaw_rate=state.imu_yaw_rate)
+        reading = self.io.reading()
+        pose = self.localiser.update(self.t, scan, odom_pose=reading.odometry_pose, imu_yaw_rate=reading.imu_yaw_rate)
         if pose is None:
             return None, None
-        err = np.hypot(*(pose[:2] - state.pose[:2]))
-        yaw_err = abs(math.remainder(float(pose[2] - state.pose[2]), math.tau))
+        err = np.hypot(*(pose[:2] - reading.pose[:2]))
+        yaw_err = abs(math.remainder(float(pose[2] - reading.pose[2]), math.tau))
         self.localisation_errors.append((self.t, float(err), yaw_err))
         return pose, self.localiser.display_particles()
 
@@ -305,45 +231,27 @@ class SimulatedSession:
         if at is None or self._kidnapped or self.t < at:
             return
         track = self.setting.track
-        s = (track.project(self.chair.pose[:2]) + 0.5 * track.length) % track.length
-        target = np.array([*track.point_at(s), float(track.heading_at(s))])
-        self.chair.teleport(target)
+        s = (track.project(self.io.chair.pose[:2]) + 0.5 * track.length) % track.length
+        self.io.teleport(np.array([*track.point_at(s), float(track.heading_at(s))]))
         self._kidnapped = True
 
-    def _policy_command(self, obs: Observation) -> np.ndarray:
-        if obs.scan is None:
-            return np.zeros(2)
-        command, ok = self.policy.predict_command(obs.scan, obs.velocity, obs.user_command, dt=CONTROL_DT)
-        if not ok:
-            self.policy_rejected += 1
-        return np.asarray(command, dtype=float)
-
-    def detect_lap(self, state) -> LapEvent | None:
-        event = self.laps.update(self.t, state.pose[:2])
-        if event is None:
-            return None
-        clear = np.asarray(self._lap_clearances)
-        collisions = int(state.collisions) - self._lap_start_collisions
-        self.lap_summaries.append(LapSummary(
-            lap=event.lap, lap_time_s=event.lap_time, collisions=collisions,
-            mean_obstacle_distance_m=float(clear.mean()), min_obstacle_distance_m=float(clear.min()),
-        ))
-        self._lap_clearances = []
-        self._lap_start_collisions = int(state.collisions)
-        return LapEvent(t=event.end_time, lap=event.lap, track=self.setting.track.name or self.config.track,
-                        start_t=event.start_time, lap_time_s=event.lap_time, collisions=collisions)
-
     def session_info(self) -> SessionInfo:
-        from console import __version__
+        return session_info(self.config, self.setting.name)
 
-        cfg = self.config
-        return SessionInfo(
-            software_version=__version__, subject=cfg.subject, seed=cfg.seed, track=cfg.track,
-            feedback=Feedback(cfg.feedback), assist=AssistSource(cfg.assist), phase=cfg.phase,
-            world=self.setting.name if cfg.map_yaml is None else "", map_yaml=cfg.map_yaml or "",
-            assistant=cfg.assistant_id if cfg.assist == "human" else None, model=cfg.model_path or "",
-            v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(),
-        )
+
+def session_info(config: SessionConfig, world: str, **update) -> SessionInfo:
+    """The log's header for a session of ``config`` in ``world`` (fields in ``update`` replace)."""
+    from console import __version__
+
+    cfg = config
+    info = SessionInfo(
+        software_version=__version__, subject=cfg.subject, seed=cfg.seed, track=cfg.track,
+        feedback=cfg.feedback, assist=cfg.assist, phase=cfg.phase,
+        world=world if cfg.map_yaml is None else "", map_yaml=cfg.map_yaml or "",
+        assistant=cfg.assistant_id if cfg.assist is AssistSource.HUMAN else None, model=cfg.model_path or "",
+        v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(),
+    )
+    return info.model_copy(update=update) if update else info
 
 
 def haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool) -> HapticsSample:
@@ -438,7 +346,7 @@ def run_session(
         extra["localisation"] = localisation_summary(session.localisation_errors, kidnap_at_s=config.kidnap_at_s)
     return SessionResult(
         config=config, info=info, laps=list(session.lap_summaries), sim_time_s=session.t,
-        wall_time_s=time.perf_counter() - wall0, collisions=int(session.chair.collisions),
+        wall_time_s=time.perf_counter() - wall0, collisions=int(session.io.chair.collisions),
         completed=completed, extra=extra,
     )
 

@@ -7,12 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.sim.chair import (
-    ChairParams,
-    SimulatedChair,
-    footprint_clearance,
-    integrate_arc,
-)
+from chair_runtime.footprint import ChairParams, footprint_clearance
+from chair_runtime.sim.chair import SimulatedChair, integrate_arc
 from map_tools.errors import InputError
 from map_tools.grid import OccupancyGrid
 

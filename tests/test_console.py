@@ -78,7 +78,7 @@ def test_the_joystick_drives_hip2_until_released(system: tuple[ChairRuntime, Con
     assert "ot1 took over" in app.take_over()
     app.pad.move(np.array([0.7, -0.4]))
     assert _until(lambda: chair.safety.controller == "ot1" and not chair.health().assistant_released)
-    assert _until(lambda: np.allclose(chair._inputs.remote_hip, [0.7, -0.4]))
+    assert _until(lambda: np.allclose(chair.remote_hip, [0.7, -0.4]))
     assert _until(lambda: app.state.get().health.controller == "ot1")
     sent = app.inputs_sent
     app.pad.release()
@@ -195,7 +195,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
     chair, app = system
     assert "ot1" in app.take_over()
     app.pad.move(np.zeros(2))  # earlier tests left HIP2 forward: start from the centre
-    assert _until(lambda: np.allclose(chair._inputs.remote_hip, 0.0))
+    assert _until(lambda: np.allclose(chair.remote_hip, 0.0))
     app.pad.release()
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
@@ -220,7 +220,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
                 for k in range(1, 11):
                     page.mouse.move(start[0], start[1] - 6 * k)
                     page.wait_for_timeout(30)
-                reached = _until(lambda: chair._inputs.remote_hip[0] > 0.05 and app.pad.held, 1.5)
+                reached = _until(lambda: chair.remote_hip[0] > 0.05 and app.pad.held, 1.5)
                 page.mouse.up()
                 if reached:
                     hit = along
@@ -231,7 +231,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
         finally:
             browser.close()
     assert hit is not None, "no drag on the pad's forward arrow reached the chair"
-    assert abs(chair._inputs.remote_hip[1]) < 0.2  # a forward drag: little turn
+    assert abs(chair.remote_hip[1]) < 0.2  # a forward drag: little turn
     assert _until(lambda: not app.pad.held)  # released: springs back, stops publishing
     np.testing.assert_array_equal(app.pad.controls.position, [0.0, 0.0, 0.0])
     assert ARTIFACT.stat().st_size > 10_000

@@ -55,7 +55,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
 
 def _drives(chair: ChairRuntime, hip: list[float]) -> bool:
     return (chair.safety.controller == "ot1" and not chair.health().assistant_released
-            and np.allclose(chair._inputs.remote_hip, hip))
+            and np.allclose(chair.remote_hip, hip))
 
 
 def _accepted(chair: ChairRuntime) -> int:
@@ -99,7 +99,7 @@ def test_switching_releases_a_resets_the_page_and_the_pad_then_drives_b(fleet: F
     assert app.particle_cloud.points[0, 2] < 0 and not app.camera_panel.image.image.any()
     assert until(lambda: app.state.count > 3)
     state = app.state.get()
-    assert state.feedback is p.Feedback.NONE and state.seq <= b._state_seq
+    assert state.feedback is p.Feedback.NONE and state.seq <= b.state_seq
     history, trail, samples = len(app.history.arrays()[0]), len(app._trail), app.density.samples
     assert max(history, trail, samples) <= app.state.count  # every one of them came from B
     assert until(lambda: "feedback **none**" in app.status_panel.markdown.content)
@@ -110,7 +110,7 @@ def test_switching_releases_a_resets_the_page_and_the_pad_then_drives_b(fleet: F
     assert until(lambda: _drives(b, [-0.6, 0.3]), 8.0), b.health()
     assert until(lambda: app.state.get().health.controller == "ot1")
     assert _accepted(a) == accepted and a.health().assistant_released
-    np.testing.assert_allclose(a._inputs.remote_hip, [0.7, 0.0])  # A's last input from before the switch
+    np.testing.assert_allclose(a.remote_hip, [0.7, 0.0])  # A's last input from before the switch
     app.pad.release()
 
 

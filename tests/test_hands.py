@@ -9,16 +9,16 @@ from chair_runtime.hands import (
     HIP1,
     HIP2,
     NIP,
-    AssistantMode,
     CoupledHaptics,
     CoupledState,
     DeviceParams,
     HandParams,
 )
-from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, NegotiationParams, coupling_forces
+from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.negotiation import FiniteDifference, NegotiationParams, coupling_forces
 from map_tools.errors import InputError
 
-H, NH = FeedbackCondition.HAPTIC, FeedbackCondition.NON_HAPTIC
+H, NH = Feedback.HAPTIC, Feedback.NONE
 FIELDS = ("nip", "nip_vel", "hip1", "hip1_vel", "hip2", "hip2_vel", "f_h1n", "f_h2n", "f_on", "f_d1", "f_d2")
 UNCLAMPED = NegotiationParams(force_limit=None)
 
@@ -51,16 +51,16 @@ def _assert_same(a: CoupledState, b: CoupledState, atol: float = 1e-12) -> None:
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=atol, err_msg=name)
 
 
-def _make(mode: AssistantMode, params: NegotiationParams | None = None, **kw) -> CoupledHaptics:
+def _make(mode: AssistSource, params: NegotiationParams | None = None, **kw) -> CoupledHaptics:
     sim = CoupledHaptics(params, assistant=mode, **kw)
     sim.reset(nip=(0.1, -0.1), hip1=(0.2, 0.0), hip2=(-0.1, 0.3))
     return sim
 
 
-@pytest.mark.parametrize("mode", list(AssistantMode))
+@pytest.mark.parametrize("mode", list(AssistSource))
 @pytest.mark.parametrize("feedback", [H, NH])
-def test_advance_is_exact_and_takes_the_lti_path(mode: AssistantMode, feedback: FeedbackCondition) -> None:
-    kw = {"hip2_vel": (0.4, -0.2)} if mode is AssistantMode.POLICY else {}
+def test_advance_is_exact_and_takes_the_lti_path(mode: AssistSource, feedback: Feedback) -> None:
+    kw = {"hip2_vel": (0.4, -0.2)} if mode is AssistSource.LEARNED else {}
     single, multi = _make(mode), _make(mode)
     calls = _count_single_steps(multi)
     for tick in range(3):  # three 50 ms control ticks with new intents
@@ -75,7 +75,7 @@ def test_advance_is_exact_and_takes_the_lti_path(mode: AssistantMode, feedback: 
 def test_advance_falls_back_when_the_clamp_acts() -> None:
     # stiff hands in full disagreement stretch the springs past 9 N: the clamp (nonlinear) acts
     hands = {"user": HandParams.dominant(), "assistant_hand": HandParams.dominant()}
-    single, multi = _make(AssistantMode.HUMAN, **hands), _make(AssistantMode.HUMAN, **hands)
+    single, multi = _make(AssistSource.HUMAN, **hands), _make(AssistSource.HUMAN, **hands)
     calls = _count_single_steps(multi)
     for _ in range(2000):
         want = single.step((1.0, 0.3), (-1.0, -0.3), H)
@@ -87,7 +87,7 @@ def test_advance_falls_back_when_the_clamp_acts() -> None:
 
 
 def test_intents_beyond_the_workspace_meet_the_end_stop() -> None:
-    single, multi = _make(AssistantMode.NONE), _make(AssistantMode.NONE)
+    single, multi = _make(AssistSource.NONE), _make(AssistSource.NONE)
     for _ in range(1000):
         want = single.step((1.5, -2.0), None, NH)
         assert np.all(np.abs(want.hip1) <= 1.0)
@@ -136,7 +136,7 @@ def test_user_force_h_vs_nh_follows_who_leads() -> None:
     # A consequence of the model, no rule added. At rest x₁ − n is K₁(i₁ − n)/(K₁ + 15) under H but
     # (K₁ i₁ − (K₁ + 15) n)/(K₁ + 15) under NH: H stretches the user's spring less exactly when the
     # NIP is pulled off the user's side (past the intent or across the origin) — the assistant leads.
-    def fu(user: HandParams, asst: HandParams, i1: float, i2: float, fb: FeedbackCondition) -> float:
+    def fu(user: HandParams, asst: HandParams, i1: float, i2: float, fb: Feedback) -> float:
         sim = CoupledHaptics(UNCLAMPED, user=user, assistant_hand=asst)
         s = sim.advance(60_000, (i1, 0.0), (i2, 0.0), fb)
         return float(np.linalg.norm(s.f_h1n))
@@ -151,7 +151,7 @@ def test_user_force_h_vs_nh_follows_who_leads() -> None:
 
 
 def test_policy_takes_the_place_of_hip2() -> None:
-    sim = CoupledHaptics(assistant=AssistantMode.POLICY)
+    sim = CoupledHaptics(assistant=AssistSource.LEARNED)
     sim.reset(nip=(0.2, 0.1), hip1=(0.5, 0.0))
     fd = FiniteDifference(dt=0.05)
     fd((0.1, 0.3))
@@ -171,7 +171,7 @@ def test_policy_takes_the_place_of_hip2() -> None:
 
 def test_without_an_assistant_the_nip_follows_the_user_alone() -> None:
     # H at rest: n = 15 x₁ / (15 + 15) = x₁/2, and 30 (0.8 − x₁) = 15 (x₁ − n) = 7.5 x₁ → x₁ = 0.64
-    sim = CoupledHaptics(UNCLAMPED, assistant=AssistantMode.NONE)
+    sim = CoupledHaptics(UNCLAMPED, assistant=AssistSource.NONE)
     s = sim.advance(120_000, (0.8, 0.0), None, H)
     np.testing.assert_allclose([s.nip[0], s.hip1[0]], [0.32, 0.64], atol=1e-6)
     np.testing.assert_array_equal(s.hip2, [0.0, 0.0])
@@ -186,14 +186,14 @@ def test_coupled_system_is_asymptotically_stable(hand: HandParams) -> None:
         assert np.abs(np.linalg.eigvals(a)).max() < 1.0
 
 
-@pytest.mark.parametrize("mode", list(AssistantMode))
-def test_ten_seconds_of_changing_intents_stay_bounded(mode: AssistantMode) -> None:
+@pytest.mark.parametrize("mode", list(AssistSource))
+def test_ten_seconds_of_changing_intents_stay_bounded(mode: AssistSource) -> None:
     rng = np.random.default_rng(7)
     sim = CoupledHaptics(assistant=mode, user=HandParams.weak(), assistant_hand=HandParams.dominant())
     fd = FiniteDifference(dt=0.05)
     for tick in range(200):  # 10 s of 50 ms control ticks, feedback switching
         i1, i2 = rng.uniform(-1.2, 1.2, 2), rng.uniform(-1.2, 1.2, 2)
-        kw = {"hip2_vel": fd(np.clip(i2, -1, 1))} if mode is AssistantMode.POLICY else {}
+        kw = {"hip2_vel": fd(np.clip(i2, -1, 1))} if mode is AssistSource.LEARNED else {}
         s = sim.advance(50, i1, i2, H if tick % 3 else NH, **kw)
         for name in FIELDS:
             assert np.all(np.isfinite(getattr(s, name))), name
@@ -214,7 +214,7 @@ def test_bad_parameters_name_the_field() -> None:
 
 def test_assistant_grip_multi_step_equals_single_steps_and_relaxed_hand_lets_go() -> None:
     """A relaxed assistant hand (grip → 0) lets the rendered force carry the device to the NIP."""
-    fb = FeedbackCondition.HAPTIC
+    fb = Feedback.HAPTIC
     fast, slow = CoupledHaptics(), CoupledHaptics()
     for grip in (0.35, 1.0, 0.0):
         a = fast.advance(40, (0.7, -0.2), (0.0, 0.0), fb, assistant_grip=grip)
@@ -236,4 +236,4 @@ def test_assistant_grip_multi_step_equals_single_steps_and_relaxed_hand_lets_go(
 
 def test_grip_outside_unit_interval_is_rejected() -> None:
     with pytest.raises(InputError, match="assistant_grip"):
-        CoupledHaptics().step((0, 0), (0, 0), FeedbackCondition.HAPTIC, assistant_grip=1.5)
+        CoupledHaptics().step((0, 0), (0, 0), Feedback.HAPTIC, assistant_grip=1.5)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.hands import AssistantMode, CoupledHaptics, HandParams
+from chair_runtime.hands import CoupledHaptics, HandParams
 from chair_runtime.haptic_process import (
     STATE_FIELDS,
     HapticChannel,
@@ -26,7 +26,8 @@ from chair_runtime.haptic_process import (
     HapticProcess,
     SeqlockBlock,
 )
-from chair_runtime.negotiation import FeedbackCondition, NegotiationParams, velocity_command
+from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.negotiation import NegotiationParams, velocity_command
 from chair_runtime.runtime import ChairRuntime, PeriodStats, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
@@ -144,9 +145,9 @@ def test_shared_period_stats_equal_period_stats_and_reset_through_the_writer() -
 def test_the_loop_applies_the_inputs_and_safety_flags_like_coupled_haptics() -> None:
     channel = HapticChannel.create(window=8)
     try:
-        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistantMode.HUMAN, parent_pid=None,
+        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistSource.HUMAN, parent_pid=None,
                           input_timeout_s=0.1)
-        feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistantMode.HUMAN)
+        feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistSource.HUMAN)
         feeder.channel = channel  # the runtime's side, without spawning: the loop is ticked here
         ref = CoupledHaptics(user=USER, assistant_hand=HELPER)
         rng = np.random.default_rng(3)
@@ -154,25 +155,25 @@ def test_the_loop_applies_the_inputs_and_safety_flags_like_coupled_haptics() -> 
         for k in range(300):
             i1, i2 = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
             grip, released, stopped = float(rng.uniform()), 100 <= k < 150, 200 <= k < 220
-            feeder.send(intent1=i1, intent2=i2, grip=grip, hip2_vel=None, mode=AssistantMode.HUMAN,
-                        feedback=FeedbackCondition.HAPTIC, chair_stopped=stopped, assistant_released=released)
+            feeder.send(intent1=i1, intent2=i2, grip=grip, hip2_vel=None, mode=AssistSource.HUMAN,
+                        feedback=Feedback.HAPTIC, chair_stopped=stopped, assistant_released=released)
             t += 0.001
             loop.tick(t)
             assert feeder.receive()
-            expected = ref.step(i1, ref.hip2 if released else i2, FeedbackCondition.HAPTIC,
+            expected = ref.step(i1, ref.hip2 if released else i2, Feedback.HAPTIC,
                                 assistant_grip=0.0 if released else grip)
             got = feeder.state()
             for name in STATE_FIELDS:
                 np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=0, atol=1e-12)
             np.testing.assert_array_equal(feeder.command, 0.0 if stopped else velocity_command(expected.nip))
         hip1, nip = ref.hip1, ref.nip
-        feeder.send(intent1=(0.5, 0.0), intent2=None, grip=1.0, hip2_vel=None, mode=AssistantMode.NONE,
-                    feedback=FeedbackCondition.NON_HAPTIC, chair_stopped=False, assistant_released=True)
+        feeder.send(intent1=(0.5, 0.0), intent2=None, grip=1.0, hip2_vel=None, mode=AssistSource.NONE,
+                    feedback=Feedback.NONE, chair_stopped=False, assistant_released=True)
         loop.tick(t + 0.001)
-        assert feeder.receive() and feeder.mode is AssistantMode.NONE
-        ref = CoupledHaptics(assistant=AssistantMode.NONE, user=USER, assistant_hand=HELPER)
+        assert feeder.receive() and feeder.mode is AssistSource.NONE
+        ref = CoupledHaptics(assistant=AssistSource.NONE, user=USER, assistant_hand=HELPER)
         ref.reset(nip=nip, hip1=hip1)  # a switch keeps the devices where they are
-        np.testing.assert_allclose(feeder.state().nip, ref.step((0.5, 0.0), None, FeedbackCondition.NON_HAPTIC).nip,
+        np.testing.assert_allclose(feeder.state().nip, ref.step((0.5, 0.0), None, Feedback.NONE).nip,
                                    atol=1e-12)
         assert not feeder.state().hip2.any()
         loop.tick(t + 0.2)  # nothing new for longer than input_timeout_s: the loop commands zero itself
@@ -186,21 +187,21 @@ def test_the_loop_steps_the_negotiation_gains_it_is_given() -> None:
     """A damped NIP (``--nip-damping``) reaches the loop: a step to 0.9 settles without ringing."""
     params = NegotiationParams(kd_no=5.0)
     channel = HapticChannel.create(window=8)
-    feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistantMode.NONE, params=params)
+    feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistSource.NONE, params=params)
     try:
-        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistantMode.NONE, parent_pid=None,
+        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistSource.NONE, parent_pid=None,
                           input_timeout_s=1.0, params=params)
         feeder.channel = channel
-        ref, paper = (CoupledHaptics(p, assistant=AssistantMode.NONE, user=USER) for p in (params, None))
+        ref, paper = (CoupledHaptics(p, assistant=AssistSource.NONE, user=USER) for p in (params, None))
         nips, paper_nips = [], []
         for k in range(2000):
-            feeder.send(intent1=(0.9, 0.0), intent2=None, grip=1.0, hip2_vel=None, mode=AssistantMode.NONE,
-                        feedback=FeedbackCondition.HAPTIC, chair_stopped=False, assistant_released=False)
+            feeder.send(intent1=(0.9, 0.0), intent2=None, grip=1.0, hip2_vel=None, mode=AssistSource.NONE,
+                        feedback=Feedback.HAPTIC, chair_stopped=False, assistant_released=False)
             loop.tick(0.001 * (k + 1))
             assert feeder.receive()
             nips.append(feeder.state().nip[0])
-            np.testing.assert_allclose(nips[-1], ref.step((0.9, 0.0), None, FeedbackCondition.HAPTIC).nip[0], atol=1e-12)
-            paper_nips.append(paper.step((0.9, 0.0), None, FeedbackCondition.HAPTIC).nip[0])
+            np.testing.assert_allclose(nips[-1], ref.step((0.9, 0.0), None, Feedback.HAPTIC).nip[0], atol=1e-12)
+            paper_nips.append(paper.step((0.9, 0.0), None, Feedback.HAPTIC).nip[0])
         swing, paper_swing = np.ptp(nips[1000:]), np.ptp(paper_nips[1000:])
         assert swing < 0.1 < paper_swing  # the paper's gains still ring one second after the step
     finally:
@@ -222,16 +223,17 @@ def test_the_process_stops_with_the_runtime(tmp_path: Path) -> None:
     with rt:
         assert rt.running and rt.haptic_pid != os.getpid()
         assert _until(lambda: rt.haptic_stats.ticks > 50)  # it is ticking
-        process = rt._haptic.process
+        process = rt.haptics.process
     assert not process.is_alive() and process.exitcode == 0  # stopped on request, not terminated
 
 
 def test_the_process_exits_when_its_parent_is_killed() -> None:
     script = (
         "import os, signal, sys\n"
-        "from chair_runtime.hands import AssistantMode, HandParams\n"
+        "from chair_runtime.hands import HandParams\n"
+        "from chair_runtime.modes import AssistSource\n"
         "from chair_runtime.haptic_process import HapticProcess\n"
-        "h = HapticProcess(user=HandParams(), assistant_hand=HandParams(), mode=AssistantMode.HUMAN)\n"
+        "h = HapticProcess(user=HandParams(), assistant_hand=HandParams(), mode=AssistSource.HUMAN)\n"
         "h.start()\n"
         "print(h.pid, flush=True)\n"
         "sys.stdin.readline()\n"
@@ -254,15 +256,15 @@ def test_the_process_exits_when_its_parent_is_killed() -> None:
 
 def test_a_dead_haptic_process_stops_the_chair(tmp_path: Path) -> None:
     with _runtime(tmp_path) as rt:
-        assert _until(lambda: rt._command.any()), "the simulated user never moved the chair"
+        assert _until(lambda: rt.command.any()), "the simulated user never moved the chair"
         killed = rt.now()
         os.kill(rt.haptic_pid, signal.SIGKILL)
-        assert _until(lambda: not rt._command.any())
+        assert _until(lambda: not rt.command.any())
         events = lambda: [e for e in list(rt.events) if e.kind == "chair_stopped" and e.t >= killed]  # noqa: E731
         assert _until(lambda: bool(events()))
         assert "haptic process died (exit code -9)" in events()[0].reason
         time.sleep(0.2)
         health = rt.health()
         assert health.chair_stopped and "haptic process died" in health.reason
-        assert not rt._command.any() and not rt.running
+        assert not rt.command.any() and not rt.running
         assert health.counters["haptic_process_alive"] == 0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from chair_runtime.modes import Feedback
 from chair_runtime.negotiation import (
-    FeedbackCondition,
     FiniteDifference,
     HapticNegotiation,
     NegotiationParams,
@@ -16,7 +16,7 @@ from chair_runtime.negotiation import (
 from console.benchmarks.negotiation import reference_step
 from map_tools.errors import InputError
 
-H, NH = FeedbackCondition.HAPTIC, FeedbackCondition.NON_HAPTIC
+H, NH = Feedback.HAPTIC, Feedback.NONE
 
 # one tick from a moving NIP, used by the hand-worked cases
 NIP0, NIP_VEL0 = (0.1, -0.2), (0.5, 0.0)
@@ -79,7 +79,7 @@ def test_integrator_position_uses_the_new_velocity() -> None:
 @pytest.mark.parametrize("feedback", [H, NH])
 @pytest.mark.parametrize("n", [1, 2, 50, 1500])
 @pytest.mark.parametrize("assistant_active", [True, False])
-def test_advance_equals_single_steps(feedback: FeedbackCondition, n: int, assistant_active: bool) -> None:
+def test_advance_equals_single_steps(feedback: Feedback, n: int, assistant_active: bool) -> None:
     args = ((0.5, -0.3), (0.05, 0.0), (0.2, 0.6), (0.0, -0.1), feedback)
     single = HapticNegotiation(nip=(0.1, 0.2), nip_vel=(0.3, -0.2))
     for _ in range(n):

@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from chair_runtime import protocol as p
-from chair_runtime.hands import AssistantMode
+from chair_runtime.modes import AssistSource
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
@@ -132,7 +132,7 @@ def test_killing_the_console_mid_drive_releases_the_assistant_within_200_ms(runt
     stream = _Stream(console, "assistant_input", _assist)
     engaged = _event_after(runtime, "assistant_engaged", asked)
     assert engaged.controller == "ot1"
-    assert _until(lambda: runtime._out is not None and runtime._out.hip2[0] > 0.3)  # HIP2 follows the pad
+    assert _until(lambda: runtime.haptic_state is not None and runtime.haptic_state.hip2[0] > 0.3)  # HIP2 follows the pad
     time.sleep(0.3)
     stream.stop()  # the console dies: its input stops
     killed = runtime.now()
@@ -155,7 +155,7 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
                          lambda s: p.UserInput(t=0.0, sender="rig", seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
                          rate_hz=100.0)
         _event_after(rt, "chair_moving", 0.0)
-        assert _until(lambda: rt._command[0] > 0.0)  # the NIP follows the user past the dead-band
+        assert _until(lambda: rt.command[0] > 0.0)  # the NIP follows the user past the dead-band
         stream.stop()  # the user's device dies
         killed = rt.now()
         last = rt.last_user_input_t
@@ -163,7 +163,7 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         timeout = rt.config.user_timeout_s
         assert timeout < stopped.t - last <= timeout + LOOP_MARGIN_S, (stopped, last)
         assert stopped.t - killed <= 0.1, (stopped, killed)
-        assert _until(lambda: not rt._command.any())
+        assert _until(lambda: not rt.command.any())
 
 
 def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,
@@ -189,7 +189,7 @@ def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller
 def test_estop_latches_until_an_explicit_reset(runtime: ChairRuntime, console: ConsoleLink) -> None:
     assert _until(lambda: runtime.health().estop, send=lambda: console.publish("estop", p.EStop(sender="ot1", reason="test")))
     assert runtime.health().chair_stopped and "e-stop by ot1: test" in runtime.health().reason
-    assert _until(lambda: not runtime._command.any())
+    assert _until(lambda: not runtime.command.any())
     time.sleep(0.1)
     assert runtime.health().estop  # latched
     assert _until(lambda: not runtime.health().estop,
@@ -215,7 +215,7 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
             else:  # right envelope, wrong schema for the key, or truncated
                 payload = p.encode(p.StatusRequest()) if i % 2 else p.encode(good["estop"])[:-3]
             console.session.put(k, payload, congestion_control=zenoh.CongestionControl.BLOCK)
-    seq0, ticks0 = runtime._state_seq, runtime.haptic_stats.ticks
+    seq0, ticks0 = runtime.state_seq, runtime.haptic_stats.ticks
     for name, msg in good.items():  # a good message after the flood: once it lands, so has the flood
         before = runtime.link.received[name]
         assert _until(lambda: runtime.link.received[name] > before, timeout_s=20.0,
@@ -224,7 +224,7 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
         assert runtime.link.rejected[name] == n, (name, runtime.link.last_rejection.get(name))
         assert runtime.health().counters[f"rejected_{name}"] == n
     assert runtime.running
-    assert _until(lambda: runtime._state_seq > seq0 + 5 and runtime.haptic_stats.ticks > ticks0 + 100)
+    assert _until(lambda: runtime.state_seq > seq0 + 5 and runtime.haptic_stats.ticks > ticks0 + 100)
     assert not runtime.health().estop
 
 
@@ -270,8 +270,8 @@ def test_map_mode_and_status_services(runtime: ChairRuntime, console: ConsoleLin
     assert not refused.ok and "train" in refused.reason and refused.assist is p.AssistSource.HUMAN
     none = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.NONE, feedback=p.Feedback.NONE))
     assert none.ok and none.assist is p.AssistSource.NONE and none.feedback is p.Feedback.NONE
-    assert _until(lambda: runtime.haptic_mode is AssistantMode.NONE)  # applied by the haptic process
-    assert _until(lambda: not runtime._out.hip2.any())  # no assistant: HIP2 held at 0
+    assert _until(lambda: runtime.haptic_mode is AssistSource.NONE)  # applied by the haptic process
+    assert _until(lambda: not runtime.haptic_state.hip2.any())  # no assistant: HIP2 held at 0
 
 
 def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntime, console: ConsoleLink) -> None:
@@ -286,4 +286,4 @@ def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntim
     assert "trained on" in _ask(console, "status", p.StatusRequest()).reason
     learned = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC))
     assert learned.ok and learned.assist is p.AssistSource.LEARNED
-    assert _until(lambda: runtime.haptic_mode is AssistantMode.POLICY)
+    assert _until(lambda: runtime.haptic_mode is AssistSource.LEARNED)

@@ -9,58 +9,14 @@ so the localisation stack sees what it would see on the real chair.
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
+from chair_runtime.chair_io import ChairReading
+from chair_runtime.footprint import ChairParams, as_pose, collides, footprint_clearance, footprint_samples
 from map_tools.errors import InputError
 from map_tools.grid import OccupancyGrid
-
-
-@dataclass(frozen=True)
-class ChairParams:
-    """Limits and noise of the chair. Defaults suit an indoor powered chair (ARTA-like)."""
-
-    v_max: float = 1.0  # m/s at full forward stick
-    w_max: float = 1.0  # rad/s at full side stick
-    a_max: float = 1.0  # m/s²
-    alpha_max: float = 2.0  # rad/s²
-    length: float = 1.1  # m, footprint along x, centred on the mid-wheel axle
-    width: float = 0.65  # m, footprint along y
-    track: float = 0.55  # m, distance between the drive wheels (for odometry noise)
-    wheel_noise: float = 0.02  # relative σ of each measured wheel speed, per tick
-    wheel_scale_error: tuple[float, float] = (0.0, 0.0)  # fixed (left, right) scale errors: drift
-    imu_noise: float = 0.005  # σ of the IMU yaw rate, rad/s
-    imu_bias: float = 0.001  # constant IMU yaw-rate bias, rad/s
-    contact_release: float = 0.05  # m of clearance that ends a contact episode
-
-    def __post_init__(self) -> None:
-        for name in ("v_max", "w_max", "a_max", "alpha_max", "length", "width", "track"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"chair params: {name} must be > 0, got {value}")
-        for name in ("wheel_noise", "imu_noise", "contact_release"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise InputError(f"chair params: {name} must be ≥ 0, got {value}")
-
-
-@dataclass(frozen=True)
-class ChairState:
-    """What the chair reports after a step. ``odometry_pose`` is in the odom frame (ROS: it
-    starts at (0, 0, 0) where the chair started)."""
-
-    stamp: float
-    pose: np.ndarray  # (x, y, yaw), map frame, ground truth
-    velocity: np.ndarray  # (v, w), true
-    odometry_pose: np.ndarray
-    odometry_velocity: np.ndarray  # (v, w) from the noisy wheel speeds
-    imu_yaw_rate: float
-    collisions: int
-    in_contact: bool
 
 
 def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
@@ -79,87 +35,6 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Angle(s) wrapped to [−π, π)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-@functools.lru_cache(maxsize=32)
-def footprint_samples(params: ChairParams, spacing: float, *, interior: bool) -> np.ndarray:
-    """(k, 2) body-frame points on the footprint rectangle, at most ``spacing`` apart.
-
-    With ``interior`` the whole rectangle is sampled on a lattice (a collision test that holds
-    even for a pose dropped into clutter); otherwise only its outline (for clearance).
-    """
-    hl, hw = 0.5 * params.length, 0.5 * params.width
-    xs = np.linspace(-hl, hl, max(2, math.ceil(params.length / spacing) + 1))
-    ys = np.linspace(-hw, hw, max(2, math.ceil(params.width / spacing) + 1))
-    if interior:
-        gx, gy = np.meshgrid(xs, ys)
-        out = np.stack([gx.ravel(), gy.ravel()], axis=-1)
-        out.setflags(write=False)  # cached: shared by every caller
-        return out
-    edges = [
-        np.stack([xs, np.full_like(xs, -hw)], -1),
-        np.stack([xs, np.full_like(xs, hw)], -1),
-        np.stack([np.full_like(ys, -hl), ys], -1),
-        np.stack([np.full_like(ys, hl), ys], -1),
-    ]
-    out = np.concatenate(edges)
-    out.setflags(write=False)  # cached: shared by every caller
-    return out
-
-
-def _to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.stack(
-        [pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]], -1
-    )
-
-
-def _collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray) -> bool:
-    """True when any footprint sample lies in an obstacle cell or off the map.
-
-    Fast accept first: when the distance field at the axle exceeds the body's circumscribed
-    radius (plus a cell for the field's centre-to-centre convention), no sample can be inside.
-    """
-    radius = float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
-    if float(grid.distance_at(np.asarray(pose[:2]), outside=0.0)) > radius + 1.5 * grid.resolution:
-        return False
-    cr = grid.world_to_cell(_to_map(body_points, pose))
-    inside = grid.in_bounds(cr)
-    if not inside.all():
-        return True  # the simulated world ends at the map edge
-    return bool(grid.occupied[cr[:, 1], cr[:, 0]].any())
-
-
-def footprint_clearance(grid: OccupancyGrid, pose: np.ndarray, params: ChairParams | None = None) -> float:
-    """Distance (m) from the chair's footprint to the nearest obstacle; 0 when touching.
-
-    The outline is sampled at a quarter cell and the distance field (centre to centre) is
-    interpolated bilinearly, minus half a cell: this gives the distance to the obstacle cells'
-    faces exactly for a face parallel to an axis, and within a fraction of a cell otherwise.
-    """
-    params = params or ChairParams()
-    pose = _as_pose(pose, "footprint_clearance: pose")
-    res = grid.resolution
-    if not grid.occupied.any():
-        return 0.0 if _collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose) else math.inf
-    pts = _to_map(footprint_samples(params, 0.25 * res, interior=False), pose)
-    x0, y0, yaw0 = grid.origin
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    u = (c * (pts[:, 0] - x0) + s * (pts[:, 1] - y0)) / res - 0.5  # cell-centre coordinates
-    v = (-s * (pts[:, 0] - x0) + c * (pts[:, 1] - y0)) / res - 0.5
-    d = ndimage.map_coordinates(grid.distance_field, [v, u], order=1, mode="nearest")
-    clearance = max(0.0, float(d.min()) - 0.5 * res)
-    # The outline is well clear: nothing can be inside. Only near contact check the interior.
-    if clearance <= res and _collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose):
-        return 0.0
-    return clearance
-
-
-def _as_pose(pose: np.ndarray, what: str) -> np.ndarray:
-    pose = np.asarray(pose, dtype=float)
-    if pose.shape != (3,) or not np.isfinite(pose).all():
-        raise InputError(f"{what} must be a finite (x, y, yaw), got {pose!r}")
-    return pose
 
 
 def _ramp(current: float, target: float, limit: float) -> float:
@@ -187,7 +62,7 @@ class SimulatedChair:
         self.params = params or ChairParams()
         self.rng = rng
         self.stamp = float(stamp)
-        self.pose = _as_pose(pose, "chair: pose").copy()
+        self.pose = as_pose(pose, "chair: pose").copy()
         self.velocity = np.zeros(2)
         self.odometry_pose = np.zeros(3)
         self.odometry_velocity = np.zeros(2)
@@ -198,11 +73,11 @@ class SimulatedChair:
         self._body = footprint_samples(self.params, 0.5 * res, interior=True)
         # Farthest footprint point from the axle: bounds how far any body point moves per turn.
         self._radius = math.hypot(0.5 * self.params.length, 0.5 * self.params.width)
-        if _collides(self.grid, self._body, self.pose):
+        if collides(self.grid, self._body, self.pose):
             raise InputError(f"chair: start pose {self.pose.tolist()} is in collision")
 
-    def state(self) -> ChairState:
-        return ChairState(
+    def state(self) -> ChairReading:
+        return ChairReading(
             stamp=self.stamp,
             pose=self.pose.copy(),
             velocity=self.velocity.copy(),
@@ -216,14 +91,14 @@ class SimulatedChair:
     def teleport(self, pose: np.ndarray) -> None:
         """Move the chair without its sensors noticing (a kidnapped-robot test): odometry and
         IMU see no motion. The target must be free."""
-        pose = _as_pose(pose, "chair: teleport pose")
-        if _collides(self.grid, self._body, pose):
+        pose = as_pose(pose, "chair: teleport pose")
+        if collides(self.grid, self._body, pose):
             raise InputError(f"chair: teleport pose {pose.tolist()} is in collision")
         self.pose = pose.copy()
         self.velocity[:] = 0.0
         self.in_contact = False
 
-    def step(self, command: np.ndarray, dt: float) -> ChairState:
+    def step(self, command: np.ndarray, dt: float) -> ChairReading:
         """Advance ``dt`` seconds under a normalised (linear, angular) command in [−1, 1]."""
         command = np.asarray(command, dtype=float)
         if command.shape != (2,) or not np.isfinite(command).all():
@@ -265,7 +140,7 @@ class SimulatedChair:
         # Mean velocity over the sub-step: exact for a straight ramp, second order otherwise.
         v_mean, w_mean = 0.5 * (v0 + v), 0.5 * (w0 + w)
         candidate = integrate_arc(self.pose, v_mean, w_mean, h)
-        if _collides(self.grid, self._body, candidate):
+        if collides(self.grid, self._body, candidate):
             if not self.in_contact:
                 self.collisions += 1  # one per contact episode, not per tick
             self.in_contact = True

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 
 from chair_runtime.hands import CoupledHaptics
-from chair_runtime.negotiation import FeedbackCondition, HapticNegotiation, NegotiationParams
+from chair_runtime.modes import Feedback
+from chair_runtime.negotiation import HapticNegotiation, NegotiationParams
 from console.benchmarks import BenchResult, time_per_call
 
 Pair = tuple[float, float]
@@ -54,7 +55,7 @@ def run(*, quick: bool) -> list[BenchResult]:
     h1, v1, h2, v2 = (0.6, 0.2), (0.1, 0.0), (0.3, -0.4), (0.0, 0.05)
 
     neg = HapticNegotiation(p)
-    ours_step = time_per_call(lambda: neg.step(h1, v1, h2, v2, FeedbackCondition.HAPTIC), min_time_s=min_time)
+    ours_step = time_per_call(lambda: neg.step(h1, v1, h2, v2, Feedback.HAPTIC), min_time_s=min_time)
     state = [(0.0, 0.0), (0.0, 0.0)]
 
     def peer() -> None:
@@ -80,11 +81,11 @@ def run(*, quick: bool) -> list[BenchResult]:
     ):
         lti, single = make(), make()
         if isinstance(lti, HapticNegotiation):
-            fast = lambda: lti.advance(50, h1, v1, h2, v2, FeedbackCondition.HAPTIC)  # noqa: E731
-            slow = lambda: [single.step(h1, v1, h2, v2, FeedbackCondition.HAPTIC) for _ in range(50)]  # noqa: E731
+            fast = lambda: lti.advance(50, h1, v1, h2, v2, Feedback.HAPTIC)  # noqa: E731
+            slow = lambda: [single.step(h1, v1, h2, v2, Feedback.HAPTIC) for _ in range(50)]  # noqa: E731
         else:
-            fast = lambda: lti.advance(50, i1, i2, FeedbackCondition.HAPTIC)  # noqa: E731
-            slow = lambda: [single.step(i1, i2, FeedbackCondition.HAPTIC) for _ in range(50)]  # noqa: E731
+            fast = lambda: lti.advance(50, i1, i2, Feedback.HAPTIC)  # noqa: E731
+            slow = lambda: [single.step(i1, i2, Feedback.HAPTIC) for _ in range(50)]  # noqa: E731
         results.append(
             BenchResult(
                 name=f"advance 50 ticks ({label})",

@@ -139,7 +139,7 @@ def joystick_latency(chair: ChairRuntime, app, trials: int) -> np.ndarray:
         time.sleep(0.003 * (i % 7))  # spread the moves over the publisher's 20 ms phase
         t0 = time.perf_counter()
         app.pad.move(hip)
-        t1 = _wait_for(lambda: np.allclose(chair._inputs.remote_hip, hip, atol=1e-9), 1.0)
+        t1 = _wait_for(lambda: np.allclose(chair.remote_hip, hip, atol=1e-9), 1.0)
         out[i] = t1 - t0
     app.pad.release()
     return out

@@ -1,0 +1,215 @@
+"""The one control step: what HIP₂ does this tick, and what the tick counts (laps, collisions).
+
+Both drivers call this and nothing else decides it: ``SimulatedSession`` (``tandem sim``, the
+study) steps it in simulated time, ``ChairRuntime`` (``tandem chair``, ``tandem demo``) in real
+time, next to the 1 kHz negotiation. It is pure — arrays and readings in, a plan and events out,
+no clock and no I/O — so the lockstep test can hold the live chair to the study's numbers.
+
+One control tick (20 Hz) is split in two, around the physics that runs between them:
+
+- :meth:`ControlStep.plan` at the start of the tick: from the user's intent, the assistant's
+  intent and engagement (a simulated or remote person) or the learned policy's command, decide
+  HIP₂'s source, its target, its velocity (policy: finite difference) and the assistant's grip;
+- :meth:`ControlStep.finish` at its end: the chair's clearance and the lap it may have completed.
+
+At 1 kHz :func:`hip2_inputs` lets a remote assistant in control drive HIP₂ directly, and
+:func:`applied_command` zeroes the command whenever the safety decision stops the chair.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from chair_runtime.chair_io import ChairReading
+from chair_runtime.footprint import ChairParams, footprint_clearance
+from chair_runtime.modes import AssistSource
+from chair_runtime.negotiation import FiniteDifference
+from chair_runtime.protocol import LapEvent
+from chair_runtime.scan import LaserScan
+from map_tools.grid import OccupancyGrid
+from map_tools.tracks import LapCounter, Track
+
+CONTROL_DT = 0.05  # s: people, policy and logging at 20 Hz (the paper logs at 20 Hz)
+PHYSICS_DT = 0.025  # s: the chair's I/O at 40 Hz (a simulated chair sub-steps its own collisions)
+HAPTIC_DT = 0.001  # s: negotiation at 1 kHz (the paper's Δt)
+ASSISTANT_REST_GRIP = 0.15  # a resting hand on the device when the assistant is not intervening
+
+
+class Hip2Source(str, Enum):
+    """Who drives HIP₂ at this moment (the mode says who may; this says who does)."""
+
+    NOBODY = "nobody"  # assist none: the user drives alone
+    ASSISTANT = "assistant"  # a simulated assistant's hand
+    REMOTE = "remote"  # a remote assistant's device or console pad
+    POLICY = "policy"  # the learned policy
+
+    @property
+    def assist(self) -> AssistSource:
+        """The mode in which this source drives HIP₂."""
+        return {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.POLICY: AssistSource.LEARNED}.get(
+            self, AssistSource.HUMAN)
+
+
+class Policy(Protocol):
+    """What the control step needs of a learned policy (``AssistancePolicy``)."""
+
+    def predict_command(self, scan: LaserScan, velocity: np.ndarray, user_command: np.ndarray, *,
+                        dt: float = 0.0) -> tuple[np.ndarray, bool]: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class AssistantIntent:
+    """A simulated assistant's wish this tick: where her hand pulls, and how firmly (0 … 1)."""
+
+    intent: np.ndarray
+    engagement: float
+
+
+@dataclass(frozen=True)
+class Hip2Plan:
+    """What the negotiation is given until the next control tick.
+
+    ``intent1`` None: the user's HIP comes from a device on the network, fed at 1 kHz as it arrives.
+    ``intent2`` None: HIP₂ is absent (assist none)."""
+
+    source: Hip2Source
+    intent1: np.ndarray | None
+    intent2: np.ndarray | None
+    hip2_vel: np.ndarray | None = None
+    grip: float = 1.0
+    policy_ok: bool | None = None  # the policy's verdict on its input, when it was asked
+
+
+def assistant_grip(engagement: float) -> float:
+    """A simulated assistant's grip: a resting hand, firming to a full grip as she engages."""
+    return ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * engagement
+
+
+class ControlStep:
+    """The control tick's decisions, shared by the simulator and the live chair.
+
+    Owns what must persist between ticks: the policy's finite-difference velocity, its rejection
+    count and the lap tracker. ``policy`` may be given (or swapped) later, e.g. once trained."""
+
+    def __init__(self, *, policy: Policy | None = None, laps: LapTracker | None = None) -> None:
+        self.policy = policy
+        self.laps = laps
+        self.policy_rejected = 0
+        self._hip2_fd = FiniteDifference(CONTROL_DT)
+
+    def reset_policy(self) -> None:
+        """A mode switch: the policy's velocity and smoother start from rest again."""
+        self._hip2_fd = FiniteDifference(CONTROL_DT)
+        if self.policy is not None:
+            self.policy.reset()
+
+    def plan(self, assist: AssistSource, *, user_intent: np.ndarray | None, hip1: np.ndarray,
+             reading: ChairReading | None, scan: LaserScan | None,
+             assistant: AssistantIntent | None = None) -> Hip2Plan:
+        """HIP₂ for the coming tick. ``hip1`` is the user's device now (the policy's input);
+        ``assistant`` a simulated assistant's intent (None: no simulated assistant, or a remote one)."""
+        if assist is AssistSource.NONE:
+            return Hip2Plan(Hip2Source.NOBODY, user_intent, np.zeros(2))
+        if assist is AssistSource.HUMAN:
+            if assistant is None:  # a remote person: hip2_inputs puts their HIP in at 1 kHz
+                return Hip2Plan(Hip2Source.REMOTE, user_intent, np.zeros(2))
+            return Hip2Plan(Hip2Source.ASSISTANT, user_intent, assistant.intent,
+                            grip=assistant_grip(assistant.engagement))
+        command, ok = np.zeros(2), None
+        if self.policy is not None and scan is not None and reading is not None:
+            raw, ok = self.policy.predict_command(scan, reading.odometry_velocity, hip1, dt=CONTROL_DT)
+            command = np.asarray(raw, dtype=float)
+            if not ok:
+                self.policy_rejected += 1
+        return Hip2Plan(Hip2Source.POLICY, user_intent, command, hip2_vel=self._hip2_fd(command), policy_ok=ok)
+
+    def finish(self, t: float, reading: ChairReading) -> tuple[float, LapEvent | None]:
+        """End of the tick: the footprint's clearance and the lap completed, if any."""
+        if self.laps is None:
+            return math.nan, None
+        return self.laps.update(t, reading)
+
+
+def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *,
+                remote_hip: np.ndarray | None) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+    """(intent2, grip, hip2_vel) for the negotiation now, at 1 kHz.
+
+    In assist human a remote assistant in control (``remote_hip`` given) drives HIP₂ with her
+    device's latest position and a firm grip, whatever the plan said 50 ms ago; otherwise the
+    plan holds — unless it was made for another mode (a switch since the last control tick), when
+    HIP₂ is given nothing to follow until the next plan."""
+    if assist is AssistSource.HUMAN and remote_hip is not None:
+        return remote_hip, 1.0, None
+    if plan.source.assist is not assist:
+        return None, 1.0, None
+    return plan.intent2, plan.grip, plan.hip2_vel
+
+
+def applied_command(command: np.ndarray, *, chair_stopped: bool) -> np.ndarray:
+    """The command the chair gets: the negotiated one, or zero when the chair must stop."""
+    return np.zeros(2) if chair_stopped else command
+
+
+@dataclass(frozen=True)
+class LapSummary:
+    lap: int
+    lap_time_s: float
+    collisions: int
+    mean_obstacle_distance_m: float
+    min_obstacle_distance_m: float
+
+    def as_dict(self) -> dict:
+        return {
+            "lap_time_s": round(self.lap_time_s, 3),
+            "collisions": self.collisions,
+            "mean_obstacle_distance_m": round(self.mean_obstacle_distance_m, 4),
+            "min_obstacle_distance_m": round(self.min_obstacle_distance_m, 4),
+        }
+
+
+@dataclass
+class LapTracker:
+    """Laps of a track, with each lap's collisions and footprint clearance to the map.
+
+    Clearance is measured at the reading's pose: ground truth in simulation, the chair's own
+    belief on a real chair."""
+
+    grid: OccupancyGrid
+    track: Track
+    chair: ChairParams = field(default_factory=ChairParams)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.counter = LapCounter(self.track)
+        self.summaries: list[LapSummary] = []
+        self._clearances: list[float] = []
+        self._start_collisions = 0
+
+    @property
+    def laps(self) -> int:
+        return len(self.summaries)
+
+    def update(self, t: float, reading: ChairReading) -> tuple[float, LapEvent | None]:
+        clearance = footprint_clearance(self.grid, reading.pose, self.chair)
+        self._clearances.append(clearance)
+        event = self.counter.update(t, reading.pose[:2])
+        if event is None:
+            return clearance, None
+        clear = np.asarray(self._clearances)
+        collisions = int(reading.collisions) - self._start_collisions
+        self.summaries.append(LapSummary(
+            lap=event.lap, lap_time_s=event.lap_time, collisions=collisions,
+            mean_obstacle_distance_m=float(clear.mean()), min_obstacle_distance_m=float(clear.min()),
+        ))
+        self._clearances = []
+        self._start_collisions = int(reading.collisions)
+        return clearance, LapEvent(t=event.end_time, lap=event.lap, track=self.track.name or self.name,
+                                   start_t=event.start_time, lap_time_s=event.lap_time, collisions=collisions)
+

@@ -1,0 +1,29 @@
+"""The session's two choices, one enum each, shared by the negotiation, the runtime and the wire.
+
+Who holds HIP₂ (``AssistSource``) and what the user's device renders (``Feedback``) are each one
+concept from the haptic loop up to the study's tables: the values are the wire's and the CLI's.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class AssistSource(str, Enum):
+    """Who holds HIP₂."""
+
+    NONE = "none"  # no assistant: the HIP₂ spring is absent and the NIP follows the user alone
+    HUMAN = "human"  # HHI: a second device driven by the assistant's hand, feeling −F_H2N
+    LEARNED = "learned"  # HRI: the device is off; the policy's command is x_HIP2 (velocity given)
+
+
+class Feedback(str, Enum):
+    """What the user's device renders (paper §5.1)."""
+
+    HAPTIC = "haptic"  # F_d1 = −F_H1N: the user feels the partner through the NIP
+    NONE = "none"  # F_d1 = −Kp_hn x_HIP1 − Kd_hn v_HIP1 (eq. 8): as if tied to the origin
+
+    @property
+    def code(self) -> str:
+        """The paper's label for the condition: H or NH."""
+        return "H" if self is Feedback.HAPTIC else "NH"
