@@ -96,7 +96,7 @@ class CoupledHaptics:
     """NIP and both devices stepped together at the haptic rate.
 
     ``step(intent1, intent2, feedback)`` is one tick; ``advance(n, …)`` n ticks with the intents
-    held (one control tick). In ``POLICY`` mode ``intent2`` is the policy's command, used directly
+    held (one control tick). In ``LEARNED`` mode ``intent2`` is the policy's command, used directly
     as x_HIP2, and ``hip2_vel`` its velocity (see ``negotiation.FiniteDifference``); in ``NONE``
     mode ``intent2`` is ignored.
     """
@@ -111,7 +111,7 @@ class CoupledHaptics:
         assistant: AssistSource = AssistSource.HUMAN,
     ):
         if not isinstance(assistant, AssistSource):
-            raise InputError(f"assistant: must be an AssistSource, got {assistant!r}")
+            raise TypeError(f"assistant: must be an AssistSource, got {assistant!r}")
         self.params = params if params is not None else NegotiationParams()
         self.user = user if user is not None else HandParams()
         self.assistant_hand = assistant_hand if assistant_hand is not None else HandParams()
@@ -214,14 +214,14 @@ class CoupledHaptics:
     def _inputs(
         self, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, hip2_vel: npt.ArrayLike | None
     ) -> np.ndarray:
-        """(2, 2) held inputs (intent1, intent2); in POLICY mode also writes x_HIP2, v_HIP2."""
+        """(2, 2) held inputs (intent1, intent2); in LEARNED mode also writes x_HIP2, v_HIP2."""
         u = np.zeros((2, 2))
         u[0] = as_vec2(intent1, "intent1")
         if self.assistant is AssistSource.HUMAN:
             u[1] = as_vec2(intent2, "intent2")
         elif self.assistant is AssistSource.LEARNED:
             if hip2_vel is None:
-                raise InputError("hip2_vel: required in POLICY mode (finite difference of the policy command)")
+                raise ValueError("hip2_vel: required in LEARNED mode (finite difference of the policy command)")
             self._s[HIP2] = np.clip(as_vec2(intent2, "intent2"), -WORKSPACE_BOUND, WORKSPACE_BOUND)
             self._s[HIP2_VEL] = as_vec2(hip2_vel, "hip2_vel")
         return u
@@ -381,7 +381,7 @@ class CoupledHaptics:
         """(6, 2) fixed point s* = (I − A)⁻¹ B u of the linear model with the intents held.
 
         Where the system settles if neither the clamp nor an end stop is active there (the caller
-        can check the forces); in POLICY mode HIP₂ is held, so ``hip2_vel`` should be zero.
+        can check the forces); in LEARNED mode HIP₂ is held, so ``hip2_vel`` should be zero.
         """
         saved = self._s.copy()
         u = self._inputs(intent1, intent2, hip2_vel)

@@ -8,7 +8,7 @@ before each deadline and spins the rest, pinned to one CPU under ``SCHED_FIFO`` 
 The two processes exchange only the latest values, in one ``multiprocessing.shared_memory``
 segment of float64:
 
-- **inputs** (runtime → loop, seqlocked): intents, assistant grip, HIP₂ velocity (POLICY mode),
+- **inputs** (runtime → loop, seqlocked): intents, assistant grip, HIP₂ velocity (LEARNED mode),
   assistant mode, feedback condition, and the safety flags the runtime's supervisor decided;
 - **outputs** (loop → runtime, seqlocked): every :class:`CoupledState` field, the chair command,
   the mode actually running, error and scheduling counters;
@@ -90,7 +90,7 @@ class SeqlockBlock:
 
     def __init__(self, buf: np.ndarray) -> None:
         if buf.dtype != np.float64 or buf.ndim != 1 or len(buf) < 2:
-            raise InputError(f"seqlock: needs a 1-D float64 buffer of length >= 2, got {buf.dtype} {buf.shape}")
+            raise ValueError(f"seqlock: needs a 1-D float64 buffer of length >= 2, got {buf.dtype} {buf.shape}")
         self._seq = buf[:1]
         self._data = buf[1:]
         self.size = len(self._data)

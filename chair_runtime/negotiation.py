@@ -118,7 +118,7 @@ def rendered_forces(
     elif feedback is Feedback.NONE:
         f_d1 = -p.kp_hn * hip1 - p.kd_hn * hip1_vel
     else:
-        raise InputError(f"feedback: must be a Feedback, got {feedback!r}")
+        raise TypeError(f"feedback: must be a Feedback, got {feedback!r}")
     return f_d1, -f_h2n
 
 

@@ -38,9 +38,9 @@ def test_bad_input() -> None:
     combiner = LaserCombiner({"a": (0.0, 0.0, 0.0)})
     with pytest.raises(InputError, match="'z'"):
         combiner.combine([one_beam("z", 1.0)], stamp=0.0)
-    with pytest.raises(InputError, match="target_pose"):
+    with pytest.raises(ValueError, match="target_pose"):
         combiner.combine([one_beam("a", 1.0)], scan_poses=[(0, 0, 0)], stamp=0.0)
-    with pytest.raises(InputError, match="scan_poses"):
+    with pytest.raises(ValueError, match="scan_poses"):
         combiner.combine([one_beam("a", 1.0)], scan_poses=[], target_pose=(0, 0, 0), stamp=0.0)
 
 

@@ -165,7 +165,7 @@ def test_policy_takes_the_place_of_hip2() -> None:
     np.testing.assert_array_equal(s.f_d1, -s.f_h1n)  # the user feels the policy through the NIP
     np.testing.assert_array_equal(s.f_d2, [0.0, 0.0])  # the assistant's device is off
     np.testing.assert_array_equal(s.hip2, [0.2, 0.25])  # held, not integrated
-    with pytest.raises(InputError, match="hip2_vel"):
+    with pytest.raises(ValueError, match="hip2_vel"):
         sim.step((0.6, 0.0), (0.2, 0.25), H)
 
 
@@ -208,7 +208,7 @@ def test_bad_parameters_name_the_field() -> None:
         DeviceParams(mass=0.0)
     with pytest.raises(InputError, match="intent2"):
         CoupledHaptics().step((0, 0), None, H)
-    with pytest.raises(InputError, match="assistant"):
+    with pytest.raises(TypeError, match="assistant"):
         CoupledHaptics(assistant="policy")  # type: ignore[arg-type]
 
 

@@ -215,5 +215,5 @@ def test_bad_inputs_name_the_argument() -> None:
         neg.step((0, 0, 0), (0, 0), (0, 0), (0, 0), H)
     with pytest.raises(InputError, match="n_steps"):
         neg.advance(0, (0, 0), (0, 0), (0, 0), (0, 0), H)
-    with pytest.raises(InputError, match="feedback"):
+    with pytest.raises(TypeError, match="feedback"):
         neg.step((0, 0), (0, 0), (0, 0), (0, 0), "H")  # type: ignore[arg-type]

@@ -456,12 +456,12 @@ def test_bad_input_raises_input_error_naming_the_field() -> None:
         UserParams.draw(-1)
     with pytest.raises(InputError, match="assistant_id"):
         AssistantParams.draw(True)
-    with pytest.raises(InputError, match="track"):
+    with pytest.raises(TypeError, match="track"):  # a programming error, not bad input
         SimulatedUser(object(), UserParams(), np.random.default_rng(0), v_max=V_MAX, w_max=W_MAX)  # type: ignore[arg-type]
     with pytest.raises(InputError, match="w_max"):
         SimulatedUser(TRACK, UserParams(), np.random.default_rng(0), v_max=V_MAX, w_max=0.0)
     assistant = SimulatedAssistant(AssistantParams(), np.random.default_rng(0))
-    with pytest.raises(InputError, match="observation.scan"):
+    with pytest.raises(ValueError, match="observation.scan"):
         assistant.step(Observation(0.0, np.zeros(3), np.zeros(2)), DT)
     with pytest.raises(InputError, match="dt"):
         assistant.step(obs(scan_of_circles([])), 0.0)

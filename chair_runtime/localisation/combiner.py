@@ -38,7 +38,7 @@ def pose_at(stamps: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
     stamps = np.asarray(stamps, dtype=float)
     poses = np.asarray(poses, dtype=float)
     if stamps.ndim != 1 or poses.shape != (stamps.shape[0], 3) or stamps.size == 0:
-        raise InputError(f"pose_at: need (k,) stamps and (k, 3) poses, got {stamps.shape} and {poses.shape}")
+        raise ValueError(f"pose_at: need (k,) stamps and (k, 3) poses, got {stamps.shape} and {poses.shape}")
     yaw = np.unwrap(poses[:, 2])
     return np.array([np.interp(t, stamps, poses[:, 0]), np.interp(t, stamps, poses[:, 1]), np.interp(t, stamps, yaw)])
 
@@ -85,9 +85,9 @@ class LaserCombiner:
         """
         if scan_poses is not None:
             if len(scan_poses) != len(scans):
-                raise InputError(f"laser combiner: {len(scan_poses)} scan_poses for {len(scans)} scans")
+                raise ValueError(f"laser combiner: {len(scan_poses)} scan_poses for {len(scans)} scans")
             if target_pose is None:
-                raise InputError("laser combiner: target_pose is needed with scan_poses")
+                raise ValueError("laser combiner: target_pose is needed with scan_poses")
             to_target = np.linalg.inv(se2(target_pose))
         points = []
         for k, scan in enumerate(scans):

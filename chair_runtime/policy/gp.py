@@ -295,7 +295,7 @@ class GPPolicy:
         self._require_fitted()
         Xq = (np.asarray(X, dtype=float) - self._centre) * self._inv_ell
         if Xq.ndim != 2 or Xq.shape[1] != self._Xs.shape[1]:
-            raise InputError(f"GP query must be (M, {self._Xs.shape[1]}), got {np.shape(X)}")
+            raise ValueError(f"GP query must be (M, {self._Xs.shape[1]}), got {np.shape(X)}")
         exponent = Xq @ self._Xs.T
         exponent += self._half_sq
         exponent -= 0.5 * np.einsum("ij,ij->i", Xq, Xq)[:, None]

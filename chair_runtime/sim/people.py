@@ -102,7 +102,7 @@ class Observation:
         object.__setattr__(self, "user_command", _vector("observation.user_command", self.user_command, 2))
         object.__setattr__(self, "own_command", _vector("observation.own_command", self.own_command, 2))
         if self.scan is not None and not isinstance(self.scan, LaserScan):
-            raise InputError(f"observation.scan: expected a LaserScan, got {type(self.scan).__name__}")
+            raise TypeError(f"observation.scan: expected a LaserScan, got {type(self.scan).__name__}")
 
 
 # -- personal parameters ---------------------------------------------------------------------
@@ -343,9 +343,9 @@ class SimulatedUser:
         w_max: float,
     ) -> None:
         if not isinstance(track, TrackLike):
-            raise InputError(f"track: needs length, project, point_at and heading_at, got {type(track).__name__}")
+            raise TypeError(f"track: needs length, project, point_at and heading_at, got {type(track).__name__}")
         if not isinstance(params, UserParams):
-            raise InputError(f"params: expected UserParams, got {type(params).__name__}")
+            raise TypeError(f"params: expected UserParams, got {type(params).__name__}")
         self.track, self.params, self._rng = track, params, rng
         self.v_max, self.w_max = _positive("v_max", v_max), _positive("w_max", w_max)
         self._t = 0.0
@@ -567,7 +567,7 @@ class SimulatedAssistant:
         footprint: tuple[float, float] = (FOOTPRINT_LENGTH, FOOTPRINT_WIDTH),
     ) -> None:
         if not isinstance(params, AssistantParams):
-            raise InputError(f"params: expected AssistantParams, got {type(params).__name__}")
+            raise TypeError(f"params: expected AssistantParams, got {type(params).__name__}")
         fp = np.asarray(footprint, dtype=float)
         if fp.shape != (2,) or not np.all(np.isfinite(fp)) or np.any(fp <= 0):
             raise InputError(f"footprint: expected (length, width) > 0 in m, got {footprint!r}")
@@ -586,7 +586,7 @@ class SimulatedAssistant:
     def assess(self, obs: Observation) -> Assessment:
         """The deterministic part: what she would push for this observation (no delay/noise)."""
         if obs.scan is None:
-            raise InputError("observation.scan: the assistant needs the combined laser scan")
+            raise ValueError("observation.scan: the assistant needs the combined laser scan")
         p = self.params
         points = obs.scan.points()
         v, w = float(obs.velocity[0]), float(obs.velocity[1])
