@@ -13,7 +13,7 @@ One control tick (20 Hz) is split in two, around the physics that runs between t
 - :meth:`ControlStep.finish` at its end: the chair's clearance and the lap it may have completed.
 
 At 1 kHz :func:`hip2_inputs` lets a remote assistant in control drive HIP₂ directly, and
-:func:`applied_command` zeroes the command whenever the safety decision stops the chair.
+``negotiation.applied_command`` zeroes the command whenever the safety decision stops the chair.
 """
 
 from __future__ import annotations
@@ -150,11 +150,6 @@ def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *,
     if plan.source.assist is not assist:
         return None, 1.0, None
     return plan.intent2, plan.grip, plan.hip2_vel
-
-
-def applied_command(command: np.ndarray, *, chair_stopped: bool) -> np.ndarray:
-    """The command the chair gets: the negotiated one, or zero when the chair must stop."""
-    return np.zeros(2) if chair_stopped else command
 
 
 @dataclass(frozen=True)

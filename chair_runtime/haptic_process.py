@@ -42,10 +42,9 @@ from multiprocessing import shared_memory
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.control import applied_command
 from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
 from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import NegotiationParams, velocity_command
+from chair_runtime.negotiation import NegotiationParams, applied_command, velocity_command
 from chair_runtime.periodic import run_periodic
 from map_tools.errors import InputError
 

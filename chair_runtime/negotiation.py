@@ -173,6 +173,11 @@ def velocity_command(
 # -- N steps at once --------------------------------------------------------------------------
 
 
+def applied_command(command: np.ndarray, *, chair_stopped: bool) -> np.ndarray:
+    """The command the chair gets: the negotiated one, or zero when the chair must stop."""
+    return np.zeros(2) if chair_stopped else command
+
+
 class AffineRecurrence:
     """s_{k+1} = A s_k + B u with u held: all k-step states by one product with cached powers.
 

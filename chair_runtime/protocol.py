@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
 from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.scan import LaserScan
@@ -41,14 +41,19 @@ def _finite_scalar(value: float) -> float:
 
 
 Finite = Annotated[float, AfterValidator(_finite_scalar)]
+WireAssist = Annotated[AssistSource, Strict(False)]  # the enum's value on the wire ("human"), nothing else
+WireFeedback = Annotated[Feedback, Strict(False)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
 Pose2 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
 
 
 class Message(BaseModel):
-    """Base of every protocol message: strict, frozen, JSON-encodable."""
+    """Base of every protocol message: strict, frozen, JSON-encodable.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Strict: no string → number, no number → bool, no bool → int (an E-stop with ``"engaged":
+    "no"`` must not reset it). Only the enums take their wire value, a string: JSON has no enums."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
     schema_name: ClassVar[str] = ""
 
     def __init_subclass__(cls, **kwargs: object) -> None:
@@ -70,8 +75,8 @@ class SessionInfo(Message):
     subject: int
     seed: int
     track: str
-    feedback: Feedback
-    assist: AssistSource
+    feedback: WireFeedback
+    assist: WireAssist
     phase: str = "session"
     world: str = ""
     map_yaml: str = ""
@@ -187,8 +192,8 @@ class ChairState(Message):
     f_d2: Vec2
     command: Vec2  # (linear, angular) in m/s, rad/s after deadband and scaling
     velocity: Vec2  # measured (linear, angular)
-    assist: AssistSource
-    feedback: Feedback
+    assist: WireAssist
+    feedback: WireFeedback
     health: ChairHealth = Field(default_factory=ChairHealth)
 
 
@@ -308,8 +313,8 @@ class ModeRequest(Message):
     """Switch the assistance source and the user's feedback condition (SPEC §2.3)."""
 
     sender: SenderId
-    assist: AssistSource
-    feedback: Feedback
+    assist: WireAssist
+    feedback: WireFeedback
 
 
 class TakeOverRequest(Message):
@@ -369,8 +374,8 @@ class StatusReply(Message):
     reason: str = ""
     chair_id: str = ""
     protocol_version: int = PROTOCOL_VERSION
-    assist: AssistSource = AssistSource.NONE
-    feedback: Feedback = Feedback.HAPTIC
+    assist: WireAssist = AssistSource.NONE
+    feedback: WireFeedback = Feedback.HAPTIC
     controller: str = ""
     recording: bool = False
     estop: bool = False

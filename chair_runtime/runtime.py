@@ -48,13 +48,12 @@ from chair_runtime.control import (
     Hip2Plan,
     Hip2Source,
     LapTracker,
-    applied_command,
     hip2_inputs,
 )
 from chair_runtime.hands import CoupledState
 from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
 from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import NegotiationParams
+from chair_runtime.negotiation import NegotiationParams, applied_command
 from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.protocol import (
     AssistantInput,
