@@ -25,6 +25,7 @@ examples:
   tandem train later3.mcap --append s3.npz --out s3b.npz    grow a model with a new demonstration
   tandem train demo3.mcap --out s3c.npz --confidence --smoothing 0.2
   tandem train demo3.mcap --out s3d.npz --every 4           fit on 5 Hz samples (less overfitting)
+  tandem train demo3.mcap --out s3e.npz --lap 2             only the second lap of the session
 """
 
 JSON_KEYS: tuple[str, ...] = (
@@ -51,6 +52,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scaling", choices=("none", "standardise"), default=None,
                    help="input scaling: per-feature standardisation (default: with one isotropic length-scale it "
                         "keeps the 16 ranges in metres from drowning the commands) or raw units (none, the paper)")
+    p.add_argument("--lap", type=int, default=None, metavar="N",
+                   help="train on lap N of each session only (its logged number, as tandem evaluate prints; "
+                        "default: every completed lap). The chair's train service takes the same choice")
     p.add_argument("--every", type=int, default=1, metavar="K",
                    help="keep every K-th 20 Hz sample of the laps (default 1: all, the paper). ML-II reads "
                         "consecutive samples as independent and overfits the lap; K = 4 (5 Hz) generalised "
@@ -68,58 +72,41 @@ def _progress(message: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import time
 
-    from threadpoolctl import threadpool_limits
-
-    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
-    from chair_runtime.policy.training import demonstration, train_policy
-    from chair_runtime.recording import read_session
+    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model
+    from chair_runtime.policy.training import fit_from_recordings, write_model
     from map_tools.errors import InputError
 
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")
+    if args.every < 1:
+        raise InputError(f"--every: must be a positive integer, got {args.every}")
+    if args.lap is not None and args.lap < 1:
+        raise InputError(f"--lap: must be a lap number >= 1, got {args.lap}")
     out_dir = args.out.resolve().parent
     if not out_dir.is_dir():
         raise InputError(f"--out {args.out}: directory {out_dir} does not exist")
 
     base = load_model(args.append) if args.append is not None else None
-    if base is not None:
-        opts = base.feature_options
-        options = FeatureOptions(
-            n_sectors=opts.n_sectors,
-            sampling=args.sampling or opts.sampling,
-            scaling=args.scaling or opts.scaling,
-        )
-    else:
-        options = FeatureOptions(sampling=args.sampling or "point", scaling=args.scaling or "standardise")
+    defaults = base.feature_options if base is not None else FeatureOptions()
+    options = FeatureOptions(
+        n_sectors=defaults.n_sectors,
+        sampling=args.sampling or defaults.sampling,
+        scaling=args.scaling or defaults.scaling,
+    )
 
-    logs = []
-    for path in args.sessions:
-        _progress(f"reading {path}")
-        logs.append(read_session(path))
-    if args.every < 1:
-        raise InputError(f"--every: must be a positive integer, got {args.every}")
-    demo = demonstration(logs, options, every=args.every)
-    grown = f" + {base.gp.X_train_.shape[0]} from {args.append}" if base is not None else ""
-    _progress(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
-
-    # One BLAS thread, as in `tandem bench`: on a shared machine threaded BLAS waits on preempted
-    # threads and a seconds-long fit turns into minutes.
-    with threadpool_limits(limits=1):
-        t0 = time.perf_counter()
-        policy = train_policy(
-            demo,
-            feature_options=options,
-            base=base,
-            confidence=ConfidenceOptions(enabled=True) if args.confidence else None,
-            smoothing_time_constant=args.smoothing,
-        )
-        fit_time = time.perf_counter() - t0
-    try:
-        save_model(args.out, policy)
-    except OSError as exc:
-        raise InputError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+    fitted = fit_from_recordings(
+        args.sessions,
+        lap=args.lap,
+        options=options,
+        every=args.every,
+        base=base,
+        confidence=ConfidenceOptions(enabled=True) if args.confidence else None,
+        smoothing_time_constant=args.smoothing,
+        progress=_progress,
+    )
+    policy = fitted.policy
+    write_model(args.out, policy, option="--out")
 
     gp = policy.gp
     summary = {
@@ -128,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         "signal_variance": gp.signal_variance_,
         "noise_variance": gp.noise_variance_,
         "log_marginal_likelihood": gp.log_marginal_likelihood,
-        "fit_time_s": round(fit_time, 3),
+        "fit_time_s": round(fitted.fit_time_s, 3),
     }
     if policy.dropped_at_fit:
         _progress(f"dropped {policy.dropped_at_fit} sample(s) without a laser scan")

@@ -10,7 +10,16 @@ import pytest
 
 from chair_runtime.metrics import replay_features
 from chair_runtime.policy import FeatureOptions, load_model
-from chair_runtime.policy.training import BASELINE_KEYS, SCORE_KEYS, RidgeBaseline, demonstration, lap_mask
+from chair_runtime.policy.training import (
+    BASELINE_KEYS,
+    SCORE_KEYS,
+    RidgeBaseline,
+    demonstration,
+    lap_mask,
+    lap_samples,
+    model_path_for,
+    train_from_recording,
+)
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import read_session
 from console.cli import main
@@ -206,3 +215,82 @@ def test_append_grows_the_model_and_keeps_its_options(
     code, _, stderr = tandem(capsys, "train", runs["later"], "--append", base, "--out", tmp_path / "x.npz",
                              "--sampling", "sector_min")
     assert code == 2 and "feature options" in stderr and not (tmp_path / "x.npz").exists()
+
+
+# --- one builder: `tandem train`, the chair's train service and `tandem evaluate` -----------------
+
+
+def test_the_chairs_train_path_writes_the_model_tandem_train_writes(
+    runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recording = tmp_path / "demo.mcap"
+    recording.write_bytes(runs["demo"].read_bytes())
+    cli = tmp_path / "cli.npz"
+    code, _, stderr = tandem(capsys, "train", recording, "--out", cli)
+    assert code == 0, stderr
+    messages: list[str] = []
+    policy, what = train_from_recording(recording, progress=messages.append)
+    chair = tmp_path / "demo.model.npz"  # beside the recording, where the chair keeps it
+    assert chair == model_path_for(recording) and chair.is_file()
+    assert what == f"{N_LAP_SAMPLES} samples of 2 assisted lap(s) of demo.mcap; model saved to {chair}"
+    assert messages == [f"reading {recording}", f"{N_LAP_SAMPLES} samples from 2 assisted lap(s); fitting the GP"]
+    with np.load(cli) as a, np.load(chair) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    np.testing.assert_array_equal(policy.training_features, load_model(cli).training_features)
+
+
+def test_lap_picks_one_logged_lap_in_both_paths(
+    runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = read_session(runs["demo"])
+    t = log.haptics["t"]
+    lap2 = (t >= 4.0) & (t <= 9.0)
+    code, stdout, stderr = tandem(capsys, "train", runs["demo"], "--out", tmp_path / "l2.npz", "--lap", "2", "--json")
+    assert code == 0, stderr
+    assert json.loads(stdout)["n_samples"] == lap2.sum()
+    policy, what = train_from_recording(runs["demo"], lap=2, out=tmp_path / "c2.npz")
+    np.testing.assert_array_equal(policy.gp.Y_train_, log.haptics["hip2"][lap2])
+    assert what.startswith(f"{lap2.sum()} samples of lap 2 of demo.mcap;")
+    code, _, stderr = tandem(capsys, "train", runs["demo"], "--out", tmp_path / "l3.npz", "--lap", "3")
+    message = f"{runs['demo']}: no lap 3 in the session (its laps: 1, 2)"
+    assert code == 2 and message in stderr and not (tmp_path / "l3.npz").exists()
+    with pytest.raises(InputError) as refused:
+        train_from_recording(runs["demo"], lap=3, out=tmp_path / "c3.npz")
+    assert str(refused.value) == message and not (tmp_path / "c3.npz").exists()
+    code, _, stderr = tandem(capsys, "train", runs["demo"], "--out", tmp_path / "l0.npz", "--lap", "0")
+    assert code == 2 and "--lap" in stderr
+
+
+def test_an_unassisted_recording_is_refused_with_one_message_by_both(
+    runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, stderr = tandem(capsys, "train", runs["none"], "--out", tmp_path / "m.npz")
+    with pytest.raises(InputError) as refused:
+        train_from_recording(runs["none"], out=tmp_path / "c.npz")
+    message = str(refused.value)
+    assert code == 2 and message in stderr and "assist is 'none'" in message and "\n" not in message
+    assert not (tmp_path / "m.npz").exists() and not (tmp_path / "c.npz").exists()
+
+
+def test_evaluate_scores_the_samples_the_builder_gives_training(
+    runs: dict[str, Path], model: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import chair_runtime.policy.training as training
+
+    built: list[training.LapSamples] = []
+
+    def spy(*args: object, **kwargs: object) -> training.LapSamples:
+        built.append(lap_samples(*args, **kwargs))  # type: ignore[arg-type]
+        return built[-1]
+
+    monkeypatch.setattr(training, "lap_samples", spy)
+    code, stdout, stderr = tandem(capsys, "evaluate", model, runs["later"], "--json")
+    assert code == 0, stderr
+    assert len(built) == 1
+    policy = load_model(model)
+    demo = demonstration([read_session(runs["later"])], policy.feature_options)
+    np.testing.assert_array_equal(built[0].features, demo.features)
+    np.testing.assert_array_equal(built[0].commands, demo.commands)
+    assert json.loads(stdout)["overall"]["n_samples"] == demo.n_samples

@@ -7,20 +7,28 @@ assistant's device position HIP2, its input the 20-D feature the live policy wou
 that instant (:func:`chair_runtime.metrics.replay_features`). Samples before the first scan have
 no feature and are dropped by :meth:`AssistancePolicy.fit`, as the policy rejects them live.
 
-Everything here takes :class:`~chair_runtime.recording.SessionLog` objects and returns arrays or
-a fitted policy: no file I/O, no printing (the CLI does that).
+:func:`lap_samples` is the one place a session becomes samples: ``tandem train``, the chair's
+train service (:func:`train_from_recording`), ``tandem evaluate`` and the learnability check all
+read a session through it, so they see the same samples, lap rules and refusals. Everything
+takes :class:`~chair_runtime.recording.SessionLog` objects and returns arrays or a fitted policy,
+except the two file-facing entry points :func:`fit_from_recordings` and :func:`train_from_recording`
+shared by the CLI and the chair; nothing prints (callers get progress through a callback).
 """
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from chair_runtime.metrics import replay_features, rmse_per_axis, window_mask
 from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
+from chair_runtime.policy.model_file import save_model
 from chair_runtime.policy.learnability import (
     RIDGE_ALPHA,
     Learnability,
@@ -29,8 +37,8 @@ from chair_runtime.policy.learnability import (
     ridge_regressor,
 )
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
-from chair_runtime.protocol import AssistSource
-from chair_runtime.recording import SessionLog
+from chair_runtime.protocol import AssistSource, LapEvent
+from chair_runtime.recording import SessionLog, read_session
 from map_tools.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
@@ -49,11 +57,32 @@ class Demonstration:
         return int(self.features.shape[0])
 
 
-def lap_mask(log: SessionLog) -> np.ndarray:
-    """Haptics samples inside any completed lap window ``[start_t, t]`` of the session."""
+def _check_lap(lap: int | None) -> None:
+    if lap is not None and (isinstance(lap, bool) or not isinstance(lap, (int, np.integer)) or lap < 1):
+        raise InputError(f"lap: must be a lap number >= 1 (or every lap), got {lap!r}")
+
+
+def select_laps(log: SessionLog, lap: int | None = None) -> tuple[LapEvent, ...]:
+    """The session's completed laps in time order; with ``lap``, only the one logged with that number.
+
+    The number is the logged ``LapEvent.lap`` (what ``tandem evaluate`` prints), not a position.
+    """
+    _check_lap(lap)
+    laps = tuple(sorted(log.laps, key=lambda e: e.t))
+    if lap is None:
+        return laps
+    chosen = tuple(ev for ev in laps if ev.lap == lap)
+    if not chosen:
+        have = ", ".join(str(ev.lap) for ev in laps) or "none"
+        raise InputError(f"{log.path}: no lap {lap} in the session (its laps: {have})")
+    return chosen
+
+
+def lap_mask(log: SessionLog, lap: int | None = None) -> np.ndarray:
+    """Haptics samples inside any selected completed lap window ``[start_t, t]`` of the session."""
     t = np.asarray(log.haptics.get("t", np.zeros(0)), dtype=float)
     mask = np.zeros(t.shape, dtype=bool)
-    for ev in log.laps:
+    for ev in select_laps(log, lap):
         mask |= window_mask(t, (ev.start_t, ev.t))
     return mask
 
@@ -70,15 +99,55 @@ def _require_human_laps(log: SessionLog, purpose: str) -> None:
         raise InputError(f"{log.path}: no haptics samples")
 
 
-def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every: int = 1) -> Demonstration:
-    """The assisted-lap samples of every session, concatenated in the order given.
+@dataclass(frozen=True, eq=False)
+class LapSamples:
+    """One session's haptics samples inside its selected lap windows, in time order.
 
+    ``rows`` index the session's haptics arrays; ``features`` is the input the live policy saw at
+    each (NaN before the first scan), ``commands`` the assistant's HIP2, ``laps`` the windows.
+    """
+
+    laps: tuple[LapEvent, ...]
+    rows: np.ndarray
+    t: np.ndarray
+    features: np.ndarray
+    commands: np.ndarray
+
+    def in_lap(self, ev: LapEvent) -> np.ndarray:
+        """The samples inside ``ev``'s window (a sample on a shared bell belongs to both laps)."""
+        return window_mask(self.t, (ev.start_t, ev.t))
+
+
+def lap_samples(log: SessionLog, options: FeatureOptions, *, lap: int | None = None,
+                purpose: str = "a demonstration") -> LapSamples:
+    """Every haptics sample (20 Hz) inside the session's lap windows, with the held scan's feature.
+
+    Why every haptics sample and not one per scan: the live policy answers at the control rate
+    from the newest scan, so these are the inputs it will see. A session without human
+    assistance or without a completed lap is refused (``purpose`` says for what): its HIP2 would
+    teach or score doing nothing.
+    """
+    _require_human_laps(log, purpose)
+    laps = select_laps(log, lap)
+    rows = np.flatnonzero(lap_mask(log, lap))
+    return LapSamples(
+        laps=laps,
+        rows=rows,
+        t=np.asarray(log.haptics["t"], dtype=float)[rows],
+        features=replay_features(log, options)[rows],
+        commands=np.asarray(log.haptics["hip2"], dtype=float)[rows],
+    )
+
+
+def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every: int = 1,
+                  lap: int | None = None) -> Demonstration:
+    """The assisted-lap samples of every session (:func:`lap_samples`), concatenated in the order given.
+
+    ``lap`` keeps only the lap of that number in each session (default: every completed lap).
     ``every`` keeps every k-th lap sample of each session (20 Hz / k). Why thin: ML-II reads the
     20 Hz samples as independent, but 50 ms apart the assistant's stick barely moves, so the
     likelihood finds a near noise-free function and the GP interpolates the lap (measured over 8
     subjects: in-sample angular RMSE 0.011, later laps 0.15–0.37; every 4th sample: 0.11–0.28).
-    A session without human assistance or without a completed lap is refused: training on it
-    would teach the policy to do nothing.
     """
     if not logs:
         raise InputError("no demonstration sessions given")
@@ -86,11 +155,10 @@ def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every:
         raise InputError(f"every: must be a positive integer (keep every k-th sample), got {every!r}")
     features, commands, n_laps = [], [], 0
     for log in logs:
-        _require_human_laps(log, "a demonstration")
-        rows = np.flatnonzero(lap_mask(log))[::every]
-        features.append(replay_features(log, options)[rows])
-        commands.append(np.asarray(log.haptics["hip2"], dtype=float)[rows])
-        n_laps += len(log.laps)
+        samples = lap_samples(log, options, lap=lap)
+        features.append(samples.features[::every])
+        commands.append(samples.commands[::every])
+        n_laps += len(samples.laps)
     return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps)
 
 
@@ -139,6 +207,89 @@ def train_policy(
         confidence=confidence if confidence is not None else ConfidenceOptions(),
         smoothing_time_constant=smoothing_time_constant if smoothing_time_constant is not None else 0.0,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class Fitted:
+    """A policy fitted on recordings, the rows it was built from and how long the GP fit took."""
+
+    policy: AssistancePolicy
+    demo: Demonstration
+    fit_time_s: float
+
+
+def fit_from_recordings(
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    lap: int | None = None,
+    options: FeatureOptions = FeatureOptions(),
+    every: int = 1,
+    base: AssistancePolicy | None = None,
+    confidence: ConfidenceOptions | None = None,
+    smoothing_time_constant: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Fitted:
+    """Read the session logs, build their :func:`demonstration` and fit the policy on it.
+
+    The one path from recordings to a model: ``tandem train`` and the chair's train service both
+    call it, so with the same arguments they fit the same rows and get the same model. The fit
+    runs on one BLAS thread: on a shared machine threaded BLAS waits on preempted threads and a
+    seconds-long fit turns into minutes (and the chair's real-time loops keep their cores).
+    """
+    from threadpoolctl import threadpool_limits
+
+    say = progress if progress is not None else (lambda _message: None)
+    _check_lap(lap)
+    logs = []
+    for path in paths:
+        say(f"reading {path}")
+        logs.append(read_session(path))
+    demo = demonstration(logs, options, every=every, lap=lap)
+    grown = f" + {base.gp.X_train_.shape[0]} of the grown model" if base is not None else ""
+    say(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
+    with threadpool_limits(limits=1):
+        t0 = time.perf_counter()
+        policy = train_policy(demo, feature_options=options, base=base, confidence=confidence,
+                              smoothing_time_constant=smoothing_time_constant)
+        fit_time_s = time.perf_counter() - t0
+    return Fitted(policy, demo, fit_time_s)
+
+
+def write_model(path: str | os.PathLike[str], policy: AssistancePolicy, *, option: str = "") -> None:
+    """:func:`save_model` (atomic) with a write failure as an InputError naming the file."""
+    try:
+        save_model(path, policy)
+    except OSError as exc:
+        where = f"{option} {path}" if option else str(path)
+        raise InputError(f"{where}: cannot write ({exc.strerror or exc})") from None
+
+
+def model_path_for(recording: str | os.PathLike[str]) -> Path:
+    """Where the chair keeps the model trained on ``recording``: ``<stem>.model.npz`` beside it."""
+    path = Path(recording)
+    return path.with_name(f"{path.stem}.model.npz")
+
+
+def train_from_recording(
+    path: str | os.PathLike[str],
+    *,
+    lap: int | None = None,
+    out: str | os.PathLike[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[AssistancePolicy, str]:
+    """The chair's "train from demonstration": ``tandem train PATH [--lap N] --out OUT`` in-process.
+
+    Same builder, defaults and refusals as the CLI (:func:`fit_from_recordings`); the model is
+    written to ``out`` (default :func:`model_path_for`) so a researcher can reuse it. Returns the
+    policy and a one-line description for the chair's status.
+    """
+    path = Path(path)
+    target = model_path_for(path) if out is None else Path(out)
+    fitted = fit_from_recordings([path], lap=lap, progress=progress)
+    write_model(target, fitted.policy)
+    laps = f"lap {lap}" if lap is not None else f"{fitted.demo.n_laps} assisted lap(s)"
+    n = fitted.policy.gp.X_train_.shape[0]
+    return fitted.policy, f"{n} samples of {laps} of {path.name}; model saved to {target}"
 
 
 BASELINE_KEYS: tuple[str, ...] = ("rmse_linear_ridge", "rmse_angular_ridge")
@@ -224,23 +375,19 @@ def evaluate(
     laps: list[LapScore] = []
     pooled_pred, pooled_base, pooled_true = [], [], []
     for log in logs:
-        _require_human_laps(log, "evaluation against the assistant")
-        features = replay_features(log, policy.feature_options)
-        predicted = policy.predict(features)
-        based = ridge.predict(features) if ridge is not None else None
-        actual = np.asarray(log.haptics["hip2"], dtype=float)
-        t = np.asarray(log.haptics["t"], dtype=float)
-        for ev in sorted(log.laps, key=lambda e: e.t):
-            m = window_mask(t, (ev.start_t, ev.t))
+        samples = lap_samples(log, policy.feature_options, purpose="evaluation against the assistant")
+        predicted = policy.predict(samples.features)
+        based = ridge.predict(samples.features) if ridge is not None else None
+        for ev in samples.laps:
+            m = samples.in_lap(ev)
             if m.sum() < 1:
                 raise InputError(f"{log.path}: lap {ev.lap} [{ev.start_t:g}, {ev.t:g}] s holds no haptics samples")
-            laps.append(_score(str(log.path), ev.lap, ev.track, predicted[m], actual[m],
+            laps.append(_score(str(log.path), ev.lap, ev.track, predicted[m], samples.commands[m],
                                based[m] if based is not None else None))
-        m = lap_mask(log)
-        pooled_pred.append(predicted[m])
-        pooled_true.append(actual[m])
+        pooled_pred.append(predicted)
+        pooled_true.append(samples.commands)
         if based is not None:
-            pooled_base.append(based[m])
+            pooled_base.append(based)
     files = sorted({str(log.path) for log in logs})
     tracks = sorted({s.track for s in laps})
     overall = _score(",".join(files), None, ",".join(tracks), np.vstack(pooled_pred), np.vstack(pooled_true),
@@ -265,14 +412,13 @@ def learnability(
         raise InputError("no sessions given")
     features, commands, aims, times, groups = [], [], [], [], []
     for k, log in enumerate(logs):
-        _require_human_laps(log, "a learnability check")
-        X = replay_features(log, options)
-        rows = np.flatnonzero(lap_mask(log) & np.isfinite(X).all(axis=1))
-        features.append(X[rows])
-        commands.append(np.asarray(log.haptics["hip2"], dtype=float)[rows])
-        aims.append(np.asarray(log.haptics["assistant_intent"], dtype=float)[rows])
-        times.append(np.asarray(log.haptics["t"], dtype=float)[rows])
-        groups.append(np.full(rows.size, k))
+        samples = lap_samples(log, options, purpose="a learnability check")
+        ok = np.isfinite(samples.features).all(axis=1)
+        features.append(samples.features[ok])
+        commands.append(samples.commands[ok])
+        aims.append(np.asarray(log.haptics["assistant_intent"], dtype=float)[samples.rows[ok]])
+        times.append(samples.t[ok])
+        groups.append(np.full(int(ok.sum()), k))
     t, group = np.concatenate(times), np.concatenate(groups)
     folds = block_folds(t, group, block_s=block_s, n_folds=n_folds)
     filled = int(np.unique(folds).size)
