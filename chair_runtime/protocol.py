@@ -354,11 +354,13 @@ class RecordingRequest(Message):
 
 
 class TrainRequest(Message):
-    """Fit the GP policy on a recorded demonstration lap."""
+    """Fit the GP policy on a recorded demonstration, as `tandem train REC [--lap N]` would.
+
+    lap: the logged lap number to train on; omitted or null: every completed lap."""
 
     sender: SenderId
     recording: str = Field(min_length=1, max_length=500)
-    lap: int = Field(default=1, ge=1)
+    lap: int | None = Field(default=None, ge=1)
 
 
 class StatusRequest(Message):

@@ -65,7 +65,7 @@ from chair_runtime.protocol import (
     TrainRequest,
     UserInput,
 )
-from chair_runtime.recording import SessionWriter, read_session
+from chair_runtime.recording import SessionWriter
 from chair_runtime.safety import SafetyDecision, SafetySupervisor
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import (
@@ -233,31 +233,6 @@ def _stopped(decision: SafetyDecision, why: str) -> SafetyDecision:
     if not why:
         return decision
     return replace(decision, chair_stopped=True, reason="; ".join(r for r in (why, decision.reason) if r))
-
-
-def training_set(path: str | Path, lap: int = 1) -> tuple[np.ndarray, np.ndarray, str]:
-    """Features (N, D) and the assistant's HIP2 (N, 2) at every scan of a recorded demonstration.
-
-    Lap ``lap`` when the log has it; a log without a complete lap (a short demonstration) is used
-    whole. The velocity and HIPs are the nearest control samples at or after each scan stamp."""
-    from chair_runtime.policy import extract_features_batch
-
-    log = read_session(path)
-    if not log.scans or not log.haptics:
-        raise InputError(f"{path}: no scans or haptics samples to train on")
-    if log.laps and lap <= len(log.laps):
-        ev = log.laps[lap - 1]
-        lo, hi, what = ev.start_t, ev.t, f"lap {lap}"
-    elif log.laps:
-        raise InputError(f"{path}: lap {lap} requested, the log has {len(log.laps)}")
-    else:
-        lo, hi, what = -math.inf, math.inf, "the whole recording (no complete lap)"
-    scans = [s for s in log.scans if lo <= s.stamp <= hi]
-    t_h, t_c = log.haptics["t"], log.chair["t"]
-    ih = np.clip(np.searchsorted(t_h, [s.stamp for s in scans]), 0, len(t_h) - 1)
-    ic = np.clip(np.searchsorted(t_c, [s.stamp for s in scans]), 0, len(t_c) - 1)
-    features = extract_features_batch(scans, log.chair["velocity"][ic], log.haptics["hip1"][ih])
-    return features, log.haptics["hip2"][ih], what
 
 
 class _LiveSimulation(SimulatedSession):
@@ -776,26 +751,32 @@ class ChairRuntime:
             path = self.config.recordings_dir / Path(req.recording).name
             if not path.is_file():
                 return self.status(False, f"no recording {path.name} on this chair")
-        self.training_status = f"training on {path.name}"
+        self.training_status = f"training on {path.name}" + (f" lap {req.lap}" if req.lap is not None else "")
         self._training = threading.Thread(target=self._train, args=(path, req.lap), name="tandem-train", daemon=True)
         self._training.start()
         return self.status(True, self.training_status)
 
-    def _train(self, path: Path, lap: int) -> None:
-        from chair_runtime.policy import AssistancePolicy
+    def _train(self, path: Path, lap: int | None) -> None:
+        """``tandem train`` in-process (same builder, defaults and refusals); the model is kept beside the recording."""
+        from chair_runtime.policy.training import train_from_recording
+
+        def progress(message: str) -> None:
+            self.training_status = f"training: {message}"
 
         try:
-            features, targets, what = training_set(path, lap)
-            self.training_status = f"training: fitting the GP on {len(features)} samples of {what}"
-            policy = AssistancePolicy.fit(features, targets)
+            policy, what = train_from_recording(path, lap=lap, progress=progress)
         except Exception as exc:  # noqa: BLE001 — report, never kill the chair
-            self.training_status = f"training failed: {' '.join(str(exc).split())[:160]}"
+            self.training_status = f"training failed: {' '.join(str(exc).split())[:500]}"
             return
         self.policy = policy
-        self.training_status = f"trained on {len(features)} samples of {path.name} ({what}); assist learned is available"
+        self.training_status = f"trained on {what}; assist learned is available"
 
     def wait_trained(self, timeout_s: float) -> bool:
+        """Wait for the training in progress: True when it finished with a model (a refusal is False).
+
+        With no training started, whether the chair has a policy at all (e.g. loaded at start)."""
         th = self._training
-        if th is not None:
-            th.join(timeout_s)
-        return self.policy is not None
+        if th is None:
+            return self.policy is not None
+        th.join(timeout_s)
+        return not th.is_alive() and self.training_status.startswith("trained on ")

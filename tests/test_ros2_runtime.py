@@ -24,7 +24,7 @@ from chair_runtime import protocol as p
 from chair_runtime.devices import BrowserPad, HipPublisher
 from chair_runtime.ros2 import Ros2ChairIO, Ros2Topics, command_to_twist
 from chair_runtime.recording import read_session
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent, run_periodic, training_set
+from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent, run_periodic
 from chair_runtime.session import SessionConfig
 from chair_runtime.sim.chair import integrate_arc
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
@@ -244,7 +244,7 @@ def test_stopping_the_runtime_sends_a_zero_twist_last(rig: Rig) -> None:
     assert len(rig.bridge.twists) == n  # nothing after the stop
 
 
-def test_a_recording_on_the_ros2_chair_keeps_odometry_and_each_scan_once_and_trains(rig: Rig) -> None:
+def test_a_recording_on_the_ros2_chair_keeps_odometry_and_each_scan_once_and_has_no_lap_to_train_on(rig: Rig) -> None:
     _push(rig, (0.9, 0.0))
     assert ask(rig.console, "recording", p.RecordingRequest(sender="ot1", action="start", label="ros2")).ok
     time.sleep(1.5)
@@ -255,8 +255,13 @@ def test_a_recording_on_the_ros2_chair_keeps_odometry_and_each_scan_once_and_tra
     assert stamps[0] > 1000.0 and np.all(log.chair["t"] > 1000.0)  # the chair's ROS clock, as its scans
     poses = np.asarray(rig.bridge.poses)
     assert all(np.abs(poses - pose).max(axis=1).min() < 1e-9 for pose in log.chair["pose"])  # odometry poses
-    features, targets, _ = training_set(rig.runtime.last_recording)
-    assert len(features) == len(targets) == len(stamps)
+    # a real chair has no lap counter, so its recordings hold no lap window: training refuses
+    # them as `tandem train` does (the demonstration is the assisted laps)
+    assert not log.laps
+    assert ask(rig.console, "train", p.TrainRequest(sender="ot1", recording="last")).ok
+    assert not rig.runtime.wait_trained(timeout_s=20.0)
+    assert rig.runtime.training_status.startswith("training failed: ")
+    assert "no completed lap" in rig.runtime.training_status
 
 
 def test_a_real_chair_refuses_the_simulated_user(tmp_path: Path) -> None:

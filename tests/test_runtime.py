@@ -19,10 +19,13 @@ import zenoh
 
 from chair_runtime import protocol as p
 from chair_runtime.hands import AssistantMode
+from chair_runtime.policy import load_model
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
+from console.cli import main
 from tests.helpers import until as _until, ask as _ask
+from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
 
 CHAIR = f"rt-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}
@@ -274,16 +277,37 @@ def test_map_mode_and_status_services(runtime: ChairRuntime, console: ConsoleLin
     assert _until(lambda: not runtime._out.hip2.any())  # no assistant: HIP2 held at 0
 
 
-def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntime, console: ConsoleLink) -> None:
+def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntime, console: ConsoleLink,
+                                                            tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     started = _ask(console, "recording", p.RecordingRequest(sender="ot1", action="start", label="demo 1"))
     assert started.ok and started.recording
     time.sleep(1.5)
     stopped = _ask(console, "recording", p.RecordingRequest(sender="ot1", action="stop"))
     assert stopped.ok and not stopped.recording and runtime.last_recording.is_file()
     assert not _ask(console, "train", p.TrainRequest(sender="ot1", recording="../../etc/passwd")).ok
+    # 1.5 s holds no completed lap: refused, as `tandem train` refuses it, in one status line
     assert _ask(console, "train", p.TrainRequest(sender="ot1", recording="last")).ok
-    assert runtime.wait_trained(timeout_s=20.0), runtime.training_status
-    assert "trained on" in _ask(console, "status", p.StatusRequest()).reason
+    assert not runtime.wait_trained(timeout_s=20.0)
+    refused = _ask(console, "status", p.StatusRequest()).reason
+    assert refused == f"training failed: {runtime.last_recording}: no completed lap in the session; " \
+                      "a demonstration uses lap windows"
+    # an unassisted session: the status carries the very message `tandem train` prints
+    tiny_session(tmp_path / "none.mcap", seed=2, assist="none")
+    assert _ask(console, "train", p.TrainRequest(sender="ot1", recording="none.mcap")).ok
+    assert not runtime.wait_trained(timeout_s=20.0)
+    assert main(["train", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "none.npz")]) == 2
+    cli_refusal = capsys.readouterr().err.strip().splitlines()[-1].removeprefix("tandem train: error: ")
+    assert "assist is 'none'" in cli_refusal
+    assert _ask(console, "status", p.StatusRequest()).reason == f"training failed: {cli_refusal}"
+    # a demonstration with two assisted laps, dropped into the chair's recordings
+    tiny_session(tmp_path / "demo.mcap", seed=0)
+    assert _ask(console, "train", p.TrainRequest(sender="ot1", recording="demo.mcap")).ok
+    assert runtime.wait_trained(timeout_s=60.0), runtime.training_status
+    saved = tmp_path / "demo.model.npz"
+    assert _ask(console, "status", p.StatusRequest()).reason == (
+        f"trained on {N_LAP_SAMPLES} samples of 2 assisted lap(s) of demo.mcap; model saved to {saved}; "
+        "assist learned is available")
+    assert load_model(saved).gp.X_train_.shape[0] == N_LAP_SAMPLES
     learned = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC))
     assert learned.ok and learned.assist is p.AssistSource.LEARNED
     assert _until(lambda: runtime.haptic_mode is AssistantMode.POLICY)
