@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, UserInput, decode, key
-from map_tools.errors import InputError
+from common.errors import InputError
 
 Role = Literal["user", "assistant"]
 ROLES: tuple[Role, ...] = ("user", "assistant")

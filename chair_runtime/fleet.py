@@ -21,7 +21,7 @@ import zenoh
 
 from chair_runtime.protocol import KEYS
 from chair_runtime.transport import TlsConfig
-from map_tools.errors import InputError
+from common.errors import InputError
 
 _ALIVE = KEYS["alive"].template
 

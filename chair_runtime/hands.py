@@ -41,7 +41,7 @@ from chair_runtime.negotiation import (
     rendered_forces,
     semi_implicit_euler,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 
 # rows of the per-axis state
 NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)

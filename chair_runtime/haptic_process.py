@@ -44,7 +44,7 @@ import numpy.typing as npt
 
 from chair_runtime.hands import AssistantMode, CoupledHaptics, CoupledState, HandParams
 from chair_runtime.negotiation import FeedbackCondition, NegotiationParams, velocity_command
-from map_tools.errors import InputError
+from common.errors import InputError
 
 MODES: tuple[AssistantMode, ...] = tuple(AssistantMode)  # coded by index in the records
 FEEDBACKS: tuple[FeedbackCondition, ...] = tuple(FeedbackCondition)

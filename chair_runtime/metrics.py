@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 if TYPE_CHECKING:
     from chair_runtime.policy import FeatureOptions

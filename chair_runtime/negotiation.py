@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 WORKSPACE_BOUND = 1.0  # normalised device / NIP range, per axis
 

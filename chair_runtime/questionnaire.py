@@ -21,7 +21,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
 from chair_runtime.files import atomic_write
-from map_tools.errors import InputError
+from common.errors import InputError
 
 LIKERT_MIN, LIKERT_MAX = 1, 7
 LIKERT_ANCHORS = {1: "totally disagree", 4: "neutral", 7: "totally agree"}

@@ -29,7 +29,7 @@ from mcap.writer import CompressionType, Writer
 
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 CHUNK_SIZE = 64 * 1024  # ≈ 1 s of a 20 Hz session with scans: what a crash may lose
 

@@ -34,7 +34,7 @@ import numpy.typing as npt
 from chair_runtime.localisation.combiner import LaserCombiner, pose_at
 from chair_runtime.negotiation import DeadbandMode, velocity_command
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"

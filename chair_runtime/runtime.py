@@ -83,7 +83,7 @@ from chair_runtime.session import (
 from chair_runtime.sim.chair import ChairState as SimChairState
 from chair_runtime.sim.people import Observation
 from chair_runtime.transport import ChairLink, TransportConfig
-from map_tools.errors import InputError
+from common.errors import InputError
 
 if TYPE_CHECKING:
     from chair_runtime.ros2 import Ros2ChairIO

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 
 class Watchdog:

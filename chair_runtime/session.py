@@ -42,7 +42,7 @@ from chair_runtime.sim.people import (
     SimulatedUser,
     UserParams,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import LapCounter, Track
 

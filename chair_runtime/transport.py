@@ -41,7 +41,7 @@ from chair_runtime.protocol import (
     encode,
     key,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 
 DEFAULT_PORT = 7447
 LOOPBACK_LISTEN = (f"tcp/127.0.0.1:{DEFAULT_PORT}",)

@@ -36,8 +36,8 @@ def _topics() -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from common.errors import InputError
     from console.benchmarks import BENCH_MODULES
-    from map_tools.errors import InputError
 
     modules = list(BENCH_MODULES)
     if args.only:

@@ -76,7 +76,7 @@ def _negotiation(args: argparse.Namespace):
     import math
 
     from chair_runtime.negotiation import NegotiationParams
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     kd = getattr(args, "nip_damping", None)
     if kd is None:
@@ -93,8 +93,8 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
     from pathlib import Path
 
     from chair_runtime.runtime import RuntimeConfig
+    from common.errors import InputError
     from console.sim_cmd import session_config
-    from map_tools.errors import InputError
 
     if args.assist == "learned":
         raise InputError("--assist learned: start with none or human, then train from the console")
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from chair_runtime.runtime import ChairRuntime
-    from map_tools.errors import InputError
+    from common.errors import InputError
     from webui.live_sim import SWITCH_INTERVAL_S, serve_until
 
     if args.ros2_check:
@@ -176,7 +176,7 @@ def run_ros2(args: argparse.Namespace, transport) -> int:
     from chair_runtime.runtime import ChairRuntime
     from webui.live_sim import serve_until
 
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     topics = ros2_topics(args)
     config = runtime_config(args, ros2=True)

@@ -12,8 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from common.errors import InputError
 from console import __version__
-from map_tools.errors import InputError
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (

@@ -67,7 +67,7 @@ def device_rig(args: argparse.Namespace):
     """The devices the options name, opened now (a missing or unreadable pad fails before the chair
     starts), or None for the simulated agents only."""
     from chair_runtime.devices import DeviceRig, load_device_file, open_gamepad
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     if args.gamepad_name is not None and args.gamepad is None:
         raise InputError("--gamepad-name needs --gamepad user or --gamepad assistant")

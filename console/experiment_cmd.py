@@ -67,9 +67,9 @@ def _say(message: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from common.errors import InputError
     from console.study.protocol import plan_study, run_study
     from console.study.report import write_outputs
-    from map_tools.errors import InputError
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")

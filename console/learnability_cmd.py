@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from chair_runtime.policy.learnability import MIN_FOLDS, n_fits
     from chair_runtime.policy.training import learnability
     from chair_runtime.recording import read_session
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     if args.folds < MIN_FOLDS:
         raise InputError(f"--folds: must be at least {MIN_FOLDS}, got {args.folds}")

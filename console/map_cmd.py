@@ -79,7 +79,7 @@ def world_file_beside(map_yaml: Path) -> Path:
 
 
 def run_lab(args: argparse.Namespace) -> int:
-    from map_tools.errors import InputError
+    from common.errors import InputError
     from map_tools.ros_map import save_map
     from map_tools.world import load_world
 

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     from chair_runtime.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table, replay_features
     from chair_runtime.recording import read_session
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     logs = [read_session(path) for path in args.sessions]
     predictions: list[np.ndarray | None] = [None] * len(logs)

@@ -90,7 +90,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
     Without ``ready``, any non-uniform picture counts. Raises InputError when chromium is missing
     or the page is not ready within ``timeout_s``.
     """
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     if not Path(CHROMIUM).is_file():
         raise InputError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")

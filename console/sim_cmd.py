@@ -65,7 +65,7 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
 
 def session_config(args: argparse.Namespace):
     from chair_runtime.session import SessionConfig
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     if (args.map_yaml is None) != (args.path_csv is None):
         raise InputError("--map and --path go together: a ROS map needs a waypoint path to drive")

@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
     from chair_runtime.policy.training import demonstration, train_policy
     from chair_runtime.recording import read_session
-    from map_tools.errors import InputError
+    from common.errors import InputError
 
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 UNKNOWN = -1
 FREE = 0

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import Track
 from map_tools.world import Box, World

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from map_tools.errors import InputError, read_yaml_file
+from common.errors import InputError, read_yaml_file
 from map_tools.grid import OccupancyGrid
 
 MODES = ("trinary", "scale", "raw")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 DEFAULT_SPACING = 0.05
 

@@ -35,7 +35,7 @@ from typing import Any, Union
 import numpy as np
 import yaml
 
-from map_tools.errors import InputError, read_yaml_file
+from common.errors import InputError, read_yaml_file
 from map_tools.grid import FREE, OCCUPIED, OccupancyGrid
 from map_tools.tracks import Track, figure8_vertices, rectangle_vertices
 

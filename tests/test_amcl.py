@@ -18,8 +18,8 @@ from chair_runtime.localisation.scan_matcher import between, compose
 from chair_runtime.localisation.sensor_model import LikelihoodField
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.raycast import march_rays
+from common.errors import InputError
 from console.benchmarks.localisation import per_particle_likelihood
-from map_tools.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 RES = 0.05

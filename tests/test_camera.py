@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from chair_runtime.sim.camera import FrontCamera
+from common.errors import InputError
 from console.benchmarks.camera import demo_world
-from map_tools.errors import InputError
 from map_tools.grid import OCCUPIED, OccupancyGrid
 
 RES = 0.05

@@ -13,7 +13,7 @@ from chair_runtime.sim.chair import (
     footprint_clearance,
     integrate_arc,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 RES = 0.05

@@ -26,9 +26,9 @@ def test_help_lists_every_subcommand() -> None:
 
 
 def test_nip_damping_reaches_the_runtime_config_and_a_bad_value_is_refused() -> None:
+    from common.errors import InputError
     from console.chair_cmd import runtime_config
     from console.cli import build_parser
-    from map_tools.errors import InputError
 
     parser = build_parser()
     assert runtime_config(parser.parse_args(["chair", "--sim", "--nip-damping", "5"])).negotiation.kd_no == 5.0

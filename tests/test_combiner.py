@@ -12,7 +12,7 @@ from chair_runtime.scan import LaserScan
 from chair_runtime.sim.chair import integrate_arc
 from chair_runtime.sim.lasers import ARTA_RIG
 from chair_runtime.sim.raycast import march_rays
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 RES = 0.05

@@ -24,8 +24,8 @@ from chair_runtime.devices import DeviceRig, EvdevSpec, DeviceMatch, ReleasedAtC
 from chair_runtime.runtime import RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, Latest
+from common.errors import InputError
 from console.cli import main
-from map_tools.errors import InputError
 from tests.helpers import EvdevInfo, until
 from webui.live_sim import demo_chair
 

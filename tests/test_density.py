@@ -16,7 +16,7 @@ from chair_runtime.density import (
     density_similarity,
     render_density_figure,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 

@@ -33,7 +33,7 @@ from chair_runtime.devices import (
     open_evdev_devices,
 )
 from chair_runtime.transport import ChairLink, ConsoleLink, Inbox, TransportConfig, free_tcp_port
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.helpers import EvdevInfo, until as _until
 
 CHAIR = f"dev-{os.getpid()}"

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from common.errors import InputError
 from console.cli import main
 from console.study import analysis as A
 from console.study.protocol import (
@@ -28,7 +29,6 @@ from console.study.protocol import (
     subject_dir,
     write_json_atomic,
 )
-from map_tools.errors import InputError
 
 
 # ------------------------------------------------------------------------------------------

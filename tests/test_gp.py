@@ -12,8 +12,8 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
+from common.errors import InputError
 from console.benchmarks.gp import synthetic_demonstration
-from map_tools.errors import InputError
 
 
 

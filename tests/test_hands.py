@@ -16,7 +16,7 @@ from chair_runtime.hands import (
     HandParams,
 )
 from chair_runtime.negotiation import FeedbackCondition, FiniteDifference, NegotiationParams, coupling_forces
-from map_tools.errors import InputError
+from common.errors import InputError
 
 H, NH = FeedbackCondition.HAPTIC, FeedbackCondition.NON_HAPTIC
 FIELDS = ("nip", "nip_vel", "hip1", "hip1_vel", "hip2", "hip2_vel", "f_h1n", "f_h2n", "f_on", "f_d1", "f_d2")

@@ -16,7 +16,7 @@ from chair_runtime.sim.lasers import (
     LaserSpec,
     SimulatedLaser,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.test_raycast import box_ranges, box_room
 
 

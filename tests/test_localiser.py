@@ -11,7 +11,7 @@ import pytest
 from chair_runtime.localisation.localiser import MAX_DISPLAY_PARTICLES, Localiser, LocaliserParams, invert
 from chair_runtime.localisation.motion_model import wrap_angle
 from chair_runtime.localisation.scan_matcher import between, compose
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.test_amcl import loop, pose_error, room, simulate
 
 GRID = room()

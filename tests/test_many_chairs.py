@@ -19,7 +19,7 @@ from chair_runtime.fleet import RouterConfig, discover_chairs, open_router
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.helpers import until as _until, ask as _ask
 
 TAG = os.getpid()

@@ -23,7 +23,7 @@ from chair_runtime.policy.features import FeatureOptions, extract_features
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
 from chair_runtime.recording import TOPIC_CHAIR, TOPIC_HAPTICS, TOPIC_LAPS, TOPIC_SCAN, SessionWriter, read_session
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 FS = 20.0
 INFO = SessionInfo(

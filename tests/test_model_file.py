@@ -13,8 +13,8 @@ from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.model_file import REQUIRED_KEYS, checksum, load_model, policy_arrays, save_model, write_arrays
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from common.errors import InputError
 from console.benchmarks.gp import synthetic_demonstration
-from map_tools.errors import InputError
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ from chair_runtime.negotiation import (
     clamp_force,
     velocity_command,
 )
+from common.errors import InputError
 from console.benchmarks.negotiation import reference_step
-from map_tools.errors import InputError
 
 H, NH = FeedbackCondition.HAPTIC, FeedbackCondition.NON_HAPTIC
 

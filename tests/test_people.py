@@ -24,7 +24,7 @@ from chair_runtime.sim.people import (
     rectangle_distance,
     arc_threat,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 
 V_MAX, W_MAX = 0.8, 1.0  # chair limits of the test unicycle (m/s, rad/s)
 DT = 0.02  # 50 Hz control

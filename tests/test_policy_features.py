@@ -9,8 +9,8 @@ from chair_runtime.policy.features import FeatureOptions, InputScaling, extract_
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, ConfidenceOptions
 from chair_runtime.scan import LaserScan
+from common.errors import InputError
 from console.benchmarks.gp import synthetic_demonstration
-from map_tools.errors import InputError
 
 DEG = np.pi / 180.0
 

@@ -16,7 +16,7 @@ from chair_runtime.questionnaire import (
     questionnaire_path,
     save_answers,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 
 
 def _ratings(value: int = 4) -> dict[str, int]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 RES = 0.05

@@ -22,7 +22,7 @@ from chair_runtime.recording import (
     read_session,
 )
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 INFO = SessionInfo(
     software_version="test", subject=3, seed=7, track="figure8", feedback="haptic", assist="human",

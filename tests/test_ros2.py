@@ -27,7 +27,7 @@ from chair_runtime.ros2 import (
     yaw_from_quaternion,
 )
 from chair_runtime.transport import free_tcp_port
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.helpers import until as _until
 
 TS = get_typestore(Stores.ROS2_HUMBLE)

@@ -28,8 +28,8 @@ from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent, run_
 from chair_runtime.session import SessionConfig
 from chair_runtime.sim.chair import integrate_arc
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
+from common.errors import InputError
 from console.cli import main
-from map_tools.errors import InputError
 from tests.helpers import ask, until
 from tests.test_ros2 import MOUNTS, NS, TS, _session, beam_at, imu_cdr, odom_cdr, scan_cdr
 

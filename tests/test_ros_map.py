@@ -10,7 +10,7 @@ import pytest
 import yaml
 from PIL import Image
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from map_tools.ros_map import load_map, load_map_with_metadata, read_pgm, save_map
 

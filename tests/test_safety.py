@@ -7,7 +7,7 @@ import math
 import pytest
 
 from chair_runtime.safety import SafetySupervisor, Watchdog
-from map_tools.errors import InputError
+from common.errors import InputError
 
 
 def test_watchdog_is_stale_until_fed_and_after_the_timeout() -> None:

@@ -16,7 +16,7 @@ from chair_runtime.localisation.scan_matcher import (
 )
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.raycast import march_rays
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 N_BEAMS = 1727

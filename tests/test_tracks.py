@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.tracks import LapCounter, Track, figure8_vertices, rectangle_vertices
 
 SQUARE = [(0.0, 0.0), (4.0, 0.0), (4.0, 2.0), (0.0, 2.0)]  # 12 m, counter-clockwise

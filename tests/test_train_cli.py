@@ -13,9 +13,9 @@ from chair_runtime.policy import FeatureOptions, load_model
 from chair_runtime.policy.training import BASELINE_KEYS, SCORE_KEYS, RidgeBaseline, demonstration, lap_mask
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import read_session
+from common.errors import InputError
 from console.cli import main
 from console.train_cmd import JSON_KEYS
-from map_tools.errors import InputError
 from tests.test_metrics import INFO, write_session
 
 FS = 20.0

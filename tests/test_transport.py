@@ -21,7 +21,7 @@ from chair_runtime.transport import (
     TransportError,
     free_tcp_port,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from tests.helpers import ask as _ask, until as _until
 
 USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}

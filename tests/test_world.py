@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.ros_map import load_map, save_map
 from map_tools.world import World, builtin_world_path, load_world
 

@@ -44,7 +44,7 @@ from chair_runtime.protocol import (
     TrainRequest,
 )
 from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
-from map_tools.errors import InputError
+from common.errors import InputError
 from chair_runtime.density import DensityGeometry
 from map_tools.grid import OccupancyGrid
 from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from chair_runtime.devices import DeviceRig
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
-from map_tools.errors import InputError
+from common.errors import InputError
 
 SWITCH_INTERVAL_S = 2e-4
 """The GIL hand-over interval for a process hosting the 1 kHz loop (Python's default is 5 ms,

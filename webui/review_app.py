@@ -39,7 +39,7 @@ from chair_runtime.questionnaire import (
 )
 from chair_runtime.recording import SessionLog, read_session
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
 from webui.scene import (

@@ -67,7 +67,7 @@ from scipy.sparse.csgraph import connected_components
 from chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
 from chair_runtime.localisation.sensor_model import LikelihoodField
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 #: pf_kdtree bin size (x m, y m, yaw rad), as amcl.

@@ -26,7 +26,7 @@ import numpy as np
 from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
 from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 MODES = ("known", "global")

@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from chair_runtime.localisation.motion_model import wrap_angle
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 
 from chair_runtime.scan import LaserScan, clean_ranges
-from map_tools.errors import InputError
+from common.errors import InputError
 
 SAMPLINGS: tuple[str, ...] = ("point", "sector_min")
 SCALINGS: tuple[str, ...] = ("none", "standardise")

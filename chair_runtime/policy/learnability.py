@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chair_runtime.metrics import rmse_per_axis
-from map_tools.errors import InputError
+from common.errors import InputError
 
 MIN_FOLDS = 2
 

@@ -21,7 +21,7 @@ from chair_runtime.files import atomic_write
 from chair_runtime.policy.features import FeatureOptions, InputScaling
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
-from map_tools.errors import InputError
+from common.errors import InputError
 
 FORMAT_VERSION = 1
 

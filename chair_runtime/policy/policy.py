@@ -15,7 +15,7 @@ import numpy as np
 from chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 
 @dataclass(frozen=True)

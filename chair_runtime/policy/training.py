@@ -31,7 +31,7 @@ from chair_runtime.policy.learnability import (
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import SessionLog
-from map_tools.errors import InputError
+from common.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
 

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from chair_runtime.sim.raycast import march_rays
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 DEFAULT_GREY_RGB = (150, 150, 150)

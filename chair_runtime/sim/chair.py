@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.raycast import march_rays
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 

@@ -32,7 +32,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from common.errors import InputError
 
 FOOTPRINT_LENGTH = 1.1  # m, ARTA, centred on base_link (mid-wheel drive)
 FOOTPRINT_WIDTH = 0.65  # m

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 _SQRT2 = float(np.sqrt(2.0))

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from map_tools.errors import InputError
+from common.errors import InputError
 
 MEASURES: tuple[str, ...] = ("lap_time_s", "proximity_m", "JU", "JA", "FU", "FA", "FU_device")
 FACTORS: tuple[str, ...] = ("group", "feedback", "track")

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from chair_runtime.files import atomic_write
-from map_tools.errors import InputError
+from common.errors import InputError
 
 GROUPS: tuple[str, ...] = ("HHI", "HRI")
 ORDERS: tuple[str, ...] = ("H-NH", "NH-H")

@@ -1,0 +1,1 @@
+"""The lowest layer: what every other package may import (errors, the version)."""
