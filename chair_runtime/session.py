@@ -43,6 +43,7 @@ from chair_runtime.sim.people import (
     UserParams,
 )
 from common.errors import InputError
+from common.version import __version__
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import LapCounter, Track
 
@@ -334,8 +335,6 @@ class SimulatedSession:
                         start_t=event.start_time, lap_time_s=event.lap_time, collisions=collisions)
 
     def session_info(self) -> SessionInfo:
-        from console import __version__
-
         cfg = self.config
         return SessionInfo(
             software_version=__version__, subject=cfg.subject, seed=cfg.seed, track=cfg.track,

@@ -1,3 +1,7 @@
 """The ``tandem`` command and its applications."""
 
-__version__ = "0.1.0"
+from __future__ import annotations
+
+from common.version import __version__
+
+__all__ = ["__version__"]

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from common.errors import InputError
-from console import __version__
+from common.version import __version__
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (
