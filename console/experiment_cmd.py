@@ -67,9 +67,9 @@ def _say(message: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from analysis.study.protocol import plan_study, run_study
+    from analysis.study.report import write_outputs
     from common.errors import InputError
-    from console.study.protocol import plan_study, run_study
-    from console.study.report import write_outputs
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     ceilings = None
     if args.ceiling:
-        from console.study.ceiling import study_ceilings
+        from analysis.study.ceiling import study_ceilings
 
         ceilings = study_ceilings(args.out, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")

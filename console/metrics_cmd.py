@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from chair_runtime.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table, replay_features
+    from analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table
+    from chair_runtime.policy.replay import replay_features
     from chair_runtime.recording import read_session
     from common.errors import InputError
 

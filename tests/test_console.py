@@ -13,15 +13,15 @@ import pytest
 import viser
 from websockets.sync.client import connect
 
+from analysis.density import DensityGeometry, assistance_density
+from chair_runtime.protocol import ChairState, LapEvent
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
-from webui.console_app import ConsoleApp
-from chair_runtime.density import DensityGeometry, assistance_density
-from chair_runtime.protocol import ChairState, LapEvent
 from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
 from console.screenshot_cmd import CHROMIUM_ARGS
 from map_tools.grid import OccupancyGrid
+from webui.console_app import ConsoleApp
 from webui.panels import CommandHistory, LiveDensity, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs

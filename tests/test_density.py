@@ -9,7 +9,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from chair_runtime.density import (
+from analysis.density import (
     DensityGeometry,
     assistance_density,
     density_rgba,

@@ -16,19 +16,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from common.errors import InputError
-from console.cli import main
-from console.study import analysis as A
-from console.study.protocol import (
+from analysis.study import analysis as A
+from analysis.study.design import GROUPS, ORDERS
+from analysis.study.protocol import (
     DONE_FILE,
-    GROUPS,
-    ORDERS,
     SubjectPlan,
     plan_study,
     prepare_root,
     subject_dir,
     write_json_atomic,
 )
+from common.errors import InputError
+from console.cli import main
 
 
 # ------------------------------------------------------------------------------------------

@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from chair_runtime.metrics import (
+from analysis.metrics import (
     LAPS_TABLE_COLUMNS,
     SessionSignals,
     jerk_cost,
     jerk_signal,
     lap_metrics,
     laps_table,
-    replay_features,
     session_metrics,
 )
 from chair_runtime.policy.features import FeatureOptions, extract_features
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
 from chair_runtime.recording import TOPIC_CHAIR, TOPIC_HAPTICS, TOPIC_LAPS, TOPIC_SCAN, SessionWriter, read_session
 from chair_runtime.scan import LaserScan

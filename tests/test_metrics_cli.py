@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, replay_features, session_metrics
+from analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, session_metrics
 from chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy, save_model
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.recording import read_session
 from tests.test_metrics import noisy_session
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.metrics import replay_features
 from chair_runtime.policy import AssistancePolicy, FeatureOptions, load_model
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.policy.training import demonstration, train_policy
 from chair_runtime.recording import read_session
 from chair_runtime.session import CONTROL_DT, SessionConfig, run_session

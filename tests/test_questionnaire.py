@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from chair_runtime.questionnaire import (
+from analysis.questionnaire import (
     STATEMENT_KEYS,
     STATEMENTS,
     answers_markdown,

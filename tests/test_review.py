@@ -11,10 +11,11 @@ import pytest
 import viser
 import zstandard
 
-from chair_runtime.density import assistance_density
-from chair_runtime.metrics import replay_features, session_metrics
+from analysis.density import assistance_density
+from analysis.metrics import session_metrics
+from analysis.questionnaire import load_answers
 from chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy
-from chair_runtime.questionnaire import load_answers
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.recording import read_session
 from chair_runtime.session import SessionConfig, run_session
 from console.cli import main

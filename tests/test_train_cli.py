@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.metrics import replay_features
 from chair_runtime.policy import FeatureOptions, load_model
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.policy.training import BASELINE_KEYS, SCORE_KEYS, RidgeBaseline, demonstration, lap_mask
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import read_session

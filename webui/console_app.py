@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import viser
 
+from analysis.density import DensityGeometry
 from chair_runtime.protocol import (
     AssistantInput,
     AssistSource,
@@ -45,7 +46,6 @@ from chair_runtime.protocol import (
 )
 from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
 from common.errors import InputError
-from chair_runtime.density import DensityGeometry
 from map_tools.grid import OccupancyGrid
 from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
                           JoystickPad, LapPanel, LiveDensity, StatusPanel)

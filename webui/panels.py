@@ -17,7 +17,7 @@ import numpy as np
 import viser
 from scipy.ndimage import gaussian_filter
 
-from chair_runtime.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
+from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer
@@ -208,7 +208,7 @@ class LiveDensity:
 
     ``add`` bins one sample's weight ‖HIP2‖ in O(1); ``density`` smooths the histogram on demand,
     so the Gaussian runs at the redraw rate, not the 20 Hz sample rate. The result equals
-    ``chair_runtime.density.assistance_density(..., normalise="none")`` of the same samples."""
+    ``analysis.density.assistance_density(..., normalise="none")`` of the same samples."""
 
     def __init__(self, geometry: DensityGeometry, *, sigma_m: float = DEFAULT_SIGMA_M) -> None:
         self.geometry = geometry

@@ -13,7 +13,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from chair_runtime.metrics import LapMetrics
+from analysis.metrics import LapMetrics
 
 HUMAN_COLOUR = "#d62728"  # ground truth HIP2 (red, like the human density)
 MODEL_COLOUR = "#1f77b4"  # the model's estimate (blue, like the model density)

@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from chair_runtime.density import DensityGeometry, assistance_density, density_rgba
-from chair_runtime.metrics import LapMetrics, session_metrics, window_mask
-from chair_runtime.protocol import LapEvent, SessionInfo
-from chair_runtime.questionnaire import (
+from analysis.density import DensityGeometry, assistance_density, density_rgba
+from analysis.metrics import LapMetrics, session_metrics
+from analysis.questionnaire import (
     LIKERT_ANCHORS,
     LIKERT_MAX,
     LIKERT_MIN,
@@ -37,7 +36,9 @@ from chair_runtime.questionnaire import (
     make_answers,
     save_answers,
 )
+from chair_runtime.protocol import LapEvent, SessionInfo
 from chair_runtime.recording import SessionLog, read_session
+from chair_runtime.samples import window_mask
 from chair_runtime.scan import LaserScan
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
@@ -81,8 +82,8 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
 
 def model_predictions(log: SessionLog, model_path: str | Path) -> np.ndarray:
     """The model's assistance at every haptics sample, replayed as ``tandem metrics --model`` does."""
-    from chair_runtime.metrics import replay_features
     from chair_runtime.policy import load_model
+    from chair_runtime.policy.replay import replay_features
 
     policy = load_model(model_path)
     return np.asarray(policy.predict(replay_features(log, policy.feature_options)), dtype=float)

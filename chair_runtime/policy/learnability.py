@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chair_runtime.metrics import rmse_per_axis
+from chair_runtime.samples import rmse_per_axis
 from common.errors import InputError
 
 MIN_FOLDS = 2

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chair_runtime.metrics import replay_features, rmse_per_axis, window_mask
 from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.learnability import (
@@ -29,8 +28,10 @@ from chair_runtime.policy.learnability import (
     ridge_regressor,
 )
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import SessionLog
+from chair_runtime.samples import rmse_per_axis, window_mask
 from common.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import warnings
@@ -27,19 +28,24 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import f as f_dist
 
+from analysis.metrics import METRIC_KEYS, session_metrics
+from analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, LAPS_PER_SESSION
+from chair_runtime.policy.training import evaluate
+from chair_runtime.recording import read_session
 from common.errors import InputError
 
 MEASURES: tuple[str, ...] = ("lap_time_s", "proximity_m", "JU", "JA", "FU", "FA", "FU_device")
 FACTORS: tuple[str, ...] = ("group", "feedback", "track")
-LEVELS: dict[str, tuple[str, str]] = {"group": ("HHI", "HRI"), "feedback": ("H", "NH"), "track": ("figure8", "rectangle")}
+LEVELS: dict[str, tuple[str, ...]] = {
+    "group": GROUPS, "feedback": tuple(FEEDBACK_CODE.values()), "track": tuple(name for name, _ in EXPERIMENT_TRACKS),
+}
 STATUSES: tuple[str, ...] = ("completed", "timed_out", "not_driven")
 ALPHA = 0.05
 
 
 def laps_columns() -> tuple[str, ...]:
-    from chair_runtime.metrics import METRIC_KEYS
-
     return ("subject", "group", "feedback", "order", "track", "session", "lap", "trial", "status",
             *METRIC_KEYS, "collisions", "file")
 
@@ -51,8 +57,6 @@ EVAL_COLUMNS: tuple[str, ...] = ("subject", "feedback", "session", "track", "lap
 
 def trial_number(session: int, track: str, lap: int) -> int:
     """1 … 16: the lap's position in the experiment (5 figure-8 then 3 rectangle laps per session)."""
-    from console.study.protocol import EXPERIMENT_TRACKS, LAPS_PER_SESSION
-
     offset = 0
     for name, n in EXPERIMENT_TRACKS:
         if name == track:
@@ -66,11 +70,6 @@ def trial_number(session: int, track: str, lap: int) -> int:
 # ------------------------------------------------------------------------------------------
 def subject_results(plan, directory: Path, policy) -> tuple[list[dict], list[dict]]:
     """(lap rows, model-evaluation rows) of one finished subject's experimental sessions."""
-    from chair_runtime.metrics import METRIC_KEYS, session_metrics
-    from chair_runtime.policy.training import evaluate
-    from chair_runtime.recording import read_session
-    from console.study.protocol import FEEDBACK_CODE
-
     laps: list[dict] = []
     evals: list[dict] = []
     for spec in plan.sessions:
@@ -197,8 +196,6 @@ def cell_contrast(laps, measure: str, weights: Mapping[tuple[str, str, str], flo
     ``weights`` maps (group, feedback, track) → w. With s² = SSE / (N − 8),
     F = (Σ w μ)² / (s² Σ w²/n). For a main effect in a balanced design it equals the ANOVA's F.
     """
-    from scipy.stats import f as f_dist
-
     df = completed(laps)
     g = df.groupby(list(FACTORS))[measure]
     means, counts = g.mean(), g.size()
@@ -253,8 +250,6 @@ def effect(anova, measure: str, name: str) -> dict:
 
 def questionnaire_answers(root: Path) -> list[dict]:
     """Answers stored beside the subjects' sessions, if any person ever gave them (never simulated)."""
-    import json
-
     rows = []
     for path in sorted(Path(root).glob("subjects/*/*questionnaire*.json")):
         try:

@@ -11,6 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.density import DensityGeometry, assistance_density, render_density_figure
+from analysis.study.analysis import completed
+from analysis.study.design import LAPS_PER_SESSION
+from analysis.study.protocol import MODEL_FILE, subject_dir
+from chair_runtime.policy import load_model
+from chair_runtime.policy.replay import replay_features
+from chair_runtime.recording import read_session
+from chair_runtime.session import SessionConfig, load_setting
+
 CONDITIONS: tuple[tuple[str, str], ...] = (("HHI", "H"), ("HHI", "NH"), ("HRI", "H"), ("HRI", "NH"))
 COLOURS = {("HHI", "H"): "#1f77b4", ("HHI", "NH"): "#9ecae1", ("HRI", "H"): "#d62728", ("HRI", "NH"): "#fc9272"}
 LABELS = {"lap_time_s": "lap time [s]", "proximity_m": "proximity to obstacles [m]", "JU": "JU (user jerk cost)",
@@ -56,8 +65,6 @@ def bar_figure(means, measures: tuple[str, ...], path: Path, title: str) -> Path
 def trial_figure(trials, path: Path) -> Path:
     """Fig. 7: RMSE of the model against the human per trial (mean ± sd over HHI subjects), with
     the ridge baseline on the same lap dotted beside it."""
-    from console.study.protocol import LAPS_PER_SESSION
-
     fig, axes = _figure(9, 5)
     ax = axes[0][0]
     for axis, marker in (("linear", "o"), ("angular", "s")):
@@ -96,8 +103,6 @@ def magnitude_figure(trials, path: Path) -> Path:
 
 
 def _replay(log, policy) -> np.ndarray:
-    from chair_runtime.metrics import replay_features
-
     return policy.predict(replay_features(log, policy.feature_options))
 
 
@@ -131,9 +136,6 @@ def _positions_at(log, t: np.ndarray) -> np.ndarray:
 
 def density_figures(demo, sessions: dict[str, list], policy, out_dir: Path, subject: int) -> list[Path]:
     """Fig. 9: (a) the demonstration's assistance density; (b, c) human vs model under H and NH."""
-    from chair_runtime.density import DensityGeometry, assistance_density, render_density_figure
-    from chair_runtime.session import SessionConfig, load_setting
-
     grid = load_setting(SessionConfig()).grid
     geometry = DensityGeometry.from_grid(grid)
 
@@ -164,11 +166,6 @@ def density_figures(demo, sessions: dict[str, list], policy, out_dir: Path, subj
 
 def study_figures(root: Path, laps, evals, means, trials) -> list[Path]:
     """Every figure into ``root/figures``; Figs. 6–9 only if the study has an HHI subject."""
-    from chair_runtime.policy import load_model
-    from chair_runtime.recording import read_session
-    from console.study.analysis import completed
-    from console.study.protocol import MODEL_FILE, subject_dir
-
     out = Path(root) / "figures"
     out.mkdir(parents=True, exist_ok=True)
     paths = [

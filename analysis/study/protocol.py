@@ -25,25 +25,29 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
 import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg  # noqa: F401  (its OpenBLAS loaded, so threadpool_limits reaches it)
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
 
+from analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
+from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS
 from chair_runtime.files import atomic_write
+from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
+from chair_runtime.policy.training import demonstration, train_policy
+from chair_runtime.recording import read_session
+from chair_runtime.session import SessionConfig, run_session
 from common.errors import InputError
 
-GROUPS: tuple[str, ...] = ("HHI", "HRI")
-ORDERS: tuple[str, ...] = ("H-NH", "NH-H")
-FEEDBACK_CODE: dict[str, str] = {"haptic": "H", "none": "NH"}
-FEEDBACK_OF_CODE: dict[str, str] = {code: fb for fb, code in FEEDBACK_CODE.items()}
-ASSISTANT_ID = 0  # one assistant for everybody, as in the paper
-EXPERIMENT_TRACKS: tuple[tuple[str, int], ...] = (("figure8", 5), ("rectangle", 3))
-LAPS_PER_SESSION = sum(n for _, n in EXPERIMENT_TRACKS)
 DONE_FILE = "done.json"
 STUDY_FILE = "study.json"
 MODEL_FILE = "model.npz"
@@ -173,9 +177,6 @@ def rescore_if_stale(plan: SubjectPlan, root: Path, record: dict) -> dict:
     """A finished subject scored by an older tandem (a lap-table or model-evaluation column
     missing) is scored again from its session logs and model, and its done.json rewritten; the
     driving is not redone."""
-    from chair_runtime.policy import load_model
-    from console.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
-
     rows = record.get("laps") or [{}]
     evals = record.get("model_eval") or []
     if all(set(laps_columns()) <= set(row) for row in rows) and all(set(EVAL_COLUMNS) <= set(row) for row in evals):
@@ -232,12 +233,6 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
     A partly filled subject directory is an interrupted run: it is wiped first. ``on_laps(n)``
     is told how many planned laps each session has used up (driven, timed out or abandoned).
     """
-    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, save_model
-    from chair_runtime.policy.training import demonstration, train_policy
-    from chair_runtime.recording import read_session
-    from chair_runtime.session import SessionConfig, run_session
-    from console.study.analysis import subject_results
-
     wall0 = time.perf_counter()
     d = subject_dir(root, plan.subject)
     if d.exists():
@@ -311,15 +306,13 @@ def _init_worker(queue) -> None:
     """One BLAS thread per worker: two processes on two cores must not oversubscribe them.
 
     threadpoolctl limits only the libraries already loaded, and scipy brings its own OpenBLAS
-    when first imported: the environment covers libraries loaded later, the import loads
-    scipy's now. (Without both, the first GP fit of a worker ran ~8× slower.)
+    when first imported: the environment covers libraries loaded later, and this module's
+    import of scipy.linalg has loaded scipy's already. (Without both, the first GP fit of a
+    worker ran ~8× slower.)
     """
     global _QUEUE, _BLAS_LIMIT
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    import scipy.linalg  # noqa: F401
-    from threadpoolctl import threadpool_limits
-
     _QUEUE = queue
     _BLAS_LIMIT = threadpool_limits(limits=1)
 
@@ -333,13 +326,6 @@ def run_study(
 ) -> tuple[list[dict], list[int]]:
     """Run every unfinished subject (``jobs`` in parallel processes); return all done records
     in subject order, and the ids of the subjects computed in this call."""
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    import scipy.linalg  # noqa: F401  (its OpenBLAS loaded, so threadpool_limits reaches it)
-    from threadpoolctl import threadpool_limits
-    from tqdm import tqdm
-
     if jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {jobs}")
     root = Path(root)

@@ -14,7 +14,11 @@ import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from console.study.protocol import subject_dir, write_json_atomic
+from tqdm import tqdm
+
+from analysis.study.protocol import subject_dir, write_json_atomic
+from chair_runtime.policy.training import learnability
+from chair_runtime.recording import read_session
 
 SESSIONS: tuple[str, ...] = ("session1_figure8", "session2_figure8")
 CACHE = "learnability.json"
@@ -23,9 +27,6 @@ CACHE_VERSION = 1  # bump when chair_runtime.policy.learnability changes what it
 
 def subject_ceiling(directory: Path) -> dict:
     """``Learnability.as_dict()`` of one subject's figure-8 sessions, from the cache if there."""
-    from chair_runtime.policy.training import learnability
-    from chair_runtime.recording import read_session
-
     cache = directory / CACHE
     if cache.exists():
         cached = json.loads(cache.read_text())
@@ -38,8 +39,6 @@ def subject_ceiling(directory: Path) -> dict:
 
 def study_ceilings(root: Path, records: Sequence[Mapping], *, progress: bool = True) -> list[dict]:
     """One row per HHI subject: ``subject`` and the learnability numbers, in subject order."""
-    from tqdm import tqdm
-
     hhi = [r["plan"]["subject"] for r in records if r["plan"]["group"] == "HHI"]
     rows = []
     for subject in tqdm(hhi, desc="ceiling", unit="subject", file=sys.stderr, disable=None if progress else True):

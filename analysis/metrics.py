@@ -36,10 +36,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from chair_runtime.samples import rmse_per_axis, sample_series, sample_times, window_mask
 from common.errors import InputError
 
 if TYPE_CHECKING:
-    from chair_runtime.policy import FeatureOptions
     from chair_runtime.recording import SessionLog
 
 JERK_CUTOFF_HZ = 5.0
@@ -64,27 +64,6 @@ LAPS_TABLE_COLUMNS: tuple[str, ...] = ("file", "subject", "assist", "feedback", 
 # ------------------------------------------------------------------------------------------
 # Signal processing
 # ------------------------------------------------------------------------------------------
-def _times(t: np.ndarray, name: str) -> np.ndarray:
-    t = np.asarray(t, dtype=float)
-    if t.ndim != 1:
-        raise InputError(f"{name}: sample times must be 1-D, got shape {t.shape}")
-    if not np.isfinite(t).all():
-        raise InputError(f"{name}: sample times must be finite")
-    if t.size > 1 and not np.all(np.diff(t) > 0):
-        raise InputError(f"{name}: sample times must be strictly increasing")
-    return t
-
-
-def _series(x: np.ndarray, n: int, name: str, *, width: int | None = 2) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    shape = (n,) if width is None else (n, width)
-    if x.shape != shape:
-        raise InputError(f"{name}: expected shape {shape}, got {x.shape}")
-    if not np.isfinite(x).all():
-        raise InputError(f"{name}: values must be finite")
-    return x
-
-
 def uniform_samples(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(t, x) on a uniform time grid. Samples that are already uniform come back unchanged.
     Otherwise they are linearly interpolated onto ``linspace(t₀, t_end, n)``."""
@@ -130,7 +109,7 @@ def jerk_signal(
     t: np.ndarray, x: np.ndarray, *, cutoff_hz: float = JERK_CUTOFF_HZ, order: int = JERK_FILTER_ORDER
 ) -> tuple[np.ndarray, np.ndarray]:
     """Filtered jerk of a position series: (times (n−4,), d³x/dt³ (n−4, …)). Empty below 5 samples."""
-    t = _times(t, "jerk")
+    t = sample_times(t, "jerk")
     x = np.asarray(x, dtype=float)
     if t.size < 5:
         return t[:0], x[:0]
@@ -138,14 +117,6 @@ def jerk_signal(
     h = (tu[-1] - tu[0]) / (tu.size - 1)
     xf = lowpass_zero_phase(xu, 1.0 / h, cutoff_hz=cutoff_hz, order=order)
     return tu[2:-2], third_derivative(xf, h)
-
-
-def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
-    """Samples with start ≤ t ≤ end (all of them when ``window`` is None)."""
-    if window is None:
-        return np.ones(np.shape(t), dtype=bool)
-    start, end = window
-    return (t >= start) & (t <= end)
 
 
 def time_mean(t: np.ndarray, y: np.ndarray) -> float:
@@ -176,11 +147,6 @@ def _jerk_cost_of(tj: np.ndarray, jerk: np.ndarray) -> float:
 def mean_norm(v: np.ndarray) -> float:
     """Mean Euclidean norm of the rows of ``v`` (n, 2); NaN when empty."""
     return float(np.linalg.norm(v, axis=1).mean()) if len(v) else float("nan")
-
-
-def rmse_per_axis(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
-    """√mean((ŷ − y)²) per column: (2,) for (linear, angular)."""
-    return np.sqrt(np.mean((np.asarray(predicted) - np.asarray(actual)) ** 2, axis=0))
 
 
 # ------------------------------------------------------------------------------------------
@@ -227,16 +193,16 @@ class SessionSignals:
 
     def __post_init__(self) -> None:
         s = self.source
-        t = _times(self.t, f"{s}: haptics.t")
+        t = sample_times(self.t, f"{s}: haptics.t")
         if t.size == 0:
             raise InputError(f"{s}: no haptics samples")
-        chair_t = _times(self.chair_t, f"{s}: chair.t")
+        chair_t = sample_times(self.chair_t, f"{s}: chair.t")
         checked = {
             "t": t,
-            **{k: _series(getattr(self, k), t.size, f"{s}: haptics.{k}") for k in ("hip1", "hip2", "f_h1n", "f_h2n")},
-            "f_d1": None if self.f_d1 is None else _series(self.f_d1, t.size, f"{s}: haptics.f_d1"),
+            **{k: sample_series(getattr(self, k), t.size, f"{s}: haptics.{k}") for k in ("hip1", "hip2", "f_h1n", "f_h2n")},
+            "f_d1": None if self.f_d1 is None else sample_series(self.f_d1, t.size, f"{s}: haptics.f_d1"),
             "chair_t": chair_t,
-            "clearance_m": _series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
+            "clearance_m": sample_series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)  # frozen dataclass: store the validated arrays
@@ -284,7 +250,7 @@ def lap_metrics(
     mc = window_mask(signals.chair_t, (start, end))
     rmse: Sequence[float | None] = (None, None)
     if predictions is not None:
-        pred = _series(predictions, signals.t.size, f"{signals.source}: predictions")
+        pred = sample_series(predictions, signals.t.size, f"{signals.source}: predictions")
         rmse = [float(v) for v in rmse_per_axis(pred[m], signals.hip2[m])]
     return LapMetrics(
         lap=int(lap),
@@ -338,33 +304,3 @@ def laps_table(
             }
             rows.append({k: row[k] for k in LAPS_TABLE_COLUMNS})
     return rows
-
-
-# ------------------------------------------------------------------------------------------
-# Model replay
-# ------------------------------------------------------------------------------------------
-def replay_features(log: SessionLog, options: FeatureOptions) -> np.ndarray:
-    """The policy input at every haptics sample (n, n_sectors + 4), as the live policy saw it.
-
-    It uses the newest scan at or before the sample (held between scans), the chair velocity
-    interpolated to the sample time, and the user's HIP1. Rows before the first scan are NaN,
-    and the policy answers those with zero assistance, as it does live.
-    """
-    from chair_runtime.policy.features import extract_features_batch
-
-    signals = SessionSignals.from_log(log)
-    if not log.scans:
-        raise InputError(f"{log.path}: no scans logged; a model replay needs them")
-    if "velocity" not in log.chair or len(log.chair["t"]) == 0:
-        raise InputError(f"{log.path}: no chair velocity logged; a model replay needs it")
-    scans = sorted(log.scans, key=lambda s: s.stamp)
-    scan_t = np.array([s.stamp for s in scans])
-    m = len(scans)
-    ranges = extract_features_batch(scans, np.zeros((m, 2)), np.zeros((m, 2)), options)[:, : options.n_sectors]
-    # the scan of the same instant counts as held: clocks summed in floats differ by ulps
-    idx = np.searchsorted(scan_t, signals.t + 1e-6, side="right") - 1
-    held = np.where((idx >= 0)[:, None], ranges[np.maximum(idx, 0)], np.nan)
-    chair_t = _times(log.chair["t"], f"{log.path}: chair.t")
-    vel = _series(log.chair["velocity"], chair_t.size, f"{log.path}: chair.velocity")
-    velocity = np.column_stack([np.interp(signals.t, chair_t, vel[:, k]) for k in range(2)])
-    return np.hstack([held, velocity, signals.hip1])

@@ -13,8 +13,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+import scipy
 
-from console.study import analysis as A
+from analysis.study import analysis as A
+from analysis.study.figures import study_figures
+from analysis.study.protocol import plain_json, plan_defaults, write_json_atomic
+from common.version import __version__
 
 RMSE_BOUND = 0.06  # the paper's "relatively low (< 0.06) errors"
 MAGNITUDE_TARGET, MAGNITUDE_TOLERANCE = 0.5, 0.1  # "slightly lower than 0.5": we accept 0.5 ± 0.1
@@ -115,8 +119,6 @@ def _user_force_findings(laps, anova, measure: str, symbol: str, what: str) -> l
 
 def _ceiling_summary(ceilings: Sequence[Mapping]) -> dict:
     """Median [min–max] of each subject's learnability numbers, and who is under the bound."""
-    import numpy as np
-
     out: dict = {"subjects": len(ceilings)}
     for key in ("ceiling", "with_aim"):
         for axis in ("linear", "angular"):
@@ -151,7 +153,7 @@ def _rmse_explanation(agree: bool, ceiling: Mapping | None) -> str:
 def findings(laps, evals, anova, mixed, ceilings: Sequence[Mapping] | None = None) -> list[dict]:
     """The paper's findings beside the simulation's, each with agreement and an explanation.
 
-    ``ceilings``: per-HHI-subject learnability numbers (``console.study.ceiling``), if measured.
+    ``ceilings``: per-HHI-subject learnability numbers (``analysis.study.ceiling``), if measured.
     """
     out: list[dict] = []
     trials = A.per_trial(evals) if len(evals) else None
@@ -275,12 +277,7 @@ def findings(laps, evals, anova, mixed, ceilings: Sequence[Mapping] | None = Non
 
 
 def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dict:
-    import numpy
-    import scipy
-    import statsmodels
-
-    from console import __version__
-    from console.study.protocol import plan_defaults
+    import statsmodels  # here for its version only: it loads in ~1 s
 
     sessions = [s for rec in records for s in rec["sessions"]]
     counts = laps["status"].value_counts().to_dict()
@@ -292,7 +289,7 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
     return {
         "subjects": len(records), "cells": groups, "seed": seed, "assistant_id": 0,
         "software_version": __version__, "python": platform.python_version(),
-        "numpy": numpy.__version__, "scipy": scipy.__version__, "statsmodels": statsmodels.__version__,
+        "numpy": np.__version__, "scipy": scipy.__version__, "statsmodels": statsmodels.__version__,
         "planned_experimental_laps": int(len(laps)),
         "laps_by_status": {s: int(counts.get(s, 0)) for s in A.STATUSES},
         "sessions_timed_out": sum(1 for s in sessions if not s["completed"]),
@@ -402,8 +399,6 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
                   timings: Mapping | None = None, ceilings: Sequence[Mapping] | None = None) -> dict:
     """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md, and with
     ``ceilings`` learnability.csv."""
-    from console.study.protocol import plain_json, write_json_atomic
-
     root = Path(root)
     laps, evals = A.frames(records)
     laps.to_csv(root / "laps.csv", index=False)
@@ -433,8 +428,6 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
     }
     paths = []
     if figures:
-        from console.study.figures import study_figures
-
         trials = A.per_trial(evals) if len(evals) else None
         paths = [str(p.relative_to(root)) for p in study_figures(root, laps, evals, means, trials)]
     summary["figures"] = paths

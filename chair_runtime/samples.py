@@ -1,0 +1,47 @@
+"""Checked sample arrays of a recorded session, lap windows, and the per-axis RMSE.
+
+They sit here, below the offline metrics, because the policy's training and learnability
+helpers in this layer need the same checks and the same score.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.errors import InputError
+
+
+def sample_times(t: np.ndarray, name: str) -> np.ndarray:
+    """``t`` as floats, refused unless 1-D, finite and strictly increasing; ``name`` goes in the error."""
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise InputError(f"{name}: sample times must be 1-D, got shape {t.shape}")
+    if not np.isfinite(t).all():
+        raise InputError(f"{name}: sample times must be finite")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise InputError(f"{name}: sample times must be strictly increasing")
+    return t
+
+
+def sample_series(x: np.ndarray, n: int, name: str, *, width: int | None = 2) -> np.ndarray:
+    """``x`` as floats, refused unless it has ``n`` rows of ``width`` (or is (n,) for None) and is finite."""
+    x = np.asarray(x, dtype=float)
+    shape = (n,) if width is None else (n, width)
+    if x.shape != shape:
+        raise InputError(f"{name}: expected shape {shape}, got {x.shape}")
+    if not np.isfinite(x).all():
+        raise InputError(f"{name}: values must be finite")
+    return x
+
+
+def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    """Samples with start ≤ t ≤ end (all of them when ``window`` is None)."""
+    if window is None:
+        return np.ones(np.shape(t), dtype=bool)
+    start, end = window
+    return (t >= start) & (t <= end)
+
+
+def rmse_per_axis(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """√mean((ŷ − y)²) per column: (2,) for (linear, angular)."""
+    return np.sqrt(np.mean((np.asarray(predicted) - np.asarray(actual)) ** 2, axis=0))
