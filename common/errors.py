@@ -1,4 +1,4 @@
-"""The one error type for bad user input (files, fields, keys).
+"""The one error type for bad user input (files, fields, keys), and reading a user's file with it.
 
 The CLI turns it into a one-line message and exit code 2; anything else is a bug and keeps
 its traceback.
@@ -14,20 +14,25 @@ class InputError(ValueError):
     """Bad input from a user: a file, field or key. The message names it."""
 
 
-def read_yaml_file(path: str | Path, what: str) -> Any:
-    """Parse a YAML file, turning every failure into one InputError line naming the file.
+def read_text_file(path: str | Path, what: str) -> str:
+    """A UTF-8 text file's contents; a missing or unreadable file is one InputError line naming it.
 
-    ``what`` names the kind of file in the message (e.g. "map YAML", "world file").
+    ``what`` names the kind of file in the message (e.g. "map YAML", "track CSV").
     """
-    import yaml
-
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read {what} ({exc.__class__.__name__})") from None
+
+
+def read_yaml_file(path: str | Path, what: str) -> Any:
+    """Parse a YAML file, turning every failure into one InputError line naming the file."""
+    import yaml  # ~60 ms, and this module is on the ``tandem --help`` path: only when reading
+
+    text = read_text_file(path, what)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InputError
+from common.errors import InputError, read_text_file
 
 DEFAULT_SPACING = 0.05
 
@@ -139,12 +139,7 @@ class Track:
     def from_csv(cls, path: str | Path, *, spacing: float = DEFAULT_SPACING, name: str | None = None) -> Track:
         """Read a CSV with header ``x,y`` (metres); the first row is the start spot."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise InputError(f"{path}: track CSV not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: cannot read track CSV ({exc.__class__.__name__})") from None
+        text = read_text_file(path, "track CSV")
         rows = csv.reader(text.splitlines())
         header = next(rows, None)
         if header is None or [h.strip().lower() for h in header] != ["x", "y"]:
