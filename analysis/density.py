@@ -25,6 +25,7 @@ from scipy.ndimage import gaussian_filter
 
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
+from map_tools.render import grid_image, save_figure
 
 DEFAULT_BIN_M = 0.1
 DEFAULT_SIGMA_M = 0.25
@@ -190,8 +191,6 @@ def render_density_figure(
     from matplotlib.figure import Figure
     from matplotlib.transforms import Affine2D
 
-    from map_tools.render import grid_image
-
     if not densities:
         raise InputError("render_density_figure: no densities to draw")
     geometry = DensityGeometry.from_grid(grid, bin_m)
@@ -232,6 +231,5 @@ def render_density_figure(
     fig.colorbar(mappable, ax=list(axes), shrink=0.8, label="assistance density")
     if title:
         fig.suptitle(title)
-    from map_tools.render import save_figure
 
     return save_figure(fig, out_path, dpi=dpi)

@@ -36,8 +36,9 @@ from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 
-from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, UserInput, decode, key
+from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode, key
 from common.errors import InputError
 
 Role = Literal["user", "assistant"]
@@ -572,8 +573,6 @@ def load_device_file(path: str | Path) -> dict[Role, DeviceSpec]:
                       linear: {axis: ABS_Y, invert: true}, angular: {axis: ABS_X, invert: true}}
           assistant: {kind: network, sender: falcon-1}
     """
-    import yaml
-
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
@@ -777,8 +776,6 @@ class DeviceRig:
 
     def start(self, link: Any, *, timeout_s: float = 10.0) -> DeviceRig:
         """Take over as the assistant (if there is one), then publish the local devices."""
-        from chair_runtime.protocol import TakeOverRequest
-
         if "assistant" in self.senders:
             reply = link.query("takeover", TakeOverRequest(sender=self.senders["assistant"]), timeout_s=timeout_s)
             if not reply.ok:

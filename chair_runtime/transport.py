@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar
 
+import yaml
 import zenoh
 
 from chair_runtime.protocol import (
@@ -241,8 +242,6 @@ class TransportConfig:
         key expression]}}), tls ({root_ca_certificate, listen_certificate, listen_private_key,
         connect_certificate, connect_private_key, enable_mtls}), lease_ms.
         """
-        import yaml
-
         path = Path(path)
         try:
             text = path.read_text()

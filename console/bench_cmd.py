@@ -8,6 +8,9 @@ import importlib
 import json
 import sys
 
+from common.errors import InputError
+from console.benchmarks import BENCH_MODULES
+
 HELP = "measure speed: ours vs a peer measured in the same run"
 DESCRIPTION = """\
 Run the benchmark suite. Every entry is {name, ours, peer, ratio, unit}; ratio = ours / peer and
@@ -28,16 +31,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _topics() -> list[str]:
-    from console.benchmarks import BENCH_MODULES
-
     return [m.rsplit(".", 1)[1] for m in BENCH_MODULES]
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-
-    from common.errors import InputError
-    from console.benchmarks import BENCH_MODULES
 
     modules = list(BENCH_MODULES)
     if args.only:

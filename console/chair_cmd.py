@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from common.errors import InputError
+from console.sim_cmd import add_session_arguments, session_config
 
 HELP = "run the chair runtime (--sim: the simulated ARTA lab; --ros2: a ROS 2 chair) and serve it over Zenoh"
 DESCRIPTION = """\
@@ -32,8 +41,6 @@ examples:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from console.sim_cmd import add_session_arguments
-
     p = subparsers.add_parser("chair", help=HELP, description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sim", action="store_true", help="the simulated ARTA lab is the chair (required in this build)")
@@ -73,10 +80,7 @@ def add_nip_damping_argument(p: argparse.ArgumentParser) -> None:
 
 
 def _negotiation(args: argparse.Namespace):
-    import math
-
     from chair_runtime.negotiation import NegotiationParams
-    from common.errors import InputError
 
     kd = getattr(args, "nip_damping", None)
     if kd is None:
@@ -90,11 +94,7 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
     """The RuntimeConfig from the session options (shared with `tandem demo`). A ROS 2 chair takes
     HIP1 from the network, has no camera, and localises only when asked (--localise: AMCL needs
     the chair's real map, --map/--path)."""
-    from pathlib import Path
-
     from chair_runtime.runtime import RuntimeConfig
-    from common.errors import InputError
-    from console.sim_cmd import session_config
 
     if args.assist == "learned":
         raise InputError("--assist learned: start with none or human, then train from the console")
@@ -108,8 +108,6 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
 
 
 def transport_config(args: argparse.Namespace):
-    from dataclasses import replace
-
     from chair_runtime.transport import TransportConfig
 
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")
@@ -121,10 +119,7 @@ def transport_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
     from chair_runtime.runtime import ChairRuntime
-    from common.errors import InputError
     from webui.live_sim import SWITCH_INTERVAL_S, serve_until
 
     if args.ros2_check:
@@ -154,8 +149,6 @@ def ros2_topics(args: argparse.Namespace):
 
 def bridge_session(endpoint: str):
     """A client session to the bridge only: the chair's own endpoints stay on their own session."""
-    import json
-
     import zenoh
 
     conf = zenoh.Config()
@@ -175,8 +168,6 @@ def run_ros2(args: argparse.Namespace, transport) -> int:
     from chair_runtime.ros2 import Ros2ChairIO
     from chair_runtime.runtime import ChairRuntime
     from webui.live_sim import serve_until
-
-    from common.errors import InputError
 
     topics = ros2_topics(args)
     config = runtime_config(args, ros2=True)
@@ -198,8 +189,6 @@ def run_ros2(args: argparse.Namespace, transport) -> int:
 
 def run_ros2_check(args: argparse.Namespace) -> int:
     """Connect to the bridge, report what the chair publishes once a second, hold cmd_vel at zero."""
-    import time
-
     from chair_runtime.ros2 import Ros2ChairIO
 
     topics = ros2_topics(args)

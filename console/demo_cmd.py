@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from common.errors import InputError
+from console.chair_cmd import add_nip_damping_argument, runtime_config
+from console.sim_cmd import add_session_arguments
+
 HELP = "simulated chair + console in the browser (http://127.0.0.1:8080)"
 DESCRIPTION = """\
 Start the simulated ARTA lab as a chair runtime (negotiation at 1 kHz, lasers, AMCL, camera,
@@ -36,9 +40,6 @@ examples:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from console.chair_cmd import add_nip_damping_argument
-    from console.sim_cmd import add_session_arguments
-
     p = subparsers.add_parser("demo", help=HELP, description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     add_session_arguments(p)
@@ -67,7 +68,6 @@ def device_rig(args: argparse.Namespace):
     """The devices the options name, opened now (a missing or unreadable pad fails before the chair
     starts), or None for the simulated agents only."""
     from chair_runtime.devices import DeviceRig, load_device_file, open_gamepad
-    from common.errors import InputError
 
     if args.gamepad_name is not None and args.gamepad is None:
         raise InputError("--gamepad-name needs --gamepad user or --gamepad assistant")
@@ -79,7 +79,6 @@ def device_rig(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from console.chair_cmd import runtime_config
     from webui.live_sim import run_demo
 
     config = runtime_config(args, camera=not args.no_camera)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 HELP = "replay sessions through a trained policy: per-lap RMSE against the human assistant's HIP2"
@@ -60,8 +61,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
     from chair_runtime.policy import load_model
     from chair_runtime.policy.training import evaluate
     from chair_runtime.recording import read_session

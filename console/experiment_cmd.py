@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "run the paper's study on simulated subjects: protocol, logs, ANOVA, mixed model, figures, report"
 
@@ -65,11 +68,8 @@ def _say(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-
     from analysis.study.protocol import plan_study, run_study
     from analysis.study.report import write_outputs
-    from common.errors import InputError
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")

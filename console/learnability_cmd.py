@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "the lowest RMSE any learner of the 20-D features could reach on these sessions (a ceiling)"
 
@@ -54,15 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import math
-
     from tqdm import tqdm
 
     from chair_runtime.policy.learnability import MIN_FOLDS, n_fits
     from chair_runtime.policy.training import learnability
     from chair_runtime.recording import read_session
-    from common.errors import InputError
 
     if args.folds < MIN_FOLDS:
         raise InputError(f"--folds: must be at least {MIN_FOLDS}, got {args.folds}")

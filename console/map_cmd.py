@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "ROS maps: write the ARTA lab, inspect a map, render a map to PNG"
 
@@ -79,7 +82,6 @@ def world_file_beside(map_yaml: Path) -> Path:
 
 
 def run_lab(args: argparse.Namespace) -> int:
-    from common.errors import InputError
     from map_tools.ros_map import save_map
     from map_tools.world import load_world
 
@@ -119,8 +121,6 @@ def map_summary(path: Path) -> dict:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    import json
-
     info = map_summary(args.map)
     if args.json:
         print(json.dumps(info))

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import csv
+import json
 import math
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "per-lap metrics of session logs: lap time, proximity, jerk, forces, assistance, model RMSE"
 
@@ -71,15 +75,11 @@ def _cell(fmt: str, value: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import csv
-    import json
-
     import numpy as np
 
     from analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table
     from chair_runtime.policy.replay import replay_features
     from chair_runtime.recording import read_session
-    from common.errors import InputError
 
     logs = [read_session(path) for path in args.sessions]
     predictions: list[np.ndarray | None] = [None] * len(logs)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import InputError
+
 HELP = "save a picture of the console (a session's review, or any URL) from headless chromium"
 DESCRIPTION = """\
 Render the viser console in Debian's headless chromium (software WebGL) and save a PNG.
@@ -90,8 +92,6 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
     Without ``ready``, any non-uniform picture counts. Raises InputError when chromium is missing
     or the page is not ready within ``timeout_s``.
     """
-    from common.errors import InputError
-
     if not Path(CHROMIUM).is_file():
         raise InputError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
     if width < 16 or height < 16:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from common.errors import InputError
+
 HELP = "run a simulated session headless and record it as MCAP"
 DESCRIPTION = """\
 Run one session of the simulated chair: chair, three lasers and the combiner, haptic
@@ -65,7 +67,6 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
 
 def session_config(args: argparse.Namespace):
     from chair_runtime.session import SessionConfig
-    from common.errors import InputError
 
     if (args.map_yaml is None) != (args.path_csv is None):
         raise InputError("--map and --path go together: a ROS map needs a waypoint path to drive")

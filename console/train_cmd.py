@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "train the GP assistance policy on the assisted lap(s) of demonstration sessions"
 
@@ -67,15 +71,11 @@ def _progress(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import time
-
     from threadpoolctl import threadpool_limits
 
     from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
     from chair_runtime.policy.training import demonstration, train_policy
     from chair_runtime.recording import read_session
-    from common.errors import InputError
 
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")

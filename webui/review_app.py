@@ -40,8 +40,10 @@ from chair_runtime.protocol import LapEvent, SessionInfo
 from chair_runtime.recording import SessionLog, read_session
 from chair_runtime.samples import window_mask
 from chair_runtime.scan import LaserScan
+from chair_runtime.session import SessionConfig, load_setting
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
+from map_tools.ros_map import load_map
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
 from webui.scene import (
     Z_TRAJECTORY,
@@ -66,8 +68,6 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
     """The map a session was driven on: its ROS map (relative paths tried from the log's folder too)
     or its built-in / YAML world rasterised exactly as the simulator did."""
     if info.map_yaml:
-        from map_tools.ros_map import load_map
-
         candidates = [Path(info.map_yaml), Path(session_path).parent / info.map_yaml]
         for path in candidates:
             if path.is_file():
@@ -75,8 +75,6 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
         raise InputError(f"{session_path}: its map {info.map_yaml} is not found")
     if not info.world:
         raise InputError(f"{session_path}: the session names neither a world nor a map")
-    from chair_runtime.session import SessionConfig, load_setting
-
     return load_setting(SessionConfig(world=info.world, track=info.track)).grid
 
 

@@ -11,9 +11,12 @@ a 0.3 s fit into 15 s, which measures the scheduler, not the algorithm.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from chair_runtime.policy.gp import GPPolicy
 from console.benchmarks import BenchResult, time_per_call
 
 
@@ -35,20 +38,14 @@ def synthetic_demonstration(n: int, rng: np.random.Generator, *, noise: float = 
 
 
 def run(*, quick: bool) -> list[BenchResult]:
-    from threadpoolctl import threadpool_limits
-
     with threadpool_limits(1):
         return _run(quick=quick)
 
 
 def _run(*, quick: bool) -> list[BenchResult]:
-    import warnings
-
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-
-    from chair_runtime.policy.gp import GPPolicy
 
     rng = np.random.default_rng(0)
     results: list[BenchResult] = []

@@ -15,21 +15,20 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
+from chair_runtime.session import SessionConfig, run_session
+from chair_runtime.transport import free_tcp_port
 from console.benchmarks import BenchResult, time_per_call
 
 
 def _record(path: Path, laps: int) -> None:
-    from chair_runtime.session import SessionConfig, run_session
-
     run_session(SessionConfig(track="figure8", laps=laps, assist="human", subject=1, seed=3, camera=True,
                               localise="known"), out=path)
 
 
 def _read_bytes(path: Path) -> int:
     """Every message's payload through the mcap reader itself: no JSON, no arrays."""
-    from mcap.reader import make_reader
-
     with open(path, "rb") as stream:
         return sum(len(message.data) for _, _, message in make_reader(stream).iter_messages())
 
@@ -37,7 +36,6 @@ def _read_bytes(path: Path) -> int:
 def run(*, quick: bool) -> list[BenchResult]:
     import viser
 
-    from chair_runtime.transport import free_tcp_port
     from webui.review_app import ReviewApp, ReviewData
 
     laps = 1 if quick else 10

@@ -10,7 +10,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from chair_runtime.localisation.combiner import LaserCombiner
+from chair_runtime.sim.lasers import ARTA_RIG
+from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
 from console.benchmarks import BenchResult, time_per_call
+from map_tools.grid import OccupancyGrid
 
 if TYPE_CHECKING:
     from map_tools.grid import OccupancyGrid
@@ -18,8 +22,6 @@ if TYPE_CHECKING:
 
 def _lab(resolution: float = 0.05) -> OccupancyGrid:
     """A 20 m × 15 m lab with walls, pillars and a partition (rooms the size ARTA drives in)."""
-    from map_tools.grid import OccupancyGrid
-
     rows, cols = round(15 / resolution), round(20 / resolution)
     cells = np.zeros((rows, cols), np.int8)
     cells[[0, -1], :] = 100
@@ -34,10 +36,6 @@ def _lab(resolution: float = 0.05) -> OccupancyGrid:
 
 
 def run(*, quick: bool) -> list[BenchResult]:
-    from chair_runtime.localisation.combiner import LaserCombiner
-    from chair_runtime.sim.lasers import ARTA_RIG
-    from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
-
     grid = _lab()
     grid.distance_field  # built once per map; not part of a scan's cost
     origin = np.array([10.0, 6.5])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 
+from chair_runtime.session import SessionConfig, SimulatedSession
 from console.benchmarks import BenchResult
 
 
@@ -19,8 +20,6 @@ REPEATS = 3
 
 def _speed(config, seconds: float, repeats: int = REPEATS) -> float:
     """Best of ``repeats`` fresh runs of the same (deterministic) session: simulated s per wall s."""
-    from chair_runtime.session import SimulatedSession
-
     best = 0.0
     for _ in range(repeats):
         session = SimulatedSession(config)
@@ -32,8 +31,6 @@ def _speed(config, seconds: float, repeats: int = REPEATS) -> float:
 
 
 def run(*, quick: bool) -> list[BenchResult]:
-    from chair_runtime.session import SessionConfig
-
     seconds = 10.0 if quick else 40.0
     ours = _speed(SessionConfig(assist="human", subject=1), seconds)
     peer = _speed(SessionConfig(assist="human", subject=1, haptics_single_step=True), seconds / 4)
