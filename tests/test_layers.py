@@ -44,12 +44,17 @@ class Edge:
 def project_modules(root: Path = ROOT, packages: Iterable[str] = LAYERS) -> dict[str, Path]:
     """Every module of ``packages`` by dotted name (a package by its own name) → its source file."""
     modules: dict[str, Path] = {}
+
+    def walk(name: str, directory: Path) -> None:  # pkgutil.iter_modules: finds without importing
+        modules[name] = directory / "__init__.py"
+        for info in pkgutil.iter_modules([str(directory)]):
+            if info.ispkg:
+                walk(f"{name}.{info.name}", directory / info.name)
+            else:
+                modules[f"{name}.{info.name}"] = directory / f"{info.name}.py"
+
     for package in packages:
-        init = root / package / "__init__.py"
-        modules[package] = init
-        for info in pkgutil.walk_packages([str(root / package)], prefix=f"{package}."):
-            path = root.joinpath(*info.name.split("."))
-            modules[info.name] = path / "__init__.py" if info.ispkg else path.with_suffix(".py")
+        walk(package, root / package)
     return modules
 
 
