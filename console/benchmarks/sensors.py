@@ -6,8 +6,6 @@ obstacle), vectorised the same way so the comparison is of the algorithm, not of
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from chair_runtime.localisation.combiner import LaserCombiner
@@ -15,9 +13,6 @@ from chair_runtime.sim.lasers import ARTA_RIG
 from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
 from console.benchmarks import BenchResult, time_per_call
 from map_tools.grid import OccupancyGrid
-
-if TYPE_CHECKING:
-    from map_tools.grid import OccupancyGrid
 
 
 def _lab(resolution: float = 0.05) -> OccupancyGrid:
