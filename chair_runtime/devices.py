@@ -36,9 +36,10 @@ from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 
-from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, UserInput, decode, key
-from map_tools.errors import InputError
+from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode, key
+from common.errors import InputError
 
 Role = Literal["user", "assistant"]
 ROLES: tuple[Role, ...] = ("user", "assistant")
@@ -467,8 +468,6 @@ class HipPublisher:
         return True
 
     def start(self) -> HipPublisher:
-        from chair_runtime.runtime import run_periodic
-
         if self._thread is None:
             self._thread = threading.Thread(target=run_periodic, args=(self.period_s, self.step, self._stop),
                                             name=f"tandem-hip-{self.role}", daemon=True)
@@ -572,8 +571,6 @@ def load_device_file(path: str | Path) -> dict[Role, DeviceSpec]:
                       linear: {axis: ABS_Y, invert: true}, angular: {axis: ABS_X, invert: true}}
           assistant: {kind: network, sender: falcon-1}
     """
-    import yaml
-
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
@@ -777,8 +774,6 @@ class DeviceRig:
 
     def start(self, link: Any, *, timeout_s: float = 10.0) -> DeviceRig:
         """Take over as the assistant (if there is one), then publish the local devices."""
-        from chair_runtime.protocol import TakeOverRequest
-
         if "assistant" in self.senders:
             reply = link.query("takeover", TakeOverRequest(sender=self.senders["assistant"]), timeout_s=timeout_s)
             if not reply.ok:

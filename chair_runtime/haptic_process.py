@@ -46,7 +46,7 @@ from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
 from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.negotiation import NegotiationParams, applied_command, velocity_command
 from chair_runtime.periodic import run_periodic
-from map_tools.errors import InputError
+from common.errors import InputError
 
 MODES: tuple[AssistSource, ...] = tuple(AssistSource)  # coded by index in the records
 FEEDBACKS: tuple[Feedback, ...] = tuple(Feedback)
@@ -248,7 +248,7 @@ class HapticProcessConfig:
     nice: int = -10
     input_timeout_s: float = 0.1  # inputs unchanged this long → the loop commands zero
     output_timeout_s: float = 0.1  # outputs unchanged this long → the runtime stops the chair
-    start_timeout_s: float = 20.0  # how long ``start`` waits for the first output (spawn imports)
+    start_timeout_s: float = 60.0  # how long ``start`` waits for the first output (spawn imports: slow on a loaded machine)
     window: int = 10_000
 
     def __post_init__(self) -> None:

@@ -91,7 +91,7 @@ from chair_runtime.session import (
 )
 from chair_runtime.sim.lab import CAMERA_DT, SimChairIO, SimulatedPeople, session_rngs
 from chair_runtime.transport import ChairLink, TransportConfig
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the supervisor

@@ -44,7 +44,8 @@ from chair_runtime.recording import (
 )
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
-from map_tools.errors import InputError
+from common.errors import InputError
+from common.version import __version__
 from map_tools.tracks import Track
 
 
@@ -241,8 +242,6 @@ class SimulatedSession:
 
 def session_info(config: SessionConfig, world: str, **update) -> SessionInfo:
     """The log's header for a session of ``config`` in ``world`` (fields in ``update`` replace)."""
-    from console import __version__
-
     cfg = config
     info = SessionInfo(
         software_version=__version__, subject=cfg.subject, seed=cfg.seed, track=cfg.track,

@@ -12,8 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from console import __version__
-from map_tools.errors import InputError
+from common.errors import InputError
+from common.version import __version__
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (

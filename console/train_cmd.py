@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+
+from common.errors import InputError
 
 HELP = "train the GP assistance policy on the assisted lap(s) of demonstration sessions"
 
@@ -71,11 +74,8 @@ def _progress(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
     from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model
     from chair_runtime.policy.training import fit_from_recordings, write_model
-    from map_tools.errors import InputError
 
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")

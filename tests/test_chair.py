@@ -9,7 +9,7 @@ import pytest
 
 from chair_runtime.footprint import ChairParams, footprint_clearance
 from chair_runtime.sim.chair import SimulatedChair, integrate_arc
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 RES = 0.05

@@ -9,14 +9,14 @@ import matplotlib
 import numpy as np
 import pytest
 
-from chair_runtime.density import (
+from analysis.density import (
     DensityGeometry,
     assistance_density,
     density_rgba,
     density_similarity,
     render_density_figure,
 )
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 

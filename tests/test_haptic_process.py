@@ -28,7 +28,8 @@ from chair_runtime.haptic_process import (
 )
 from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.negotiation import NegotiationParams, velocity_command
-from chair_runtime.runtime import ChairRuntime, PeriodStats, RuntimeConfig
+from chair_runtime.periodic import PeriodStats
+from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
 

@@ -20,7 +20,8 @@ import zenoh
 from chair_runtime import protocol as p
 from chair_runtime.modes import AssistSource
 from chair_runtime.policy import load_model
-from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, PeriodStats, RuntimeConfig, SafetyEvent, run_periodic
+from chair_runtime.periodic import PeriodStats, run_periodic
+from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
 from console.cli import main

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.metrics import replay_features
 from chair_runtime.policy import FeatureOptions, load_model
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.policy.training import (
     BASELINE_KEYS,
     SCORE_KEYS,
@@ -22,9 +22,9 @@ from chair_runtime.policy.training import (
 )
 from chair_runtime.protocol import AssistSource
 from chair_runtime.recording import read_session
+from common.errors import InputError
 from console.cli import main
 from console.train_cmd import JSON_KEYS
-from map_tools.errors import InputError
 from tests.test_metrics import INFO, write_session
 
 FS = 20.0

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import viser
 
+from analysis.density import DensityGeometry
 from chair_runtime.protocol import (
     AssistantInput,
     AssistSource,
@@ -44,8 +45,7 @@ from chair_runtime.protocol import (
     TrainRequest,
 )
 from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
-from map_tools.errors import InputError
-from chair_runtime.density import DensityGeometry
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
                           JoystickPad, LapPanel, LiveDensity, StatusPanel)
@@ -416,8 +416,6 @@ class ConsoleApp:
 
     def _input_loop(self) -> None:
         """50 Hz while held, nothing when released or switching; HIP velocity by finite difference."""
-        from chair_runtime.runtime import run_periodic
-
         last: np.ndarray | None = None
 
         def step(_: float) -> None:
@@ -449,8 +447,6 @@ class ConsoleApp:
         return pts
 
     def _view_loop(self) -> None:
-        from chair_runtime.runtime import run_periodic
-
         ticks = 0
 
         def step(_: float) -> None:

@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from chair_runtime.density import DensityGeometry, assistance_density, density_rgba
-from chair_runtime.metrics import LapMetrics, session_metrics, window_mask
-from chair_runtime.protocol import LapEvent, SessionInfo
-from chair_runtime.questionnaire import (
+from analysis.density import DensityGeometry, assistance_density, density_rgba
+from analysis.metrics import LapMetrics, session_metrics
+from analysis.questionnaire import (
     LIKERT_ANCHORS,
     LIKERT_MAX,
     LIKERT_MIN,
@@ -37,10 +36,14 @@ from chair_runtime.questionnaire import (
     make_answers,
     save_answers,
 )
+from chair_runtime.protocol import LapEvent, SessionInfo
 from chair_runtime.recording import SessionLog, read_session
+from chair_runtime.samples import window_mask
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from chair_runtime.session import SessionConfig, load_setting
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
+from map_tools.ros_map import load_map
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
 from webui.scene import (
     Z_TRAJECTORY,
@@ -65,8 +68,6 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
     """The map a session was driven on: its ROS map (relative paths tried from the log's folder too)
     or its built-in / YAML world rasterised exactly as the simulator did."""
     if info.map_yaml:
-        from map_tools.ros_map import load_map
-
         candidates = [Path(info.map_yaml), Path(session_path).parent / info.map_yaml]
         for path in candidates:
             if path.is_file():
@@ -74,15 +75,13 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
         raise InputError(f"{session_path}: its map {info.map_yaml} is not found")
     if not info.world:
         raise InputError(f"{session_path}: the session names neither a world nor a map")
-    from chair_runtime.session import SessionConfig, load_setting
-
     return load_setting(SessionConfig(world=info.world, track=info.track)).grid
 
 
 def model_predictions(log: SessionLog, model_path: str | Path) -> np.ndarray:
     """The model's assistance at every haptics sample, replayed as ``tandem metrics --model`` does."""
-    from chair_runtime.metrics import replay_features
     from chair_runtime.policy import load_model
+    from chair_runtime.policy.replay import replay_features
 
     policy = load_model(model_path)
     return np.asarray(policy.predict(replay_features(log, policy.feature_options)), dtype=float)

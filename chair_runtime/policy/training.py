@@ -2,9 +2,9 @@
 
 What counts as a demonstration (paper section 5): the laps a human assistant helped with. A
 session recorded with ``assist == "human"`` contributes every haptics sample inside one of its
-lap windows ``[start_t, t]`` (the bell to bell of :mod:`chair_runtime.metrics`); its target is the
+lap windows ``[start_t, t]`` (the bell to bell of :mod:`analysis.metrics`); its target is the
 assistant's device position HIP2, its input the 20-D feature the live policy would have seen at
-that instant (:func:`chair_runtime.metrics.replay_features`). Samples before the first scan have
+that instant (:func:`chair_runtime.policy.replay.replay_features`). Samples before the first scan have
 no feature and are dropped by :meth:`AssistancePolicy.fit`, as the policy rejects them live.
 
 :func:`lap_samples` is the one place a session becomes samples: ``tandem train``, the chair's
@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.metrics import replay_features, rmse_per_axis, window_mask
 from chair_runtime.policy.features import FeatureOptions
 from chair_runtime.policy.gp import GPPolicy
 from chair_runtime.policy.model_file import save_model
@@ -37,9 +36,11 @@ from chair_runtime.policy.learnability import (
     ridge_regressor,
 )
 from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from chair_runtime.policy.replay import replay_features
 from chair_runtime.protocol import AssistSource, LapEvent
 from chair_runtime.recording import SessionLog, read_session
-from map_tools.errors import InputError
+from chair_runtime.samples import rmse_per_axis, window_mask
+from common.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from chair_runtime.chair_io import ChairReading
 from chair_runtime.footprint import ChairParams, as_pose, collides, footprint_clearance, footprint_samples
-from map_tools.errors import InputError
+from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
 

@@ -6,20 +6,17 @@ obstacle), vectorised the same way so the comparison is of the algorithm, not of
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
+from chair_runtime.localisation.combiner import LaserCombiner
+from chair_runtime.sim.lasers import ARTA_RIG
+from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
 from console.benchmarks import BenchResult, time_per_call
-
-if TYPE_CHECKING:
-    from map_tools.grid import OccupancyGrid
+from map_tools.grid import OccupancyGrid
 
 
 def _lab(resolution: float = 0.05) -> OccupancyGrid:
     """A 20 m × 15 m lab with walls, pillars and a partition (rooms the size ARTA drives in)."""
-    from map_tools.grid import OccupancyGrid
-
     rows, cols = round(15 / resolution), round(20 / resolution)
     cells = np.zeros((rows, cols), np.int8)
     cells[[0, -1], :] = 100
@@ -34,10 +31,6 @@ def _lab(resolution: float = 0.05) -> OccupancyGrid:
 
 
 def run(*, quick: bool) -> list[BenchResult]:
-    from chair_runtime.localisation.combiner import LaserCombiner
-    from chair_runtime.sim.lasers import ARTA_RIG
-    from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
-
     grid = _lab()
     grid.distance_field  # built once per map; not part of a scan's cost
     origin = np.array([10.0, 6.5])
