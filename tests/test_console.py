@@ -60,11 +60,11 @@ def test_a_connected_client_gets_the_map_chair_and_scan(system: tuple[ChairRunti
     np.testing.assert_array_equal(app.grid.cells, chair.grid.cells)
     assert _until(lambda: app.state.count > 5 and app.scan.count > 1 and app.camera.count > 1, 10.0), (
         app.state.count, app.scan.count, app.camera.count, chair.last_loop_error)
-    assert _until(lambda: "/trajectory" in app.server.scene._handle_from_node_name)  # drawn from the states
+    assert _until(lambda: "/trajectory" in app.scene_nodes())  # drawn from the states
     with connect(f"ws://127.0.0.1:{app.port}", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5.0) as ws:
         first = ws.recv(timeout=5.0)  # the scene and GUI state are streamed on connect
         assert isinstance(first, bytes) and len(first) > 1000  # the map image travels in it
-        nodes = set(app.server.scene._handle_from_node_name)
+        nodes = app.scene_nodes()
         assert {"/map/occupancy", "/chair", "/chair/body", "/scan", "/trajectory", "/joystick/pad"} <= nodes
     assert app.camera.get().jpeg[:2] == b"\xff\xd8"
     pose = np.asarray(app.state.get().pose)
@@ -206,7 +206,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
             client = next(iter(app.server.get_clients().values()))
             assert _until(lambda: client.camera.image_width > 0, timeout_s=30.0)
             page.wait_for_timeout(3000)  # the scene streams in after load
-            nodes = set(app.server.scene._handle_from_node_name)
+            nodes = app.scene_nodes()
             assert {"/map/occupancy", "/chair", "/scan", "/map/heatmap_assistance", "/joystick/pad"} <= nodes
             box = page.evaluate("""() => { const c = [...document.querySelectorAll('canvas')]
                 .sort((a, b) => b.width * b.height - a.width * a.height)[0].getBoundingClientRect();

@@ -101,6 +101,8 @@ def test_page_shows_map_trajectory_and_densities(app: ReviewApp, data: ReviewDat
     expected = magnitude_colours(np.linalg.norm(data.hip2[:-1], axis=1), vmax=data.magnitude_vmax)
     np.testing.assert_array_equal(colours[:, 0], expected)
     assert set(app.map.heatmaps) == {"human", "model"}
+    assert {"/map/occupancy", "/map/heatmap_human", "/map/heatmap_model", "/trajectory", "/scan", "/chair",
+            "/chair/body"} <= app.scene_nodes()
     assert app.density.options == ("human", "model", "both", "none") and app.density.value == "both"
     for mode, visible in (("human", (True, False)), ("model", (False, True)), ("none", (False, False))):
         app.set_density(mode)

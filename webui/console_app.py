@@ -49,7 +49,8 @@ from chair_runtime.density import DensityGeometry
 from map_tools.grid import OccupancyGrid
 from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
                           JoystickPad, LapPanel, LiveDensity, StatusPanel)
-from webui.scene import Z_PARTICLES, ChairLayer, MapLayer, PolylineLayer, ScanLayer, set_top_down_view, Z_TRAJECTORY
+from webui.scene import (Z_PARTICLES, Z_TRAJECTORY, ChairLayer, MapLayer, PolylineLayer, ScanLayer, handle_names,
+                         set_top_down_view)
 
 VIEW_PERIOD_S = 0.05
 INPUT_PERIOD_S = 0.02  # 50 Hz assistant input while the pad is held
@@ -262,6 +263,17 @@ class ConsoleApp:
     @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
+
+    def scene_nodes(self) -> set[str]:
+        """Names of the scene nodes the console has drawn now: map and heatmaps, chair, trajectory
+        (once two poses are in), scan, particles and the joystick pad."""
+        layers = (self.map_layer, self.trail, self.chair, self.scan_layer, self.pad)
+        return set().union(*(layer.nodes() for layer in layers), handle_names(self.particle_cloud))
+
+    @property
+    def trail_xy(self) -> np.ndarray:
+        """The trajectory's points (n, 2), oldest first: the last poses of the chair on show."""
+        return np.array(self._trail, dtype=float).reshape(-1, 2)
 
     # -- switching chairs ----------------------------------------------------------------------------
     def switch_chair(self, chair_id: str, *, timeout_s: float = 10.0) -> str:

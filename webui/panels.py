@@ -20,7 +20,7 @@ from scipy.ndimage import gaussian_filter
 from chair_runtime.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
-from webui.scene import MapLayer
+from webui.scene import MapLayer, handle_names
 
 
 def hip_from_pad(position_xy: np.ndarray, radius: float) -> np.ndarray:
@@ -46,8 +46,9 @@ class JoystickPad:
         self.centre = (float(centre[0]), float(centre[1]))
         self._on_move = on_move
         self.frame = server.scene.add_frame(name, show_axes=False, position=(centre[0], centre[1], 0.1))
-        server.scene.add_box(f"{name}/base", color=(210, 215, 225), dimensions=(2 * radius, 2 * radius, 0.02),
-                             opacity=0.6, position=(0.0, 0.0, -0.02))
+        self.base = server.scene.add_box(f"{name}/base", color=(210, 215, 225),
+                                         dimensions=(2 * radius, 2 * radius, 0.02), opacity=0.6,
+                                         position=(0.0, 0.0, -0.02))
         r = self.radius
         self.controls = server.scene.add_transform_controls(
             f"{name}/pad", scale=0.8 * r, active_axes=(True, True, False), disable_rotations=True,
@@ -65,6 +66,9 @@ class JoystickPad:
                 return
             self.held = True
             self._on_move(hip_from_pad(np.asarray(event.target.position), self.radius))
+
+    def nodes(self) -> set[str]:
+        return handle_names(self.frame, self.base, self.controls, self.force)
 
     def move(self, hip_or_xy: np.ndarray, *, as_hip: bool = True) -> None:
         """Drive the pad from code (tests, keyboard): a HIP, or a pad offset with ``as_hip=False``."""

@@ -334,6 +334,12 @@ class ReviewApp:
         self.select(ALL_LAPS)
         self.set_density(self.density.value)
 
+    def scene_nodes(self) -> set[str]:
+        """Names of the scene nodes the page has drawn: map and heatmaps, trajectory, scan,
+        particles (when the session has them) and chair."""
+        layers = (self.map, self.trajectory, self.scan, self.particles, self.chair)
+        return set().union(*(layer.nodes() for layer in layers if layer is not None))
+
     # -- callbacks ----------------------------------------------------------------------------
     def select(self, label: str) -> None:
         """Show one lap (or all): its trajectory, densities, plots and slider range."""

@@ -1,8 +1,9 @@
 """Scene layers of the viser console, shared by the live console and review.
 
-Each layer owns a few viser handles under one name prefix and has an ``update`` taking plain
-arrays. The map lies in the z = 0 plane of the map frame; everything else is drawn just above it
-so the client never z-fights.
+Each layer owns a few viser handles under one name prefix, has an ``update`` taking plain
+arrays, and lists the scene nodes it has drawn with ``nodes()`` (the names of its live handles).
+The map lies in the z = 0 plane of the map frame; everything else is drawn just above it so the
+client never z-fights.
 """
 
 from __future__ import annotations
@@ -46,6 +47,11 @@ def occupancy_image(grid: OccupancyGrid, *, upsample: int | None = None) -> np.n
     return np.ascontiguousarray(rgb)
 
 
+def handle_names(*handles: viser.SceneNodeHandle | None) -> set[str]:
+    """The scene node names of the handles that are drawn (``None``: not drawn)."""
+    return {h.name for h in handles if h is not None}
+
+
 def _map_centre(grid: OccupancyGrid) -> tuple[float, float, float, float]:
     x0, x1, y0, y1 = grid.extent
     return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
@@ -83,6 +89,9 @@ class MapLayer:
         self.heatmaps[key] = handle
         return handle
 
+    def nodes(self) -> set[str]:
+        return handle_names(self.image, *self.heatmaps.values())
+
 
 class ChairLayer:
     """The chair as a footprint box with a heading frame, posed in the map frame."""
@@ -95,6 +104,9 @@ class ChairLayer:
             position=(0.0, 0.0, 0.2),
         )
         self.posed = True  # drawn at the origin until the first pose, as before a reset
+
+    def nodes(self) -> set[str]:
+        return handle_names(self.frame, self.body)
 
     def update(self, pose: np.ndarray) -> None:
         self.frame.position = (float(pose[0]), float(pose[1]), 0.0)
@@ -117,6 +129,9 @@ class ScanLayer:
             name, np.zeros((1, 3), dtype=np.float32), color, point_size=point_size, point_shape="circle",
         )
 
+    def nodes(self) -> set[str]:
+        return handle_names(self.cloud)
+
     def clear(self) -> None:
         self.update(np.zeros((0, 2)))
 
@@ -137,6 +152,10 @@ class PolylineLayer:
                  color: tuple[int, int, int] = (60, 160, 60), thickness: float = 0.04) -> None:
         self._server, self._name, self._z, self._color, self._thickness = server, name, z, color, thickness
         self.handle: viser.LineSegmentsHandle | None = None
+
+    def nodes(self) -> set[str]:
+        """The path's node once drawn (two points or more), none before or after ``clear``."""
+        return handle_names(self.handle)
 
     def clear(self) -> None:
         if self.handle is not None:
@@ -194,6 +213,9 @@ class ParticlesLayer:
             name, vertices, faces, batched_wxyzs=self._wxyzs, batched_positions=self._positions,
             batched_colors=color, side="double", cast_shadow=False, receive_shadow=False, lod="off",
         )
+
+    def nodes(self) -> set[str]:
+        return handle_names(self.handle)
 
     def update(self, poses: np.ndarray) -> None:
         """Show (k, 3) particle poses (x, y, yaw); beyond ``capacity`` every k/capacity-th one."""
