@@ -35,3 +35,27 @@ def test_nip_damping_reaches_the_runtime_config_and_a_bad_value_is_refused() -> 
     assert runtime_config(parser.parse_args(["demo"])).negotiation.kd_no == 0.2  # the paper's gain
     with pytest.raises(InputError, match="--nip-damping"):
         runtime_config(parser.parse_args(["demo", "--nip-damping", "nan"]))
+
+
+def test_demo_and_chair_take_the_world_and_track_of_tandem_sim() -> None:
+    from console.chair_cmd import runtime_config
+
+    parser = build_parser()
+    for argv in (["demo"], ["chair", "--sim"]):
+        session = runtime_config(parser.parse_args([*argv, "--world", "w.yaml", "--track", "rectangle"])).session
+        assert (session.world, session.track) == ("w.yaml", "rectangle")
+        session = runtime_config(parser.parse_args(argv)).session
+        assert (session.world, session.track) == ("lab", "figure8")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["demo", "--world", "nope"], "nope: no such world file, and not a built-in world"),
+    (["demo", "--track", "nope"], "no track 'nope' (have: figure8, rectangle)"),
+    (["chair", "--sim", "--world", "nope"], "nope: no such world file"),
+    (["chair", "--sim", "--track", "nope"], "no track 'nope'"),
+])
+def test_a_bad_world_or_track_is_a_one_line_error(argv: list[str], message: str) -> None:
+    out = subprocess.run([sys.executable, "-m", "console", *argv, "--no-camera", "--duration", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
