@@ -38,6 +38,11 @@ class PeriodStats:
         self._last = None
         self.ticks = self.overruns = 0
 
+    @property
+    def samples(self) -> int:
+        """Period errors in the window (one per interval between wake-ups, none across a skip)."""
+        return len(self._errors)
+
     def skipped(self, n: int) -> None:
         self.overruns += n
         self._last = None  # the next interval spans the gap: not a period

@@ -410,7 +410,7 @@ class _Link:
     """Shared machinery of both ends: session lifetime, typed publish/subscribe, counters."""
 
     _publishes: str = ""  # direction this end may publish
-    _default_listen: tuple[str, ...] = ()
+    default_listen: tuple[str, ...] = ()  # where an end with no endpoints configured listens
 
     def __init__(self, config: TransportConfig) -> None:
         self.config = config
@@ -426,7 +426,7 @@ class _Link:
     # -- lifetime --------------------------------------------------------------------------------
     def open(self) -> _Link:
         if self._session is None:
-            with self.config.zenoh_config(default_listen=self._default_listen) as conf:
+            with self.config.zenoh_config(default_listen=self.default_listen) as conf:
                 self._session = zenoh.open(conf)
             self._on_open()
         return self
@@ -519,7 +519,7 @@ class ChairLink(_Link):
     """
 
     _publishes = CHAIR_TO_CONSOLE
-    _default_listen = LOOPBACK_LISTEN
+    default_listen = LOOPBACK_LISTEN
 
     def _on_open(self) -> None:
         self._handles.append(self.session.liveliness().declare_token(self.key("alive")))

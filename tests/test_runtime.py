@@ -100,7 +100,7 @@ def test_period_stats_are_the_interval_error() -> None:
     assert p99 == pytest.approx(np.percentile([0.0, 0.0005, 0.0], 99))
     stats.skipped(3)  # a gap is not a period: the next wake starts a new interval
     stats.wake(0.01)
-    assert stats.overruns == 3 and len(stats._errors) == 3 and stats.ticks == 5
+    assert stats.overruns == 3 and stats.samples == 3 and stats.ticks == 5
 
 
 def test_a_loop_that_falls_behind_skips_deadlines_instead_of_bursting() -> None:

@@ -71,7 +71,7 @@ def test_loopback_config_is_peer_mode_with_scouting_off() -> None:
 
 
 def test_chair_without_endpoints_listens_on_loopback_only() -> None:
-    with TransportConfig(chair_id="arta").zenoh_config(default_listen=ChairLink._default_listen) as zc:
+    with TransportConfig(chair_id="arta").zenoh_config(default_listen=ChairLink.default_listen) as zc:
         assert json.loads(zc.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
