@@ -1,13 +1,40 @@
-"""Small waiting helpers shared by the live-system tests (no fixed sleeps, always bounded)."""
+"""Small helpers shared by the live-system tests: bounded waits (no fixed sleeps), headless chromium."""
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import pytest
 
 from chair_runtime import protocol as p
 from chair_runtime.transport import ConsoleLink
+from console.screenshot_cmd import CHROMIUM_ARGS
+
+CHROMIUM = Path("/usr/bin/chromium")
+Test = TypeVar("Test", bound=Callable[..., Any])
+
+
+def needs_chromium(test: Test) -> Test:
+    """Mark a test that drives Debian's headless chromium with playwright; skipped without either."""
+    marks = (
+        pytest.mark.browser,
+        pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium is not installed at /usr/bin/chromium"),
+        pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
+                           reason="the playwright Python package is not installed in the venv"),
+    )
+    for mark in marks:
+        test = mark(test)
+    return test
+
+
+def launch_chromium(pw: Any) -> Any:
+    """Headless chromium from a ``sync_playwright()`` handle, started as the project's screenshots are."""
+    return pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
 
 
 def until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -20,12 +19,11 @@ from webui.console_app import ConsoleApp
 from chair_runtime.density import DensityGeometry, assistance_density
 from chair_runtime.protocol import ChairState, LapEvent
 from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
-from console.screenshot_cmd import CHROMIUM_ARGS
 from map_tools.grid import OccupancyGrid
+from tests.helpers import launch_chromium, needs_chromium
 from webui.panels import CommandHistory, LiveDensity, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
 
 
@@ -185,9 +183,7 @@ def _project(client: viser.ClientHandle, point: np.ndarray) -> np.ndarray:
     return np.array([0.5 * cam.image_width + f * x / z, 0.5 * cam.image_height - f * y / z])
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium is not installed at /usr/bin/chromium")
-@pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
-                    reason="the playwright Python package is not installed in the venv")
+@needs_chromium
 def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRuntime, ConsoleApp]) -> None:
     """Load the page, see map, pose and scan drawn, drag the pad's forward arrow with the mouse."""
     from playwright.sync_api import sync_playwright
@@ -198,7 +194,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
     assert _until(lambda: np.allclose(chair.remote_hip, 0.0))
     app.pad.release()
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"{app.url}/?fixedDpr=1", timeout=30_000)

@@ -8,11 +8,9 @@ the console shows.
 from __future__ import annotations
 
 import base64
-import importlib.util
 import os
 from collections.abc import Iterator
 from contextlib import ExitStack
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,14 +21,12 @@ from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
 from console.console_cmd import pick_chair
-from console.screenshot_cmd import CHROMIUM_ARGS
-from tests.helpers import until
+from tests.helpers import launch_chromium, needs_chromium, until
 from webui.console_app import ConsoleApp
 
 TAG = os.getpid()
 A, B = f"sw-a-{TAG}", f"sw-b-{TAG}"
 FEEDBACK = {A: "haptic", B: "none"}
-CHROMIUM = Path("/usr/bin/chromium")
 
 Fleet = tuple[dict[str, ChairRuntime], ConsoleApp, str]
 
@@ -141,9 +137,7 @@ def test_the_dropdown_switches_back_and_an_unreachable_chair_keeps_the_console_w
 
 @pytest.mark.browser
 @pytest.mark.slow
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium is not installed at /usr/bin/chromium")
-@pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
-                    reason="the playwright Python package is not installed in the venv")
+@needs_chromium
 def test_picking_the_other_chair_in_chromium_changes_the_header(fleet: Fleet) -> None:
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
@@ -152,7 +146,7 @@ def test_picking_the_other_chair_in_chromium_changes_the_header(fleet: Fleet) ->
     start = app.chair_id
     other = B if start == A else A
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             header = page.get_by_role("heading", name=f"Tandem · chair {start}")
