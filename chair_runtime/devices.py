@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from chair_runtime.periodic import run_periodic
 from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode, key
 from common.errors import InputError
 

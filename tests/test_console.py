@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -19,13 +18,12 @@ from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import TransportConfig, free_tcp_port
 from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
-from console.screenshot_cmd import CHROMIUM_ARGS
 from map_tools.grid import OccupancyGrid
+from tests.helpers import launch_chromium, needs_chromium
 from webui.console_app import ConsoleApp
 from webui.panels import CommandHistory, LiveDensity, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
 
 
@@ -60,11 +58,11 @@ def test_a_connected_client_gets_the_map_chair_and_scan(system: tuple[ChairRunti
     np.testing.assert_array_equal(app.grid.cells, chair.grid.cells)
     assert _until(lambda: app.state.count > 5 and app.scan.count > 1 and app.camera.count > 1, 10.0), (
         app.state.count, app.scan.count, app.camera.count, chair.last_loop_error)
-    assert _until(lambda: "/trajectory" in app.server.scene._handle_from_node_name)  # drawn from the states
+    assert _until(lambda: "/trajectory" in app.scene_nodes())  # drawn from the states
     with connect(f"ws://127.0.0.1:{app.port}", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5.0) as ws:
         first = ws.recv(timeout=5.0)  # the scene and GUI state are streamed on connect
         assert isinstance(first, bytes) and len(first) > 1000  # the map image travels in it
-        nodes = set(app.server.scene._handle_from_node_name)
+        nodes = app.scene_nodes()
         assert {"/map/occupancy", "/chair", "/chair/body", "/scan", "/trajectory", "/joystick/pad"} <= nodes
     assert app.camera.get().jpeg[:2] == b"\xff\xd8"
     pose = np.asarray(app.state.get().pose)
@@ -185,9 +183,7 @@ def _project(client: viser.ClientHandle, point: np.ndarray) -> np.ndarray:
     return np.array([0.5 * cam.image_width + f * x / z, 0.5 * cam.image_height - f * y / z])
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium is not installed at /usr/bin/chromium")
-@pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
-                    reason="the playwright Python package is not installed in the venv")
+@needs_chromium
 def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRuntime, ConsoleApp]) -> None:
     """Load the page, see map, pose and scan drawn, drag the pad's forward arrow with the mouse."""
     from playwright.sync_api import sync_playwright
@@ -198,7 +194,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
     assert _until(lambda: np.allclose(chair.remote_hip, 0.0))
     app.pad.release()
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"{app.url}/?fixedDpr=1", timeout=30_000)
@@ -206,7 +202,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
             client = next(iter(app.server.get_clients().values()))
             assert _until(lambda: client.camera.image_width > 0, timeout_s=30.0)
             page.wait_for_timeout(3000)  # the scene streams in after load
-            nodes = set(app.server.scene._handle_from_node_name)
+            nodes = app.scene_nodes()
             assert {"/map/occupancy", "/chair", "/scan", "/map/heatmap_assistance", "/joystick/pad"} <= nodes
             box = page.evaluate("""() => { const c = [...document.querySelectorAll('canvas')]
                 .sort((a, b) => b.width * b.height - a.width * a.height)[0].getBoundingClientRect();
