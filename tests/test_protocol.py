@@ -192,3 +192,38 @@ def test_docs_protocol_md_is_the_generated_page() -> None:
         assert f"| {name} | `{spec.template}` |" in page
     doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
     assert doc.read_text() == page, "docs/protocol.md is stale: run `tandem protocol --markdown > docs/protocol.md`"
+
+
+# --- strict wire types: nothing coerced (issue: "hip": ["1", true] and "engaged": "no" were taken) ---
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("hip", ["1", True]), ("hip", [True, 0.0]), ("seq", "1000006"), ("seq", 3.0), ("seq", True), ("t", "1"),
+    ("hip_vel", [0.0, "0"]),
+])
+def test_device_inputs_take_no_coerced_values(field: str, value: object) -> None:
+    with pytest.raises(p.ProtocolError, match=field):
+        p.decode("assistant_input", _envelope({**GOOD, field: value}))
+
+
+@pytest.mark.parametrize("engaged", ["yes", "no", 0, 1, "true", None])
+def test_an_estop_is_engaged_or_reset_only_by_a_json_boolean(engaged: object) -> None:
+    payload = json.dumps({"schema": "tandem.EStop", "version": p.PROTOCOL_VERSION,
+                          "data": {"sender": "ot1", "engaged": engaged}}).encode()
+    with pytest.raises(p.ProtocolError, match="engaged"):
+        p.decode("estop", payload)
+    ok = json.dumps({"schema": "tandem.EStop", "version": p.PROTOCOL_VERSION,
+                     "data": {"sender": "ot1", "engaged": False}}).encode()
+    assert p.decode("estop", ok).engaged is False
+
+
+def test_enums_still_take_their_wire_values_and_nothing_else() -> None:
+    good = {"sender": "ot1", "assist": "human", "feedback": "none"}
+    msg = p.decode("mode", json.dumps({"schema": "tandem.ModeRequest", "version": p.PROTOCOL_VERSION,
+                                       "data": good}).encode())
+    assert msg.assist is p.AssistSource.HUMAN and msg.feedback is p.Feedback.NONE
+    for bad in ({"assist": 1}, {"assist": "HUMAN"}, {"feedback": True}):
+        payload = json.dumps({"schema": "tandem.ModeRequest", "version": p.PROTOCOL_VERSION,
+                              "data": {**good, **bad}}).encode()
+        with pytest.raises(p.ProtocolError):
+            p.decode("mode", payload)
