@@ -20,6 +20,7 @@ from console.benchmarks.gp import synthetic_demonstration
 @pytest.fixture(scope="module")
 def policy() -> AssistancePolicy:
     F, Y = synthetic_demonstration(90, np.random.default_rng(11))
+    Y = np.clip(Y, -1.0, 1.0)  # targets are joystick positions
     return AssistancePolicy.fit(
         F,
         Y,
@@ -149,3 +150,36 @@ def test_failed_save_keeps_the_existing_model(policy: AssistancePolicy, tmp_path
         save_model(path, policy)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["policy.npz"]  # no temp file left behind
+
+
+@pytest.mark.parametrize(
+    ("edits", "message"),
+    [
+        ("Y×1e6", "field 'Y' must hold joystick positions in \\[-1, 1\\]"),
+        ({"length_scale": np.array(1e-300)}, "field 'length_scale' is 1e-300, outside the fitted range"),
+        ({"noise_variance": np.array(1e9)}, "field 'noise_variance' .* outside the fitted range"),
+        ({"y_std": np.array([5.0, 1.0])}, "field 'y_std' must be at most 1"),
+        ({"y_mean": np.array([0.0, 3.0])}, "field 'y_mean' must lie in"),
+        ({"signal_variance": np.array(1e4), "noise_variance": np.array(1e-6)}, "ill-conditioned"),
+    ],
+)
+def test_a_model_with_a_valid_checksum_is_still_checked_for_meaning(policy: AssistancePolicy, tmp_path: Path,
+                                                                   edits, message: str) -> None:
+    """The checksum proves the file is intact, not that it is sane: targets out of the joystick's
+    range (they saturate the chair), hyper-parameters the fit could never give, a kernel that
+    cannot be factorised — each is refused in one line naming the file and the field."""
+    if edits == "Y×1e6":
+        edits = {"Y": policy_arrays(policy)["Y"] * 1e6}
+    path = _write_edited(tmp_path / "insane.npz", policy, **edits)
+    with pytest.raises(InputError, match=message) as info:
+        load_model(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_an_insane_model_is_a_one_line_cli_error(policy: AssistancePolicy, tmp_path: Path, capsys) -> None:
+    from console.cli import main
+
+    path = _write_edited(tmp_path / "tiny.npz", policy, length_scale=np.array(1e-300))
+    assert main(["sim", "--laps", "1", "--assist", "learned", "--model", str(path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "length_scale" in err and "Traceback" not in err

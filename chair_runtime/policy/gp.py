@@ -154,6 +154,12 @@ class GPPolicy:
         )
         self._fitted = False
 
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """The (low, high) range each hyper-parameter is fitted in: a fitted model lies inside it."""
+        names = ("length_scale", "signal_variance", "noise_variance")
+        return {n: (float(np.exp(lo)), float(np.exp(hi))) for n, (lo, hi) in zip(names, self._log_bounds)}
+
     # ------------------------------------------------------------------ fitting
     def fit(self, X: np.ndarray, Y: np.ndarray) -> GPPolicy:
         """Fit hyper-parameters by ML-II (unless ``optimize=False``) and cache the predictor."""

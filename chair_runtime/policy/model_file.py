@@ -147,6 +147,32 @@ def _field(path: Path, arrays: Mapping[str, np.ndarray], name: str, *, shape: tu
     return a
 
 
+MAX_CONDITION = 1e10  # bound on cond(K + σ_n² I): past it float64 leaves ~6 digits to the LML and the predictions
+
+
+def _check_meaning(path: Path, n: int, Y: np.ndarray, s: Mapping[str, float], y_mean: np.ndarray,
+                   y_std: np.ndarray) -> None:
+    """What the checksum cannot say: that the model is one this code could have fitted.
+
+    Targets are joystick positions, so they lie in [−1, 1] (their mean too, their spread at most
+    1); the hyper-parameters lie in the ranges the fit searches; and the kernel matrix is well
+    conditioned: cond(σ_f² K + σ_n² I) ≤ 1 + N σ_f² / σ_n² stays under MAX_CONDITION."""
+    peak = float(np.abs(Y).max())
+    if peak > 1.0 + 1e-9:
+        raise InputError(f"{path}: field 'Y' must hold joystick positions in [-1, 1], its largest |value| is {peak:.6g}")
+    if np.abs(y_mean).max() > 1.0 + 1e-9:
+        raise InputError(f"{path}: field 'y_mean' must lie in [-1, 1] (the mean of joystick positions), got {y_mean}")
+    if y_std.max() > 1.0 + 1e-9:
+        raise InputError(f"{path}: field 'y_std' must be at most 1 (the spread of joystick positions), got {y_std}")
+    for name, (lo, hi) in GPPolicy().bounds.items():
+        if not lo * (1 - 1e-9) <= s[name] <= hi * (1 + 1e-9):
+            raise InputError(f"{path}: field {name!r} is {s[name]:.6g}, outside the fitted range [{lo:g}, {hi:g}]")
+    condition = 1.0 + n * s["signal_variance"] / s["noise_variance"]
+    if condition > MAX_CONDITION:
+        raise InputError(f"{path}: the kernel matrix is ill-conditioned (bound {condition:.3g} > {MAX_CONDITION:g}): "
+                         "signal_variance / noise_variance is too large for its N")
+
+
 def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
     """Read and validate a model file; every problem is an InputError naming the file and field."""
     path = Path(path)
@@ -186,6 +212,7 @@ def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
             raise InputError(f"{path}: field {k!r} must be positive")
     if s["smoothing_time_constant"] < 0:
         raise InputError(f"{path}: field 'smoothing_time_constant' must be >= 0")
+    _check_meaning(path, n, Y, s, y_mean, y_std)
     enabled = bool(_field(path, arrays, "confidence_enabled", shape=(), kind="b"))
     try:
         confidence = ConfidenceOptions(enabled=enabled, t0=s["confidence_t0"], t1=s["confidence_t1"])
@@ -201,6 +228,8 @@ def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
         )
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
+    except (ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:  # e.g. a kernel that cannot be factorised
+        raise InputError(f"{path}: the stored GP cannot be rebuilt ({type(exc).__name__}: {exc})") from None
     return AssistancePolicy(
         gp,
         feature_options=options,
