@@ -238,6 +238,7 @@ class ChairRuntime:
         self._reading: ChairReading | None = chair_io.reading()
         self._estimate: np.ndarray | None = None
         self._estimate_unrecorded = False
+        self._initial_pose: tuple[np.ndarray, np.ndarray] | None = None  # asked for, not yet applied
         self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
         self._scan: LaserScan | None = chair_io.new_scan()  # the latest combined scan
         self._scan_unrecorded = self._scan is not None
@@ -286,6 +287,11 @@ class ChairRuntime:
         """The control step's plan for HIP₂ this tick."""
         with self._lock:
             return self._plan
+
+    @property
+    def estimate(self) -> np.ndarray | None:
+        """The localiser's latest map pose (None before its first)."""
+        return None if self._estimate is None else self._estimate.copy()
 
     @property
     def state_seq(self) -> int:
@@ -507,6 +513,10 @@ class ChairRuntime:
         self.link.publish("scan", CombinedScan.from_scan(scan, t=t))
         if self.localiser is None or reading is None:
             return
+        with self._lock:
+            initial, self._initial_pose = self._initial_pose, None
+        if initial is not None:
+            self.localiser.set_initial_pose(*initial)
         try:
             estimate = self.localiser.update(scan.stamp, scan, odom_pose=reading.odometry_pose,
                                              imu_yaw_rate=reading.imu_yaw_rate)
@@ -658,11 +668,13 @@ class ChairRuntime:
         return self.status(True, f"{req.sender} released control")
 
     def _serve_initial_pose(self, req: InitialPoseRequest) -> StatusReply:
-        loc = self.localiser
-        if loc is None or not hasattr(loc, "set_initial_pose"):
+        """rviz's "2D Pose Estimate": handed to the chair loop, which owns the localiser, and applied
+        before its next scan (a zenoh thread must not step the filter under the loop's feet)."""
+        if self.localiser is None:
             return self.status(False, "no localiser running: the pose is ground truth")
         cov = np.diag([req.std_xy ** 2, req.std_xy ** 2, req.std_yaw ** 2])
-        loc.set_initial_pose(np.asarray(req.pose, dtype=float), cov)
+        with self._lock:
+            self._initial_pose = (np.asarray(req.pose, dtype=float), cov)
         return self.status(True, f"initial pose set to {req.pose}")
 
     def _serve_recording(self, req: RecordingRequest) -> StatusReply:

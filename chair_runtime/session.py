@@ -26,7 +26,7 @@ from chair_runtime.control import (
     LapTracker,
     Policy,
 )
-from chair_runtime.footprint import ChairParams
+from chair_runtime.footprint import ChairParams, footprint_clearance
 from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
 from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.negotiation import velocity_command
@@ -85,6 +85,21 @@ class SessionConfig:
             raise InputError(f"laps: must be at least 1, got {self.laps}")
 
 
+def _check_path_on_map(track: Track, grid, config: SessionConfig) -> None:
+    """A path must lie on its map, and its start must leave room for the chair: say which file."""
+    cr = grid.world_to_cell(track.points)
+    off = np.flatnonzero(~grid.in_bounds(cr))
+    if off.size:
+        x0, x1, y0, y1 = grid.extent
+        x, y = track.points[off[0]]
+        raise InputError(f"{config.path_csv}: the path leaves the map {config.map_yaml} at ({x:.2f}, {y:.2f}) "
+                         f"(the map spans x {x0:.2f}…{x1:.2f}, y {y0:.2f}…{y1:.2f} m)")
+    if footprint_clearance(grid, track.start_pose, config.chair) <= 0.0:
+        x, y, _ = track.start_pose
+        raise InputError(f"{config.path_csv}: the chair does not fit at the path's start ({x:.2f}, {y:.2f}) on "
+                         f"{config.map_yaml}: it touches an obstacle there")
+
+
 def load_setting(config: SessionConfig) -> Setting:
     """A built-in or YAML world (rasterised), or any ROS map with a CSV waypoint path."""
     if config.map_yaml is not None:
@@ -94,6 +109,7 @@ def load_setting(config: SessionConfig) -> Setting:
             raise InputError("a ROS map needs a waypoint path (--path P.csv)")
         grid = load_map(config.map_yaml)
         track = Track.from_csv(config.path_csv, name="path")
+        _check_path_on_map(track, grid, config)
         return Setting(name=str(config.map_yaml), grid=grid, track=track)
     from map_tools.world import load_world
 

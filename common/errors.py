@@ -6,6 +6,8 @@ its traceback.
 
 from __future__ import annotations
 
+import functools
+import re
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +36,27 @@ def read_yaml_file(path: str | Path, what: str) -> Any:
 
     text = read_text_file(path, what)
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_yaml_loader())  # noqa: S506 — a SafeLoader, see below
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise InputError(f"{path}: invalid YAML{at}: {problem}") from None
+
+
+@functools.cache
+def _yaml_loader() -> type:
+    """PyYAML's SafeLoader that also reads ``1e-9`` as a float.
+
+    PyYAML follows YAML 1.1, whose floats need a dot: ``resolution: 1e-9`` would be the string
+    "1e-9". YAML 1.2 (and map_server's yaml-cpp) read it as a number, so do we; a quoted "1e-9"
+    stays a string."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+    return Loader
+

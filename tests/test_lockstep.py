@@ -95,3 +95,32 @@ def test_lockstep_equivalence_holds_for_the_learned_policy(tmp_path: Path) -> No
     live = _lockstep(config, tmp_path, policy=policy_live, localise=False)
     _assert_same(live, sim)
     assert np.abs(sim.haptics["hip2"]).max() > 0.05  # the policy did drive HIP₂
+
+
+def test_the_initial_pose_service_moves_a_running_localiser(tmp_path: Path) -> None:
+    """The state said ``localised: true`` while ``initial_pose`` always refused ("no localiser
+    running"). A console's pose estimate now reaches AMCL through the chair loop."""
+    from chair_runtime import protocol as p
+    from chair_runtime.transport import ConsoleLink
+    from tests.helpers import ask
+
+    clock = ManualClock()
+    port = free_tcp_port()
+    rc = RuntimeConfig(session=SessionConfig(laps=1, seed=4), camera=False, localise=True,
+                       recordings_dir=tmp_path)
+    with ChairRuntime(rc, TransportConfig.loopback(f"pose-{os.getpid()}", listen_port=port), clock=clock,
+                      lockstep=True) as rt, \
+            ConsoleLink(TransportConfig.loopback(f"pose-{os.getpid()}", connect_port=port)) as console:
+        for _ in range(40):
+            rt.step()
+            clock.t += PHYSICS_DT
+        assert rt.health().localised
+        truth = rt.chair_io.reading().pose
+        wrong = truth + np.array([1.0, 0.5, 0.0])  # a pose on the floor, where the chair is not
+        reply = ask(console, "initial_pose", p.InitialPoseRequest(sender="ot1", pose=wrong.tolist(), std_xy=0.05,
+                                                                  std_yaw=0.02))
+        assert reply.ok, reply.reason
+        for _ in range(4):  # the next scan applies it
+            rt.step()
+            clock.t += PHYSICS_DT
+        assert np.linalg.norm(rt.estimate[:2] - wrong[:2]) < 0.3, "the estimate ignored the operator's pose"

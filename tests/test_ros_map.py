@@ -252,3 +252,19 @@ def test_yaml_that_is_not_a_mapping(tmp_path: Path, text: str) -> None:
 def test_missing_yaml(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="nope.yaml: map YAML not found"):
         load_map(tmp_path / "nope.yaml")
+
+
+def test_numbers_in_exponent_form_are_numbers(tmp_path) -> None:
+    """YAML 1.1 (PyYAML) reads ``5e-2`` as a string; map_server reads it as a number, and so do we."""
+    grid = OccupancyGrid(np.zeros((4, 6), dtype=np.int8), resolution=0.05, origin=(0.0, 0.0, 0.0))
+    save_map(grid, tmp_path / "m.yaml")
+    text = (tmp_path / "m.yaml").read_text()
+    lines = [("resolution: 5e-2" if ln.startswith("resolution:") else ln) for ln in text.splitlines()]
+    (tmp_path / "e.yaml").write_text("\n".join(lines) + "\n")
+    (tmp_path / "e.pgm").write_bytes((tmp_path / "m.pgm").read_bytes())
+    (tmp_path / "e.yaml").write_text((tmp_path / "e.yaml").read_text().replace("m.pgm", "e.pgm"))
+    assert load_map(tmp_path / "e.yaml").resolution == 0.05
+    quoted = (tmp_path / "e.yaml").read_text().replace("resolution: 5e-2", 'resolution: "5e-2"')
+    (tmp_path / "q.yaml").write_text(quoted)
+    with pytest.raises(InputError, match="resolution"):  # a quoted string stays a string
+        load_map(tmp_path / "q.yaml")

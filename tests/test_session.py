@@ -14,6 +14,7 @@ from mcap.reader import make_reader
 from chair_runtime.recording import TOPIC_CAMERA, TOPIC_POSE, TOPIC_SCAN, read_session
 from chair_runtime.session import SessionConfig, SimulatedSession, localisation_summary, run_session
 from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from common.errors import InputError
 from map_tools.world import load_world
 
 
@@ -143,3 +144,16 @@ def test_bad_options_give_one_line_and_exit_2(args: list[str], message: str) -> 
     proc = tandem("sim", *args)
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_path_off_its_map_is_refused_naming_the_csv(tmp_path) -> None:
+    from map_tools.ros_map import save_map
+    from map_tools.world import load_world
+
+    save_map(load_world("lab").rasterise(resolution=0.05), tmp_path / "lab.yaml")
+    (tmp_path / "off.csv").write_text("x,y\n100,100\n101,100\n101,101\n100,101\n")
+    with pytest.raises(InputError, match=r"off\.csv: the path leaves the map .*lab\.yaml at \(100\.00, 100\.00\)"):
+        run_session(SessionConfig(map_yaml=str(tmp_path / "lab.yaml"), path_csv=str(tmp_path / "off.csv")))
+    (tmp_path / "wall.csv").write_text("x,y\n0.0,0.0\n2,0.0\n2,2\n0.0,2\n")  # starts in the corner wall
+    with pytest.raises(InputError, match=r"wall\.csv: the chair does not fit at the path's start"):
+        run_session(SessionConfig(map_yaml=str(tmp_path / "lab.yaml"), path_csv=str(tmp_path / "wall.csv")))

@@ -171,6 +171,13 @@ class Localiser:
             return None
         return compose(self._map_odom, self._odom)
 
+    def set_initial_pose(self, pose: np.ndarray, cov: np.ndarray) -> None:
+        """An operator's "the chair is here" (rviz's 2D Pose Estimate): AMCL restarts around
+        ``pose`` with covariance ``cov``, and the pose is that from now on."""
+        pose = np.asarray(pose, dtype=float)
+        self.amcl.set_initial_pose(pose, cov)
+        self._map_odom = compose(pose, invert(self._odom))
+
     def display_particles(self) -> np.ndarray:
         """(k ≤ 200, 3) particles: an even stride through the set (deterministic, so logging does
         not consume the filter's random stream; weights are uniform after each resample)."""
