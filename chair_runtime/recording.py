@@ -2,8 +2,13 @@
 
 Encoding is JSON on every channel. Scans, poses, particles and camera frames use Foxglove's
 well-known schema names (``foxglove.LaserScan`` …) so Foxglove draws them; Tandem's own messages
-use the pydantic JSON schemas of :mod:`chair_runtime.protocol`. Chunks are kept small so that a
-crash loses about a second of data at most.
+use the pydantic JSON schemas of :mod:`chair_runtime.protocol`.
+
+A log survives a kill. The writer ends a chunk at least every CHUNK_SECONDS of log time (or
+CHUNK_SIZE bytes, whichever comes first) and hands it to the operating system at once, so a
+SIGKILL or a crash loses only the open chunk: under half a second of the session. It writes to
+``NAME.partial`` beside the log and renames that to ``NAME`` only when the file is finished, never
+over a file already there (see :class:`SessionWriter`).
 
 JSON has no infinity: a beam with no return (REP-117 ``+inf``), or any non-finite range, is
 written as ``0`` (below every laser's range_min, so it is unambiguous); the reader turns it back
@@ -15,6 +20,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 import struct
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -29,9 +35,12 @@ from mcap.writer import CompressionType, Writer
 
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from map_tools.errors import InputError, make_parent
 
-CHUNK_SIZE = 64 * 1024  # ≈ 1 s of a 20 Hz session with scans: what a crash may lose
+CHUNK_SECONDS = 0.5  # a chunk ends once it spans this much log time: what a kill may lose
+CHUNK_SIZE = 64 * 1024  # … or holds this many bytes (≈ 0.75 s of a 20 Hz session with scans)
+PARTIAL_SUFFIX = ".partial"  # a log being written (or left by a killed run) is NAME.mcap.partial
+_MESSAGE_OVERHEAD = 31  # bytes of an MCAP message record besides its data
 
 # Topics of a session log.
 TOPIC_SESSION = "/tandem/session"
@@ -126,18 +135,87 @@ def _pose_from_json(pose: dict) -> np.ndarray:
     return np.array([pose["position"]["x"], pose["position"]["y"], math.atan2(math.sin(yaw), math.cos(yaw))])
 
 
-class SessionWriter:
-    """Writes one session to an MCAP file. Use as a context manager so the file is finished."""
+def _numbered(path: Path, k: int) -> Path:
+    """``a.mcap`` → ``a-2.mcap`` (k = 2): the chair's next name when a recording's is taken."""
+    return path if k == 1 else path.with_name(f"{path.stem}-{k}{path.suffix}")
 
-    def __init__(self, path: str | Path, info: SessionInfo, *, chunk_size: int = CHUNK_SIZE) -> None:
-        self.path = Path(path)
-        self._stream: IO[bytes] = open(self.path, "wb")
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+
+def _partial_name(path: Path, k: int) -> Path:
+    """``a.mcap`` → ``a.mcap.partial``, then ``a.mcap.2.partial`` … (a killed run's is never reused)."""
+    return path.with_name(f"{path.name}{PARTIAL_SUFFIX}" if k == 1 else f"{path.name}.{k}{PARTIAL_SUFFIX}")
+
+
+def _move_no_clobber(src: Path, dst: Path) -> bool:
+    """Rename ``src`` to ``dst`` unless ``dst`` exists (False then, and ``src`` is kept)."""
+    try:
+        os.link(src, dst)  # atomic: fails if dst exists, however recently it appeared
+    except FileExistsError:
+        return False
+    except OSError:  # no hard links on this file system (FAT, some network shares): check, then rename
+        if dst.exists():
+            return False
+        os.rename(src, dst)
+        return True
+    os.unlink(src)
+    return True
+
+
+class SessionWriter:
+    """Writes one session to an MCAP file. Use as a context manager so the file is finished.
+
+    The file is written as ``path.partial`` (``path.2.partial`` … if a killed run left one: that
+    is never overwritten) in the same folder, and renamed to ``path`` by :meth:`close`. What
+    happens when ``path`` exists is ``exist``:
+
+    - ``"error"`` (the default): InputError now; and if ``path`` appears while recording, close
+      raises InputError and keeps the finished log under its partial name.
+    - ``"replace"``: close replaces ``path`` atomically (``os.replace``): the old file stays whole
+      until the new one is finished.
+    - ``"rename"``: the log goes to ``path-2``, ``path-3`` … instead, both now and at close (the
+      chair: a recording is never lost to a name clash). :attr:`path` is the name in use.
+
+    Nothing is ever written over an existing file by a run that does not finish. The rename at
+    close is ``os.link`` + unlink: the link fails if the name exists, so even a file created a
+    moment before is never clobbered (where the file system has no hard links, an exists check
+    then ``os.rename``, racy only within that moment).
+
+    Each chunk is ended (and flushed to the OS) once it spans ``chunk_seconds`` of log time or
+    holds ``chunk_size`` bytes: a kill loses at most the open chunk.
+    """
+
+    def __init__(self, path: str | Path, info: SessionInfo, *, chunk_size: int = CHUNK_SIZE,
+                 chunk_seconds: float = CHUNK_SECONDS, exist: str = "error") -> None:
+        if exist not in ("error", "replace", "rename"):
+            raise ValueError(f"exist: 'error', 'replace' or 'rename', got {exist!r}")
+        self.path = self._asked = Path(path)
+        self._exist = exist
+        make_parent(self.path)
+        if exist == "rename":
+            self.path = next(_numbered(self.path, k) for k in range(1, 10_000) if not _numbered(self.path, k).exists())
+        elif exist == "error" and self.path.exists():
+            raise InputError(f"{self.path} exists; not writing over it")
+        self.partial, self._stream = self._open_partial()
+        self._chunk_size, self._chunk_ns = chunk_size, int(chunk_seconds * 1e9)
+        self._chunk_start: int | None = None  # log time of the open chunk's first message
+        self._chunk_bytes = 0
+        # the Writer's own size rule is only a backstop: every chunk ends in _end_chunk, which flushes
+        self._writer = Writer(self._stream, chunk_size=4 * chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="tandem")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._writer.add_metadata("tandem.session", {k: str(v) for k, v in info.model_dump(mode="json").items()})
         self.write_message(TOPIC_SESSION, info, t=0.0)
+
+    def _open_partial(self) -> tuple[Path, IO[bytes]]:
+        for k in range(1, 10_000):
+            partial = _partial_name(self.path, k)
+            try:
+                return partial, open(partial, "xb")  # exclusive: a killed run's partial is kept
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise InputError(f"{partial}: cannot write ({exc.strerror or exc})") from None
+        raise InputError(f"{self.path}: too many partial logs beside it; remove some")
 
     # -- channels -------------------------------------------------------------------------
     def _channel(self, topic: str, schema_name: str, schema: dict | Callable[[], dict]) -> int:
@@ -159,7 +237,20 @@ class SessionWriter:
         channel = self._channel(topic, schema_name, schema)
         ns = int(round(t * 1e9))
         data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+        if self._chunk_start is not None and ns - self._chunk_start >= self._chunk_ns:
+            self._end_chunk()
         self._writer.add_message(channel, log_time=ns, publish_time=ns, data=data)
+        if self._chunk_start is None:
+            self._chunk_start = ns
+        self._chunk_bytes += len(data) + _MESSAGE_OVERHEAD
+        if self._chunk_bytes >= self._chunk_size:
+            self._end_chunk()
+
+    def _end_chunk(self) -> None:
+        """Write the open chunk and hand it to the OS (not fsync: a killed process loses nothing
+        the kernel holds; a power cut is another matter)."""
+        self._writer.flush()
+        self._chunk_start, self._chunk_bytes = None, 0
 
     # -- messages -------------------------------------------------------------------------
     def write_message(self, topic: str, message: Message, *, t: float) -> None:
@@ -199,10 +290,26 @@ class SessionWriter:
         self._write(topic, "foxglove.CompressedImage", FOXGLOVE_SCHEMAS["foxglove.CompressedImage"], payload, t)
 
     def close(self) -> None:
+        """Finish the file (summary, footer) and rename it to :attr:`path`. If finishing fails the
+        partial file is left as it is: every reader recovers it."""
         if self._stream.closed:
             return
-        self._writer.finish()
-        self._stream.close()
+        try:
+            self._writer.finish()
+        finally:
+            self._stream.close()
+        self._publish()
+
+    def _publish(self) -> None:
+        if self._exist == "replace":
+            os.replace(self.partial, self.path)
+            return
+        names = [self.path] if self._exist == "error" else (_numbered(self._asked, k) for k in range(1, 10_000))
+        for name in names:
+            if _move_no_clobber(self.partial, name):
+                self.path = name
+                return
+        raise InputError(f"{self.path} appeared while recording; not writing over it: the log is {self.partial}")
 
     def __enter__(self) -> SessionWriter:
         return self

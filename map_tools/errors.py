@@ -14,6 +14,17 @@ class InputError(ValueError):
     """Bad input from a user: a file, field or key. The message names it."""
 
 
+def make_parent(path: str | Path) -> Path:
+    """Create the folder an output file goes in, if missing (every ``--out``/``--csv`` does: the
+    same rule as an output folder); a folder that cannot be made is an InputError naming it."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot create its folder {path.parent} ({exc.strerror or exc})") from None
+    return path
+
+
 def read_yaml_file(path: str | Path, what: str) -> Any:
     """Parse a YAML file, turning every failure into one InputError line naming the file.
 
