@@ -8,7 +8,9 @@ A log survives a kill. The writer ends a chunk at least every CHUNK_SECONDS of l
 CHUNK_SIZE bytes, whichever comes first) and hands it to the operating system at once, so a
 SIGKILL or a crash loses only the open chunk: under half a second of the session. It writes to
 ``NAME.partial`` beside the log and renames that to ``NAME`` only when the file is finished, never
-over a file already there (see :class:`SessionWriter`).
+over a file already there (see :class:`SessionWriter`). The reader opens a log cut short (no
+summary, a truncated last chunk) by reading it as a stream up to the cut, and says so
+(:attr:`SessionLog.recovered`, and a :class:`RecoveredLogWarning`).
 
 JSON has no infinity: a beam with no return (REP-117 ``+inf``), or any non-finite range, is
 written as ``0`` (below every laser's range_min, so it is unambiguous); the reader turns it back
@@ -22,6 +24,7 @@ import json
 import math
 import os
 import struct
+import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -30,12 +33,12 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError, make_parent
+from map_tools.errors import InputError, InputWarning, make_parent
 
 CHUNK_SECONDS = 0.5  # a chunk ends once it spans this much log time: what a kill may lose
 CHUNK_SIZE = 64 * 1024  # … or holds this many bytes (≈ 0.75 s of a 20 Hz session with scans)
@@ -335,12 +338,17 @@ class SessionLog:
     particles: list[tuple[float, np.ndarray]] = field(default_factory=list)
     camera: list[tuple[float, bytes]] = field(default_factory=list)
     topics: dict[str, int] = field(default_factory=dict)
+    recovered: str | None = None  # a log cut short (killed run): what was read of it, else None
 
     @property
     def scan_times(self) -> np.ndarray:
         if isinstance(self.scans, LazyScans):
             return self.scans.stamps
         return np.array([s.stamp for s in self.scans])
+
+
+class RecoveredLogWarning(InputWarning):
+    """A session log was cut short (its run was killed) and read up to the cut."""
 
 
 class LazyScans(Sequence):
@@ -390,18 +398,57 @@ def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> 
     return columns
 
 
-def _iter_raw(path: Path) -> Iterator[tuple[str, str, bytes, int]]:
-    """(topic, schema name, JSON bytes, log time ns) of every message, in file order."""
+_READ_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, struct.error)
+
+
+def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, str, bytes, int]]:
+    """(topic, schema name, JSON bytes, log time ns) of every message, in file order.
+
+    A file without a readable footer and summary (its writer was killed) is read as a stream up
+    to the first record that is cut or does not check out; where it stopped is appended to ``cut``.
+    """
     try:
         with open(path, "rb") as stream:
+            try:
+                make_reader(stream).get_summary()
+                finished = True
+            except _READ_ERRORS:
+                finished = False
+            stream.seek(0)
+            if not finished:
+                yield from _iter_cut(path, stream, cut)
+                return
             reader = make_reader(stream)
             # written in time order; file order avoids the reader's heap merge (a third of the time)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
                 yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
-    except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
+    except _READ_ERRORS as exc:
         raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
+
+
+def _iter_cut(path: Path, stream: IO[bytes], cut: list[str] | None) -> Iterator[tuple[str, str, bytes, int]]:
+    """The messages of a log cut short, read front to back; chunk CRCs are checked, so a torn
+    chunk yields nothing and ends the read."""
+    size = os.fstat(stream.fileno()).st_size
+    # no record is longer than the file: a torn length field must not make the reader allocate GBs
+    messages = NonSeekingReader(stream, validate_crcs=True, record_size_limit=size).iter_messages(log_time_order=False)
+    n = 0
+    while True:
+        try:
+            schema, channel, message = next(messages)
+        except StopIteration:  # a footer after all (only the summary was bad): nothing was cut
+            return
+        except Exception as exc:  # noqa: BLE001 — zstd, CRC, struct, EOF …: all mean "cut here"
+            if n == 0:
+                why = f"{type(exc).__name__} {exc}".strip()
+                raise InputError(f"{path}: not a readable MCAP session log (cut before its first chunk: {why})") from None
+            if cut is not None:
+                cut.append(f"{type(exc).__name__} at byte {stream.tell()} of {size}")
+            return
+        n += 1
+        yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
 
 
 def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: bool = False) -> SessionLog:
@@ -415,8 +462,11 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
     counts: dict[str, int] = defaultdict(int)
     info: SessionInfo | None = None
     bulk = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample}
-    for topic, schema_name, raw, log_ns in _iter_raw(path):
+    cut: list[str] = []
+    last_ns = 0
+    for topic, schema_name, raw, log_ns in _iter_raw(path, cut):
         counts[topic] += 1
+        last_ns = max(last_ns, log_ns)
         if schema_name == "foxglove.CompressedImage" and not with_camera:
             continue
         if schema_name == "foxglove.LaserScan" and lazy_scans:
@@ -443,6 +493,10 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
             raise InputError(f"{path}: bad message on {topic}: {exc}".splitlines()[0]) from None
     if info is None:
         raise InputError(f"{path}: no {TOPIC_SESSION} message; not a Tandem session log")
+    recovered = None
+    if cut:
+        recovered = f"cut short: recovered {sum(counts.values())} messages up to t = {last_ns * 1e-9:.1f} s"
+        warnings.warn(f"{path}: {recovered}", RecoveredLogWarning, stacklevel=2)
     poses = {
         topic: (np.array([t for t, _ in items]), np.array([p for _, p in items]).reshape(-1, 3))
         for topic, items in by_topic.items()
@@ -459,6 +513,7 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
         particles=list(by_topic[TOPIC_PARTICLES]),
         camera=list(by_topic[TOPIC_CAMERA]),
         topics=dict(counts),
+        recovered=recovered,
     )
 
 

@@ -8,12 +8,14 @@ Each application module exposes ``register(subparsers)``, which adds its parser 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 
 from console import __version__
-from map_tools.errors import InputError
+from map_tools.errors import InputError, InputWarning
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -64,6 +66,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _input_warnings_on_stderr(command: str) -> Iterator[None]:
+    """An InputWarning (e.g. a session log read up to a cut: its run was killed) is one line on
+    stderr; the command goes on."""
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001 — warnings' signature
+        if issubclass(category, InputWarning):
+            print(f"tandem {command}: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+        warnings.simplefilter("default", InputWarning)
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -71,7 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with _input_warnings_on_stderr(args.command):
+            return int(args.func(args) or 0)
     except InputError as exc:
         print(f"tandem {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -14,6 +14,11 @@ class InputError(ValueError):
     """Bad input from a user: a file, field or key. The message names it."""
 
 
+class InputWarning(UserWarning):
+    """Input that was usable only in part (e.g. a session log cut short by a kill, read up to the
+    cut). The CLI prints it as one line on stderr and goes on."""
+
+
 def make_parent(path: str | Path) -> Path:
     """Create the folder an output file goes in, if missing (every ``--out``/``--csv`` does: the
     same rule as an output folder); a folder that cannot be made is an InputError naming it."""
