@@ -704,7 +704,8 @@ class ChairRuntime:
             path = self.config.recordings_dir / f"{label}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
             info = session_info(self.config.session, self._world, assist=self._assist, feedback=self._feedback,
                                 phase=label)
-            self._writer, self.recording_path = SessionWriter(path, info), path
+            self._writer = SessionWriter(path, info, exist="rename")  # a taken name → LABEL-TIME-2.mcap
+            self.recording_path = path = self._writer.path
         return self.status(True, f"recording to {path}")
 
     def stop_recording(self) -> StatusReply:
@@ -712,8 +713,8 @@ class ChairRuntime:
             if self._writer is None:
                 return self.status(False, "not recording")
             self._writer.close()
+            self.last_recording, self.recording_path = self._writer.path, None  # its name may have moved on
             self._writer = None
-            self.last_recording, self.recording_path = self.recording_path, None
         return self.status(True, f"recorded {self.last_recording}")
 
     def _serve_train(self, req: TrainRequest) -> StatusReply:

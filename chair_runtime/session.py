@@ -303,8 +303,10 @@ class SessionResult:
 
 def run_session(
     config: SessionConfig, *, out: str | Path | None = None, progress: bool = False, policy: object | None = None,
+    exist: str = "error",
 ) -> SessionResult:
-    """Run a session to its last lap (or its time limit), recording to ``out`` if given."""
+    """Run a session to its last lap (or its time limit), recording to ``out`` if given (``exist``:
+    what if it exists, as :class:`SessionWriter`'s)."""
     if config.assist == "learned" and policy is None:
         if config.model_path is None:
             raise InputError("assist learned: needs a model (--model MODEL.npz)")
@@ -313,7 +315,7 @@ def run_session(
         policy = load_model(config.model_path)
     session = SimulatedSession(config, policy=policy)
     info = session.session_info()
-    writer = SessionWriter(out, info) if out is not None else None
+    writer = SessionWriter(out, info, exist=exist) if out is not None else None
     bar = None
     if progress:
         from tqdm import tqdm

@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Iterator, Sequence
 
@@ -66,6 +69,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every command stops the same orderly way (a session
+    log is finished and renamed, a chair stops and closes its recording)."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into :class:`_Terminated` while a command runs (main thread only; the old
+    handler is restored after). A second SIGTERM, or one reaching a forked child, is the default:
+    it ends the process at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pid = os.getpid()
+
+    def handler(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if os.getpid() != pid:  # a forked worker inherited us: die as it would have
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        raise _Terminated
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 @contextlib.contextmanager
 def _input_warnings_on_stderr(command: str) -> Iterator[None]:
     """An InputWarning (e.g. a session log read up to a cut: its run was killed) is one line on
@@ -91,11 +123,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        with _input_warnings_on_stderr(args.command):
+        with _sigterm_as_interrupt(), _input_warnings_on_stderr(args.command):
             return int(args.func(args) or 0)
     except InputError as exc:
         print(f"tandem {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except _Terminated:
+        print(f"tandem {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"tandem {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -19,6 +19,7 @@ or a learned policy (--model, HRI: the assistant's device is off).
 EPILOG = """\
 examples:
   tandem sim --track figure8 --laps 2 --assist human --out s1.mcap
+  tandem sim --laps 1 --out s1.mcap --force        replace s1.mcap when this run is done
   tandem sim --assist none --subject 7 --seed 3 --json
   tandem sim --map maps/depot.yaml --path loop.csv --laps 1 --localise
   tandem sim --assist learned --model subject7.npz --feedback none
@@ -29,7 +30,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("sim", help=HELP, description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     add_session_arguments(p)
-    p.add_argument("--out", metavar="FILE.mcap", help="write the session log here")
+    p.add_argument("--out", metavar="FILE.mcap",
+                   help="write the session log here (folder created if missing; written as FILE.mcap.partial "
+                        "and renamed when finished, so a killed run leaves FILE.mcap.partial, which every tool reads)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out file once this run's log is finished (a killed run leaves it as it was)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
@@ -94,10 +99,21 @@ def session_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from chair_runtime.session import run_session
+    from map_tools.errors import InputError
 
     config = session_config(args)
-    result = run_session(config, out=args.out, progress=not (args.no_progress or args.json))
+    if args.out and Path(args.out).exists() and not args.force:
+        raise InputError(f"{args.out} exists: pass --force to replace it")
+    try:
+        result = run_session(config, out=args.out, progress=not (args.no_progress or args.json),
+                             exist="replace" if args.force else "error")
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the log so far was finished on the way out
+        if args.out and Path(args.out).exists():
+            print(f"wrote {args.out} (stopped early)", flush=True)
+        raise
     summary = result.summary()
     if args.json:
         print(json.dumps(summary, indent=2))
