@@ -66,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     render.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
-    render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write")
+    render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write (folder created if missing)")
     render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path "
                         "(default: MAP_world.yaml beside the map, when there is one)")
     render.set_defaults(func=run_render)

@@ -56,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION.mcap", help="session log(s)")
     p.add_argument("--model", type=Path, metavar="MODEL.npz", help="policy model to replay for the RMSE columns")
     p.add_argument("--json", action="store_true", help="print a JSON list of laps instead of the table")
-    p.add_argument("--csv", type=Path, metavar="OUT.csv", help="also write every lap of every session as CSV")
+    p.add_argument("--csv", type=Path, metavar="OUT.csv", help="also write every lap of every session as CSV (folder created if missing)")
     p.set_defaults(func=run)
 
 
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     from chair_runtime.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table, replay_features
     from chair_runtime.recording import read_session
-    from map_tools.errors import InputError
+    from map_tools.errors import InputError, make_parent
 
     logs = [read_session(path) for path in args.sessions]
     predictions: list[np.ndarray | None] = [None] * len(logs)
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.csv is not None:
         try:
-            with open(args.csv, "w", newline="") as stream:
+            with open(make_parent(args.csv), "w", newline="") as stream:
                 writer = csv.DictWriter(stream, fieldnames=LAPS_TABLE_COLUMNS)
                 writer.writeheader()
                 writer.writerows(rows)

@@ -32,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", type=Path, metavar="MODEL.npz", help="policy model to replay for the estimate")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
-    p.add_argument("--export-html", type=Path, metavar="OUT.html", help="write the 3-D scene as HTML")
+    p.add_argument("--export-html", type=Path, metavar="OUT.html",
+                   help="write the 3-D scene as HTML (folder created if missing)")
     p.add_argument("--no-serve", action="store_true", help="build the page (and export) but do not serve it")
     p.set_defaults(func=run)
 

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src.add_argument("--session", type=Path, metavar="S.mcap", help="review this session log")
     src.add_argument("--url", help="a running console's address")
     p.add_argument("--model", type=Path, metavar="MODEL.npz", help="with --session: the model's estimate too")
-    p.add_argument("--out", type=Path, required=True, metavar="PNG", help="picture to write")
+    p.add_argument("--out", type=Path, required=True, metavar="PNG", help="picture to write (folder created if missing)")
     p.add_argument("--width", type=int, default=1280, help="viewport width in px (default 1280)")
     p.add_argument("--height", type=int, default=800, help="viewport height in px (default 800)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S", help="give up after S seconds (default 60)")
@@ -90,7 +90,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
     Without ``ready``, any non-uniform picture counts. Raises InputError when chromium is missing
     or the page is not ready within ``timeout_s``.
     """
-    from map_tools.errors import InputError
+    from map_tools.errors import InputError, make_parent
 
     if not Path(CHROMIUM).is_file():
         raise InputError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
@@ -134,8 +134,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
         finally:
             context.close()
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_bytes(png)
+        make_parent(out).write_bytes(png)
     except OSError as exc:
         raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
     return out

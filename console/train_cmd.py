@@ -42,7 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train", help=HELP, description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("sessions", nargs="+", type=Path, metavar="DEMO.mcap", help="demonstration session log(s)")
-    p.add_argument("--out", type=Path, required=True, metavar="MODEL.npz", help="write the model here")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL.npz",
+                   help="write the model here (folder created if missing)")
     p.add_argument("--append", type=Path, metavar="MODEL.npz",
                    help="grow this model: keep its samples and options, add the new sessions' laps, refit")
     p.add_argument("--json", action="store_true", help="print the fit summary as JSON")
@@ -75,13 +76,11 @@ def run(args: argparse.Namespace) -> int:
     from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
     from chair_runtime.policy.training import demonstration, train_policy
     from chair_runtime.recording import read_session
-    from map_tools.errors import InputError
+    from map_tools.errors import InputError, make_parent
 
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")
-    out_dir = args.out.resolve().parent
-    if not out_dir.is_dir():
-        raise InputError(f"--out {args.out}: directory {out_dir} does not exist")
+    make_parent(args.out)
 
     base = load_model(args.append) if args.append is not None else None
     if base is not None:

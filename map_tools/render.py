@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from map_tools.errors import InputError
+from map_tools.errors import InputError, make_parent
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import Track
 from map_tools.world import Box, World
@@ -110,7 +110,7 @@ def save_figure(fig, out_path: str | Path, *, dpi: int = 150) -> Path:
     """Write a matplotlib figure, closing it; an unwritable path is an InputError naming it."""
     import matplotlib.pyplot as plt
 
-    out_path = Path(out_path)
+    out_path = make_parent(out_path)
     try:
         fig.savefig(out_path, dpi=dpi)
     except OSError as exc:

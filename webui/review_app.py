@@ -39,7 +39,7 @@ from chair_runtime.questionnaire import (
 )
 from chair_runtime.recording import SessionLog, read_session
 from chair_runtime.scan import LaserScan
-from map_tools.errors import InputError
+from map_tools.errors import InputError, make_parent
 from map_tools.grid import OccupancyGrid
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
 from webui.scene import (
@@ -421,7 +421,7 @@ def export_html(app: ReviewApp, out: str | Path) -> Path:
 
     viser's ``as_html`` serialises the scene only; the GUI panels are not part of it (SPEC §7).
     """
-    out = Path(out)
+    out = make_parent(out)
     try:
         out.write_text(app.server.scene.as_html())
     except OSError as exc:
