@@ -325,3 +325,38 @@ def test_every_output_file_goes_into_a_missing_folder(tmp_path: Path, capsys) ->
         err = capsys.readouterr().err
         assert code == 0 and "Traceback" not in err, (name, err)
         assert len(list(out.parent.iterdir())) == 1, name
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_chair_in_order_and_finishes_its_recording(tmp_path: Path) -> None:
+    """`tandem chair --sim` recording on a console's request, then SIGTERM (systemctl stop): the
+    recording is a finished log under its own name, no partial left."""
+    from chair_runtime import protocol as p
+    from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+    from tests.helpers import ask
+
+    port, chair_id = free_tcp_port(), f"crash-{os.getpid()}"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([PYTHON, "-m", "console.cli", "chair", "--sim", "--no-camera", "--chair-id", chair_id,
+                             "--listen", f"tcp/127.0.0.1:{port}", "--recordings", str(tmp_path), "--duration", "300"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    try:
+        with ConsoleLink(TransportConfig.loopback(chair_id, connect_port=port)) as console:
+            assert console.wait_for_chair(timeout_s=60)
+            assert ask(console, "recording", p.RecordingRequest(sender="ot1", action="start", label="demo"),
+                       timeout_s=30).ok
+            partials = lambda: [f for f in tmp_path.iterdir() if f.name.endswith(".partial")]  # noqa: E731
+            _wait_for(proc, lambda: any(f.stat().st_size > 60_000 for f in partials()), 120, "recording")
+            proc.send_signal(signal.SIGTERM)
+            _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    (log_path,) = tmp_path.iterdir()
+    assert log_path.name.startswith("demo-") and log_path.suffix == ".mcap"
+    with open(log_path, "rb") as f:
+        assert make_reader(f).get_summary() is not None
+    log = read_session(log_path)
+    assert log.recovered is None and log.haptics["t"].size > 20
