@@ -410,15 +410,12 @@ def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, s
     try:
         with open(path, "rb") as stream:
             try:
-                make_reader(stream).get_summary()
-                finished = True
+                reader = make_reader(stream)
+                reader.get_summary()  # kept by the reader for iter_messages
             except _READ_ERRORS:
-                finished = False
-            stream.seek(0)
-            if not finished:
+                stream.seek(0)
                 yield from _iter_cut(path, stream, cut)
                 return
-            reader = make_reader(stream)
             # written in time order; file order avoids the reader's heap merge (a third of the time)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
                 yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
