@@ -22,8 +22,11 @@ from __future__ import annotations
 import base64
 import json
 import math
+import contextlib
 import os
+import signal
 import struct
+import threading
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -148,6 +151,21 @@ def _partial_name(path: Path, k: int) -> Path:
     return path.with_name(f"{path.name}{PARTIAL_SUFFIX}" if k == 1 else f"{path.name}.{k}{PARTIAL_SUFFIX}")
 
 
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while a chunk or the summary is written (a few ms), so that the
+    KeyboardInterrupt they raise never lands between a chunk and its index; they are delivered
+    right after. Main thread only: the others never see those signals' Python handlers."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
 def _move_no_clobber(src: Path, dst: Path) -> bool:
     """Rename ``src`` to ``dst`` unless ``dst`` exists (False then, and ``src`` is kept)."""
     try:
@@ -252,7 +270,8 @@ class SessionWriter:
     def _end_chunk(self) -> None:
         """Write the open chunk and hand it to the OS (not fsync: a killed process loses nothing
         the kernel holds; a power cut is another matter)."""
-        self._writer.flush()
+        with _signals_held():
+            self._writer.flush()
         self._chunk_start, self._chunk_bytes = None, 0
 
     # -- messages -------------------------------------------------------------------------
@@ -298,7 +317,8 @@ class SessionWriter:
         if self._stream.closed:
             return
         try:
-            self._writer.finish()
+            with _signals_held():
+                self._writer.finish()
         finally:
             self._stream.close()
         self._publish()
