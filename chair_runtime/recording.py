@@ -2,8 +2,15 @@
 
 Encoding is JSON on every channel. Scans, poses, particles and camera frames use Foxglove's
 well-known schema names (``foxglove.LaserScan`` …) so Foxglove draws them; Tandem's own messages
-use the pydantic JSON schemas of :mod:`chair_runtime.protocol`. Chunks are kept small so that a
-crash loses about a second of data at most.
+use the pydantic JSON schemas of :mod:`chair_runtime.protocol`.
+
+A log survives a kill. The writer ends a chunk at least every CHUNK_SECONDS of log time (or
+CHUNK_SIZE bytes, whichever comes first) and hands it to the operating system at once, so a
+SIGKILL or a crash loses only the open chunk: under half a second of the session. It writes to
+``NAME.partial`` beside the log and renames that to ``NAME`` only when the file is finished, never
+over a file already there (see :class:`SessionWriter`). The reader opens a log cut short (no
+summary, a truncated last chunk) by reading it as a stream up to the cut, and says so
+(:attr:`SessionLog.recovered`, and a :class:`RecoveredLogWarning`).
 
 JSON has no infinity: a beam with no return (REP-117 ``+inf``), or any non-finite range, is
 written as ``0`` (below every laser's range_min, so it is unambiguous); the reader turns it back
@@ -15,7 +22,12 @@ from __future__ import annotations
 import base64
 import json
 import math
+import contextlib
+import os
+import signal
 import struct
+import threading
+import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -24,14 +36,17 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
 from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from common.errors import InputError, InputWarning, make_parent
 
-CHUNK_SIZE = 64 * 1024  # ≈ 1 s of a 20 Hz session with scans: what a crash may lose
+CHUNK_SECONDS = 0.5  # a chunk ends once it spans this much log time: what a kill may lose
+CHUNK_SIZE = 64 * 1024  # … or holds this many bytes (≈ 0.75 s of a 20 Hz session with scans)
+PARTIAL_SUFFIX = ".partial"  # a log being written (or left by a killed run) is NAME.mcap.partial
+_MESSAGE_OVERHEAD = 31  # bytes of an MCAP message record besides its data
 
 # Topics of a session log.
 TOPIC_SESSION = "/tandem/session"
@@ -126,18 +141,102 @@ def _pose_from_json(pose: dict) -> np.ndarray:
     return np.array([pose["position"]["x"], pose["position"]["y"], math.atan2(math.sin(yaw), math.cos(yaw))])
 
 
-class SessionWriter:
-    """Writes one session to an MCAP file. Use as a context manager so the file is finished."""
+def _numbered(path: Path, k: int) -> Path:
+    """``a.mcap`` → ``a-2.mcap`` (k = 2): the chair's next name when a recording's is taken."""
+    return path if k == 1 else path.with_name(f"{path.stem}-{k}{path.suffix}")
 
-    def __init__(self, path: str | Path, info: SessionInfo, *, chunk_size: int = CHUNK_SIZE) -> None:
-        self.path = Path(path)
-        self._stream: IO[bytes] = open(self.path, "wb")
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+
+def _partial_name(path: Path, k: int) -> Path:
+    """``a.mcap`` → ``a.mcap.partial``, then ``a.mcap.2.partial`` … (a killed run's is never reused)."""
+    return path.with_name(f"{path.name}{PARTIAL_SUFFIX}" if k == 1 else f"{path.name}.{k}{PARTIAL_SUFFIX}")
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while a chunk or the summary is written (a few ms), so that the
+    KeyboardInterrupt they raise never lands between a chunk and its index; they are delivered
+    right after. Main thread only: the others never see those signals' Python handlers."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
+def _move_no_clobber(src: Path, dst: Path) -> bool:
+    """Rename ``src`` to ``dst`` unless ``dst`` exists (False then, and ``src`` is kept)."""
+    try:
+        os.link(src, dst)  # atomic: fails if dst exists, however recently it appeared
+    except FileExistsError:
+        return False
+    except OSError:  # no hard links on this file system (FAT, some network shares): check, then rename
+        if dst.exists():
+            return False
+        os.rename(src, dst)
+        return True
+    os.unlink(src)
+    return True
+
+
+class SessionWriter:
+    """Writes one session to an MCAP file. Use as a context manager so the file is finished.
+
+    The file is written as ``path.partial`` (``path.2.partial`` … if a killed run left one: that
+    is never overwritten) in the same folder, and renamed to ``path`` by :meth:`close`. What
+    happens when ``path`` exists is ``exist``:
+
+    - ``"error"`` (the default): InputError now; and if ``path`` appears while recording, close
+      raises InputError and keeps the finished log under its partial name.
+    - ``"replace"``: close replaces ``path`` atomically (``os.replace``): the old file stays whole
+      until the new one is finished.
+    - ``"rename"``: the log goes to ``path-2``, ``path-3`` … instead, both now and at close (the
+      chair: a recording is never lost to a name clash). :attr:`path` is the name in use.
+
+    Nothing is ever written over an existing file by a run that does not finish. The rename at
+    close is ``os.link`` + unlink: the link fails if the name exists, so even a file created a
+    moment before is never clobbered (where the file system has no hard links, an exists check
+    then ``os.rename``, racy only within that moment).
+
+    Each chunk is ended (and flushed to the OS) once it spans ``chunk_seconds`` of log time or
+    holds ``chunk_size`` bytes: a kill loses at most the open chunk.
+    """
+
+    def __init__(self, path: str | Path, info: SessionInfo, *, chunk_size: int = CHUNK_SIZE,
+                 chunk_seconds: float = CHUNK_SECONDS, exist: str = "error") -> None:
+        if exist not in ("error", "replace", "rename"):
+            raise ValueError(f"exist: 'error', 'replace' or 'rename', got {exist!r}")
+        self.path = self._asked = Path(path)
+        self._exist = exist
+        make_parent(self.path)
+        if exist == "rename":
+            self.path = next(_numbered(self.path, k) for k in range(1, 10_000) if not _numbered(self.path, k).exists())
+        elif exist == "error" and self.path.exists():
+            raise InputError(f"{self.path} exists; not writing over it")
+        self.partial, self._stream = self._open_partial()
+        self._chunk_size, self._chunk_ns = chunk_size, int(chunk_seconds * 1e9)
+        self._chunk_start: int | None = None  # log time of the open chunk's first message
+        self._chunk_bytes = 0
+        # the Writer's own size rule is only a backstop: every chunk ends in _end_chunk, which flushes
+        self._writer = Writer(self._stream, chunk_size=4 * chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="tandem")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._writer.add_metadata("tandem.session", {k: str(v) for k, v in info.model_dump(mode="json").items()})
         self.write_message(TOPIC_SESSION, info, t=0.0)
+
+    def _open_partial(self) -> tuple[Path, IO[bytes]]:
+        for k in range(1, 10_000):
+            partial = _partial_name(self.path, k)
+            try:
+                return partial, open(partial, "xb")  # exclusive: a killed run's partial is kept
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise InputError(f"{partial}: cannot write ({exc.strerror or exc})") from None
+        raise InputError(f"{self.path}: too many partial logs beside it; remove some")
 
     # -- channels -------------------------------------------------------------------------
     def _channel(self, topic: str, schema_name: str, schema: dict | Callable[[], dict]) -> int:
@@ -159,7 +258,21 @@ class SessionWriter:
         channel = self._channel(topic, schema_name, schema)
         ns = int(round(t * 1e9))
         data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+        if self._chunk_start is not None and ns - self._chunk_start >= self._chunk_ns:
+            self._end_chunk()
         self._writer.add_message(channel, log_time=ns, publish_time=ns, data=data)
+        if self._chunk_start is None:
+            self._chunk_start = ns
+        self._chunk_bytes += len(data) + _MESSAGE_OVERHEAD
+        if self._chunk_bytes >= self._chunk_size:
+            self._end_chunk()
+
+    def _end_chunk(self) -> None:
+        """Write the open chunk and hand it to the OS (not fsync: a killed process loses nothing
+        the kernel holds; a power cut is another matter)."""
+        with _signals_held():
+            self._writer.flush()
+        self._chunk_start, self._chunk_bytes = None, 0
 
     # -- messages -------------------------------------------------------------------------
     def write_message(self, topic: str, message: Message, *, t: float) -> None:
@@ -199,10 +312,27 @@ class SessionWriter:
         self._write(topic, "foxglove.CompressedImage", FOXGLOVE_SCHEMAS["foxglove.CompressedImage"], payload, t)
 
     def close(self) -> None:
+        """Finish the file (summary, footer) and rename it to :attr:`path`. If finishing fails the
+        partial file is left as it is: every reader recovers it."""
         if self._stream.closed:
             return
-        self._writer.finish()
-        self._stream.close()
+        try:
+            with _signals_held():
+                self._writer.finish()
+        finally:
+            self._stream.close()
+        self._publish()
+
+    def _publish(self) -> None:
+        if self._exist == "replace":
+            os.replace(self.partial, self.path)
+            return
+        names = [self.path] if self._exist == "error" else (_numbered(self._asked, k) for k in range(1, 10_000))
+        for name in names:
+            if _move_no_clobber(self.partial, name):
+                self.path = name
+                return
+        raise InputError(f"{self.path} appeared while recording; not writing over it: the log is {self.partial}")
 
     def __enter__(self) -> SessionWriter:
         return self
@@ -228,12 +358,17 @@ class SessionLog:
     particles: list[tuple[float, np.ndarray]] = field(default_factory=list)
     camera: list[tuple[float, bytes]] = field(default_factory=list)
     topics: dict[str, int] = field(default_factory=dict)
+    recovered: str | None = None  # a log cut short (killed run): what was read of it, else None
 
     @property
     def scan_times(self) -> np.ndarray:
         if isinstance(self.scans, LazyScans):
             return self.scans.stamps
         return np.array([s.stamp for s in self.scans])
+
+
+class RecoveredLogWarning(InputWarning):
+    """A session log was cut short (its run was killed) and read up to the cut."""
 
 
 class LazyScans(Sequence):
@@ -283,18 +418,54 @@ def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> 
     return columns
 
 
-def _iter_raw(path: Path) -> Iterator[tuple[str, str, bytes, int]]:
-    """(topic, schema name, JSON bytes, log time ns) of every message, in file order."""
+_READ_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, struct.error)
+
+
+def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, str, bytes, int]]:
+    """(topic, schema name, JSON bytes, log time ns) of every message, in file order.
+
+    A file without a readable footer and summary (its writer was killed) is read as a stream up
+    to the first record that is cut or does not check out; where it stopped is appended to ``cut``.
+    """
     try:
         with open(path, "rb") as stream:
-            reader = make_reader(stream)
+            try:
+                reader = make_reader(stream)
+                reader.get_summary()  # kept by the reader for iter_messages
+            except _READ_ERRORS:
+                stream.seek(0)
+                yield from _iter_cut(path, stream, cut)
+                return
             # written in time order; file order avoids the reader's heap merge (a third of the time)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
                 yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
-    except (McapError, ValueError, EOFError, OSError, KeyError, struct.error) as exc:
+    except _READ_ERRORS as exc:
         raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
+
+
+def _iter_cut(path: Path, stream: IO[bytes], cut: list[str] | None) -> Iterator[tuple[str, str, bytes, int]]:
+    """The messages of a log cut short, read front to back; chunk CRCs are checked, so a torn
+    chunk yields nothing and ends the read."""
+    size = os.fstat(stream.fileno()).st_size
+    # no record is longer than the file: a torn length field must not make the reader allocate GBs
+    messages = NonSeekingReader(stream, validate_crcs=True, record_size_limit=size).iter_messages(log_time_order=False)
+    n = 0
+    while True:
+        try:
+            schema, channel, message = next(messages)
+        except StopIteration:  # a footer after all (only the summary was bad): nothing was cut
+            return
+        except Exception as exc:  # noqa: BLE001 — zstd, CRC, struct, EOF …: all mean "cut here"
+            if n == 0:
+                why = f"{type(exc).__name__} {exc}".strip()
+                raise InputError(f"{path}: not a readable MCAP session log (cut before its first chunk: {why})") from None
+            if cut is not None:
+                cut.append(f"{type(exc).__name__} at byte {stream.tell()} of {size}")
+            return
+        n += 1
+        yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
 
 
 def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: bool = False) -> SessionLog:
@@ -308,8 +479,11 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
     counts: dict[str, int] = defaultdict(int)
     info: SessionInfo | None = None
     bulk = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample}
-    for topic, schema_name, raw, log_ns in _iter_raw(path):
+    cut: list[str] = []
+    last_ns = 0
+    for topic, schema_name, raw, log_ns in _iter_raw(path, cut):
         counts[topic] += 1
+        last_ns = max(last_ns, log_ns)
         if schema_name == "foxglove.CompressedImage" and not with_camera:
             continue
         if schema_name == "foxglove.LaserScan" and lazy_scans:
@@ -336,6 +510,10 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
             raise InputError(f"{path}: bad message on {topic}: {exc}".splitlines()[0]) from None
     if info is None:
         raise InputError(f"{path}: no {TOPIC_SESSION} message; not a Tandem session log")
+    recovered = None
+    if cut:
+        recovered = f"cut short: recovered {sum(counts.values())} messages up to t = {last_ns * 1e-9:.1f} s"
+        warnings.warn(f"{path}: {recovered}", RecoveredLogWarning, stacklevel=2)
     poses = {
         topic: (np.array([t for t, _ in items]), np.array([p for _, p in items]).reshape(-1, 3))
         for topic, items in by_topic.items()
@@ -352,6 +530,7 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
         particles=list(by_topic[TOPIC_PARTICLES]),
         camera=list(by_topic[TOPIC_CAMERA]),
         topics=dict(counts),
+        recovered=recovered,
     )
 
 

@@ -16,6 +16,22 @@ class InputError(ValueError):
     """Bad input from a user: a file, field or key. The message names it."""
 
 
+class InputWarning(UserWarning):
+    """Input that was usable only in part (e.g. a session log cut short by a kill, read up to the
+    cut). The CLI prints it as one line on stderr and goes on."""
+
+
+def make_parent(path: str | Path) -> Path:
+    """Create the folder an output file goes in, if missing (every ``--out``/``--csv`` does: the
+    same rule as an output folder); a folder that cannot be made is an InputError naming it."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot create its folder {path.parent} ({exc.strerror or exc})") from None
+    return path
+
+
 def read_text_file(path: str | Path, what: str) -> str:
     """A UTF-8 text file's contents; a missing or unreadable file is one InputError line naming it.
 

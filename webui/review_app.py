@@ -41,7 +41,7 @@ from chair_runtime.recording import SessionLog, read_session
 from chair_runtime.samples import window_mask
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import SessionConfig, load_setting
-from common.errors import InputError
+from common.errors import InputError, make_parent
 from map_tools.grid import OccupancyGrid
 from map_tools.ros_map import load_map
 from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
@@ -426,7 +426,7 @@ def export_html(app: ReviewApp, out: str | Path) -> Path:
 
     viser's ``as_html`` serialises the scene only; the GUI panels are not part of it (SPEC §7).
     """
-    out = Path(out)
+    out = make_parent(out)
     try:
         out.write_text(app.server.scene.as_html())
     except OSError as exc:
