@@ -50,9 +50,12 @@ class Hip2Source(str, Enum):
 
     @property
     def assist(self) -> AssistSource:
-        """The mode in which this source drives HIP₂."""
-        return {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.POLICY: AssistSource.LEARNED}.get(
-            self, AssistSource.HUMAN)
+        """The mode in which this source drives HIP₂ (asked at 1 kHz: a lookup, nothing built)."""
+        return _SOURCE_MODE[self]
+
+
+_SOURCE_MODE = {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.ASSISTANT: AssistSource.HUMAN,
+                Hip2Source.REMOTE: AssistSource.HUMAN, Hip2Source.POLICY: AssistSource.LEARNED}
 
 
 class Policy(Protocol):
