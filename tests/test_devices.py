@@ -295,7 +295,10 @@ def test_publisher_sends_the_device_as_its_role_and_feeds_force_back(links):
     pad.on_move([0.3, 0.6])
     assert _until(lambda: len(user_in) > 0, send=as_user.step)
     msg = user_in.get(timeout_s=1.0)
-    assert isinstance(msg, p.UserInput) and msg.hip == [0.3, 0.6] and msg.sender == "gamepad-1" and msg.seq == 1
+    # The first puts may go out before zenoh has routed the subscription: the sequence says how many.
+    assert isinstance(msg, p.UserInput) and msg.hip == [0.3, 0.6] and msg.sender == "gamepad-1" and msg.seq >= 1
+    as_user.step()
+    assert user_in.get(timeout_s=1.0).seq == msg.seq + 1
 
     force_dev = _ForceDevice()
     as_assistant = HipPublisher(console, force_dev, "assistant", sender="falcon-1", rate_hz=1000.0)
