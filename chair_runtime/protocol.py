@@ -420,6 +420,16 @@ class EStop(Message):
     reason: str = Field(default="", max_length=200)
 
 
+class SafetyTransition(Message):
+    """The safety decision changed (sent at once from the 1 kHz loop, not at the state's 20 Hz):
+    ``kind`` names the new state, ``t`` is the chair's clock when it was decided."""
+
+    t: Finite
+    kind: Literal["chair_stopped", "chair_moving", "assistant_released", "assistant_engaged"]
+    controller: str = Field(default="", max_length=64)
+    reason: str = Field(default="", max_length=400)
+
+
 # --- key expressions -----------------------------------------------------------------------
 
 CHAIR_TO_CONSOLE = "chair→console"
@@ -434,6 +444,8 @@ class KeySpec:
     ``liveliness`` (a token, no payload). ``role`` is the least role that may use it from a
     console: ``viewer`` keys are readable by everyone, ``assistant`` keys command the chair.
     ``control`` streams are sent with congestion control BLOCK; the others may drop.
+    ``max_bytes`` bounds a payload (a put's message or a query's request) by what the message can
+    be: a joystick sample is a few hundred bytes, only the map and camera are large.
     """
 
     template: str
@@ -444,29 +456,49 @@ class KeySpec:
     role: Literal["viewer", "assistant"]
     control: bool = True
     reply: type[Message] | None = None
+    max_bytes: int = MAX_PAYLOAD_BYTES  # checked before parsing: a flood of big payloads costs no decode
 
     def key(self, chair_id: str) -> str:
         return self.template.format(chair_id=chair_id)
 
 
+INPUT_MAX_BYTES = 1024
+"""A device sample at its largest (64-character sender, 17-digit floats) is about 300 B."""
+REQUEST_MAX_BYTES = 8192
+"""An E-stop or a request at its largest (a 500-character path, JSON-escaped) is under 7 KB."""
+
+_REQ = REQUEST_MAX_BYTES
+
 KEYS: dict[str, KeySpec] = {
     "state": KeySpec("tandem/{chair_id}/state", CHAIR_TO_CONSOLE, "control rate (20 Hz)", ChairState, "put", "viewer"),
+    "safety": KeySpec("tandem/{chair_id}/safety", CHAIR_TO_CONSOLE, "on each change (1 kHz loop)", SafetyTransition,
+                      "put", "viewer", control=False),  # never blocks the 1 kHz loop; the state repeats it
     "particles": KeySpec("tandem/{chair_id}/particles", CHAIR_TO_CONSOLE, "5 Hz", Particles, "put", "viewer", control=False),
     "scan": KeySpec("tandem/{chair_id}/scan", CHAIR_TO_CONSOLE, "10 Hz", CombinedScan, "put", "viewer"),
     "camera": KeySpec("tandem/{chair_id}/camera", CHAIR_TO_CONSOLE, "10 Hz", CameraFrame, "put", "viewer", control=False),
     "lap": KeySpec("tandem/{chair_id}/lap", CHAIR_TO_CONSOLE, "per lap", LapEvent, "put", "viewer"),
     "alive": KeySpec("tandem/{chair_id}/alive", CHAIR_TO_CONSOLE, "liveliness", None, "liveliness", "viewer"),
-    "assistant_input": KeySpec("tandem/{chair_id}/cmd/assistant_input", CONSOLE_TO_CHAIR, "100 Hz", AssistantInput, "put", "assistant"),
-    "user_input": KeySpec("tandem/{chair_id}/cmd/user_input", CONSOLE_TO_CHAIR, "100 Hz", UserInput, "put", "assistant"),
-    "estop": KeySpec("tandem/{chair_id}/cmd/estop", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant"),
-    "mode": KeySpec("tandem/{chair_id}/srv/mode", CONSOLE_TO_CHAIR, "on request", ModeRequest, "queryable", "assistant", reply=StatusReply),
-    "takeover": KeySpec("tandem/{chair_id}/srv/takeover", CONSOLE_TO_CHAIR, "on request", TakeOverRequest, "queryable", "assistant", reply=StatusReply),
-    "release": KeySpec("tandem/{chair_id}/srv/release", CONSOLE_TO_CHAIR, "on request", ReleaseRequest, "queryable", "assistant", reply=StatusReply),
-    "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest, "queryable", "assistant", reply=StatusReply),
-    "recording": KeySpec("tandem/{chair_id}/srv/recording", CONSOLE_TO_CHAIR, "on request", RecordingRequest, "queryable", "assistant", reply=StatusReply),
-    "train": KeySpec("tandem/{chair_id}/srv/train", CONSOLE_TO_CHAIR, "on request", TrainRequest, "queryable", "assistant", reply=StatusReply),
-    "status": KeySpec("tandem/{chair_id}/info/status", CONSOLE_TO_CHAIR, "on request", StatusRequest, "queryable", "viewer", reply=StatusReply),
-    "map": KeySpec("tandem/{chair_id}/info/map", CONSOLE_TO_CHAIR, "on request", MapRequest, "queryable", "viewer", reply=MapReply),
+    "assistant_input": KeySpec("tandem/{chair_id}/cmd/assistant_input", CONSOLE_TO_CHAIR, "100 Hz", AssistantInput,
+                               "put", "assistant", max_bytes=INPUT_MAX_BYTES),
+    "user_input": KeySpec("tandem/{chair_id}/cmd/user_input", CONSOLE_TO_CHAIR, "100 Hz", UserInput,
+                          "put", "assistant", max_bytes=INPUT_MAX_BYTES),
+    "estop": KeySpec("tandem/{chair_id}/cmd/estop", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant", max_bytes=_REQ),
+    "mode": KeySpec("tandem/{chair_id}/srv/mode", CONSOLE_TO_CHAIR, "on request", ModeRequest,
+                    "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "takeover": KeySpec("tandem/{chair_id}/srv/takeover", CONSOLE_TO_CHAIR, "on request", TakeOverRequest,
+                        "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "release": KeySpec("tandem/{chair_id}/srv/release", CONSOLE_TO_CHAIR, "on request", ReleaseRequest,
+                       "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest,
+                            "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "recording": KeySpec("tandem/{chair_id}/srv/recording", CONSOLE_TO_CHAIR, "on request", RecordingRequest,
+                         "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "train": KeySpec("tandem/{chair_id}/srv/train", CONSOLE_TO_CHAIR, "on request", TrainRequest,
+                     "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
+    "status": KeySpec("tandem/{chair_id}/info/status", CONSOLE_TO_CHAIR, "on request", StatusRequest,
+                      "queryable", "viewer", reply=StatusReply, max_bytes=_REQ),
+    "map": KeySpec("tandem/{chair_id}/info/map", CONSOLE_TO_CHAIR, "on request", MapRequest,
+                   "queryable", "viewer", reply=MapReply, max_bytes=_REQ),
 }
 
 _CHAIR_ID = r"^[A-Za-z0-9_-]{1,64}$"
@@ -491,13 +523,18 @@ def _reject_constant(token: str) -> float:
     raise ValueError(f"non-finite number {token}")
 
 
+def check_size(n_bytes: int, max_bytes: int, *, where: str) -> None:
+    """Refuse a payload by its length alone, before it is copied or parsed."""
+    if n_bytes > max_bytes:
+        raise ProtocolError(f"{where}payload of {n_bytes} B exceeds {max_bytes} B")
+
+
 def decode_as(model: type[Message], payload: bytes, *, what: str = "") -> Message:
     """Validate ``payload`` as ``model``; any failure is a ``ProtocolError`` with a one-line reason."""
     where = f"{what or model.schema_name}: "
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise ProtocolError(f"{where}payload must be bytes, got {type(payload).__name__}")
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"{where}payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
+    check_size(len(payload), MAX_PAYLOAD_BYTES, where=where)
     try:
         envelope = json.loads(bytes(payload), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
@@ -523,6 +560,7 @@ def decode(name: str, payload: bytes) -> Message:
     spec = KEYS.get(name)
     if spec is None or spec.model is None:
         raise ProtocolError(f"key {name!r} carries no message")
+    check_size(len(payload), spec.max_bytes, where=f"{name}: ")
     return decode_as(spec.model, payload, what=name)
 
 
@@ -550,6 +588,7 @@ def protocol_table() -> list[dict]:
             "kind": spec.kind,
             "role": spec.role,
             "congestion_control": "block" if spec.control else "drop",
+            "max_bytes": spec.max_bytes,
             "schema": spec.model.json_schema() if spec.model else None,
             "reply_schema": spec.reply.json_schema() if spec.reply else None,
         })

@@ -71,6 +71,7 @@ from chair_runtime.protocol import (
     RecordingRequest,
     StatusReply,
     ReleaseRequest,
+    SafetyTransition,
     TakeOverRequest,
     TrainRequest,
     UserInput,
@@ -185,9 +186,9 @@ class ChairRuntime:
                              "never from the simulated user")
         self.config = config
         self.chair_id = transport.chair_id
-        self.link = ChairLink(transport)
         self._clock = clock
         self._t0 = clock()
+        self.link = ChairLink(transport, clock=self.now)  # inputs stamped on arrival, on this clock
         cfg = config.session
         setting = load_setting(cfg)
         rngs = session_rngs(cfg.seed, cfg.subject)
@@ -319,8 +320,8 @@ class ChairRuntime:
         if self._haptic.stats is not None:
             self.haptic_stats = self._haptic.stats
         link = self.link.open()
-        link.subscribe("assistant_input", self._on_assistant)
-        link.subscribe("user_input", self._on_user)
+        link.subscribe("assistant_input", self._on_assistant, stamped=True)
+        link.subscribe("user_input", self._on_user, stamped=True)
         link.subscribe("estop", self._on_estop)
         handlers: dict[str, Callable[[Message], Message]] = {
             "map": self._serve_map, "status": lambda r: self.status(), "mode": self._serve_mode,
@@ -402,20 +403,19 @@ class ChairRuntime:
     def haptic_pid(self) -> int | None:
         return self._haptic.pid
 
-    # -- inputs (zenoh threads: short, never raising) ----------------------------------------------
-    def _on_assistant(self, msg: AssistantInput) -> None:
-        t = self.now()
+    # -- inputs (the link's intake threads: short, never raising) ---------------------------------
+    def _on_assistant(self, msg: AssistantInput, t: float) -> None:
+        """``t``: when it arrived, not when it was decoded — a late decode can only make it staler."""
         with self._lock:
             if self.safety.accept_assistant(msg.sender, msg.seq, t):
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
                 self.last_assistant_input_t = t
 
-    def _on_user(self, msg: UserInput) -> None:
+    def _on_user(self, msg: UserInput, t: float) -> None:
         if self.config.user_input != "network":
             with self._lock:
                 self.safety.counters["user_input_ignored"] += 1
             return
-        t = self.now()
         with self._lock:
             if self.safety.accept_user(msg.sender, msg.seq, t):
                 self._network_hip1 = np.asarray(msg.hip, dtype=float)
@@ -478,12 +478,17 @@ class ChairRuntime:
         def changed(attr: str) -> bool:
             return before is None or getattr(before, attr) != getattr(now, attr)
 
+        kinds = []
         if changed("assistant_released"):
-            kind = "assistant_released" if now.assistant_released else "assistant_engaged"
-            self.events.append(SafetyEvent(t, kind, now.controller, now.reason))
+            kinds.append("assistant_released" if now.assistant_released else "assistant_engaged")
         if changed("chair_stopped"):
-            kind = "chair_stopped" if now.chair_stopped else "chair_moving"
+            kinds.append("chair_stopped" if now.chair_stopped else "chair_moving")
+        for kind in kinds:
             self.events.append(SafetyEvent(t, kind, now.controller, now.reason))
+            # At once, from this loop: a console (or a test outside the process) sees the change
+            # within a millisecond, not at the state's next 20 Hz tick.
+            self.link.publish("safety", SafetyTransition(t=t, kind=kind, controller=now.controller or "",
+                                                         reason=now.reason[:400]))
 
     # -- the chair loop (40 Hz I/O, 20 Hz control) --------------------------------------------------
     def _chair_step(self, _: float) -> None:
@@ -586,6 +591,8 @@ class ChairRuntime:
             counters = dict(self.safety.counters)
         for name, n in self.link.rejected.items():
             counters[f"rejected_{name}"] = int(n)
+        for name, n in self.link.dropped.items():
+            counters[f"dropped_{name}"] = int(n)
         p50, p99 = self.haptic_stats.percentiles()
         if math.isfinite(p99):
             counters["haptic_period_err_p50_us"] = round(p50 * 1e6)

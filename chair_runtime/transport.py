@@ -37,6 +37,7 @@ from chair_runtime.protocol import (
     KEYS,
     Message,
     ProtocolError,
+    check_size,
     decode,
     decode_reply,
     encode,
@@ -402,6 +403,55 @@ class Inbox(Generic[M]):
             return out
 
 
+# --- the intake: zenoh's thread stamps and queues, a thread of ours decodes ---------------------
+
+INTAKE_DEPTH = 64
+"""Payloads queued per key before the oldest is dropped: a flood costs CPU, never a backlog."""
+
+
+class _Intake:
+    """One key's bounded, drop-oldest queue of ``(arrival time, payload)``, drained by its own thread.
+
+    Why: decoding (JSON, validation) must not run on zenoh's network thread, where a slow or flooded
+    key would delay every other key behind it; and the arrival time, not the decode time, is what
+    tells the watchdogs how fresh an input is."""
+
+    def __init__(self, name: str, handle: Callable[[float, bytes], None]) -> None:
+        self.name = name
+        self._handle = handle
+        self._items: collections.deque[tuple[float, bytes]] = collections.deque(maxlen=INTAKE_DEPTH)
+        self._cond = threading.Condition()
+        self._closed = False
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name=f"tandem-intake-{name}", daemon=True)
+        self._thread.start()
+
+    def push(self, arrival_t: float, payload: bytes) -> None:
+        with self._cond:
+            if len(self._items) == INTAKE_DEPTH:
+                self.dropped += 1
+            self._items.append((arrival_t, payload))
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._items or self._closed)
+                if self._closed:
+                    return
+                batch = list(self._items)
+                self._items.clear()
+            for arrival_t, payload in batch:
+                self._handle(arrival_t, payload)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+
 # --- links ------------------------------------------------------------------------------------
 
 
@@ -411,8 +461,10 @@ class _Link:
     _publishes: str = ""  # direction this end may publish
     default_listen: tuple[str, ...] = ()  # where an end with no endpoints configured listens
 
-    def __init__(self, config: TransportConfig) -> None:
+    def __init__(self, config: TransportConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
+        self.clock = clock  # stamps arrivals (the chair passes its own clock)
+        self._intakes: list[_Intake] = []
         self._session: zenoh.Session | None = None
         self._handles: list[Any] = []  # every subscriber / queryable / token: dropped ones stop
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -439,6 +491,9 @@ class _Link:
         self._publishers.clear()
         if session is not None and not session.is_closed():
             session.close()
+        for intake in self._intakes:
+            intake.close()
+        self._intakes.clear()
 
     def __enter__(self) -> _Link:
         return self.open()
@@ -487,28 +542,51 @@ class _Link:
             self._publishers[name] = pub
         pub.put(encode(message))
 
-    def subscribe(self, name: str, callback: Callable[[Message], None]) -> zenoh.Subscriber:
-        """Deliver every valid message on ``name`` to ``callback`` (on a zenoh thread: it must not
-        block or call zenoh — pass a :class:`Latest` or :class:`Inbox`). Invalid payloads are
-        counted in ``rejected[name]``; a raising callback in ``callback_errors[name]``."""
-        other = CONSOLE_TO_CHAIR if self._publishes == CHAIR_TO_CONSOLE else CHAIR_TO_CONSOLE
-        self._spec(name, kind="put", direction=other)
+    def subscribe(self, name: str, callback: Callable[..., None], *, stamped: bool = False) -> zenoh.Subscriber:
+        """Deliver every valid message on ``name`` to ``callback`` — ``callback(message)``, or with
+        ``stamped`` ``callback(message, arrival_t)`` on the link's clock.
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        Zenoh's thread only refuses an oversized payload by its length (the key's ``max_bytes``),
+        stamps the arrival and queues the bytes (:data:`INTAKE_DEPTH` per key, oldest dropped and
+        counted in ``dropped[name]``); the key's own thread decodes and calls back, so the callback
+        must still be short (pass a :class:`Latest` or :class:`Inbox`). Invalid payloads are counted
+        in ``rejected[name]``; a raising callback in ``callback_errors[name]``."""
+        other = CONSOLE_TO_CHAIR if self._publishes == CHAIR_TO_CONSOLE else CHAIR_TO_CONSOLE
+        spec = self._spec(name, kind="put", direction=other)
+        limit = spec.max_bytes
+
+        def handle(arrival_t: float, payload: bytes) -> None:
             try:
-                message = decode(name, sample.payload.to_bytes())
+                message = decode(name, payload)
             except ProtocolError as exc:
                 self._reject(name, str(exc))
                 return
             self._count(self.received, name)
             try:
-                callback(message)
-            except Exception:  # noqa: BLE001 — an application bug must not kill zenoh's thread
+                callback(message, arrival_t) if stamped else callback(message)
+            except Exception:  # noqa: BLE001 — an application bug must not kill the intake
                 self._count(self.callback_errors, name)
+
+        intake = _Intake(name, handle)
+        self._intakes.append(intake)
+        clock = self.clock
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            arrival_t = clock()
+            payload = sample.payload
+            if len(payload) > limit:  # by length alone: a near-limit flood is never copied or parsed
+                self._reject(name, f"{name}: payload of {len(payload)} B exceeds {limit} B")
+                return
+            intake.push(arrival_t, payload.to_bytes())
 
         sub = self.session.declare_subscriber(self.key(name), on_sample)
         self._handles.append(sub)
         return sub
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Payloads dropped unread per key because its intake was full (a flood)."""
+        return {i.name: i.dropped for i in self._intakes if i.dropped}
 
 
 class ChairLink(_Link):
@@ -533,8 +611,10 @@ class ChairLink(_Link):
         spec = self._spec(name, kind="queryable", direction=CONSOLE_TO_CHAIR)
 
         def on_query(query: zenoh.Query) -> None:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
+                if query.payload is not None:
+                    check_size(len(query.payload), spec.max_bytes, where=f"{name}: ")
+                payload = query.payload.to_bytes() if query.payload is not None else b""
                 request = decode(name, payload)
             except ProtocolError as exc:
                 self._reject(name, str(exc))

@@ -84,15 +84,22 @@ def render_markdown() -> str:
         "`drop` for camera and particles. Queries always carry a timeout. The chair holds a liveliness",
         "token on `alive`; consoles list live chairs from it.",
         "",
+        "Payload limits (`max bytes`) are checked on zenoh's thread by length alone, before a payload is",
+        "copied or parsed: a command key refuses anything bigger than its largest valid message could",
+        "be. Decoding runs on one thread per key behind a bounded, drop-oldest intake of",
+        "64 payloads, and inputs are stamped when they arrive, so a flood costs CPU, never latency.",
+        "`safety` is sent from the 1 kHz loop the moment the chair stops or moves again, or the",
+        "assistant is released or engaged; the state repeats the decision at 20 Hz.",
+        "",
         "## Keys",
         "",
-        "| name | key expression | direction | kind | rate | least role | congestion | message → reply |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| name | key expression | direction | kind | rate | least role | congestion | max bytes | message → reply |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         msg = _schema_name(r["schema"]) + (f" → {_schema_name(r['reply_schema'])}" if r["reply_schema"] else "")
         out.append(f"| {r['name']} | `{r['key']}` | {r['direction']} | {r['kind']} | {r['rate']} | "
-                   f"{r['role']} | {r['congestion_control']} | {msg} |")
+                   f"{r['role']} | {r['congestion_control']} | {r['max_bytes']:,} | {msg} |")
     out += [
         "",
         "## Access control",

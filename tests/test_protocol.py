@@ -117,7 +117,8 @@ GOOD = json.loads(p.encode(_assistant()))["data"]
         (_envelope({**GOOD, "t": 1e400}), "t"),
         (_envelope(GOOD).replace(b'"t": 1.5', b'"t": NaN'), "non-finite"),
         (_envelope(GOOD).replace(b'"t": 1.5', b'"t": -Infinity'), "non-finite"),
-        (b"[" * 100_000 + b"]" * 100_000, "not JSON"),
+        (b"[" * 300 + b"]" * 300, "exactly schema"),
+        (b" " * 1025, "exceeds 1024 B"),  # a joystick sample is a few hundred bytes, never this
         (b" " * (p.MAX_PAYLOAD_BYTES + 1), "exceeds"),
     ],
 )
@@ -125,6 +126,42 @@ def test_decode_names_one_reason(payload: bytes, reason: str) -> None:
     with pytest.raises(p.ProtocolError, match=reason) as info:
         p.decode("assistant_input", payload)
     assert "\n" not in str(info.value)
+
+
+def test_deep_nesting_under_the_largest_limit_is_not_json_not_a_recursion_error() -> None:
+    with pytest.raises(p.ProtocolError, match="not JSON"):
+        p.decode_as(p.AssistantInput, b"[" * 100_000 + b"]" * 100_000)
+
+
+def _largest(model: type[p.Message]) -> p.Message:
+    """The biggest valid instance: every string at its longest in the costliest JSON escape, every
+    float with 17 significant digits, every integer large."""
+    values: dict[str, object] = {"assist": "learned", "feedback": "haptic", "action": "start", "engaged": False}
+    for field_name, info in model.model_fields.items():
+        pattern = next((getattr(m, "pattern", None) for m in info.metadata if getattr(m, "pattern", None)), None)
+        longest = next((m.max_length for m in info.metadata if getattr(m, "max_length", None)), None)
+        annotation = str(info.annotation)
+        if field_name in ("hip", "hip_vel"):
+            values[field_name] = [-0.12345678901234567, -0.98765432109876543]
+        elif field_name == "pose":
+            values[field_name] = [-1.2345678901234567e300] * 3
+        elif "str" in annotation and longest:
+            values[field_name] = ("Z" if pattern else "\U0001F600") * longest
+        elif field_name in ("t", "std_xy", "std_yaw"):
+            values[field_name] = 1.2345678901234567e300
+        elif field_name in ("seq", "lap"):
+            values[field_name] = 2**62
+    return model.model_validate({k: v for k, v in values.items() if k in model.model_fields})
+
+
+@pytest.mark.parametrize("name", [n for n, s in p.KEYS.items() if s.direction == p.CONSOLE_TO_CHAIR])
+def test_the_largest_valid_message_of_every_command_key_fits_its_limit(name: str) -> None:
+    """The per-key limits refuse floods, never a real message: the largest valid one decodes."""
+    spec = p.KEYS[name]
+    message = _largest(spec.model)
+    payload = p.encode(message)
+    assert len(payload) <= spec.max_bytes, (name, len(payload), spec.max_bytes)
+    assert p.decode(name, payload) == message
 
 
 def test_decode_fuzz_raises_only_protocol_error() -> None:

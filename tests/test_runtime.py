@@ -224,9 +224,11 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
         before = runtime.link.received[name]
         assert _until(lambda: runtime.link.received[name] > before, timeout_s=20.0,
                       send=lambda: console.publish(name, msg))
-    for name in good:
-        assert runtime.link.rejected[name] == n, (name, runtime.link.last_rejection.get(name))
-        assert runtime.health().counters[f"rejected_{name}"] == n
+    counters = runtime.health().counters
+    for name in good:  # each refused, or dropped unread when the flood outran the key's intake
+        dropped = runtime.link.dropped.get(name, 0)
+        assert runtime.link.rejected[name] + dropped == n, (name, runtime.link.last_rejection.get(name))
+        assert counters[f"rejected_{name}"] + counters.get(f"dropped_{name}", 0) == n
     assert runtime.running
     assert _until(lambda: runtime.state_seq > seq0 + 5 and runtime.haptic_stats.ticks > ticks0 + 100)
     assert not runtime.health().estop

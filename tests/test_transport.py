@@ -229,8 +229,8 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
     for name in slots:  # one good message after the flood: when it lands, the flood has too
         console.publish(name, good[name])
         assert slots[name].wait(timeout_s=10.0, after=before[name]) is not None
-    for name in slots:
-        assert chair.rejected[name] == n, (name, chair.last_rejection.get(name))
+    for name in slots:  # every bad payload refused, or dropped unread when the flood outran the intake
+        assert chair.rejected[name] + chair.dropped.get(name, 0) == n, (name, chair.last_rejection.get(name))
         assert chair.received[name] == before[name] + 1
     assert console.session.is_closed() is False
 
