@@ -9,7 +9,10 @@ The two processes exchange only the latest values, in one ``multiprocessing.shar
 segment of float64:
 
 - **inputs** (runtime → loop, seqlocked): intents, assistant grip, HIP₂ velocity (LEARNED mode),
-  assistant mode, feedback condition, and the safety flags the runtime's supervisor decided;
+  assistant mode, feedback condition, the safety flags the runtime's supervisor decided, and until
+  when the user's and the assistant's inputs are fresh (from their arrival stamps, on the shared
+  monotonic clock): the loop stops the chair and releases the assistant itself when those pass,
+  so a stalled runtime (a busy GIL, a flood) can only make it stop early, never late;
 - **outputs** (loop → runtime, seqlocked): every :class:`CoupledState` field, the chair command,
   the mode actually running, error and scheduling counters;
 - **stats** (loop → runtime): the loop's period errors in a ring, read as a :class:`PeriodStats`;
@@ -54,11 +57,11 @@ STATE_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Coupled
 
 INPUT_FIELDS: tuple[tuple[str, int], ...] = (
     ("intent1", 2), ("intent2", 2), ("hip2_vel", 2), ("grip", 1), ("mode", 1), ("feedback", 1),
-    ("chair_stopped", 1), ("assistant_released", 1),
+    ("chair_stopped", 1), ("assistant_released", 1), ("user_fresh_until", 1), ("assistant_fresh_until", 1),
 )
 OUTPUT_FIELDS: tuple[tuple[str, int], ...] = tuple((name, 2) for name in STATE_FIELDS) + (
     ("command", 2), ("mode", 1), ("inputs_stale", 1), ("errors", 1),
-    ("fifo", 1), ("cpu", 1), ("nice", 1),
+    ("fifo", 1), ("cpu", 1), ("nice", 1), ("user_stale", 1), ("assistant_stale", 1),
 )
 _CONTROL = ("stop", "reset_request", "reset_ack", "ticks", "overruns", "count")  # stats header slots
 
@@ -354,22 +357,26 @@ class HapticLoop:
             self._in[:] = self._fresh
             self._seen, self._last_input = seq, now
         stale = now - self._last_input > self.input_timeout_s
-        out = self._outv
+        v, out = self._inv, self._outv
+        user_stale = now > v["user_fresh_until"][0]
+        assistant_stale = now > v["assistant_fresh_until"][0]
         try:
-            command = self._step(stopped=stale)
+            command = self._step(stopped=stale or user_stale, released=assistant_stale)
         except Exception:  # noqa: BLE001 — a bad tick commands zero and is counted; the loop goes on
             command = np.zeros(2)
             out["errors"][0] += 1.0
         out["command"][:] = command
         out["inputs_stale"][0] = float(stale)
+        out["user_stale"][0] = float(user_stale)
+        out["assistant_stale"][0] = float(assistant_stale)
         out["mode"][0] = MODES.index(self.negotiate.mode)
         self.channel.outputs.write(self._out)
 
-    def _step(self, *, stopped: bool) -> np.ndarray:
+    def _step(self, *, stopped: bool, released: bool) -> np.ndarray:
         v = self._inv
         h = self.negotiate(mode=MODES[int(v["mode"][0])], intent1=v["intent1"], intent2=v["intent2"],
                            grip=float(v["grip"][0]), hip2_vel=v["hip2_vel"], feedback=FEEDBACKS[int(v["feedback"][0])],
-                           assistant_released=bool(v["assistant_released"][0]))
+                           assistant_released=released or bool(v["assistant_released"][0]))
         out = self._outv
         for name in STATE_FIELDS:
             out[name][:] = getattr(h, name)
@@ -462,9 +469,15 @@ class HapticProcess:
     # -- exchange -----------------------------------------------------------------------------------
     def send(self, *, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, grip: float,
              hip2_vel: npt.ArrayLike | None, mode: AssistSource, feedback: Feedback,
-             chair_stopped: bool, assistant_released: bool) -> None:
-        """Publish the latest inputs (one writer: call from one thread)."""
+             chair_stopped: bool, assistant_released: bool,
+             user_fresh_s: float = math.inf, assistant_fresh_s: float = math.inf) -> None:
+        """Publish the latest inputs (one writer: call from one thread). ``*_fresh_s``: how much
+        longer that input stays fresh (its watchdog's timeout minus its age; ≤ 0 when stale) —
+        the loop stops or releases by itself once that time has passed."""
         v = self._inv
+        now = time.perf_counter()  # the loop's clock (CLOCK_MONOTONIC: one for every process)
+        v["user_fresh_until"][0] = now + user_fresh_s
+        v["assistant_fresh_until"][0] = now + assistant_fresh_s
         v["intent1"][:] = intent1
         v["intent2"][:] = 0.0 if intent2 is None else intent2
         v["hip2_vel"][:] = 0.0 if hip2_vel is None else hip2_vel
@@ -505,6 +518,11 @@ class HapticProcess:
     @property
     def stats(self) -> SharedPeriodStats | None:
         return None if self.channel is None else self.channel.stats
+
+    def watchdogs(self) -> tuple[bool, bool]:
+        """(user stale, assistant stale) as the loop applied them on its last tick."""
+        o = self._outv
+        return bool(o["user_stale"][0]), bool(o["assistant_stale"][0])
 
     def counters(self) -> dict[str, int]:
         o = self._outv
@@ -550,7 +568,10 @@ class InlineHaptics:
 
     def send(self, *, intent1: npt.ArrayLike, intent2: npt.ArrayLike | None, grip: float,
              hip2_vel: npt.ArrayLike | None, mode: AssistSource, feedback: Feedback,
-             chair_stopped: bool, assistant_released: bool) -> None:
+             chair_stopped: bool, assistant_released: bool,
+             user_fresh_s: float = math.inf, assistant_fresh_s: float = math.inf) -> None:
+        """As :meth:`HapticProcess.send`; the freshness is the caller's own decision at this very
+        instant (one thread steps both), so the flags already hold it."""
         self._inputs = {"intent1": np.asarray(intent1, dtype=float),
                         "intent2": np.zeros(2) if intent2 is None else np.asarray(intent2, dtype=float),
                         "hip2_vel": None if hip2_vel is None else np.asarray(hip2_vel, dtype=float),
@@ -581,6 +602,9 @@ class InlineHaptics:
     @property
     def mode(self) -> AssistSource:
         return self.negotiate.mode
+
+    def watchdogs(self) -> tuple[bool, bool]:
+        return False, False
 
     def counters(self) -> dict[str, int]:
         return {}

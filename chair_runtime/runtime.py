@@ -170,6 +170,18 @@ def _stopped(decision: SafetyDecision, why: str) -> SafetyDecision:
 # --- the runtime -------------------------------------------------------------------------------
 
 
+def _with_loop_watchdogs(decision: SafetyDecision, user_stale: bool, assistant_stale: bool) -> SafetyDecision:
+    """What the 1 kHz loop applied by itself (an input's freshness ran out before this thread
+    looked): the decision reported and logged must say so too."""
+    if user_stale and not decision.chair_stopped:
+        decision = _stopped(decision, "user input stale (seen by the 1 kHz loop)")
+    if assistant_stale and not decision.assistant_released:
+        why = "assistant input stale (seen by the 1 kHz loop)"
+        decision = replace(decision, assistant_released=True,
+                           reason=f"{decision.reason}; {why}" if decision.reason else why)
+    return decision
+
+
 class ChairRuntime:
     """The chair: loops, safety and services. Use as a context manager (it owns a Zenoh session).
 
@@ -282,6 +294,13 @@ class ChairRuntime:
         """The controlling remote assistant's latest accepted HIP₂."""
         with self._lock:
             return self._remote_hip.copy()
+
+    @property
+    def haptic_inputs(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(HIP₁ intent, HIP₂ intent) the 1 kHz loop last handed the negotiation (None: no HIP₂)."""
+        with self._lock:
+            intent1, intent2 = self._sent
+        return intent1.copy(), None if intent2 is None else intent2.copy()
 
     @property
     def plan(self) -> Hip2Plan:
@@ -452,6 +471,7 @@ class ChairRuntime:
                 self._user_seq += 1
                 self.safety.accept_user(SIM_USER, self._user_seq, t)  # wired: fed every tick
             decision = _stopped(self.safety.decide(t), io_fault)
+            user_fresh_s, assistant_fresh_s = self.safety.fresh_for(t)
             plan, assist, feedback = self._plan, self._assist, self._feedback
             intent1 = plan.intent1 if plan.intent1 is not None else self._network_hip1
             remote = decision.controller not in (None, SIM_ASSISTANT)
@@ -459,13 +479,15 @@ class ChairRuntime:
             self._sent = (intent1, intent2)
         self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=assist,
                           feedback=feedback, chair_stopped=decision.chair_stopped,
-                          assistant_released=decision.assistant_released)
+                          assistant_released=decision.assistant_released,
+                          user_fresh_s=user_fresh_s, assistant_fresh_s=assistant_fresh_s)
         return decision
 
     def _take_outputs(self, t: float, decision: SafetyDecision) -> None:
         haptic = self._haptic
         fresh = haptic.receive()
         decision = _stopped(decision, haptic.fault())
+        decision = _with_loop_watchdogs(decision, *haptic.watchdogs())
         out = haptic.state() if fresh else None
         with self._lock:
             previous, self._decision = self._decision, decision

@@ -137,6 +137,13 @@ class SafetySupervisor:
         self.counters["user_accepted"] += 1
         return True
 
+    def fresh_for(self, t: float) -> tuple[float, float]:
+        """(user, assistant): seconds each input stays fresh after ``t`` (≤ 0: stale; −inf: never
+        fed, or no assistant in control) — handed to the 1 kHz loop, which then stops and
+        releases on time by itself even when the caller stalls."""
+        assistant = -math.inf if self._controller is None else self._assistant.timeout_s - self._assistant.age(t)
+        return self._user.timeout_s - self._user.age(t), assistant
+
     # -- E-stop ---------------------------------------------------------------------------------
     def estop(self, sender: str, reason: str = "") -> None:
         """Latch the E-stop. Repeated presses keep the first reason."""

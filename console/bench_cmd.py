@@ -27,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="smaller sizes; finishes in under a minute")
     p.add_argument("--only", metavar="TOPIC", action="append",
                    help="run only this topic (repeatable): " + ", ".join(_topics()))
+    p.add_argument("--skip", metavar="TOPIC", action="append",
+                   help="leave this topic out (repeatable), e.g. faults: the kill-and-flood trials take minutes")
     p.set_defaults(func=run)
 
 
@@ -38,11 +40,13 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     modules = list(BENCH_MODULES)
-    if args.only:
-        unknown = sorted(set(args.only) - set(_topics()))
+    for option, picked, keep in (("--only", args.only, True), ("--skip", args.skip, False)):
+        if not picked:
+            continue
+        unknown = sorted(set(picked) - set(_topics()))
         if unknown:
-            raise InputError(f"--only: unknown topic(s) {', '.join(unknown)}; choose from {', '.join(_topics())}")
-        modules = [m for m in modules if m.rsplit(".", 1)[1] in args.only]
+            raise InputError(f"{option}: unknown topic(s) {', '.join(unknown)}; choose from {', '.join(_topics())}")
+        modules = [m for m in modules if (m.rsplit(".", 1)[1] in picked) == keep]
     results = []
     # stdout carries only the results: what the benchmarked code prints (viser's address banner,
     # which its verbose flag does not silence) goes to stderr, so `--json` stays pipeable.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -53,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from chair_runtime.transport import TransportConfig
     from webui.console_app import ConsoleApp
-    from webui.live_sim import serve_until
+    from webui.live_sim import SWITCH_INTERVAL_S, serve_until
 
     named = args.chair_id is not None or args.config is not None
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         if chair_id is None:
             return 1
         cfg = replace(cfg, chair_id=chair_id)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # the pad's input thread sends a move within a hand-over
     with ConsoleApp(cfg, host=args.host, port=args.port, sender=args.sender) as app:
         devices = DeviceRig(app, args) if args.devices else None
         print(f"console for chair {cfg.chair_id} at {app.url}  (Ctrl-C to stop)", flush=True)

@@ -14,11 +14,13 @@ from console.benchmarks import BENCH_MODULES
 
 @pytest.mark.slow
 def test_bench_quick_json_has_a_measured_peer_for_every_entry() -> None:
-    out = subprocess.run([sys.executable, "-m", "console", "bench", "--quick", "--json"],
+    """Every topic but the fault trials (tests/test_faults.py runs their rig and their entries)."""
+    out = subprocess.run([sys.executable, "-m", "console", "bench", "--quick", "--json", "--skip", "faults"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     entries = json.loads(out.stdout)  # stdout is the JSON alone (no viser banner): pipeable to jq
-    assert len(entries) >= 2 * len(BENCH_MODULES)
+    assert len(entries) >= 2 * (len(BENCH_MODULES) - 1)
+    assert not any(e["name"].startswith("faults:") for e in entries)
     for e in entries:
         assert {"name", "ours", "peer", "ratio", "unit", "peer_name"} <= set(e), e
         assert math.isfinite(e["ours"]) and math.isfinite(e["peer"]) and e["peer"] > 0, e

@@ -184,6 +184,45 @@ def test_the_loop_applies_the_inputs_and_safety_flags_like_coupled_haptics() -> 
         channel.close()
 
 
+def test_the_loop_stops_and_releases_by_itself_when_the_inputs_freshness_runs_out() -> None:
+    """The runtime hands the loop how long each input stays fresh, then stalls (a busy GIL, a
+    flood): the loop releases the assistant and stops the chair on time with no further word."""
+    channel = HapticChannel.create(window=8)
+    feeder = HapticProcess(user=USER, assistant_hand=HELPER, mode=AssistSource.HUMAN)
+    try:
+        loop = HapticLoop(channel, user=USER, assistant_hand=HELPER, mode=AssistSource.HUMAN, parent_pid=None,
+                          input_timeout_s=10.0)  # the loop's own "runtime silent" rule out of the way
+        feeder.channel = channel
+        ref = CoupledHaptics(user=USER, assistant_hand=HELPER)
+        i1, i2 = np.array([0.8, 0.0]), np.array([0.8, 0.3])
+        inputs = dict(intent1=i1, intent2=i2, grip=1.0, hip2_vel=None, mode=AssistSource.HUMAN,
+                      feedback=Feedback.HAPTIC, chair_stopped=False, assistant_released=False)
+        feeder.send(**inputs)  # fresh for ever: the chair gets going
+        t0 = time.perf_counter() - 10.0
+        for k in range(1000):
+            loop.tick(t0 + 0.001 * k)
+            ref.step(i1, i2, Feedback.HAPTIC, assistant_grip=1.0)
+        feeder.send(**inputs, user_fresh_s=0.08, assistant_fresh_s=0.03)  # ... and then nothing more
+        t1 = time.perf_counter()
+        for dt in np.arange(0.001, 0.15, 0.001):  # the loop's clock, as run_periodic gives it
+            loop.tick(t1 + dt)
+            assert feeder.receive()
+            user_stale, assistant_stale = feeder.watchdogs()
+            if abs(dt - 0.03) > 2e-3:  # on time, give or take the tick around the send's clock read
+                assert assistant_stale == bool(dt > 0.03), dt
+            if abs(dt - 0.08) > 2e-3:
+                assert user_stale == bool(dt > 0.08), dt
+            expected = ref.step(i1, ref.hip2 if assistant_stale else i2, Feedback.HAPTIC,
+                                assistant_grip=0.0 if assistant_stale else 1.0)  # released: hands off
+            np.testing.assert_allclose(feeder.state().nip, expected.nip, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(feeder.state().hip2, expected.hip2, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(feeder.command, 0.0 if user_stale else velocity_command(expected.nip))
+        assert user_stale and assistant_stale
+    finally:
+        feeder.channel = None
+        channel.close()
+
+
 def test_the_loop_steps_the_negotiation_gains_it_is_given() -> None:
     """A damped NIP (``--nip-damping``) reaches the loop: a step to 0.9 settles without ringing."""
     params = NegotiationParams(kd_no=5.0)

@@ -5,8 +5,8 @@ sees, and picking one releases the current chair, connects to the new one and re
 
 Zenoh callbacks only fill latest-value slots (states also go into a small inbox, so the density
 and the command plot see every sample, not only the newest); one view thread redraws the scene
-at 20 Hz from them, the heatmap at 1 Hz and the command plot at 4 Hz, and one input thread publishes the joystick at 50 Hz while it is held (steadily, so the
-chair's 150 ms watchdog stays fed; when the pad is released it stops, and the chair lets go of
+at 20 Hz from them, the heatmap at 1 Hz and the command plot at 4 Hz, and one input thread publishes each joystick move at once and repeats it
+at 50 Hz while the pad is held (so the chair's 150 ms watchdog stays fed; when the pad is released it stops, and the chair lets go of
 HIP2 after 150 ms; "release control" lets go at once). Many browsers may watch one console; every page shows the same scene.
 """
 
@@ -54,7 +54,8 @@ from webui.scene import (Z_PARTICLES, Z_TRAJECTORY, ChairLayer, MapLayer, Polyli
                          set_top_down_view)
 
 VIEW_PERIOD_S = 0.05
-INPUT_PERIOD_S = 0.02  # 50 Hz assistant input while the pad is held
+INPUT_PERIOD_S = 0.02  # a held pad repeats its input at 50 Hz; a move is sent at once
+MIN_INPUT_DT_S = 0.005  # two moves closer than this do not make a velocity spike
 TRAIL_POINTS = 1200  # 60 s at 20 Hz
 HEATMAP_EVERY = 20  # view ticks between heatmap redraws: 1 Hz (smoothing + PNG encode is ~ms)
 PLOT_EVERY = 5  # view ticks between command-plot updates: 4 Hz
@@ -138,6 +139,7 @@ class ConsoleApp:
         self._threads: list[threading.Thread] = []
         self._hip: np.ndarray | None = None  # the pad's HIP while held
         self._hip_lock = threading.Lock()
+        self._last_sample: tuple[float, np.ndarray] | None = None  # (time, HIP) last sent
         self._view_lock = threading.RLock()  # one view step, or a switch's swap and dropdown updates
         self._switch_lock = threading.RLock()  # re-entrant: the dropdown's on_update fires inside a switch
         self._switching = threading.Event()  # the pad publishes nothing while set
@@ -424,30 +426,35 @@ class ConsoleApp:
 
     # -- the joystick ---------------------------------------------------------------------------------
     def _on_pad(self, hip: np.ndarray | None) -> None:
+        """A move goes out at once, from the caller's thread (a haptic channel wants a put's
+        latency, not a thread hand-over or a tick's wait); the input thread repeats it."""
         with self._hip_lock:
             self._hip = None if hip is None else np.asarray(hip, dtype=float)
+            self._publish_hip()
+
+    def _publish_hip(self) -> None:
+        """Send the pad's HIP (under ``_hip_lock``); nothing when released or switching. HIP
+        velocity by finite difference over the time between samples."""
+        hip = None if self._switching.is_set() else self._hip
+        now = time.monotonic()
+        last, self._last_sample = self._last_sample, (None if hip is None else (now, hip))
+        if hip is None:
+            return
+        vel = np.zeros(2) if last is None else (hip - last[1]) / max(now - last[0], MIN_INPUT_DT_S)
+        self._seq += 1
+        self.link.publish("assistant_input", AssistantInput(
+            t=now, sender=self.sender, seq=self._seq,
+            hip=[float(hip[0]), float(hip[1])], hip_vel=[float(vel[0]), float(vel[1])]))
+        self.inputs_sent += 1
+        self._last_input_t = now
 
     def _input_loop(self) -> None:
-        """50 Hz while held, nothing when released or switching; HIP velocity by finite difference."""
-        last: np.ndarray | None = None
-
-        def step(_: float) -> None:
-            nonlocal last
+        """A held pad repeats its input every 20 ms after the last one sent, so the chair's
+        watchdog stays fed."""
+        while not self._stop.wait(INPUT_PERIOD_S / 4):
             with self._hip_lock:
-                hip = None if self._switching.is_set() else self._hip
-            if hip is None:
-                last = None
-                return
-            vel = np.zeros(2) if last is None else (hip - last) / INPUT_PERIOD_S
-            last = hip
-            self._seq += 1
-            self.link.publish("assistant_input", AssistantInput(
-                t=time.monotonic(), sender=self.sender, seq=self._seq,
-                hip=[float(hip[0]), float(hip[1])], hip_vel=[float(vel[0]), float(vel[1])]))
-            self.inputs_sent += 1
-            self._last_input_t = time.monotonic()
-
-        run_periodic(INPUT_PERIOD_S, step, self._stop)
+                if self._hip is not None and time.monotonic() - self._last_input_t >= INPUT_PERIOD_S:
+                    self._publish_hip()
 
     # -- the view -------------------------------------------------------------------------------------
     @staticmethod

@@ -74,9 +74,9 @@ class JoystickPad:
         """Drive the pad from code (tests, keyboard): a HIP, or a pad offset with ``as_hip=False``."""
         v = np.asarray(hip_or_xy, dtype=float)
         xy = np.array([-v[1], v[0]]) * self.radius if as_hip else v
-        self.controls.position = (float(xy[0]), float(xy[1]), 0.0)
         self.held = True
-        self._on_move(hip_from_pad(xy, self.radius))
+        self._on_move(hip_from_pad(xy, self.radius))  # the input first, its picture after
+        self.controls.position = (float(xy[0]), float(xy[1]), 0.0)
 
     def show_force(self, f_d2: np.ndarray) -> np.ndarray:
         """Draw F_d2 (linear, angular) in N; returns the segment's end point on the pad (x, y)."""
@@ -89,8 +89,8 @@ class JoystickPad:
 
     def release(self) -> None:
         self.held = False
-        self.controls.position = (0.0, 0.0, 0.0)
         self._on_move(None)
+        self.controls.position = (0.0, 0.0, 0.0)
 
     def reset(self, centre: tuple[float, float]) -> None:
         """Another chair: released, no force drawn, moved to ``centre`` (below its map's corner)."""

@@ -19,6 +19,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.transport",
     "console.benchmarks.gp",
     "console.benchmarks.runtime",
+    "console.benchmarks.faults",
     "console.benchmarks.review",
 )
 

@@ -11,9 +11,9 @@ same way right after. The notes carry the 1-minute load average: other work move
 
 Joystick-to-chair latency: a console and a chair runtime in this process over Zenoh loopback; from
 the pad being moved on the console (``JoystickPad.move``, what a drag in the page calls) to the
-chair having applied the new assistant HIP (its input slot holds the new value). It includes the
-console's 50 Hz input publisher (up to 20 ms of waiting for the next tick). Peer: a raw Zenoh
-put → subscriber callback on a loopback link between two sessions in the same process.
+chair's 1 kHz loop handing the new HIP₂ to the negotiation (``ChairRuntime.haptic_inputs``): the
+console's send, zenoh, the chair's intake and decode, and the wait for the next 1 ms tick. Peer: a
+raw Zenoh put → subscriber callback on a loopback link between two sessions in the same process.
 """
 
 from __future__ import annotations
@@ -131,16 +131,21 @@ def _wait_for(done, timeout_s: float, poll_s: float = 1e-4) -> float:
     return float("nan")
 
 
+def _handed(chair: ChairRuntime, hip: np.ndarray) -> bool:
+    intent2 = chair.haptic_inputs[1]
+    return intent2 is not None and np.allclose(intent2, hip, atol=1e-9)
+
+
 def joystick_latency(chair: ChairRuntime, app, trials: int) -> np.ndarray:
     """Seconds from ``app.pad.move(hip)`` to ``hip`` applied at ``chair``, one per trial (NaN: not seen
     within 1 s). ``app`` (a started ``webui.console_app.ConsoleApp``) must be the controlling assistant."""
     out = np.full(trials, np.nan)
     for i in range(trials):
         hip = np.array([0.2 + 0.6 * ((i * 0.37) % 1.0), 0.5 - 0.01 * (i % 50)])  # a new value each trial
-        time.sleep(0.003 * (i % 7))  # spread the moves over the publisher's 20 ms phase
+        time.sleep(0.003 * (i % 7))  # spread the moves over the held pad's 20 ms repeat and the 1 ms tick
         t0 = time.perf_counter()
         app.pad.move(hip)
-        t1 = _wait_for(lambda: np.allclose(chair.remote_hip, hip, atol=1e-9), 1.0)
+        t1 = _wait_for(lambda: _handed(chair, hip), 1.0, poll_s=2e-5)
         out[i] = t1 - t0
     app.pad.release()
     return out
@@ -223,15 +228,15 @@ def run(*, quick: bool) -> list[BenchResult]:
         peer = bare_loop(seconds)
         ours = runtime_loop(seconds)
         load = max(load, os.getloadavg()[0])
+        trials = 50 if quick else 300
+        joy, put = joystick_run(trials), zenoh_put_latency(trials)  # as `tandem chair` runs: same hand-over
     finally:
         sys.setswitchinterval(previous)
     b50, b99 = peer.percentiles()
     state_peer = zenoh_periodic_rate(seconds, rate_hz=1.0 / CONTROL_DT, payload_bytes=ours.state_bytes)
-    trials = 50 if quick else 300
-    joy, put = joystick_run(trials), zenoh_put_latency(trials)
     lost = int(np.isnan(joy).sum())
-    joy_note = (f"{trials} moves, {lost} not seen within 1 s; includes the console's 50 Hz input tick "
-                "(≤ 20 ms wait); console and chair in one process over Zenoh loopback")
+    joy_note = (f"{trials} moves, {lost} not seen within 1 s; to the 1 kHz loop's input (≤ 1 ms tick "
+                "wait); console and chair in one process over Zenoh loopback; target p50 ≤ 2 ms, p99 ≤ 5 ms")
     j50, j99, z50, z99 = (float(np.nanpercentile(x, q)) * 1e3 for x in (joy, put) for q in (50, 99))
     note = ("console connected from another process" if ours.console_up else "console failed to start: runtime alone")
     note += (f"; {ours.overruns} skipped deadlines of {ours.ticks + ours.overruns} (gaps are not periods: read"

@@ -1,0 +1,337 @@
+"""Fail-safe bounds measured from outside the chair: kill an input's process, time the stop.
+
+A simulated chair (``tandem chair --sim --user-input network``) runs in a process of its own; the
+user's device (100 Hz) and the remote assistant's (50 Hz, after a take-over) each run in another;
+this process watches the chair's ``safety`` key, which the chair's 1 kHz loop sends the moment its
+decision changes. One trial SIGKILLs a device at a random phase of its period and takes the time
+from the kill to the arrival of ``chair_stopped`` (user) or ``assistant_released`` (assistant).
+With ``load`` a fourth process floods the chair the whole time: 5 000 messages a second across the
+command keys (junk, wrong schemas, a non-controller's valid inputs) and five payloads a second of
+just under 4 MB on the user's key. Also checked: no state after the stop carries a non-zero
+command (one chair I/O period of grace: the command is applied at 40 Hz), and the state rate a
+console sees while all this runs.
+
+Peer: the watchdog timeouts themselves (80 ms user, 150 ms assistant); the documented bounds are
+100 ms and 200 ms.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from chair_runtime.control import PHYSICS_DT
+from chair_runtime.protocol import MAX_PAYLOAD_BYTES, ChairState, SafetyTransition, encode
+from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+from console.benchmarks import BenchResult
+
+USER_STOP_BOUND_S = 0.100
+ASSISTANT_RELEASE_BOUND_S = 0.200
+FLOOD_PER_S = 5000
+BIG_PER_S = 5
+BIG_BYTES = MAX_PAYLOAD_BYTES - 64 * 1024
+_CHAIR_ID = "faults"
+ASSISTANT_SENDER = "faults-assistant"
+VOID = float("-inf")  # a trial whose device went silent before the kill
+_DEVICE_RATE_HZ = {"user": 100.0, "assistant": 50.0}
+
+
+@dataclass
+class FaultRun:
+    """Seconds from each kill to the chair's reaction, as this process saw it (NaN: not seen)."""
+
+    user_stop_s: list[float] = field(default_factory=list)
+    assistant_release_s: list[float] = field(default_factory=list)
+    late_commands: int = 0  # states after a stop that still carried a non-zero command
+    state_rate_hz: float = float("nan")
+    refused: int = 0  # payloads the chair refused or dropped unread (the flood, when there is one)
+    void: int = 0  # trials run again: the device fell silent before it was killed
+    load: bool = False
+
+
+class _Watcher:
+    """The observer: every safety transition and state with its arrival time here."""
+
+    def __init__(self, link: ConsoleLink) -> None:
+        self._cond = threading.Condition()
+        self.transitions: list[tuple[float, SafetyTransition]] = []
+        self.states: list[tuple[float, ChairState]] = []
+        link.subscribe("safety", self._on_transition, stamped=True)
+        link.subscribe("state", self._on_state, stamped=True)
+
+    def _on_transition(self, msg: SafetyTransition, t: float) -> None:
+        with self._cond:
+            self.transitions.append((t, msg))
+            self._cond.notify_all()
+
+    def _on_state(self, msg: ChairState, t: float) -> None:
+        with self._cond:
+            self.states.append((t, msg))
+            self._cond.notify_all()
+
+    def wait_for(self, kind: str, *, after: float, timeout_s: float) -> tuple[float, SafetyTransition] | None:
+        """The first ``kind`` transition that arrived after ``after`` (monotonic), or None."""
+        def found() -> tuple[float, SafetyTransition] | None:
+            return next(((t, m) for t, m in self.transitions if t > after and m.kind == kind), None)
+
+        with self._cond:
+            self._cond.wait_for(lambda: found() is not None, timeout=timeout_s)
+            return found()
+
+    def driven_by(self, role: str) -> bool:
+        """The newest state says the chair runs on the ``role`` device: the user's keeps it moving,
+        the assistant's is the controller and engaged."""
+        with self._cond:
+            if not self.states:
+                return False
+            h = self.states[-1][1].health
+        if role == "user":
+            return not h.chair_stopped
+        return h.controller == ASSISTANT_SENDER and not h.assistant_released
+
+    def last_before(self, kinds: tuple[str, str], t: float) -> str | None:
+        """The newest of ``kinds`` that arrived before ``t`` (monotonic), or None."""
+        with self._cond:
+            return next((m.kind for at, m in reversed(self.transitions) if at < t and m.kind in kinds), None)
+
+    def late_commands(self, stopped: SafetyTransition, until: float) -> int:
+        """States stamped (chair clock) more than one I/O period after the stop, before ``until``
+        (chair clock), that carry a non-zero command."""
+        with self._cond:
+            late = [m for _, m in self.states if stopped.t + PHYSICS_DT < m.t < until]
+        return sum(1 for m in late if any(abs(c) > 0.0 for c in m.command))
+
+
+# --- the processes -------------------------------------------------------------------------------
+
+
+def _python(*args: str) -> list[str]:
+    return [sys.executable, "-m", "console.benchmarks.faults", *args]
+
+
+def _spawn(cmd: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@contextmanager
+def fault_rig(recordings: Path, *, load: bool) -> Iterator[tuple[int, _Watcher]]:
+    """A simulated chair in its own process (and the flood, with ``load``), watched from here."""
+    port = free_tcp_port()
+    chair = _spawn([sys.executable, "-m", "console", "chair", "--sim", "--user-input", "network",
+                    "--chair-id", _CHAIR_ID, "--listen", f"tcp/127.0.0.1:{port}", "--recordings", str(recordings),
+                    "--duration", "900"])
+    procs = [chair]
+    try:
+        with ConsoleLink(TransportConfig.loopback(_CHAIR_ID, connect_port=port)) as link:
+            watcher = _Watcher(link)
+            if not link.wait_for_chair(timeout_s=90.0):
+                raise RuntimeError(f"fault rig: the chair did not come up: {_stderr(chair)}")
+            if load:
+                procs.append(_spawn(_python("load", str(port))))
+            yield port, watcher
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+
+
+def _stderr(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        return "still running"
+    return " ".join((proc.stderr.read() or b"").decode(errors="replace").split())[-400:]
+
+
+def _kill_trial(port: int, watcher: _Watcher, role: str, rng: np.random.Generator) -> tuple[float, int]:
+    """Start the ``role`` device, wait until the chair runs on it, kill it; (seconds to react, late)."""
+    device = _spawn(_python("device", role, str(port)))
+    try:
+        deadline = time.monotonic() + 30.0
+        while not watcher.driven_by(role):
+            if time.monotonic() > deadline or device.poll() is not None:
+                raise RuntimeError(f"fault rig: the {role} device never drove the chair: {_stderr(device)}")
+            time.sleep(0.01)
+        time.sleep(0.2 + rng.uniform(0.0, 1.0 / _DEVICE_RATE_HZ[role]))  # a random phase of its period
+        t_kill = time.monotonic()
+        device.kill()
+        kind, back = ("chair_stopped", "chair_moving") if role == "user" else ("assistant_released", "assistant_engaged")
+        time.sleep(0.01)  # a transition sent just before the kill is here by now (loopback)
+        if watcher.last_before((kind, back), t_kill) == kind:
+            return VOID, 0  # the device had already fallen silent (starved of CPU): no trial
+        seen = watcher.wait_for(kind, after=t_kill, timeout_s=5.0)
+        if seen is None:
+            return float("nan"), 0
+        time.sleep(0.3)  # states keep coming: none may carry a command after the stop
+        late = watcher.late_commands(seen[1], until=seen[1].t + 0.3) if role == "user" else 0
+        return seen[0] - t_kill, late
+    finally:
+        if device.poll() is None:
+            device.kill()
+        device.wait()
+
+
+def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0) -> FaultRun:
+    """``trials`` kills of the user's device, then of the assistant's, against one chair. A trial
+    whose device had fallen silent before the kill (the chair had already reacted) is void and
+    run again, at most ``trials`` times in all; the count is in ``void``."""
+    rng = np.random.default_rng(seed)
+    run = FaultRun(load=load)
+    with fault_rig(recordings, load=load) as (port, watcher):
+        n0, t0 = len(watcher.states), time.monotonic()
+        for role, out in (("user", run.user_stop_s), ("assistant", run.assistant_release_s)):
+            while len(out) < trials:
+                latency, late = _kill_trial(port, watcher, role, rng)
+                if latency == VOID and run.void < trials:
+                    run.void += 1
+                    continue
+                out.append(float("nan") if latency == VOID else latency)
+                run.late_commands += late
+        run.state_rate_hz = (len(watcher.states) - n0) / (time.monotonic() - t0)
+        counters = watcher.states[-1][1].health.counters if watcher.states else {}
+        run.refused = sum(v for k, v in counters.items() if k.startswith(("rejected_", "dropped_")))
+    return run
+
+
+# --- what the child processes run ----------------------------------------------------------------
+
+
+class _HeldDevice:
+    """A device held still off-centre: always gives input, renders no force."""
+
+    identifier = "faults:held"
+    can_render_force = False
+
+    def read(self):
+        from chair_runtime.devices import HipReading
+
+        return HipReading(np.array([0.4, 0.1]), np.zeros(2), 0.0)
+
+    def render(self, force) -> None:  # pragma: no cover - never asked
+        pass
+
+
+def _device_main(role: str, port: int) -> None:
+    from chair_runtime.devices import HipPublisher
+    from chair_runtime.protocol import TakeOverRequest
+
+    # The assistant restarts as the same account (a take-over by the controller itself); the user
+    # device under a new name each time.
+    sender = ASSISTANT_SENDER if role == "assistant" else f"faults-user-{os.getpid()}"
+    with ConsoleLink(TransportConfig.loopback(_CHAIR_ID, connect_port=port)) as link:
+        link.wait_for_chair(timeout_s=30.0)
+        if role == "assistant":
+            link.query_retry("takeover", TakeOverRequest(sender=sender), timeout_s=10.0)
+        with HipPublisher(link, _HeldDevice(), role, sender=sender, rate_hz=_DEVICE_RATE_HZ[role]):
+            while True:
+                time.sleep(1.0)
+
+
+def _load_main(port: int) -> None:
+    """5 000 messages a second across the command keys, and five near-limit payloads a second."""
+    import zenoh
+
+    from chair_runtime.protocol import AssistantInput, key
+
+    with TransportConfig.loopback(_CHAIR_ID, connect_port=port).zenoh_config() as conf:
+        session = zenoh.open(conf)
+    valid = encode(AssistantInput(t=0.0, sender="intruder", seq=1, hip=[-0.9, -0.9], hip_vel=[0.0, 0.0]))
+    junk = [b"\xff" * 40, b'{"schema": "tandem.UserInput", "version": 1, "data": {', valid, valid.replace(b"intruder", b"x" * 70)]
+    big = json.dumps({"schema": "tandem.UserInput", "version": 1, "data": {"pad": "x" * BIG_BYTES}}).encode()
+    keys = [key(n, _CHAIR_ID) for n in ("assistant_input", "user_input", "estop")]
+    pubs = [session.declare_publisher(k) for k in keys]
+    big_pub = session.declare_publisher(key("user_input", _CHAIR_ID), congestion_control=zenoh.CongestionControl.BLOCK)
+    batch, period = 10, 10 / FLOOD_PER_S
+    next_t, next_big, i = time.monotonic(), time.monotonic(), 0
+    while True:
+        for _ in range(batch):
+            pubs[i % len(pubs)].put(junk[i % len(junk)])
+            i += 1
+        now = time.monotonic()
+        if now >= next_big:
+            big_pub.put(big)
+            next_big += 1.0 / BIG_PER_S
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+# --- tandem bench --------------------------------------------------------------------------------
+
+
+def _pcts(x: list[float]) -> tuple[float, float, float]:
+    a = np.asarray(x, dtype=float)
+    if np.isnan(a).all():
+        return (float("nan"),) * 3
+    return float(np.nanpercentile(a, 50)), float(np.nanpercentile(a, 99)), float(np.nanmax(a))
+
+
+def results(r: FaultRun) -> list[BenchResult]:
+    """The bench entries of one run: kill → stop and kill → release p50/p99 beside the watchdog
+    timeouts, and the state rate beside the nominal 20 Hz."""
+    from chair_runtime.runtime import RuntimeConfig
+
+    timeouts = RuntimeConfig()
+    cond = f"under {FLOOD_PER_S} msg/s + {BIG_PER_S} × {BIG_BYTES / 1e6:.1f} MB/s" if r.load else "no load"
+    out: list[BenchResult] = []
+    for what, xs, timeout, bound in (
+            ("kill → user stop", r.user_stop_s, timeouts.user_timeout_s, USER_STOP_BOUND_S),
+            ("kill → assistant release", r.assistant_release_s, timeouts.assistant_timeout_s, ASSISTANT_RELEASE_BOUND_S)):
+        p50, p99, worst = _pcts(xs)
+        lost = int(np.isnan(np.asarray(xs)).sum())
+        within = sum(1 for x in xs if x <= bound)
+        note = (f"{within}/{len(xs)} within the {bound * 1e3:.0f} ms bound, {lost} not seen, {r.void} void "
+                f"(device silent before the kill); max {worst * 1e3:.1f} ms; "
+                f"chair, devices and flood in their own processes, {os.cpu_count()} CPUs")
+        for q, v in (("p50", p50), ("p99", p99)):
+            out.append(BenchResult(f"faults: {what} {q}, {cond}", v * 1e3, timeout * 1e3, "ms",
+                                   peer_name="the watchdog timeout", note=note))
+    out.append(BenchResult(f"faults: state rate, {cond}", r.state_rate_hz, 20.0, "Hz", better="higher",
+                           peer_name="the nominal 20 Hz",
+                           note=f"{r.late_commands} states with a non-zero command after a stop (must be 0); "
+                                f"{r.refused} payloads refused or dropped unread"))
+    return out
+
+
+def run(*, quick: bool) -> list[BenchResult]:
+    import tempfile
+
+    trials = 5 if quick else 20
+    out: list[BenchResult] = []
+    for load in (False, True):
+        with tempfile.TemporaryDirectory(prefix="tandem-faults-") as tmp:
+            out += results(measure(trials, load=load, recordings=Path(tmp)))
+    return out
+
+
+def main(argv: list[str]) -> None:
+    signal.signal(signal.SIGINT, lambda *_: sys.exit(0))
+    if argv[:1] == ["device"]:
+        _device_main(argv[1], int(argv[2]))
+    elif argv[:1] == ["load"]:
+        _load_main(int(argv[1]))
+    else:
+        for r in run(quick="--quick" in argv):
+            print(r.as_dict())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
