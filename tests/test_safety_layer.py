@@ -16,6 +16,7 @@ from chair_runtime.safety_layer import (
     stopping_progress,
 )
 from common.errors import InputError
+from console.benchmarks.safety_layer import reference_scale, room_scan
 
 CHAIR = ChairParams()
 PARAMS = SafetyLayerParams()
@@ -151,3 +152,18 @@ def test_bad_parameters_are_one_line_errors() -> None:
         SafetyLayerParams(latency_s=-1.0)
     with pytest.raises(InputError, match="step_m"):
         SafetyLayerParams(step_m=0.0)
+
+
+def test_the_vectorised_layer_equals_the_plain_python_reference() -> None:
+    """The benchmark's peer is the oracle: the same four steps in floats, beam by beam."""
+    rng = np.random.default_rng(5)
+    cases = [((CHAIR.v_max, 0.2), room_scan()), ((0.0, CHAIR.w_max), room_scan(ahead_m=0.05))]
+    for _ in range(60):
+        cases.append((tuple(_random_command(rng)), rng.uniform(-2.5, 2.5, (rng.integers(1, 80), 2))))
+    limited = 0
+    for cmd, pts in cases:
+        ours = limit_command(cmd, pts).scale
+        ref = reference_scale(cmd, [tuple(p) for p in pts], chair=CHAIR, params=PARAMS)
+        assert ours == pytest.approx(ref, abs=1e-12), (cmd, ours, ref)
+        limited += ours < 1.0
+    assert limited > 10  # the comparison covers the limiting branch, not only "untouched"

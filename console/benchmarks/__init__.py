@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 BENCH_MODULES: tuple[str, ...] = (
     "console.benchmarks.simulation",
     "console.benchmarks.negotiation",
+    "console.benchmarks.safety_layer",
     "console.benchmarks.localisation",
     "console.benchmarks.camera",
     "console.benchmarks.sensors",
