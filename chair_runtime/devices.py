@@ -11,8 +11,8 @@ Adapters:
 - :class:`EvdevHip` — a Linux joystick or gamepad through ``evdev``, axes chosen by code with a
   deadzone and inversion per axis;
 - :class:`NetworkHip` — a device driver in any language publishing ``UserInput`` /
-  ``AssistantInput`` JSON on ``tandem/<chair_id>/cmd/{user,assistant}_input`` (docs/deployment.md
-  documents the payload), accepted from one configured sender only.
+  ``AssistantInput`` JSON on ``tandem/<chair_id>/cmd/{user,assistant}_input/<sender>``
+  (docs/deployment.md documents the payload), accepted from one configured sender only.
 
 :class:`HipPublisher` puts any device on the wire (≤ 1 kHz) as the user or the assistant and feeds
 the chair's F_d back to devices that render force.
@@ -39,7 +39,8 @@ import numpy.typing as npt
 import yaml
 
 from chair_runtime.periodic import run_periodic
-from chair_runtime.protocol import AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode, key
+from chair_runtime.protocol import (AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode,
+                                    identity_of, key)
 from common.errors import InputError
 
 Role = Literal["user", "assistant"]
@@ -388,12 +389,13 @@ class NetworkHip:
 
     def _on_sample(self, sample: Any) -> None:  # zenoh thread: short, never raising
         try:
+            sender = identity_of(self._name, self.chair_id, str(sample.key_expr))  # who: the key, not the body
             msg = decode(self._name, sample.payload.to_bytes())
         except ProtocolError:
             self.rejected["invalid"] += 1
             return
         with self._lock:
-            if msg.sender != self.sender:
+            if sender != self.sender or msg.sender != sender:
                 self.rejected["other_sender"] += 1
             elif msg.seq <= self._seq:
                 self.rejected["old_seq"] += 1

@@ -155,7 +155,10 @@ def _positive(value: float) -> float:
 
 Hip2 = Annotated[Vec2, AfterValidator(_in_unit_box)]
 Positive = Annotated[Finite, AfterValidator(_positive)]
-SenderId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:@-]+$")]
+IDENTITY_PATTERN = r"^[A-Za-z0-9_.:-][A-Za-z0-9_.:@-]{0,63}$"
+"""A sender id, which is also the last chunk of every console→chair key: no wildcard or separator,
+and no leading ``@`` (zenoh's verbatim chunks, which a ``*`` subscription never matches)."""
+SenderId = Annotated[str, Field(min_length=1, max_length=64, pattern=IDENTITY_PATTERN)]
 Cov3 = Annotated[list[float], Field(min_length=9, max_length=9), AfterValidator(_finite)]
 
 
@@ -318,9 +321,12 @@ class ModeRequest(Message):
 
 
 class TakeOverRequest(Message):
-    """Ask to become the one assistant whose inputs drive HIP2."""
+    """Ask to become the one assistant whose inputs drive HIP2.
+
+    Refused while another assistant is in control, unless ``force`` (logged as a safety event)."""
 
     sender: SenderId
+    force: bool = False
 
 
 class ReleaseRequest(Message):
@@ -458,8 +464,14 @@ class KeySpec:
     reply: type[Message] | None = None
     max_bytes: int = MAX_PAYLOAD_BYTES  # checked before parsing: a flood of big payloads costs no decode
 
-    def key(self, chair_id: str) -> str:
-        return self.template.format(chair_id=chair_id)
+    @property
+    def per_sender(self) -> bool:
+        """Console→chair keys end in the sender: the chair reads who is talking from the key."""
+        return "{sender}" in self.template
+
+    def key(self, chair_id: str, sender: str = "*") -> str:
+        return self.template.format(chair_id=chair_id, sender=sender) if self.per_sender \
+            else self.template.format(chair_id=chair_id)
 
 
 INPUT_MAX_BYTES = 1024
@@ -478,39 +490,64 @@ KEYS: dict[str, KeySpec] = {
     "camera": KeySpec("tandem/{chair_id}/camera", CHAIR_TO_CONSOLE, "10 Hz", CameraFrame, "put", "viewer", control=False),
     "lap": KeySpec("tandem/{chair_id}/lap", CHAIR_TO_CONSOLE, "per lap", LapEvent, "put", "viewer"),
     "alive": KeySpec("tandem/{chair_id}/alive", CHAIR_TO_CONSOLE, "liveliness", None, "liveliness", "viewer"),
-    "assistant_input": KeySpec("tandem/{chair_id}/cmd/assistant_input", CONSOLE_TO_CHAIR, "100 Hz", AssistantInput,
+    "assistant_input": KeySpec("tandem/{chair_id}/cmd/assistant_input/{sender}", CONSOLE_TO_CHAIR, "100 Hz", AssistantInput,
                                "put", "assistant", max_bytes=INPUT_MAX_BYTES),
-    "user_input": KeySpec("tandem/{chair_id}/cmd/user_input", CONSOLE_TO_CHAIR, "100 Hz", UserInput,
+    "user_input": KeySpec("tandem/{chair_id}/cmd/user_input/{sender}", CONSOLE_TO_CHAIR, "100 Hz", UserInput,
                           "put", "assistant", max_bytes=INPUT_MAX_BYTES),
-    "estop": KeySpec("tandem/{chair_id}/cmd/estop", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant", max_bytes=_REQ),
-    "mode": KeySpec("tandem/{chair_id}/srv/mode", CONSOLE_TO_CHAIR, "on request", ModeRequest,
+    "estop": KeySpec("tandem/{chair_id}/cmd/estop/{sender}", CONSOLE_TO_CHAIR, "event", EStop, "put", "assistant", max_bytes=_REQ),
+    "mode": KeySpec("tandem/{chair_id}/srv/mode/{sender}", CONSOLE_TO_CHAIR, "on request", ModeRequest,
                     "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "takeover": KeySpec("tandem/{chair_id}/srv/takeover", CONSOLE_TO_CHAIR, "on request", TakeOverRequest,
+    "takeover": KeySpec("tandem/{chair_id}/srv/takeover/{sender}", CONSOLE_TO_CHAIR, "on request", TakeOverRequest,
                         "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "release": KeySpec("tandem/{chair_id}/srv/release", CONSOLE_TO_CHAIR, "on request", ReleaseRequest,
+    "release": KeySpec("tandem/{chair_id}/srv/release/{sender}", CONSOLE_TO_CHAIR, "on request", ReleaseRequest,
                        "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest,
+    "initial_pose": KeySpec("tandem/{chair_id}/srv/initial_pose/{sender}", CONSOLE_TO_CHAIR, "on request", InitialPoseRequest,
                             "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "recording": KeySpec("tandem/{chair_id}/srv/recording", CONSOLE_TO_CHAIR, "on request", RecordingRequest,
+    "recording": KeySpec("tandem/{chair_id}/srv/recording/{sender}", CONSOLE_TO_CHAIR, "on request", RecordingRequest,
                          "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "train": KeySpec("tandem/{chair_id}/srv/train", CONSOLE_TO_CHAIR, "on request", TrainRequest,
+    "train": KeySpec("tandem/{chair_id}/srv/train/{sender}", CONSOLE_TO_CHAIR, "on request", TrainRequest,
                      "queryable", "assistant", reply=StatusReply, max_bytes=_REQ),
-    "status": KeySpec("tandem/{chair_id}/info/status", CONSOLE_TO_CHAIR, "on request", StatusRequest,
+    "status": KeySpec("tandem/{chair_id}/info/status/{sender}", CONSOLE_TO_CHAIR, "on request", StatusRequest,
                       "queryable", "viewer", reply=StatusReply, max_bytes=_REQ),
-    "map": KeySpec("tandem/{chair_id}/info/map", CONSOLE_TO_CHAIR, "on request", MapRequest,
+    "map": KeySpec("tandem/{chair_id}/info/map/{sender}", CONSOLE_TO_CHAIR, "on request", MapRequest,
                    "queryable", "viewer", reply=MapReply, max_bytes=_REQ),
 }
 
 _CHAIR_ID = r"^[A-Za-z0-9_-]{1,64}$"
 
 
-def key(name: str, chair_id: str) -> str:
-    """The key expression of ``name`` for one chair (``key("state", "arta") == "tandem/arta/state"``)."""
+def key(name: str, chair_id: str, sender: str | None = None) -> str:
+    """The key expression of ``name`` for one chair (``key("state", "arta") == "tandem/arta/state"``).
+
+    Console→chair keys end in the sender (``key("mode", "arta", "ot1") ==
+    "tandem/arta/srv/mode/ot1"``); without one, the ``*`` pattern every sender's key matches (what
+    the chair subscribes to). Under access control each account may only use keys ending in its
+    own name, so that last chunk is who is talking."""
     if name not in KEYS:
         raise ProtocolError(f"unknown key name {name!r}; known: {', '.join(KEYS)}")
     if not re.match(_CHAIR_ID, chair_id):
         raise ProtocolError(f"chair id {chair_id!r} must be 1–64 letters, digits, '_' or '-'")
-    return KEYS[name].key(chair_id)
+    spec = KEYS[name]
+    if sender is None or not spec.per_sender:
+        return spec.key(chair_id)
+    check_identity(sender, where=f"{name}: ")
+    return spec.key(chair_id, sender)
+
+
+def check_identity(sender: str, *, where: str = "") -> str:
+    """``sender`` when it can be a key's last chunk (a sender id), else a ``ProtocolError``."""
+    if not isinstance(sender, str) or not re.fullmatch(IDENTITY_PATTERN, sender):
+        raise ProtocolError(f"{where}sender {str(sender)[:80]!r} must be 1–64 of [A-Za-z0-9_.:@-], not starting with '@'")
+    return sender
+
+
+def identity_of(name: str, chair_id: str, key_expr: str) -> str:
+    """Who sent what arrived on ``key_expr`` for key ``name``: its last chunk, checked to be one
+    sender id (a wildcard or another key's expression is refused with a ``ProtocolError``)."""
+    prefix = KEYS[name].key(chair_id, "")  # the sender is always the last chunk
+    if not key_expr.startswith(prefix):
+        raise ProtocolError(f"{name}: key {key_expr[:120]!r} is not under {prefix}")
+    return check_identity(key_expr[len(prefix):], where=f"{name}: key {key_expr[:120]!r}: ")
 
 
 def encode(message: Message) -> bytes:

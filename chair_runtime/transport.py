@@ -9,6 +9,13 @@ the messages of :mod:`chair_runtime.protocol`, and count what they refuse.
 Security comes from :class:`TransportConfig`: user/password, TLS and an access-control list
 generated from role grants (only the assistant role may put command keys or query the mode and
 training services; viewers only subscribe and read status and map).
+
+Identity comes from the key, not the body: every console→chair key ends in its sender
+(``tandem/<chair>/cmd/assistant_input/<sender>``), the chair listens on ``…/*`` and refuses a
+message whose body ``sender`` is not that last chunk. With accounts the generated ACL lets each
+user put and query only keys ending in its own name, so the sender is the authenticated user
+(and with mutual TLS, also the common name of its certificate). Without accounts it is
+self-declared: any process that reaches the chair can claim any sender.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from chair_runtime.protocol import (
     decode,
     decode_reply,
     encode,
+    identity_of,
     key,
 )
 from common.errors import InputError
@@ -81,6 +89,7 @@ class TlsConfig:
 
 
 Grants = Mapping[str, Mapping[str, tuple[str, ...]]]
+_USER_NAME = r"[A-Za-z0-9_.-][A-Za-z0-9_.@-]{0,63}"  # a sender id too: the last chunk of the user's keys
 OPERATIONS = ("subscribe", "put", "query")
 
 
@@ -137,9 +146,12 @@ class TransportConfig:
             raise InputError(f"transport: mode must be 'peer' or 'client', got {self.mode!r}")
         if (self.user is None) != (self.password is None):
             raise InputError("transport: user and password go together")
+        if self.user is not None and not re.fullmatch(_USER_NAME, self.user):
+            raise InputError(f"transport: user {self.user!r}: user names are 1–64 of [A-Za-z0-9_.@-], not starting with '@'")
         for name, (password, role) in self.users.items():
-            if not re.fullmatch(r"[A-Za-z0-9_.@-]{1,64}", name) or not password or "\n" in password:
-                raise InputError(f"transport: users.{name}: user names are 1–64 of [A-Za-z0-9_.@-], passwords non-empty single-line")
+            if not re.fullmatch(_USER_NAME, name) or not password or "\n" in password:
+                raise InputError(f"transport: users.{name}: user names are 1–64 of [A-Za-z0-9_.@-], not starting "
+                                 "with '@', passwords non-empty single-line")
             if role not in self.roles:
                 raise InputError(f"transport: users.{name}: unknown role {role!r}; roles are {', '.join(self.roles)}")
         for role, grants in self.roles.items():
@@ -166,37 +178,52 @@ class TransportConfig:
         return replace(self, user=user, password=password)
 
     # -- access control ------------------------------------------------------------------------
-    def _expand(self, entry: str, *, where: str) -> str:
+    def _expand(self, entry: str, *, where: str, sender: str = "*") -> str:
+        """A grant's key expression; console→chair keys (and ``{sender}`` in an expression) end in
+        ``sender``: one user's own name, or ``*`` for the chair's declarations to everyone."""
         if entry == "alive":  # consoles watch every chair's token with one wildcard subscriber
             return KEYS["alive"].template.format(chair_id="*")
         if entry in KEYS:
-            return key(entry, self.chair_id)
+            return KEYS[entry].key(self.chair_id, sender)
         if "/" not in entry or not entry.strip() or any(c in entry for c in " #?$"):
             raise InputError(f"transport: {where}: {entry!r} is neither a key name ({', '.join(KEYS)}) nor a key expression")
-        return entry.replace("{chair_id}", self.chair_id)
+        return entry.replace("{chair_id}", self.chair_id).replace("{sender}", sender)
+
+    @property
+    def binds_certificates(self) -> bool:
+        """With mutual TLS a chair's account is only valid with a certificate whose common name
+        is the user name: zenoh's ACL subject then requires both (a password alone, or another
+        account's certificate with it, gets no permission at all)."""
+        return bool(self.users) and self.tls is not None and self.tls.enable_mtls
 
     def access_control(self) -> dict[str, Any] | None:
-        """Zenoh's ``access_control`` section for this chair, or None without accounts."""
+        """Zenoh's ``access_control`` section for this chair, or None without accounts.
+
+        One subject per user (its user name, and with :attr:`binds_certificates` its certificate's
+        common name too). Ingress puts and queries are allowed only on keys ending in the user's
+        own name, so the key a message arrives on says who sent it; the chair's declarations
+        (egress) cover every sender's key."""
         if not self.users:
             return None
         rules, subjects, policies = [], [], []
-        for role, grants in self.roles.items():
-            members = sorted(u for u, (_, r) in self.users.items() if r == role)
-            if not members:
-                continue
-            subjects.append({"id": f"role:{role}", "usernames": members})
+        for user, (_, role) in sorted(self.users.items()):
+            subject: dict[str, Any] = {"id": f"user:{user}", "usernames": [user]}
+            if self.binds_certificates:
+                subject["cert_common_names"] = [user]
             ids = []
-            for op, entries in grants.items():
-                exprs = sorted({self._expand(e, where=f"roles.{role}.{op}") for e in entries})
-                if not exprs:
-                    continue
+            for op, entries in self.roles[role].items():
                 for flow, messages in _ACL_MESSAGES[op].items():
-                    rule_id = f"{role}:{op}:{flow}"
+                    who = user if flow == "ingress" else "*"
+                    exprs = sorted({self._expand(e, where=f"roles.{role}.{op}", sender=who) for e in entries})
+                    if not exprs:
+                        continue
+                    rule_id = f"{user}:{op}:{flow}"
                     rules.append({"id": rule_id, "permission": "allow", "flows": [flow],
                                   "messages": messages, "key_exprs": exprs})
                     ids.append(rule_id)
             if ids:
-                policies.append({"rules": ids, "subjects": [f"role:{role}"]})
+                subjects.append(subject)
+                policies.append({"rules": ids, "subjects": [subject["id"]]})
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}
 
@@ -410,27 +437,28 @@ INTAKE_DEPTH = 64
 
 
 class _Intake:
-    """One key's bounded, drop-oldest queue of ``(arrival time, payload)``, drained by its own thread.
+    """One key's bounded, drop-oldest queue of ``(arrival time, sender from the key, payload)``,
+    drained by its own thread.
 
     Why: decoding (JSON, validation) must not run on zenoh's network thread, where a slow or flooded
     key would delay every other key behind it; and the arrival time, not the decode time, is what
     tells the watchdogs how fresh an input is."""
 
-    def __init__(self, name: str, handle: Callable[[float, bytes], None]) -> None:
+    def __init__(self, name: str, handle: Callable[[float, str, bytes], None]) -> None:
         self.name = name
         self._handle = handle
-        self._items: collections.deque[tuple[float, bytes]] = collections.deque(maxlen=INTAKE_DEPTH)
+        self._items: collections.deque[tuple[float, str, bytes]] = collections.deque(maxlen=INTAKE_DEPTH)
         self._cond = threading.Condition()
         self._closed = False
         self.dropped = 0
         self._thread = threading.Thread(target=self._run, name=f"tandem-intake-{name}", daemon=True)
         self._thread.start()
 
-    def push(self, arrival_t: float, payload: bytes) -> None:
+    def push(self, arrival_t: float, payload: bytes, sender: str = "") -> None:
         with self._cond:
             if len(self._items) == INTAKE_DEPTH:
                 self.dropped += 1
-            self._items.append((arrival_t, payload))
+            self._items.append((arrival_t, sender, payload))
             self._cond.notify()
 
     def _run(self) -> None:
@@ -441,8 +469,8 @@ class _Intake:
                     return
                 batch = list(self._items)
                 self._items.clear()
-            for arrival_t, payload in batch:
-                self._handle(arrival_t, payload)
+            for arrival_t, sender, payload in batch:
+                self._handle(arrival_t, sender, payload)
 
     def close(self) -> None:
         with self._cond:
@@ -467,11 +495,12 @@ class _Link:
         self._intakes: list[_Intake] = []
         self._session: zenoh.Session | None = None
         self._handles: list[Any] = []  # every subscriber / queryable / token: dropped ones stop
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self.rejected: collections.Counter[str] = collections.Counter()
         self.received: collections.Counter[str] = collections.Counter()
         self.callback_errors: collections.Counter[str] = collections.Counter()
+        self.forged: collections.Counter[str] = collections.Counter()  # body sender ≠ the key's
         self.last_rejection: dict[str, str] = {}
 
     # -- lifetime --------------------------------------------------------------------------------
@@ -507,8 +536,18 @@ class _Link:
             raise TransportError("link is not open (use it as a context manager)")
         return self._session
 
-    def key(self, name: str) -> str:
-        return key(name, self.config.chair_id)
+    def key(self, name: str, sender: str | None = None) -> str:
+        """``name``'s key for this link's chair; console→chair keys end in ``sender`` (None: ``*``)."""
+        return key(name, self.config.chair_id, sender)
+
+    def _forged(self, name: str, key_expr: str, message: Message, sender: str) -> str:
+        """Why the body's ``sender`` is not the key's (``sender``), refused and counted; "" when it is."""
+        if getattr(message, "sender", sender) == sender:
+            return ""
+        why = f"{name}: sender {message.sender!r} in the body is not the key's {sender!r} ({key_expr})"
+        self._reject(name, why)
+        self._count(self.forged, name)
+        return why
 
     # -- counting, never raising into zenoh ---------------------------------------------------
     def _reject(self, name: str, reason: str) -> None:
@@ -534,13 +573,23 @@ class _Link:
         spec = self._spec(name, kind="put", direction=self._publishes)
         if not isinstance(message, spec.model):
             raise TransportError(f"{name} carries {spec.model.__name__}, got {type(message).__name__}")
-        pub = self._publishers.get(name)
+        sender = self._sender_of(name, message) if spec.per_sender else None
+        pub = self._publishers.get((name, sender))
         if pub is None:
             cc = zenoh.CongestionControl.BLOCK if spec.control else zenoh.CongestionControl.DROP
             prio = zenoh.Priority.REAL_TIME if spec.control else zenoh.Priority.DATA
-            pub = self.session.declare_publisher(self.key(name), congestion_control=cc, priority=prio)
-            self._publishers[name] = pub
+            pub = self.session.declare_publisher(self.key(name, sender), congestion_control=cc, priority=prio)
+            self._publishers[(name, sender)] = pub
         pub.put(encode(message))
+
+    def _sender_of(self, name: str, message: Message) -> str:
+        """The key's last chunk for ``message``: its sender, which must be this link's user if it has one."""
+        sender = str(getattr(message, "sender"))
+        user = self.config.user
+        if user is not None and sender != user:
+            raise TransportError(f"{name}: sender {sender!r} is not this link's user {user!r}: "
+                                 "a console with an account speaks only as that account")
+        return sender
 
     def subscribe(self, name: str, callback: Callable[..., None], *, stamped: bool = False) -> zenoh.Subscriber:
         """Deliver every valid message on ``name`` to ``callback`` — ``callback(message)``, or with
@@ -550,16 +599,23 @@ class _Link:
         stamps the arrival and queues the bytes (:data:`INTAKE_DEPTH` per key, oldest dropped and
         counted in ``dropped[name]``); the key's own thread decodes and calls back, so the callback
         must still be short (pass a :class:`Latest` or :class:`Inbox`). Invalid payloads are counted
-        in ``rejected[name]``; a raising callback in ``callback_errors[name]``."""
+        in ``rejected[name]``; a raising callback in ``callback_errors[name]``.
+
+        On a console→chair key every sender's messages arrive (``…/*``) and ``message.sender`` is
+        the key's last chunk: a body naming anyone else is refused and counted in ``forged[name]``,
+        so under access control it is the authenticated user."""
         other = CONSOLE_TO_CHAIR if self._publishes == CHAIR_TO_CONSOLE else CHAIR_TO_CONSOLE
         spec = self._spec(name, kind="put", direction=other)
         limit = spec.max_bytes
+        chair_id = self.config.chair_id
 
-        def handle(arrival_t: float, payload: bytes) -> None:
+        def handle(arrival_t: float, sender: str, payload: bytes) -> None:
             try:
                 message = decode(name, payload)
             except ProtocolError as exc:
                 self._reject(name, str(exc))
+                return
+            if spec.per_sender and self._forged(name, self.key(name, sender), message, sender):
                 return
             self._count(self.received, name)
             try:
@@ -577,7 +633,14 @@ class _Link:
             if len(payload) > limit:  # by length alone: a near-limit flood is never copied or parsed
                 self._reject(name, f"{name}: payload of {len(payload)} B exceeds {limit} B")
                 return
-            intake.push(arrival_t, payload.to_bytes())
+            sender = ""
+            if spec.per_sender:
+                try:
+                    sender = identity_of(name, chair_id, str(sample.key_expr))
+                except ProtocolError as exc:  # a wildcard put, or a sender no key may carry
+                    self._reject(name, str(exc))
+                    return
+            intake.push(arrival_t, payload.to_bytes(), sender)
 
         sub = self.session.declare_subscriber(self.key(name), on_sample)
         self._handles.append(sub)
@@ -607,11 +670,17 @@ class ChairLink(_Link):
 
     def serve(self, name: str, handler: Callable[[Message], Message]) -> zenoh.Queryable:
         """Answer queries on ``name`` with ``handler(request) -> reply`` (runs on a zenoh thread:
-        keep it short). An invalid request gets an error reply with the reason, and is counted."""
+        keep it short). An invalid request gets an error reply with the reason, and is counted.
+
+        Queries from every sender arrive (``…/*``); ``request.sender`` is the key's last chunk (a
+        body naming anyone else is refused, counted in ``forged[name]``)."""
         spec = self._spec(name, kind="queryable", direction=CONSOLE_TO_CHAIR)
+        chair_id = self.config.chair_id
 
         def on_query(query: zenoh.Query) -> None:
+            key_expr = str(query.key_expr)
             try:
+                sender = identity_of(name, chair_id, key_expr)
                 if query.payload is not None:
                     check_size(len(query.payload), spec.max_bytes, where=f"{name}: ")
                 payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -619,6 +688,10 @@ class ChairLink(_Link):
             except ProtocolError as exc:
                 self._reject(name, str(exc))
                 query.reply_err(str(exc).encode())
+                return
+            forged = self._forged(name, key_expr, request, sender)
+            if forged:
+                query.reply_err(forged.encode())
                 return
             self._count(self.received, name)
             try:
@@ -689,7 +762,7 @@ class ConsoleLink(_Link):
             raise TransportError(f"{name} takes {spec.model.__name__}, got {type(request).__name__}")
         if not (math.isfinite(timeout_s) and timeout_s > 0):
             raise TransportError(f"query timeout must be > 0 s, got {timeout_s}")
-        replies = self.session.get(self.key(name), payload=encode(request), timeout=timeout_s,
+        replies = self.session.get(self.key(name, self._sender_of(name, request)), payload=encode(request), timeout=timeout_s,
                                    congestion_control=zenoh.CongestionControl.BLOCK)
         errors = []
         for reply in replies:  # ends when the query completes or times out

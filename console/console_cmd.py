@@ -39,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--chair-id", default=None,
                    help="which chair to start on (default: the config's, else the only or first one reachable)")
     p.add_argument("--config", metavar="FILE", help="transport YAML with this console's user/password and TLS")
-    p.add_argument("--sender", default="console", help="this assistant's id at the chair (default console)")
+    p.add_argument("--sender", default=None,
+                   help="this assistant's id at the chair (default: the --config's user, else console)")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="web port (default 8080)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
@@ -125,7 +126,9 @@ class DeviceRig:
         from chair_runtime.devices import HipPublisher
 
         for role, device in self.devices.items():
-            sender = self.app.sender if role == "assistant" else f"{self.app.sender}-user"
+            # with an account every key ends in its user name: the user device speaks as it too
+            own = self.app.transport.user is not None
+            sender = self.app.sender if role == "assistant" or own else f"{self.app.sender}-user"
             if role == "assistant":  # the gamepad speaks as this console: its take-over covers it
                 print(self.app.take_over(), flush=True)
             pub = HipPublisher(self.app.link, device, role, sender=sender, rate_hz=self.rate_hz)

@@ -246,7 +246,7 @@ def test_a_foreign_driver_json_payload_is_a_network_device_bound_by_sender(links
     now = [100.0]
     dev = NetworkHip(chair.session, CHAIR, "assistant", sender="falcon-1", timeout_s=0.1, clock=lambda: now[0])
     assert isinstance(dev, HipDevice) and dev.read() is None
-    k = f"tandem/{CHAIR}/cmd/assistant_input"
+    k = f"tandem/{CHAIR}/cmd/assistant_input/falcon-1"  # the sender is the key's last chunk
 
     def driver(sender: str, seq: int, hip: str) -> bytes:  # what a C or Rust driver writes by hand
         return ('{"schema":"tandem.AssistantInput","version":1,"data":{"t":1.5,"sender":"%s","seq":%d,'
@@ -254,10 +254,11 @@ def test_a_foreign_driver_json_payload_is_a_network_device_bound_by_sender(links
 
     try:
         assert _until(lambda: dev.received > 0, send=lambda: console.session.put(k, driver("falcon-1", 7, "[0.25,-0.5]")))
-        console.session.put(k, driver("falcon-2", 8, "[0.9,0.9]"))  # another device: not bound
+        console.session.put(k.replace("falcon-1", "falcon-2"), driver("falcon-2", 8, "[0.9,0.9]"))  # another device: not bound
+        console.session.put(k.replace("falcon-1", "falcon-2"), driver("falcon-1", 9, "[0.9,0.9]"))  # a body that lies
         console.session.put(k, driver("falcon-1", 8, "[1.5,0.0]"))  # outside [-1, 1]²
         console.session.put(k, driver("falcon-1", 3, "[0.9,0.9]"))  # older seq: a reorder
-        assert _until(lambda: dev.rejected["other_sender"] and dev.rejected["invalid"] and dev.rejected["old_seq"])
+        assert _until(lambda: dev.rejected["other_sender"] == 2 and dev.rejected["invalid"] and dev.rejected["old_seq"])
         assert dev.received == 1
         r = dev.read()
         np.testing.assert_allclose(r.pos, [0.25, -0.5])

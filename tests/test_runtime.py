@@ -204,13 +204,13 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
                                                                               console: ConsoleLink) -> None:
     rng = np.random.default_rng(7)
     good = {"assistant_input": _assist(1), "estop": p.EStop(sender="ot1", engaged=False),
-            "user_input": p.UserInput(t=0.0, sender="rig", seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
+            "user_input": p.UserInput(t=0.0, sender="ot1", seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
     for name, msg in good.items():  # the chair's subscribers are known before the flood
         assert _until(lambda: runtime.link.received[name] > 0, send=lambda: console.publish(name, msg))
     valid = json.loads(p.encode(good["assistant_input"]))
     n = 10_000
     for name in good:
-        k = console.key(name)
+        k = console.key(name, "ot1")
         for i in range(n):
             if i % 3 == 0:
                 payload = rng.integers(0, 256, 1 + i % 50, dtype=np.uint8).tobytes()
@@ -249,7 +249,7 @@ def test_without_credentials_a_session_cannot_move_the_chair(port: int, tmp_path
                 anon.publish("estop", p.EStop(sender="anon"))
         with console("rs1", "view-pw") as viewer:  # watches, cannot command
             assert viewer.wait_for_chair(timeout_s=5.0)
-            assert _ask(viewer, "status", p.StatusRequest()).controller == SIM_ASSISTANT
+            assert _ask(viewer, "status", p.StatusRequest(sender="rs1")).controller == SIM_ASSISTANT
             with pytest.raises(QueryTimeout):
                 viewer.query("takeover", p.TakeOverRequest(sender="rs1"), timeout_s=0.3)
             for seq in range(1, 30):

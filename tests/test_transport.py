@@ -75,19 +75,23 @@ def test_chair_without_endpoints_listens_on_loopback_only() -> None:
         assert json.loads(zc.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
-def test_acl_allows_commands_only_for_the_assistant_role() -> None:
+def test_acl_allows_commands_only_for_the_assistant_role_and_only_under_its_own_name() -> None:
     acl = TransportConfig(chair_id="arta", users=USERS).access_control()
     assert acl is not None and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
-    put_in = rules["assistant:put:ingress"]
-    assert put_in["messages"] == ["put"] and "tandem/arta/cmd/assistant_input" in put_in["key_exprs"]
-    assert rules["assistant:put:egress"]["messages"] == ["declare_subscriber"]  # SPEC §6
-    assert "tandem/arta/srv/mode" in rules["assistant:query:ingress"]["key_exprs"]
-    assert not any(r.startswith("viewer:put") for r in rules)
-    assert "tandem/arta/srv/mode" not in rules["viewer:query:ingress"]["key_exprs"]
-    assert "tandem/arta/info/status" in rules["viewer:query:ingress"]["key_exprs"]
-    assert "tandem/arta/state" in rules["viewer:subscribe:egress"]["key_exprs"]
-    assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {"role:viewer": ["rs1"], "role:assistant": ["ot1"]}
+    put_in = rules["ot1:put:ingress"]
+    # an account may put and query only the keys that end in its own name: the key says who sent it
+    assert put_in["messages"] == ["put"] and "tandem/arta/cmd/assistant_input/ot1" in put_in["key_exprs"]
+    assert all(k.endswith("/ot1") for k in put_in["key_exprs"] + rules["ot1:query:ingress"]["key_exprs"])
+    assert rules["ot1:put:egress"]["messages"] == ["declare_subscriber"]  # SPEC §6
+    assert "tandem/arta/cmd/assistant_input/*" in rules["ot1:put:egress"]["key_exprs"]  # the chair's subscriber
+    assert "tandem/arta/srv/mode/ot1" in rules["ot1:query:ingress"]["key_exprs"]
+    assert not any(r.startswith("rs1:put") for r in rules)
+    assert not any("/srv/" in k for k in rules["rs1:query:ingress"]["key_exprs"])
+    assert "tandem/arta/info/status/rs1" in rules["rs1:query:ingress"]["key_exprs"]
+    assert "tandem/arta/state" in rules["rs1:subscribe:egress"]["key_exprs"]
+    assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {"user:rs1": ["rs1"], "user:ot1": ["ot1"]}
+    assert not any("cert_common_names" in s for s in acl["subjects"])  # no mutual TLS: nothing to bind
 
 
 def test_credentials_file_is_private_and_removed_after_open() -> None:
@@ -112,7 +116,8 @@ def test_from_file_reads_users_roles_and_tls(tmp_path: Path) -> None:
     assert cfg.listen == ("tls/0.0.0.0:7447",) and cfg.users["ot1"] == ("s1", "assistant")
     assert cfg.tls is not None and cfg.tls.root_ca_certificate == str(tmp_path / "ca.pem") and cfg.tls.enable_mtls
     rules = {r["id"]: r for r in cfg.access_control()["rules"]}
-    assert rules["viewer:subscribe:egress"]["key_exprs"] == ["tandem/arta/scan", "tandem/arta/state"]
+    assert rules["rs1:subscribe:egress"]["key_exprs"] == ["tandem/arta/scan", "tandem/arta/state"]
+    assert rules["ot1:put:ingress"]["key_exprs"] == ["tandem/arta/cmd/assistant_input/ot1"]
     with cfg.zenoh_config() as zc:
         assert json.loads(zc.get_json("transport/link/tls/enable_mtls")) is True
         assert json.loads(zc.get_json("transport/link/tx/lease")) == 1000
@@ -172,9 +177,13 @@ def test_queries_answer_reject_and_time_out(chair: ChairLink, console: ConsoleLi
     assert reply.ok and reply.assist == p.AssistSource.LEARNED and reply.feedback == p.Feedback.NONE
 
     # an invalid request gets an error reply naming why, and is counted on the chair
-    raw = list(console.session.get(console.key("mode"), payload=b"{not json", timeout=2.0))
+    raw = list(console.session.get(console.key("mode", "ot1"), payload=b"{not json", timeout=2.0))
     assert len(raw) == 1 and raw[0].err is not None and "not JSON" in raw[0].err.payload.to_string()
     assert chair.rejected["mode"] == 1
+    # a wildcard in the sender's place is nobody: refused before the payload is read
+    raw = list(console.session.get(console.key("mode"), payload=p.encode(req), timeout=2.0))
+    assert len(raw) == 1 and raw[0].err is not None and "sender '*'" in raw[0].err.payload.to_string()
+    assert chair.rejected["mode"] == 2
 
     def broken(_: p.Message) -> p.Message:
         raise RuntimeError("disk full")
@@ -202,7 +211,7 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
         chair.subscribe(name, slot)
     good = {
         "assistant_input": _assist(1),
-        "user_input": p.UserInput(t=0.0, sender="user", seq=1, hip=[0.1, 0.1], hip_vel=[0.0, 0.0]),
+        "user_input": p.UserInput(t=0.0, sender="ot1", seq=1, hip=[0.1, 0.1], hip_vel=[0.0, 0.0]),
         "estop": p.EStop(sender="ot1"),
     }
     for name in slots:  # make sure the chair's subscriber is known before flooding
@@ -211,7 +220,7 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
     bad_values = [1e999, -1e999, 2.0, -1.5, None, "x", [], [float("nan")] * 2]
     n = 10_000
     for name in slots:
-        k = console.key(name)
+        k = console.key(name, "ot1")
         for i in range(n):
             kind = i % 4
             if kind == 0:
@@ -252,7 +261,8 @@ def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
         chair.subscribe("assistant_input", inbox)
         chair.serve("mode", lambda r: p.StatusReply(ok=True, assist=r.assist))
         chair.serve("status", lambda r: p.StatusReply(ok=True, chair_id="arta"))
-        mode = p.ModeRequest(sender="x", assist=p.AssistSource.HUMAN, feedback=p.Feedback.HAPTIC)
+        def mode(sender: str) -> p.ModeRequest:
+            return p.ModeRequest(sender=sender, assist=p.AssistSource.HUMAN, feedback=p.Feedback.HAPTIC)
 
         def console(user: str | None, password: str | None) -> ConsoleLink:
             return ConsoleLink(TransportConfig.loopback("arta", connect_port=port, user=user, password=password))
@@ -271,9 +281,9 @@ def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
             state: Latest[p.ChairState] = Latest()
             viewer.subscribe("state", state)
             assert _until(lambda: state.count > 0, send=lambda: chair.publish("state", _state(1)))
-            assert _ask(viewer, "status", p.StatusRequest()).ok
+            assert _ask(viewer, "status", p.StatusRequest(sender="rs1")).ok
             with pytest.raises(QueryTimeout):
-                viewer.query("mode", mode, timeout_s=0.3)
+                viewer.query("mode", mode("rs1"), timeout_s=0.3)
             for seq in range(20):
                 viewer.publish("assistant_input", _assist(seq, "rs1"))
 
@@ -281,5 +291,70 @@ def test_acl_lets_only_the_assistant_command_the_chair(port: int) -> None:
         with console("ot1", "assist-pw") as assistant:
             assert assistant.wait_for_chair(timeout_s=5.0)
             assert _until(lambda: len(inbox) > 0, send=lambda: assistant.publish("assistant_input", _assist(1)))
-            assert _ask(assistant, "mode", mode).ok
+            assert _ask(assistant, "mode", mode("ot1")).ok
         assert {m.sender for m in inbox.drain()} == {"ot1"}
+
+
+# --- identity: the sender is the key's last chunk ---------------------------------------------------
+
+
+def _raw_put(link: ConsoleLink, key_sender: str | None, message: p.Message) -> None:
+    """A put as a hand-written driver or an attacker makes it: any key, any body (same priority and
+    congestion control for every put of a test, so they arrive in the order sent)."""
+    link.session.put(link.key("assistant_input", key_sender), p.encode(message),
+                     congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
+
+
+def test_a_body_naming_another_sender_than_its_key_is_refused_and_counted(chair: ChairLink, console: ConsoleLink) -> None:
+    inbox: Inbox[p.AssistantInput] = Inbox()
+    chair.subscribe("assistant_input", inbox)
+    assert _until(lambda: len(inbox) > 0, send=lambda: _raw_put(console, "ot2", _assist(0, "ot2")))
+    inbox.drain()
+    _raw_put(console, "ot2", _assist(1, "ot1"))  # ot2's key, a body claiming ot1
+    _raw_put(console, None, _assist(2, "ot1"))  # a wildcard where the sender goes
+    _raw_put(console, "ot2", _assist(3, "ot2"))  # once this lands, the two before it have too
+    first = inbox.get(timeout_s=5.0)
+    assert first is not None and (first.sender, first.seq) == ("ot2", 3)
+    assert chair.forged["assistant_input"] == 1 and chair.rejected["assistant_input"] == 2
+    chair.serve("takeover", lambda r: p.StatusReply(ok=True, controller=r.sender))
+    assert _ask(console, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
+    raw = list(console.session.get(console.key("takeover", "ot2"), payload=p.encode(p.TakeOverRequest(sender="ot1")),
+                                   timeout=2.0))
+    assert len(raw) == 1 and raw[0].err is not None and "not the key's 'ot2'" in raw[0].err.payload.to_string()
+    assert chair.forged["takeover"] == 1
+
+
+def test_under_acl_an_account_cannot_put_or_query_as_another(port: int) -> None:
+    users = {"ot1": ("pw1", "assistant"), "ot2": ("pw2", "assistant")}
+    with ChairLink(TransportConfig.loopback("arta", listen_port=port, users=users)) as chair:
+        inbox: Inbox[p.AssistantInput] = Inbox()
+        chair.subscribe("assistant_input", inbox)
+        chair.serve("takeover", lambda r: p.StatusReply(ok=True, controller=r.sender))
+        with ConsoleLink(TransportConfig.loopback("arta", connect_port=port, user="ot2", password="pw2")) as ot2:
+            assert ot2.wait_for_chair(timeout_s=5.0)
+            with pytest.raises(TransportError, match="not this link's user 'ot2'"):
+                ot2.publish("assistant_input", _assist(1, "ot1"))
+            with pytest.raises(TransportError, match="not this link's user 'ot2'"):
+                ot2.query("takeover", p.TakeOverRequest(sender="ot1"), timeout_s=1.0)
+            assert _until(lambda: len(inbox) > 0, send=lambda: _raw_put(ot2, "ot2", _assist(0, "ot2")))
+            inbox.drain()
+            _raw_put(ot2, "ot1", _assist(5, "ot1"))  # ot1's key: zenoh's ACL drops it at the chair
+            _raw_put(ot2, None, _assist(6, "ot1"))  # a wildcard key: not within ot2's keys either
+            _raw_put(ot2, "ot2", _assist(7, "ot1"))  # its own key, ot1 in the body: forged
+            _raw_put(ot2, "ot2", _assist(8, "ot2"))
+            first = inbox.get(timeout_s=5.0)
+            assert first is not None and (first.sender, first.seq) == ("ot2", 8)
+            assert chair.forged["assistant_input"] == 1 and chair.rejected["assistant_input"] == 1
+            assert _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2")).controller == "ot2"
+            for sender in ("ot1", None):  # another's or a wildcard query never reaches the chair
+                body = p.encode(p.TakeOverRequest(sender="ot1"))
+                assert list(ot2.session.get(ot2.key("takeover", sender), payload=body, timeout=0.5)) == []
+            assert chair.received["takeover"] == 1
+
+
+@pytest.mark.parametrize("name", ["@ot1", "a/b", "a*", "", "x" * 65])
+def test_user_names_must_be_usable_as_a_key_chunk(name: str) -> None:
+    with pytest.raises(InputError, match="user"):
+        TransportConfig(chair_id="arta", users={name: ("pw", "assistant")})
+    with pytest.raises(InputError, match="user"):
+        TransportConfig(chair_id="arta", user=name, password="pw")

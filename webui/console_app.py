@@ -128,9 +128,13 @@ class ConsoleApp:
     with ``transport.chair_id``; :meth:`switch_chair` (the Chair dropdown) moves it to another."""
 
     def __init__(self, transport: TransportConfig, *, host: str = "127.0.0.1", port: int = 8080,
-                 sender: str = "console", connect_timeout_s: float = 30.0) -> None:
+                 sender: str | None = None, connect_timeout_s: float = 30.0) -> None:
+        # The chair knows a console by the sender its keys end in; with an account, that is the account.
+        if transport.user is not None and sender not in (None, transport.user):
+            raise InputError(f"console: sender {sender!r} must be the account's user {transport.user!r}: "
+                             "a console with an account speaks only as that account")
         self.transport = transport
-        self.host, self.port, self.sender = host, port, sender
+        self.host, self.port, self.sender = host, port, sender or transport.user or "console"
         self.connect_timeout_s = connect_timeout_s
         self.feed: ChairFeed | None = None
         self.server: viser.ViserServer | None = None
