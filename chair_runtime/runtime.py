@@ -27,6 +27,7 @@ advances everything one I/O period in the simulator's order, for the equivalence
 from __future__ import annotations
 
 import base64
+import logging
 import math
 import re
 import threading
@@ -77,7 +78,7 @@ from chair_runtime.protocol import (
     UserInput,
 )
 from chair_runtime.recording import SessionWriter
-from chair_runtime.safety import SafetyDecision, SafetySupervisor
+from chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import (
     SessionConfig,
@@ -99,6 +100,7 @@ SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the su
 SIM_USER = "sim-user"
 COMMAND_KEYS = ("assistant_input", "user_input", "estop")
 _PARTICLES_SHOWN = 500
+_log = logging.getLogger("tandem.safety")
 _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
@@ -155,7 +157,7 @@ class SafetyEvent:
     """A transition of the safety state, stamped with the runtime clock (s since start)."""
 
     t: float
-    kind: str  # assistant_released | assistant_engaged | chair_stopped | chair_moving
+    kind: str  # assistant_released | assistant_engaged | chair_stopped | chair_moving | takeover_forced
     controller: str | None
     reason: str
 
@@ -211,7 +213,7 @@ class ChairRuntime:
                                             rng=rngs["localisation"])
         self.control = ControlStep(laps=laps)
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
-                                       user_timeout_s=config.user_timeout_s)
+                                       user_timeout_s=config.user_timeout_s, yielding=(SIM_ASSISTANT,))
         self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
         self.control_stats = PeriodStats(PHYSICS_DT)
         self.events: deque[SafetyEvent] = deque(maxlen=1000)
@@ -422,6 +424,7 @@ class ChairRuntime:
                 self.last_user_input_t = t
 
     def _on_estop(self, msg: EStop) -> None:
+        """Anyone may stop the chair; only the controller (while there is one) may reset it."""
         with self._lock:
             if msg.engaged:
                 self.safety.estop(msg.sender, msg.reason)
@@ -593,6 +596,8 @@ class ChairRuntime:
             counters[f"rejected_{name}"] = int(n)
         for name, n in self.link.dropped.items():
             counters[f"dropped_{name}"] = int(n)
+        for name, n in self.link.forged.items():
+            counters[f"forged_{name}"] = int(n)
         p50, p99 = self.haptic_stats.percentiles()
         if math.isfinite(p99):
             counters["haptic_period_err_p50_us"] = round(p50 * 1e6)
@@ -644,8 +649,15 @@ class ChairRuntime:
     def _serve_map(self, _: MapRequest) -> MapReply:
         return MapReply.from_grid(self.grid)
 
+    def _refused(self, sender: str, what: str) -> StatusReply | None:
+        """The refusal when another assistant is in control (only the controller changes what the
+        chair does), else None."""
+        with self._lock:
+            why = self.safety.refusal(sender, what)
+        return self.status(False, why) if why else None
+
     def _serve_mode(self, req: ModeRequest) -> StatusReply:
-        return self.set_mode(req.assist, req.feedback)
+        return self._refused(req.sender, "change the mode") or self.set_mode(req.assist, req.feedback)
 
     def set_mode(self, assist: AssistSource, feedback: Feedback) -> StatusReply:
         """Switch who may hold HIP₂ and what the user's device renders (the haptic loop follows on
@@ -661,9 +673,20 @@ class ChairRuntime:
         return self.status(True, f"assist {assist.value}, feedback {feedback.value}")
 
     def _serve_takeover(self, req: TakeOverRequest) -> StatusReply:
+        """Refused while another assistant is in control, unless forced: then logged as a safety
+        event (``takeover_forced``) and a warning, and counted."""
+        t = self.now()
         with self._lock:
             before = self.safety.controller
-            self.safety.take_over(req.sender, self.now())
+            outcome = self.safety.take_over(req.sender, t, force=req.force)
+        if not outcome:
+            return self.status(False, f"{before} is in control: {req.sender} may take over only by forcing it "
+                                      "(an explicit override, logged)")
+        if outcome is TakeOver.FORCED:
+            why = f"{req.sender} forced a take-over from {before}"
+            self.events.append(SafetyEvent(t, "takeover_forced", req.sender, why))
+            _log.warning("chair %s: %s", self.chair_id, why)
+            return self.status(True, f"{why} (override logged)")
         return self.status(True, f"{req.sender} took over from {before or 'nobody'}")
 
     def _serve_release(self, req: ReleaseRequest) -> StatusReply:
@@ -677,6 +700,9 @@ class ChairRuntime:
     def _serve_initial_pose(self, req: InitialPoseRequest) -> StatusReply:
         """rviz's "2D Pose Estimate": handed to the chair loop, which owns the localiser, and applied
         before its next scan (a zenoh thread must not step the filter under the loop's feet)."""
+        refused = self._refused(req.sender, "set the initial pose")
+        if refused is not None:
+            return refused
         if self.localiser is None:
             return self.status(False, "no localiser running: the pose is ground truth")
         cov = np.diag([req.std_xy ** 2, req.std_xy ** 2, req.std_yaw ** 2])
@@ -685,6 +711,9 @@ class ChairRuntime:
         return self.status(True, f"initial pose set to {req.pose}")
 
     def _serve_recording(self, req: RecordingRequest) -> StatusReply:
+        refused = self._refused(req.sender, f"{req.action} a recording")
+        if refused is not None:
+            return refused
         return self.start_recording(req.label) if req.action == "start" else self.stop_recording()
 
     def start_recording(self, label: str = "") -> StatusReply:
@@ -711,6 +740,9 @@ class ChairRuntime:
         return self.status(True, f"recorded {self.last_recording}")
 
     def _serve_train(self, req: TrainRequest) -> StatusReply:
+        refused = self._refused(req.sender, "train a policy")
+        if refused is not None:
+            return refused
         if self._training is not None and self._training.is_alive():
             return self.status(False, "already training")
         if req.recording == "last":

@@ -8,14 +8,20 @@ times and the same code runs in the simulator and on the chair:
 - the user's input older than ``user_timeout_s`` (80 ms) → the chair stops;
 - an E-stop latches until an explicit reset;
 - only the assistant who took over explicitly drives HIP2; anyone else's inputs are rejected
-  and counted.
+  and counted;
+- while an assistant is in control, another may take over only by forcing it (an explicit
+  override the runtime logs), and only the controller may change what the chair does (mode,
+  recording, training, initial pose, E-stop reset); anyone may engage the E-stop.
+
+Senders are identities the transport vouches for (the key a message came on), never a body field.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -67,13 +73,29 @@ class SafetyDecision:
     counters: Mapping[str, int] = field(default_factory=dict)
 
 
+class TakeOver(enum.Enum):
+    """How a take-over went; true unless refused."""
+
+    TAKEN = "taken"
+    FORCED = "forced"  # from another assistant in control: the override the runtime logs
+    REFUSED = "refused"
+
+    def __bool__(self) -> bool:
+        return self is not TakeOver.REFUSED
+
+
 class SafetySupervisor:
     """The chair's safety state machine. Feed it every input with its arrival time; ask
-    ``decide(t)`` once per control tick."""
+    ``decide(t)`` once per control tick.
 
-    def __init__(self, *, assistant_timeout_s: float = 0.15, user_timeout_s: float = 0.08) -> None:
+    ``yielding``: controllers anyone may take over from without forcing (the simulated assistant,
+    which holds HIP2 only until a person asks for it)."""
+
+    def __init__(self, *, assistant_timeout_s: float = 0.15, user_timeout_s: float = 0.08,
+                 yielding: Iterable[str] = ()) -> None:
         self._assistant = Watchdog(assistant_timeout_s)
         self._user = Watchdog(user_timeout_s)
+        self._yielding = frozenset(yielding)
         self._controller: str | None = None
         self._last_seq: dict[tuple[str, str], int] = {}
         self._estop_reason: str | None = None
@@ -85,12 +107,25 @@ class SafetySupervisor:
     def controller(self) -> str | None:
         return self._controller
 
-    def take_over(self, sender: str, t: float) -> bool:
-        """Make ``sender`` the one assistant in control. Explicit, so it always succeeds; the
-        previous controller's later inputs are rejected. The new controller's watchdog starts
-        stale: HIP2 stays released until its first input arrives."""
+    def _held_by_other(self, sender: str) -> bool:
+        holder = self._controller
+        return holder is not None and holder != sender and holder not in self._yielding
+
+    def take_over(self, sender: str, t: float, *, force: bool = False) -> TakeOver:
+        """Make ``sender`` the one assistant in control; the previous controller's later inputs
+        are rejected. While another assistant holds control (even released by its watchdog: it
+        may be back in a moment) only ``force`` takes it, counted in ``takeovers_forced``;
+        without it the take-over is refused and counted in ``takeovers_refused``. The new
+        controller's watchdog starts stale: HIP2 stays released until its first input arrives."""
         if not sender:
             raise InputError("take-over: sender id must be non-empty")
+        outcome = TakeOver.TAKEN
+        if self._held_by_other(sender):
+            if not force:
+                self.counters["takeovers_refused"] += 1
+                return TakeOver.REFUSED
+            self.counters["takeovers_forced"] += 1
+            outcome = TakeOver.FORCED
         # A take-over starts the sender's input stream afresh: a console restarted under the same
         # id counts its sequence numbers from 0 again and must not be rejected as out of order.
         self._last_seq.pop(("assistant", sender), None)
@@ -99,7 +134,15 @@ class SafetySupervisor:
             self._assistant.reset()
             self._was_stale["assistant"] = True
             self.counters["takeovers"] += 1
-        return True
+        return outcome
+
+    def refusal(self, sender: str, what: str) -> str:
+        """Why ``sender`` may not ``what`` now ("" when it may): while an assistant is in control,
+        only it changes what the chair does. Refusals are counted in ``commands_refused``."""
+        if not self._held_by_other(sender):
+            return ""
+        self.counters["commands_refused"] += 1
+        return f"{self._controller} is in control: only {self._controller} may {what}"
 
     def release(self, sender: str) -> bool:
         """The controller hands back control; returns False when ``sender`` was not in control."""
@@ -144,11 +187,17 @@ class SafetySupervisor:
             self._estop_reason = f"e-stop by {sender}" + (f": {reason}" if reason else "")
         self.counters["estops"] += 1
 
-    def reset_estop(self, sender: str) -> None:
-        """The explicit reset: the only way out of an E-stop."""
-        if self._estop_reason is not None:
-            self._estop_reason = None
-            self.counters["estop_resets"] += 1
+    def reset_estop(self, sender: str) -> bool:
+        """The explicit reset: the only way out of an E-stop, and only the controller's while an
+        assistant is in control (anyone may stop the chair; not anyone may start it again)."""
+        if self._estop_reason is None:
+            return True
+        if self.refusal(sender, "reset the E-stop"):
+            self.counters["estop_resets_refused"] += 1
+            return False
+        self._estop_reason = None
+        self.counters["estop_resets"] += 1
+        return True
 
     @property
     def estopped(self) -> bool:

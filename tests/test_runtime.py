@@ -23,7 +23,7 @@ from chair_runtime.policy import load_model
 from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
 from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
+from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, TransportError, free_tcp_port
 from console.cli import main
 from tests.helpers import until as _until, ask as _ask
 from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
@@ -262,6 +262,72 @@ def test_without_credentials_a_session_cannot_move_the_chair(port: int, tmp_path
             assert _ask(assistant, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
             assert _until(lambda: rt.safety.counters["assistant_accepted"] > 0 and rt.link.received["assistant_input"] > 0,
                           send=lambda: assistant.publish("assistant_input", _assist(rt.link.received["assistant_input"] + 100)))
+
+
+def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_another_is_in_control(
+        port: int, tmp_path: Path) -> None:
+    """The issue's attack: two assistant accounts; ot2 tries everything while ot1 drives."""
+    users = {"ot1": ("pw1", "assistant"), "ot2": ("pw2", "assistant")}
+    transport = TransportConfig.loopback(CHAIR, listen_port=port, users=users)
+
+    def account(user: str, password: str) -> ConsoleLink:
+        return ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port, user=user, password=password))
+
+    with ChairRuntime(_config(tmp_path), transport) as rt, account("ot1", "pw1") as ot1, \
+            account("ot2", "pw2") as ot2:
+        assert ot1.wait_for_chair(timeout_s=5.0) and ot2.wait_for_chair(timeout_s=5.0)
+        assert _ask(ot1, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
+        stream = _Stream(ot1, "assistant_input", lambda s: _assist(s, "ot1", hip=(0.6, 0.3)))
+        try:
+            assert _until(lambda: rt.safety.counters["assistant_accepted"] > 5)
+            attack = (-0.9, -0.98)
+            # control and what the chair does: refused, whatever ot2 asks for
+            refused = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2"))
+            assert not refused.ok and refused.controller == "ot1" and "forcing" in refused.reason
+            for name, request in (
+                    ("mode", p.ModeRequest(sender="ot2", assist=p.AssistSource.NONE, feedback=p.Feedback.NONE)),
+                    ("recording", p.RecordingRequest(sender="ot2", action="start")),
+                    ("train", p.TrainRequest(sender="ot2", recording="last")),
+                    ("initial_pose", p.InitialPoseRequest(sender="ot2", pose=[1.0, 1.0, 0.0])),
+                    ("release", p.ReleaseRequest(sender="ot2"))):
+                reply = _ask(ot2, name, request)
+                assert not reply.ok and "ot1" in reply.reason, (name, reply)
+            status = rt.status()
+            assert status.controller == "ot1" and status.assist is p.AssistSource.HUMAN and not status.recording
+            # HIP2: as itself it is not the controller; as ot1 its link refuses, the ACL drops ot1's
+            # key, and ot1 in the body of its own key is forged
+            with pytest.raises(TransportError, match="not this link's user"):
+                ot2.publish("assistant_input", _assist(1, "ot1", hip=attack))
+            rejected = rt.safety.counters["assistant_rejected"]
+            for seq in range(1, 20):
+                for key_sender, body_sender in (("ot1", "ot1"), ("ot2", "ot1"), (None, "ot1")):
+                    ot2.session.put(ot2.key("assistant_input", key_sender),
+                                    p.encode(_assist(2**62, body_sender, hip=attack)),
+                                    congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
+            # ot2's own input last: once it is refused, everything ot2 sent before it has landed
+            assert _until(lambda: rt.safety.counters["assistant_rejected"] > rejected,
+                          send=lambda: ot2.publish("assistant_input", _assist(1, "ot2", hip=attack)))
+            assert rt.link.forged["assistant_input"] == 19
+            assert rt.health().counters["forged_assistant_input"] == 19
+            accepted = rt.safety.counters["assistant_accepted"]
+            assert _until(lambda: rt.safety.counters["assistant_accepted"] > accepted + 5)  # ot1 still drives
+            assert rt.safety.counters.get("assistant_out_of_order", 0) == 0
+            np.testing.assert_allclose(rt.remote_hip, [0.6, 0.3])
+            assert _until(lambda: rt.haptic_state is not None and rt.haptic_state.hip2[0] > 0.3)
+            # anyone may stop the chair; only the controller starts it again
+            assert _until(lambda: rt.health().estop, send=lambda: ot2.publish("estop", p.EStop(sender="ot2")))
+            assert _until(lambda: rt.safety.counters["estop_resets_refused"] > 0,
+                          send=lambda: ot2.publish("estop", p.EStop(sender="ot2", engaged=False)))
+            assert rt.health().estop
+            assert _until(lambda: not rt.health().estop,
+                          send=lambda: ot1.publish("estop", p.EStop(sender="ot1", engaged=False)))
+            # the explicit override: forced, logged as a safety event and counted
+            forced = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2", force=True))
+            assert forced.ok and forced.controller == "ot2" and "forced a take-over from ot1" in forced.reason
+            assert [e.reason for e in rt.events if e.kind == "takeover_forced"] == ["ot2 forced a take-over from ot1"]
+            assert rt.health().counters["takeovers_forced"] == 1
+        finally:
+            stream.stop()
 
 
 # --- services ---------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from chair_runtime.safety import SafetySupervisor, Watchdog
+from chair_runtime.safety import SafetySupervisor, TakeOver, Watchdog
 from common.errors import InputError
 
 
@@ -92,8 +92,8 @@ def test_only_the_controller_drives_and_others_are_counted() -> None:
     assert not sup.accept_assistant("intruder", 5, 0.01)
     assert not sup.accept_assistant("intruder", 6, 0.02)
     assert sup.decide(0.02).counters["assistant_rejected"] == 2
-    # an explicit take-over hands HIP2 over: the old controller is now rejected
-    sup.take_over("ot2", 0.03)
+    # an explicit, forced take-over hands HIP2 over: the old controller is now rejected
+    assert sup.take_over("ot2", 0.03, force=True) is TakeOver.FORCED
     d = sup.decide(0.03)
     assert d.controller == "ot2" and d.assistant_released and "no assistant ot2 input yet" in d.reason
     assert not sup.accept_assistant("ot1", 1, 0.04)
@@ -137,3 +137,40 @@ def test_a_restarted_console_taking_over_again_may_count_from_zero() -> None:
     assert not sup.accept_assistant("ot1", 0, 0.02)  # out of order within one stream
     sup.take_over("ot1", 0.03)  # the same console id, a new process
     assert sup.accept_assistant("ot1", 0, 0.04)
+
+
+def test_a_second_assistant_cannot_take_over_from_the_controller_unless_it_forces() -> None:
+    sup = _driving()
+    assert sup.take_over("ot2", 0.01) is TakeOver.REFUSED
+    assert sup.controller == "ot1" and sup.accept_assistant("ot1", 1, 0.02)
+    assert not sup.accept_assistant("ot2", 1, 0.02)  # its inputs never drive HIP2
+    assert not sup.decide(0.03).assistant_released
+    for t in (0.3, 5.0):  # released by its watchdog, ot1 still holds control: it may be back any moment
+        assert sup.decide(t).assistant_released and sup.take_over("ot2", t) is TakeOver.REFUSED
+    assert sup.take_over("ot1", 5.0) is TakeOver.TAKEN  # the controller itself, e.g. its console restarted
+    assert sup.take_over("ot2", 5.1, force=True) is TakeOver.FORCED and sup.controller == "ot2"
+    c = sup.decide(5.1).counters
+    assert c["takeovers_refused"] == 3 and c["takeovers_forced"] == 1
+    assert not sup.release("ot1") and sup.release("ot2")
+    assert sup.take_over("ot1", 5.2) is TakeOver.TAKEN  # nobody in control: no force needed
+
+
+def test_anyone_may_take_over_from_a_yielding_controller() -> None:
+    sup = SafetySupervisor(yielding=("sim-assistant",))
+    sup.take_over("sim-assistant", 0.0)
+    assert sup.refusal("ot1", "change the mode") == ""
+    assert sup.take_over("ot1", 0.1) is TakeOver.TAKEN and sup.controller == "ot1"
+
+
+def test_while_an_assistant_is_in_control_only_it_commands_the_chair() -> None:
+    sup = _driving()
+    assert sup.refusal("ot2", "change the mode") == "ot1 is in control: only ot1 may change the mode"
+    assert sup.refusal("ot1", "change the mode") == ""
+    sup.estop("ot2", "anyone may stop the chair")
+    assert sup.estopped
+    assert not sup.reset_estop("ot2") and sup.estopped  # but not start it again
+    assert sup.reset_estop("ot1") and not sup.estopped
+    c = sup.decide(0.0).counters
+    assert c["commands_refused"] == 2 and c["estop_resets_refused"] == 1 and c["estop_resets"] == 1
+    sup.release("ot1")
+    assert sup.refusal("ot2", "change the mode") == ""  # nobody in control: anyone may

@@ -305,15 +305,21 @@ def _raw_put(link: ConsoleLink, key_sender: str | None, message: p.Message) -> N
                      congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
 
 
+def _first_after_warm_up(inbox: Inbox[p.AssistantInput]) -> p.AssistantInput | None:
+    """The first message after the warm-up puts (seq 0: some may still land after the first)."""
+    while (msg := inbox.get(timeout_s=5.0)) is not None and msg.seq == 0:
+        pass
+    return msg
+
+
 def test_a_body_naming_another_sender_than_its_key_is_refused_and_counted(chair: ChairLink, console: ConsoleLink) -> None:
     inbox: Inbox[p.AssistantInput] = Inbox()
     chair.subscribe("assistant_input", inbox)
     assert _until(lambda: len(inbox) > 0, send=lambda: _raw_put(console, "ot2", _assist(0, "ot2")))
-    inbox.drain()
     _raw_put(console, "ot2", _assist(1, "ot1"))  # ot2's key, a body claiming ot1
     _raw_put(console, None, _assist(2, "ot1"))  # a wildcard where the sender goes
     _raw_put(console, "ot2", _assist(3, "ot2"))  # once this lands, the two before it have too
-    first = inbox.get(timeout_s=5.0)
+    first = _first_after_warm_up(inbox)
     assert first is not None and (first.sender, first.seq) == ("ot2", 3)
     assert chair.forged["assistant_input"] == 1 and chair.rejected["assistant_input"] == 2
     chair.serve("takeover", lambda r: p.StatusReply(ok=True, controller=r.sender))
@@ -337,12 +343,11 @@ def test_under_acl_an_account_cannot_put_or_query_as_another(port: int) -> None:
             with pytest.raises(TransportError, match="not this link's user 'ot2'"):
                 ot2.query("takeover", p.TakeOverRequest(sender="ot1"), timeout_s=1.0)
             assert _until(lambda: len(inbox) > 0, send=lambda: _raw_put(ot2, "ot2", _assist(0, "ot2")))
-            inbox.drain()
             _raw_put(ot2, "ot1", _assist(5, "ot1"))  # ot1's key: zenoh's ACL drops it at the chair
             _raw_put(ot2, None, _assist(6, "ot1"))  # a wildcard key: not within ot2's keys either
             _raw_put(ot2, "ot2", _assist(7, "ot1"))  # its own key, ot1 in the body: forged
             _raw_put(ot2, "ot2", _assist(8, "ot2"))
-            first = inbox.get(timeout_s=5.0)
+            first = _first_after_warm_up(inbox)
             assert first is not None and (first.sender, first.seq) == ("ot2", 8)
             assert chair.forged["assistant_input"] == 1 and chair.rejected["assistant_input"] == 1
             assert _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2")).controller == "ot2"

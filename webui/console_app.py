@@ -405,8 +405,9 @@ class ConsoleApp:
     def set_mode(self, assist: AssistSource, feedback: Feedback) -> str:
         return self._ask("mode", ModeRequest(sender=self.sender, assist=assist, feedback=feedback))
 
-    def take_over(self) -> str:
-        return self._ask("takeover", TakeOverRequest(sender=self.sender))
+    def take_over(self, force: bool = False) -> str:
+        """Ask for HIP2; refused while another assistant is in control unless ``force`` (logged)."""
+        return self._ask("takeover", TakeOverRequest(sender=self.sender, force=force))
 
     def release(self) -> str:
         """Hand back control: the pad lets go and the chair releases HIP2 now, not at its watchdog."""

@@ -142,16 +142,18 @@ class StatusPanel:
 
 
 class ControlPanel:
-    """Mode and feedback dropdowns, take-over and release, E-stop, recording and training buttons."""
+    """Mode and feedback dropdowns, take-over (and the forced override when another assistant is in
+    control) and release, E-stop, recording and training buttons."""
 
     def __init__(self, server: viser.ViserServer, *, on_mode: Callable[[AssistSource, Feedback], None],
-                 on_takeover: Callable[[], None], on_release: Callable[[], None], on_estop: Callable[[bool], None],
+                 on_takeover: Callable[[bool], None], on_release: Callable[[], None], on_estop: Callable[[bool], None],
                  on_record: Callable[[bool], None], on_train: Callable[[], None]) -> None:
         gui = server.gui
         self.assist = gui.add_dropdown("assist", [s.value for s in AssistSource], initial_value="human")
         self.feedback = gui.add_dropdown("feedback", [f.value for f in Feedback], initial_value="haptic")
         apply = gui.add_button("apply mode")
         takeover = gui.add_button("take over as assistant", color="blue")
+        force = gui.add_button("force take-over (override, logged)")
         release = gui.add_button("release control")
         estop = gui.add_button("E-STOP", color="red")
         reset = gui.add_button("reset E-stop")
@@ -161,7 +163,8 @@ class ControlPanel:
         self._recording = False
 
         apply.on_click(lambda _: on_mode(AssistSource(self.assist.value), Feedback(self.feedback.value)))
-        takeover.on_click(lambda _: on_takeover())
+        takeover.on_click(lambda _: on_takeover(False))
+        force.on_click(lambda _: on_takeover(True))
         release.on_click(lambda _: on_release())
         estop.on_click(lambda _: on_estop(True))
         reset.on_click(lambda _: on_estop(False))
