@@ -27,6 +27,7 @@ shortcut, and :class:`DeviceRig` puts a file's devices on a chair as their roles
 from __future__ import annotations
 
 import math
+import secrets
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -39,6 +40,7 @@ import numpy.typing as npt
 import yaml
 
 from chair_runtime.periodic import run_periodic
+from chair_runtime.safety import SequenceGuard
 from chair_runtime.protocol import (AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode,
                                     identity_of, key)
 from common.errors import InputError
@@ -378,7 +380,7 @@ class NetworkHip:
         self._name = INPUT_KEY[role]
         self._lock = threading.Lock()
         self._last: tuple[np.ndarray, np.ndarray, float] | None = None
-        self._seq = -1
+        self._order = SequenceGuard()  # per driver session: a restarted driver counts from 0 again
         self.received = 0
         self.rejected: dict[str, int] = {"invalid": 0, "other_sender": 0, "old_seq": 0}
         self._sub = session.declare_subscriber(key(self._name, chair_id), self._on_sample)
@@ -397,10 +399,9 @@ class NetworkHip:
         with self._lock:
             if sender != self.sender or msg.sender != sender:
                 self.rejected["other_sender"] += 1
-            elif msg.seq <= self._seq:
+            elif not self._order.accept(self.role, sender, msg.session, msg.seq):
                 self.rejected["old_seq"] += 1
             else:
-                self._seq = msg.seq
                 self._last = (np.asarray(msg.hip, float), np.asarray(msg.hip_vel, float), self._clock())
                 self.received += 1
 
@@ -445,6 +446,7 @@ class HipPublisher:
         self.period_s = 1.0 / rate_hz
         self._clock = clock
         self._model = UserInput if role == "user" else AssistantInput
+        self.session = secrets.randbits(53)  # drawn per publisher: the chair orders seq within it
         self._seq = 0
         self.sent = 0
         self.rendered = 0
@@ -465,7 +467,7 @@ class HipPublisher:
         pos = np.clip(reading.pos, -1.0, 1.0)
         self._seq += 1
         self.link.publish(INPUT_KEY[self.role], self._model(
-            t=self._clock(), sender=self.sender, seq=self._seq, hip=[float(pos[0]), float(pos[1])],
+            t=self._clock(), sender=self.sender, session=self.session, seq=self._seq, hip=[float(pos[0]), float(pos[1])],
             hip_vel=[float(reading.vel[0]), float(reading.vel[1])]))
         self.sent += 1
         return True

@@ -159,6 +159,8 @@ IDENTITY_PATTERN = r"^[A-Za-z0-9_.:-][A-Za-z0-9_.:@-]{0,63}$"
 """A sender id, which is also the last chunk of every console→chair key: no wildcard or separator,
 and no leading ``@`` (zenoh's verbatim chunks, which a ``*`` subscription never matches)."""
 SenderId = Annotated[str, Field(min_length=1, max_length=64, pattern=IDENTITY_PATTERN)]
+MAX_SEQ = 2**53 - 1
+"""Largest sequence number or session id: JSON's exact integers (a browser reads them unrounded)."""
 Cov3 = Annotated[list[float], Field(min_length=9, max_length=9), AfterValidator(_finite)]
 
 
@@ -294,12 +296,16 @@ class CameraFrame(Message):
 class _DeviceInput(Message):
     """A haptic device sample: HIP position in [-1, 1]² and velocity, (linear, angular) order.
 
-    ``seq`` rises by one per sample from one sender, so a receiver can count gaps and reorders.
+    ``session`` is drawn at random when the publisher starts and ``seq`` rises by one per sample
+    within it, so a receiver orders samples per (sender, session): a restarted device (a new
+    session, ``seq`` from 0 again) is not refused as out of order, and a wild ``seq`` spoils only
+    its own session. Both are at most :data:`MAX_SEQ`.
     """
 
     t: Finite
     sender: SenderId
-    seq: int = Field(ge=0)
+    session: int = Field(ge=0, le=MAX_SEQ)
+    seq: int = Field(ge=0, le=MAX_SEQ)
     hip: Hip2
     hip_vel: Vec2
 

@@ -409,7 +409,7 @@ class ChairRuntime:
     def _on_assistant(self, msg: AssistantInput, t: float) -> None:
         """``t``: when it arrived, not when it was decoded — a late decode can only make it staler."""
         with self._lock:
-            if self.safety.accept_assistant(msg.sender, msg.seq, t):
+            if self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session):
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
                 self.last_assistant_input_t = t
 
@@ -419,7 +419,7 @@ class ChairRuntime:
                 self.safety.counters["user_input_ignored"] += 1
             return
         with self._lock:
-            if self.safety.accept_user(msg.sender, msg.seq, t):
+            if self.safety.accept_user(msg.sender, msg.seq, t, session=msg.session):
                 self._network_hip1 = np.asarray(msg.hip, dtype=float)
                 self.last_user_input_t = t
 

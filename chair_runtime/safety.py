@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import enum
 import math
-from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections import Counter, OrderedDict
+from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -55,6 +55,33 @@ class Watchdog:
 
     def stale(self, t: float) -> bool:
         return self.age(t) > self.timeout_s
+
+
+class SequenceGuard:
+    """Input order per (stream, sender, session): a sample whose ``seq`` is not above the last one
+    accepted from the same session is a replay or a reorder.
+
+    Why per session: a restarted publisher (a new random session id) counts from 0 again and must
+    not be locked out by its own earlier numbers, and a wild ``seq`` from one session cannot block
+    another. At most ``sessions_per_sender`` sessions are remembered per (stream, sender), the
+    least recently used forgotten first, so a stream of fresh session ids cannot grow memory."""
+
+    def __init__(self, sessions_per_sender: int = 8) -> None:
+        if sessions_per_sender < 1:
+            raise InputError(f"sequence guard: sessions_per_sender must be >= 1, got {sessions_per_sender}")
+        self._limit = sessions_per_sender
+        self._last: dict[tuple[Hashable, str], OrderedDict[int, int]] = {}
+
+    def accept(self, stream: Hashable, sender: str, session: int, seq: int) -> bool:
+        sessions = self._last.setdefault((stream, sender), OrderedDict())
+        last = sessions.get(session)
+        if last is not None and seq <= last:
+            return False
+        sessions[session] = seq
+        sessions.move_to_end(session)
+        if len(sessions) > self._limit:
+            sessions.popitem(last=False)
+        return True
 
 
 @dataclass(frozen=True)
@@ -97,7 +124,7 @@ class SafetySupervisor:
         self._user = Watchdog(user_timeout_s)
         self._yielding = frozenset(yielding)
         self._controller: str | None = None
-        self._last_seq: dict[tuple[str, str], int] = {}
+        self._order = SequenceGuard()
         self._estop_reason: str | None = None
         self._was_stale = {"assistant": True, "user": True}
         self.counters: Counter[str] = Counter()
@@ -126,9 +153,6 @@ class SafetySupervisor:
                 return TakeOver.REFUSED
             self.counters["takeovers_forced"] += 1
             outcome = TakeOver.FORCED
-        # A take-over starts the sender's input stream afresh: a console restarted under the same
-        # id counts its sequence numbers from 0 again and must not be rejected as out of order.
-        self._last_seq.pop(("assistant", sender), None)
         if sender != self._controller:
             self._controller = sender
             self._assistant.reset()
@@ -153,28 +177,27 @@ class SafetySupervisor:
         return True
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _in_order(self, stream: str, sender: str, seq: int) -> bool:
-        last = self._last_seq.get((stream, sender))
-        if last is not None and seq <= last:
-            self.counters[f"{stream}_out_of_order"] += 1
-            return False
-        self._last_seq[(stream, sender)] = seq
-        return True
+    def _in_order(self, stream: str, sender: str, session: int, seq: int) -> bool:
+        if self._order.accept(stream, sender, session, seq):
+            return True
+        self.counters[f"{stream}_out_of_order"] += 1
+        return False
 
-    def accept_assistant(self, sender: str, seq: int, t: float) -> bool:
-        """An assistant device sample arrived at ``t``: True when it may drive HIP2."""
+    def accept_assistant(self, sender: str, seq: int, t: float, *, session: int = 0) -> bool:
+        """An assistant device sample from ``sender``'s ``session`` arrived at ``t``: True when it
+        may drive HIP2 (the controller's, in order within its session)."""
         if sender != self._controller:
             self.counters["assistant_rejected"] += 1
             return False
-        if not self._in_order("assistant", sender, seq):
+        if not self._in_order("assistant", sender, session, seq):
             return False
         self._assistant.feed(t)
         self.counters["assistant_accepted"] += 1
         return True
 
-    def accept_user(self, sender: str, seq: int, t: float) -> bool:
+    def accept_user(self, sender: str, seq: int, t: float, *, session: int = 0) -> bool:
         """A user device sample arrived at ``t`` (a wired device feeds it every tick)."""
-        if not self._in_order("user", sender, seq):
+        if not self._in_order("user", sender, session, seq):
             return False
         self._user.feed(t)
         self.counters["user_accepted"] += 1

@@ -249,7 +249,7 @@ def test_a_foreign_driver_json_payload_is_a_network_device_bound_by_sender(links
     k = f"tandem/{CHAIR}/cmd/assistant_input/falcon-1"  # the sender is the key's last chunk
 
     def driver(sender: str, seq: int, hip: str) -> bytes:  # what a C or Rust driver writes by hand
-        return ('{"schema":"tandem.AssistantInput","version":1,"data":{"t":1.5,"sender":"%s","seq":%d,'
+        return ('{"schema":"tandem.AssistantInput","version":1,"data":{"t":1.5,"sender":"%s","session":5,"seq":%d,'
                 '"hip":%s,"hip_vel":[0.0,-2.0]}}' % (sender, seq, hip)).encode()
 
     try:

@@ -65,7 +65,8 @@ def test_two_chairs_two_consoles_through_a_router_each_console_drives_its_own_ch
             for c, console in consoles.items():
                 seq[c] += 1
                 console.publish("assistant_input", p.AssistantInput(
-                    t=time.monotonic(), sender=f"console-{c}", seq=seq[c], hip=[PUSH[c], 0.0], hip_vel=[0.0, 0.0]))
+                    t=time.monotonic(), sender=f"console-{c}", session=1, seq=seq[c], hip=[PUSH[c], 0.0],
+                    hip_vel=[0.0, 0.0]))
 
         def each_drives_its_own() -> bool:
             got = {c: states[c].get() for c in CHAIRS}

@@ -14,7 +14,7 @@ from map_tools.grid import OccupancyGrid
 
 
 def _assistant(**kw: object) -> p.AssistantInput:
-    fields = dict(t=1.5, sender="ot1", seq=7, hip=[0.25, -0.5], hip_vel=[0.0, 0.1])
+    fields = dict(t=1.5, sender="ot1", session=42, seq=7, hip=[0.25, -0.5], hip_vel=[0.0, 0.1])
     fields.update(kw)
     return p.AssistantInput(**fields)
 
@@ -46,7 +46,7 @@ def test_envelope_carries_schema_and_version_and_round_trips() -> None:
 
 
 def test_a_message_for_another_key_is_refused_by_schema() -> None:
-    user = p.UserInput(t=0.0, sender="u", seq=0, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])
+    user = p.UserInput(t=0.0, sender="u", session=1, seq=0, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])
     with pytest.raises(p.ProtocolError, match="schema"):
         p.decode("assistant_input", p.encode(user))
 
@@ -112,6 +112,11 @@ GOOD = json.loads(p.encode(_assistant()))["data"]
         (_envelope({**GOOD, "hip": [1.5, 0.0]}), "hip"),
         (_envelope({**GOOD, "hip": [0.0]}), "hip"),
         (_envelope({**GOOD, "seq": -1}), "seq"),
+        (_envelope({**GOOD, "seq": 2**62}), "seq"),  # one such input locked its controller out for good
+        (_envelope({**GOOD, "seq": p.MAX_SEQ + 1}), "seq"),
+        (_envelope({**GOOD, "session": -1}), "session"),
+        (_envelope({k: v for k, v in GOOD.items() if k != "session"}), "session"),
+        (_envelope({**GOOD, "sender": "@ot1"}), "sender"),  # a verbatim chunk: no `*` key would match it
         (_envelope({**GOOD, "sender": ""}), "sender"),
         (_envelope({**GOOD, "extra": 1}), "extra"),
         (_envelope({**GOOD, "t": 1e400}), "t"),
@@ -149,7 +154,9 @@ def _largest(model: type[p.Message]) -> p.Message:
             values[field_name] = ("Z" if pattern else "\U0001F600") * longest
         elif field_name in ("t", "std_xy", "std_yaw"):
             values[field_name] = 1.2345678901234567e300
-        elif field_name in ("seq", "lap"):
+        elif field_name in ("seq", "session"):
+            values[field_name] = p.MAX_SEQ
+        elif field_name == "lap":
             values[field_name] = 2**62
     return model.model_validate({k: v for k, v in values.items() if k in model.model_fields})
 

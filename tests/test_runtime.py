@@ -89,7 +89,7 @@ def console(runtime: ChairRuntime, port: int) -> Iterator[ConsoleLink]:
 
 
 def _assist(seq: int, sender: str = "ot1", hip=(0.6, 0.3)) -> p.AssistantInput:
-    return p.AssistantInput(t=0.0, sender=sender, seq=seq, hip=list(hip), hip_vel=[0.0, 0.0])
+    return p.AssistantInput(t=0.0, sender=sender, session=1, seq=seq, hip=list(hip), hip_vel=[0.0, 0.0])
 
 
 # --- deadline loops -----------------------------------------------------------------------------
@@ -156,7 +156,7 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         assert user.wait_for_chair(timeout_s=5.0)
         assert rt.health().chair_stopped  # never fed: a chair must not move on an input it has not seen
         stream = _Stream(user, "user_input",
-                         lambda s: p.UserInput(t=0.0, sender="rig", seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
+                         lambda s: p.UserInput(t=0.0, sender="rig", session=1, seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
                          rate_hz=100.0)
         _event_after(rt, "chair_moving", 0.0)
         assert _until(lambda: rt.command[0] > 0.0)  # the NIP follows the user past the dead-band
@@ -168,6 +168,34 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         assert timeout < stopped.t - last <= timeout + LOOP_MARGIN_S, (stopped, last)
         assert stopped.t - killed <= 0.1, (stopped, killed)
         assert _until(lambda: not rt.command.any())
+
+
+def test_a_huge_seq_is_refused_and_a_restarted_user_device_drives_again(port: int, tmp_path: Path) -> None:
+    with ChairRuntime(_config(tmp_path, user_input="network"), TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
+            ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as user:
+        assert user.wait_for_chair(timeout_s=5.0)
+
+        def device(session: int, first_seq: int) -> _Stream:
+            return _Stream(user, "user_input", lambda s: p.UserInput(t=0.0, sender="rig", session=session,
+                                                                      seq=first_seq + s, hip=[0.9, 0.0],
+                                                                      hip_vel=[0.0, 0.0]), rate_hz=100.0)
+
+        stream = device(session=11, first_seq=10_000)  # a device that has been running for a while
+        _event_after(rt, "chair_moving", 0.0)
+        wild = p.encode(p.UserInput(t=0.0, sender="rig", session=1, seq=0, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]))
+        user.session.put(user.key("user_input", "rig"), wild.replace(b'"seq":0', b'"seq":%d' % 2**62),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+        assert _until(lambda: rt.link.rejected["user_input"] == 1)  # refused by the schema, not remembered
+        accepted = rt.safety.counters["user_accepted"]
+        assert _until(lambda: rt.safety.counters["user_accepted"] > accepted + 5)
+        stream.stop()  # the device process dies…
+        stopped = _event_after(rt, "chair_stopped", rt.last_user_input_t)
+        stream = device(session=12, first_seq=0)  # …and is restarted: a new session, seq from 1 again
+        try:
+            moving = _event_after(rt, "chair_moving", stopped.t)
+            assert moving.t > stopped.t and rt.safety.counters.get("user_out_of_order", 0) == 0
+        finally:
+            stream.stop()
 
 
 def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,
@@ -204,7 +232,7 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
                                                                               console: ConsoleLink) -> None:
     rng = np.random.default_rng(7)
     good = {"assistant_input": _assist(1), "estop": p.EStop(sender="ot1", engaged=False),
-            "user_input": p.UserInput(t=0.0, sender="ot1", seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
+            "user_input": p.UserInput(t=0.0, sender="ot1", session=1, seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
     for name, msg in good.items():  # the chair's subscribers are known before the flood
         assert _until(lambda: runtime.link.received[name] > 0, send=lambda: console.publish(name, msg))
     valid = json.loads(p.encode(good["assistant_input"]))
@@ -302,7 +330,7 @@ def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_ano
             for seq in range(1, 20):
                 for key_sender, body_sender in (("ot1", "ot1"), ("ot2", "ot1"), (None, "ot1")):
                     ot2.session.put(ot2.key("assistant_input", key_sender),
-                                    p.encode(_assist(2**62, body_sender, hip=attack)),
+                                    p.encode(_assist(10**9 + seq, body_sender, hip=attack)),
                                     congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
             # ot2's own input last: once it is refused, everything ot2 sent before it has landed
             assert _until(lambda: rt.safety.counters["assistant_rejected"] > rejected,

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from chair_runtime.safety import SafetySupervisor, TakeOver, Watchdog
+from chair_runtime.safety import SafetySupervisor, SequenceGuard, TakeOver, Watchdog
 from common.errors import InputError
 
 
@@ -131,12 +131,32 @@ def test_decision_counters_are_a_snapshot() -> None:
         d.counters["x"] = 1  # type: ignore[index]
 
 
-def test_a_restarted_console_taking_over_again_may_count_from_zero() -> None:
+def test_a_restarted_publisher_is_a_new_session_counting_from_zero() -> None:
     sup = _driving()
-    assert sup.accept_assistant("ot1", 500, 0.01)
-    assert not sup.accept_assistant("ot1", 0, 0.02)  # out of order within one stream
-    sup.take_over("ot1", 0.03)  # the same console id, a new process
-    assert sup.accept_assistant("ot1", 0, 0.04)
+    assert sup.accept_assistant("ot1", 500, 0.01, session=7)
+    assert not sup.accept_assistant("ot1", 0, 0.02, session=7)  # out of order within one session
+    assert sup.accept_assistant("ot1", 0, 0.03, session=8)  # the same console, a new process: no take-over needed
+    assert sup.accept_user("user", 1, 0.03, session=9)  # and a restarted user device
+    assert sup.accept_user("user", 0, 0.04, session=10)
+    assert not sup.decide(0.05).chair_stopped
+
+
+def test_a_wild_sequence_number_spoils_only_its_own_session() -> None:
+    sup = _driving()
+    assert sup.accept_assistant("ot1", 2**52, 0.01, session=666)  # a bug, or anyone speaking as ot1
+    for k in range(1, 5):  # ot1's own session is not locked out
+        assert sup.accept_assistant("ot1", k, 0.01 * k, session=0)
+    assert sup.decide(0.05).counters.get("assistant_out_of_order", 0) == 0
+
+
+def test_sessions_remembered_per_sender_are_bounded() -> None:
+    guard = SequenceGuard(sessions_per_sender=2)
+    assert guard.accept("assistant", "ot1", 1, 10)
+    assert guard.accept("assistant", "ot1", 2, 10) and guard.accept("assistant", "ot1", 1, 11)  # 1 used last
+    assert guard.accept("assistant", "ot1", 3, 0)  # a third: session 2, least recently used, is forgotten
+    assert not guard.accept("assistant", "ot1", 1, 11)  # 1 is still remembered
+    assert guard.accept("assistant", "ot1", 2, 0)  # 2 starts afresh
+    assert guard.accept("user", "ot1", 1, 0)  # streams apart
 
 
 def test_a_second_assistant_cannot_take_over_from_the_controller_unless_it_forces() -> None:

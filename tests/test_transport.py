@@ -35,7 +35,7 @@ def _state(seq: int = 0) -> p.ChairState:
 
 
 def _assist(seq: int = 0, sender: str = "ot1") -> p.AssistantInput:
-    return p.AssistantInput(t=0.01 * seq, sender=sender, seq=seq, hip=[0.5, -0.25], hip_vel=[0.0, 0.0])
+    return p.AssistantInput(t=0.01 * seq, sender=sender, session=1, seq=seq, hip=[0.5, -0.25], hip_vel=[0.0, 0.0])
 
 
 @pytest.fixture
@@ -211,7 +211,7 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
         chair.subscribe(name, slot)
     good = {
         "assistant_input": _assist(1),
-        "user_input": p.UserInput(t=0.0, sender="ot1", seq=1, hip=[0.1, 0.1], hip_vel=[0.0, 0.0]),
+        "user_input": p.UserInput(t=0.0, sender="ot1", session=1, seq=1, hip=[0.1, 0.1], hip_vel=[0.0, 0.0]),
         "estop": p.EStop(sender="ot1"),
     }
     for name in slots:  # make sure the chair's subscriber is known before flooding

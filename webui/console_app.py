@@ -13,6 +13,7 @@ HIP2 after 150 ms; "release control" lets go at once). Many browsers may watch o
 from __future__ import annotations
 
 import math
+import secrets
 import threading
 import time
 from collections import deque
@@ -148,6 +149,7 @@ class ConsoleApp:
         self._leave_hooks: list[ChairHook] = []
         self._join_hooks: list[ChairHook] = []
         self._seq = 0  # never reset: a chair we come back to drops inputs whose seq is not newer
+        self._session = secrets.randbits(53)  # this console's input session: a restart is a new one
         self.inputs_sent = 0
         self._last_input_t = -math.inf  # monotonic time of the last pad input published
         self.switches = 0
@@ -447,7 +449,7 @@ class ConsoleApp:
             last = hip
             self._seq += 1
             self.link.publish("assistant_input", AssistantInput(
-                t=time.monotonic(), sender=self.sender, seq=self._seq,
+                t=time.monotonic(), sender=self.sender, session=self._session, seq=self._seq,
                 hip=[float(hip[0]), float(hip[1])], hip_vel=[float(vel[0]), float(vel[1])]))
             self.inputs_sent += 1
             self._last_input_t = time.monotonic()
