@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,6 +19,7 @@ from chair_runtime.transport import (
     Inbox,
     Latest,
     QueryTimeout,
+    TlsConfig,
     TransportConfig,
     TransportError,
     free_tcp_port,
@@ -363,3 +366,58 @@ def test_user_names_must_be_usable_as_a_key_chunk(name: str) -> None:
         TransportConfig(chair_id="arta", users={name: ("pw", "assistant")})
     with pytest.raises(InputError, match="user"):
         TransportConfig(chair_id="arta", user=name, password="pw")
+
+
+# --- certificates bound to their user (mutual TLS) ----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A test CA and certificates for the chair (localhost) and the accounts ot1 and ot2 (their
+    common names), made with openssl."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        pytest.skip("openssl is not installed")
+    d = tmp_path_factory.mktemp("certs")
+
+    def run(*args: str) -> None:
+        subprocess.run([openssl, *args], cwd=d, check=True, capture_output=True)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
+        "-subj", "/CN=tandem-test-ca")
+    for name in ("chair", "ot1", "ot2"):
+        run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}-key.pem", "-out", f"{name}.csr",
+            "-subj", f"/CN={name}")
+        (d / f"{name}.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
+            "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext")
+    return d
+
+
+def test_with_mutual_tls_an_account_needs_its_own_certificate(certs: Path, port: int) -> None:
+    users = {"ot1": ("pw1", "assistant"), "ot2": ("pw2", "assistant")}
+    endpoint = f"tls/localhost:{port}"
+    chair_tls = TlsConfig(root_ca_certificate=str(certs / "ca.pem"), listen_certificate=str(certs / "chair.pem"),
+                          listen_private_key=str(certs / "chair-key.pem"), enable_mtls=True)
+    chair_cfg = TransportConfig(chair_id="arta", listen=(endpoint,), users=users, tls=chair_tls)
+    assert chair_cfg.binds_certificates
+    subjects = {s["id"]: s for s in chair_cfg.access_control()["subjects"]}
+    assert subjects["user:ot1"] == {"id": "user:ot1", "usernames": ["ot1"], "cert_common_names": ["ot1"]}
+
+    def console(cert: str, user: str, password: str) -> ConsoleLink:
+        tls = TlsConfig(root_ca_certificate=str(certs / "ca.pem"), connect_certificate=str(certs / f"{cert}.pem"),
+                        connect_private_key=str(certs / f"{cert}-key.pem"), enable_mtls=True)
+        return ConsoleLink(TransportConfig(chair_id="arta", connect=(endpoint,), user=user, password=password, tls=tls))
+
+    with ChairLink(chair_cfg) as chair:
+        chair.serve("takeover", lambda r: p.StatusReply(ok=True, controller=r.sender))
+        # another account's certificate with ot1's password: the session opens, but ot1's rules need
+        # ot1's certificate too, so nothing it sends is allowed
+        with console("ot2", "ot1", "pw1") as wrong:
+            with pytest.raises(QueryTimeout):
+                wrong.query("takeover", p.TakeOverRequest(sender="ot1"), timeout_s=0.5)
+            as_holder = p.encode(p.TakeOverRequest(sender="ot2"))  # nor as the account whose certificate it holds
+            assert list(wrong.session.get(wrong.key("takeover", "ot2"), payload=as_holder, timeout=0.5)) == []
+        with console("ot1", "ot1", "pw1") as right:
+            assert _ask(right, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
+        assert chair.received["takeover"] == 1
