@@ -69,6 +69,7 @@ from chair_runtime.protocol import (
     Message,
     ModeRequest,
     Particles,
+    ProtocolError,
     RecordingRequest,
     StatusReply,
     ReleaseRequest,
@@ -76,6 +77,7 @@ from chair_runtime.protocol import (
     TakeOverRequest,
     TrainRequest,
     UserInput,
+    check_identity,
 )
 from chair_runtime.recording import SessionWriter
 from chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
@@ -110,7 +112,9 @@ _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
 @dataclass(frozen=True)
 class RuntimeConfig:
     """What the runtime runs. ``user_input``: ``sim`` (the simulated user, wired: never stale) or
-    ``network`` (HIP1 from ``cmd/user_input``, watched by the user watchdog).
+    ``network`` (HIP1 from ``cmd/user_input``, watched by the user watchdog). ``user_sender`` binds
+    HIP1 to one sender (the user's device, or its account): anyone else's user inputs are refused
+    and counted (``user_rejected``); None accepts every sender's.
 
     The watchdogs fire ``timeout`` after the last input, and an input source dies up to one of its
     periods after its last message: 150 ms for the assistant (50 Hz console) and 80 ms for the user
@@ -119,6 +123,7 @@ class RuntimeConfig:
 
     session: SessionConfig = field(default_factory=lambda: SessionConfig(laps=1_000_000, assist="human"))
     user_input: str = "sim"
+    user_sender: str | None = None
     camera: bool = True
     localise: bool = True  # use chair_runtime.localisation.localiser when it is importable
     recordings_dir: Path = Path("recordings")
@@ -133,6 +138,13 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         if self.user_input not in ("sim", "network"):
             raise InputError(f"runtime: user_input must be sim or network, got {self.user_input!r}")
+        if self.user_sender is not None:
+            if self.user_input != "network":
+                raise InputError("runtime: user_sender binds a network user device: needs user_input='network'")
+            try:
+                check_identity(self.user_sender)
+            except ProtocolError as exc:
+                raise InputError(f"runtime: user_sender: {exc}") from None
 
 
 def _localiser_available() -> bool:
@@ -419,6 +431,10 @@ class ChairRuntime:
                 self.safety.counters["user_input_ignored"] += 1
             return
         with self._lock:
+            bound = self.config.user_sender
+            if bound is not None and msg.sender != bound:
+                self.safety.counters["user_rejected"] += 1
+                return
             if self.safety.accept_user(msg.sender, msg.seq, t, session=msg.session):
                 self._network_hip1 = np.asarray(msg.hip, dtype=float)
                 self.last_user_input_t = t

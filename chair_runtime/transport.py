@@ -227,6 +227,20 @@ class TransportConfig:
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}
 
+    def exposure(self, *, default_listen: tuple[str, ...] = LOOPBACK_LISTEN) -> str:
+        """One line saying who can command a chair with this config: printed at start, because
+        the default (no accounts) authenticates nobody."""
+        listen = self.listen or (() if self.connect else default_listen)
+        where = ", ".join(listen or self.connect) or "its endpoints"
+        if self.users:
+            how = ("user name and password, each account's certificate bound to it (mutual TLS)"
+                   if self.binds_certificates else "user name and password (no mutual TLS: certificates are not checked)")
+            return f"access control on {where}: {len(self.users)} account(s), {how}"
+        loopback = all(_is_loopback(ep) for ep in listen) and not self.connect
+        scope = "every process and user on this machine" if loopback else "anyone on the network"
+        return (f"NO AUTHENTICATION on {where}: {scope} can take over, drive HIP2, change the mode and record "
+                "(add accounts with --config: docs/deployment.md §4)")
+
     # -- zenoh.Config ----------------------------------------------------------------------------
     @contextmanager
     def zenoh_config(self, *, default_listen: tuple[str, ...] = ()) -> Iterator[zenoh.Config]:
@@ -359,6 +373,11 @@ class TransportConfig:
             raise InputError(f"{where}: {exc}") from None
         except InputError as exc:
             raise InputError(f"{where}: {str(exc).removeprefix('transport: ')}") from None
+
+
+def _is_loopback(endpoint: str) -> bool:
+    host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 def free_tcp_port() -> int:

@@ -51,6 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--user-input", choices=("sim", "network"), default=None,
                    help="HIP1 from the simulated user, or from cmd/user_input (80 ms watchdog); "
                         "default sim, and always network with --ros2")
+    p.add_argument("--user-sender", default=None, metavar="SENDER",
+                   help="with --user-input network: take HIP1 only from this sender (the user's device, or its "
+                        "account's user name); default: from any sender")
     p.add_argument("--recordings", default="recordings", metavar="DIR", help="where recordings go (default recordings/)")
     p.add_argument("--no-camera", action="store_true", help="do not render the front camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
@@ -102,7 +105,11 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
     if ros2 and user_input != "network":
         raise InputError("--ros2: a real chair takes HIP1 from the network (a device or console), not --user-input sim")
     args.model = None
+    user_sender = getattr(args, "user_sender", None)
+    if user_sender is not None and user_input != "network":
+        raise InputError("--user-sender: binds a network user device; pass --user-input network")
     return RuntimeConfig(session=session_config(args), camera=camera and not ros2, user_input=user_input,
+                         user_sender=user_sender,
                          localise=not ros2 or getattr(args, "localise", None) is not None,
                          recordings_dir=Path(getattr(args, "recordings", "recordings")), negotiation=_negotiation(args))
 
@@ -133,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
     with ChairRuntime(runtime_config(args, camera=not args.no_camera), transport) as chair:
         where = ", ".join(transport.listen) or "tcp/127.0.0.1:7447"
         print(f"chair {chair.chair_id} running on {where} (Ctrl-C to stop)", flush=True)
+        print(transport.exposure(), flush=True)
         try:
             serve_until(args.duration)
         except KeyboardInterrupt:
@@ -179,6 +187,7 @@ def run_ros2(args: argparse.Namespace, transport) -> int:
         where = ", ".join(transport.listen) or "tcp/127.0.0.1:7447"
         print(f"chair {chair.chair_id} driving the ROS 2 chair via {args.bridge} ({_keys(topics)}), serving on "
               f"{where}; HIP1 from cmd/user_input (Ctrl-C to stop)", flush=True)
+        print(transport.exposure(), flush=True)
         try:
             serve_until(args.duration)
         except KeyboardInterrupt:

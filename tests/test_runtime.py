@@ -24,6 +24,7 @@ from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
 from chair_runtime.session import SessionConfig
 from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, TransportError, free_tcp_port
+from common.errors import InputError
 from console.cli import main
 from tests.helpers import until as _until, ask as _ask
 from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
@@ -196,6 +197,31 @@ def test_a_huge_seq_is_refused_and_a_restarted_user_device_drives_again(port: in
             assert moving.t > stopped.t and rt.safety.counters.get("user_out_of_order", 0) == 0
         finally:
             stream.stop()
+
+
+def test_a_chair_bound_to_its_user_device_takes_hip1_from_nobody_else(port: int, tmp_path: Path) -> None:
+    config = _config(tmp_path, user_input="network", user_sender="rig")
+    with ChairRuntime(config, TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
+            ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as other:
+        assert other.wait_for_chair(timeout_s=5.0)
+
+        def user(sender: str):
+            return lambda s: p.UserInput(t=0.0, sender=sender, session=3, seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0])
+
+        intruder = _Stream(other, "user_input", user("intruder"), rate_hz=100.0)
+        try:
+            assert _until(lambda: rt.safety.counters["user_rejected"] > 10)
+            assert rt.health().chair_stopped and "no user input yet" in rt.health().reason
+            assert "user_accepted" not in rt.safety.counters
+        finally:
+            intruder.stop()
+        device = _Stream(other, "user_input", user("rig"), rate_hz=100.0)
+        try:
+            _event_after(rt, "chair_moving", 0.0)
+        finally:
+            device.stop()
+    with pytest.raises(InputError, match="user_input='network'"):
+        _config(tmp_path, user_sender="rig")
 
 
 def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,

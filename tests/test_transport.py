@@ -421,3 +421,13 @@ def test_with_mutual_tls_an_account_needs_its_own_certificate(certs: Path, port:
         with console("ot1", "ot1", "pw1") as right:
             assert _ask(right, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
         assert chair.received["takeover"] == 1
+
+
+def test_the_default_says_it_has_no_authentication() -> None:
+    assert TransportConfig(chair_id="arta").exposure().startswith(
+        "NO AUTHENTICATION on tcp/127.0.0.1:7447: every process and user on this machine can take over")
+    wide = TransportConfig(chair_id="arta", listen=("tcp/0.0.0.0:7447",)).exposure()
+    assert wide.startswith("NO AUTHENTICATION on tcp/0.0.0.0:7447: anyone on the network")
+    assert TransportConfig(chair_id="arta", users=USERS).exposure() == (
+        "access control on tcp/127.0.0.1:7447: 2 account(s), user name and password "
+        "(no mutual TLS: certificates are not checked)")

@@ -54,8 +54,8 @@ def demo_chair(config: RuntimeConfig, *, chair_id: str = "arta", rig: DeviceRig 
     with ExitStack() as stack:
         if rig is not None:
             stack.callback(rig.close)
-            if rig.drives_user:
-                config = replace(config, user_input="network")
+            if rig.drives_user:  # HIP1 from the rig's user device, and from nobody else
+                config = replace(config, user_input="network", user_sender=rig.senders["user"])
         port = free_tcp_port()
         chair = stack.enter_context(ChairRuntime(config, TransportConfig.loopback(chair_id, listen_port=port)))
         demo = DemoChair(chair, chair_id, port)
@@ -78,6 +78,7 @@ def run_demo(config: RuntimeConfig, *, chair_id: str = "arta", host: str = "127.
             ConsoleApp(demo.transport(), host=host, port=port, sender="browser") as console:
         print(f"chair {chair_id} on tcp/127.0.0.1:{demo.zenoh_port}; console at {console.url}  (Ctrl-C to stop)",
               flush=True)
+        print(TransportConfig.loopback(chair_id, listen_port=demo.zenoh_port).exposure(), flush=True)
         for line in rig.describe() if rig is not None else ():
             print(f"  {line}", flush=True)
         try:
