@@ -59,3 +59,17 @@ def test_a_bad_world_or_track_is_a_one_line_error(argv: list[str], message: str)
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and message in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_user_sender_binds_the_network_user_and_needs_it() -> None:
+    from common.errors import InputError
+    from console.chair_cmd import runtime_config
+
+    parser = build_parser()
+    config = runtime_config(parser.parse_args(["chair", "--sim", "--user-input", "network", "--user-sender", "rig"]))
+    assert config.user_input == "network" and config.user_sender == "rig"
+    assert runtime_config(parser.parse_args(["chair", "--sim"])).user_sender is None
+    with pytest.raises(InputError, match="--user-sender: binds a network user device"):
+        runtime_config(parser.parse_args(["chair", "--sim", "--user-sender", "rig"]))
+    with pytest.raises(InputError, match="user_sender"):
+        runtime_config(parser.parse_args(["chair", "--sim", "--user-input", "network", "--user-sender", "a/b"]))
