@@ -27,6 +27,7 @@ advances everything one I/O period in the simulator's order, for the equivalence
 from __future__ import annotations
 
 import base64
+import logging
 import math
 import re
 import threading
@@ -68,6 +69,7 @@ from chair_runtime.protocol import (
     Message,
     ModeRequest,
     Particles,
+    ProtocolError,
     RecordingRequest,
     StatusReply,
     ReleaseRequest,
@@ -75,9 +77,10 @@ from chair_runtime.protocol import (
     TakeOverRequest,
     TrainRequest,
     UserInput,
+    check_identity,
 )
 from chair_runtime.recording import SessionWriter
-from chair_runtime.safety import SafetyDecision, SafetySupervisor
+from chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import (
     SessionConfig,
@@ -99,6 +102,7 @@ SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the su
 SIM_USER = "sim-user"
 COMMAND_KEYS = ("assistant_input", "user_input", "estop")
 _PARTICLES_SHOWN = 500
+_log = logging.getLogger("tandem.safety")
 _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
@@ -108,7 +112,9 @@ _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
 @dataclass(frozen=True)
 class RuntimeConfig:
     """What the runtime runs. ``user_input``: ``sim`` (the simulated user, wired: never stale) or
-    ``network`` (HIP1 from ``cmd/user_input``, watched by the user watchdog).
+    ``network`` (HIP1 from ``cmd/user_input``, watched by the user watchdog). ``user_sender`` binds
+    HIP1 to one sender (the user's device, or its account): anyone else's user inputs are refused
+    and counted (``user_rejected``); None accepts every sender's.
 
     The watchdogs fire ``timeout`` after the last input, and an input source dies up to one of its
     periods after its last message: 150 ms for the assistant (50 Hz console) and 80 ms for the user
@@ -117,6 +123,7 @@ class RuntimeConfig:
 
     session: SessionConfig = field(default_factory=lambda: SessionConfig(laps=1_000_000, assist="human"))
     user_input: str = "sim"
+    user_sender: str | None = None
     camera: bool = True
     localise: bool = True  # use chair_runtime.localisation.localiser when it is importable
     recordings_dir: Path = Path("recordings")
@@ -131,6 +138,13 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         if self.user_input not in ("sim", "network"):
             raise InputError(f"runtime: user_input must be sim or network, got {self.user_input!r}")
+        if self.user_sender is not None:
+            if self.user_input != "network":
+                raise InputError("runtime: user_sender binds a network user device: needs user_input='network'")
+            try:
+                check_identity(self.user_sender)
+            except ProtocolError as exc:
+                raise InputError(f"runtime: user_sender: {exc}") from None
 
 
 def _localiser_available() -> bool:
@@ -155,7 +169,7 @@ class SafetyEvent:
     """A transition of the safety state, stamped with the runtime clock (s since start)."""
 
     t: float
-    kind: str  # assistant_released | assistant_engaged | chair_stopped | chair_moving
+    kind: str  # assistant_released | assistant_engaged | chair_stopped | chair_moving | takeover_forced
     controller: str | None
     reason: str
 
@@ -223,7 +237,7 @@ class ChairRuntime:
                                             rng=rngs["localisation"])
         self.control = ControlStep(laps=laps)
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
-                                       user_timeout_s=config.user_timeout_s)
+                                       user_timeout_s=config.user_timeout_s, yielding=(SIM_ASSISTANT,))
         self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
         self.control_stats = PeriodStats(PHYSICS_DT)
         self.events: deque[SafetyEvent] = deque(maxlen=1000)
@@ -426,7 +440,7 @@ class ChairRuntime:
     def _on_assistant(self, msg: AssistantInput, t: float) -> None:
         """``t``: when it arrived, not when it was decoded — a late decode can only make it staler."""
         with self._lock:
-            if self.safety.accept_assistant(msg.sender, msg.seq, t):
+            if self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session):
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
                 self.last_assistant_input_t = t
 
@@ -436,11 +450,16 @@ class ChairRuntime:
                 self.safety.counters["user_input_ignored"] += 1
             return
         with self._lock:
-            if self.safety.accept_user(msg.sender, msg.seq, t):
+            bound = self.config.user_sender
+            if bound is not None and msg.sender != bound:
+                self.safety.counters["user_rejected"] += 1
+                return
+            if self.safety.accept_user(msg.sender, msg.seq, t, session=msg.session):
                 self._network_hip1 = np.asarray(msg.hip, dtype=float)
                 self.last_user_input_t = t
 
     def _on_estop(self, msg: EStop) -> None:
+        """Anyone may stop the chair; only the controller (while there is one) may reset it."""
         with self._lock:
             if msg.engaged:
                 self.safety.estop(msg.sender, msg.reason)
@@ -615,6 +634,8 @@ class ChairRuntime:
             counters[f"rejected_{name}"] = int(n)
         for name, n in self.link.dropped.items():
             counters[f"dropped_{name}"] = int(n)
+        for name, n in self.link.forged.items():
+            counters[f"forged_{name}"] = int(n)
         p50, p99 = self.haptic_stats.percentiles()
         if math.isfinite(p99):
             counters["haptic_period_err_p50_us"] = round(p50 * 1e6)
@@ -666,8 +687,15 @@ class ChairRuntime:
     def _serve_map(self, _: MapRequest) -> MapReply:
         return MapReply.from_grid(self.grid)
 
+    def _refused(self, sender: str, what: str) -> StatusReply | None:
+        """The refusal when another assistant is in control (only the controller changes what the
+        chair does), else None."""
+        with self._lock:
+            why = self.safety.refusal(sender, what)
+        return self.status(False, why) if why else None
+
     def _serve_mode(self, req: ModeRequest) -> StatusReply:
-        return self.set_mode(req.assist, req.feedback)
+        return self._refused(req.sender, "change the mode") or self.set_mode(req.assist, req.feedback)
 
     def set_mode(self, assist: AssistSource, feedback: Feedback) -> StatusReply:
         """Switch who may hold HIP₂ and what the user's device renders (the haptic loop follows on
@@ -683,9 +711,20 @@ class ChairRuntime:
         return self.status(True, f"assist {assist.value}, feedback {feedback.value}")
 
     def _serve_takeover(self, req: TakeOverRequest) -> StatusReply:
+        """Refused while another assistant is in control, unless forced: then logged as a safety
+        event (``takeover_forced``) and a warning, and counted."""
+        t = self.now()
         with self._lock:
             before = self.safety.controller
-            self.safety.take_over(req.sender, self.now())
+            outcome = self.safety.take_over(req.sender, t, force=req.force)
+        if not outcome:
+            return self.status(False, f"{before} is in control: {req.sender} may take over only by forcing it "
+                                      "(an explicit override, logged)")
+        if outcome is TakeOver.FORCED:
+            why = f"{req.sender} forced a take-over from {before}"
+            self.events.append(SafetyEvent(t, "takeover_forced", req.sender, why))
+            _log.warning("chair %s: %s", self.chair_id, why)
+            return self.status(True, f"{why} (override logged)")
         return self.status(True, f"{req.sender} took over from {before or 'nobody'}")
 
     def _serve_release(self, req: ReleaseRequest) -> StatusReply:
@@ -699,6 +738,9 @@ class ChairRuntime:
     def _serve_initial_pose(self, req: InitialPoseRequest) -> StatusReply:
         """rviz's "2D Pose Estimate": handed to the chair loop, which owns the localiser, and applied
         before its next scan (a zenoh thread must not step the filter under the loop's feet)."""
+        refused = self._refused(req.sender, "set the initial pose")
+        if refused is not None:
+            return refused
         if self.localiser is None:
             return self.status(False, "no localiser running: the pose is ground truth")
         cov = np.diag([req.std_xy ** 2, req.std_xy ** 2, req.std_yaw ** 2])
@@ -707,6 +749,9 @@ class ChairRuntime:
         return self.status(True, f"initial pose set to {req.pose}")
 
     def _serve_recording(self, req: RecordingRequest) -> StatusReply:
+        refused = self._refused(req.sender, f"{req.action} a recording")
+        if refused is not None:
+            return refused
         return self.start_recording(req.label) if req.action == "start" else self.stop_recording()
 
     def start_recording(self, label: str = "") -> StatusReply:
@@ -733,6 +778,9 @@ class ChairRuntime:
         return self.status(True, f"recorded {self.last_recording}")
 
     def _serve_train(self, req: TrainRequest) -> StatusReply:
+        refused = self._refused(req.sender, "train a policy")
+        if refused is not None:
+            return refused
         if self._training is not None and self._training.is_alive():
             return self.status(False, "already training")
         if req.recording == "last":

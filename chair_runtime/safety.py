@@ -8,14 +8,20 @@ times and the same code runs in the simulator and on the chair:
 - the user's input older than ``user_timeout_s`` (80 ms) → the chair stops;
 - an E-stop latches until an explicit reset;
 - only the assistant who took over explicitly drives HIP2; anyone else's inputs are rejected
-  and counted.
+  and counted;
+- while an assistant is in control, another may take over only by forcing it (an explicit
+  override the runtime logs), and only the controller may change what the chair does (mode,
+  recording, training, initial pose, E-stop reset); anyone may engage the E-stop.
+
+Senders are identities the transport vouches for (the key a message came on), never a body field.
 """
 
 from __future__ import annotations
 
+import enum
 import math
-from collections import Counter
-from collections.abc import Mapping
+from collections import Counter, OrderedDict
+from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -51,6 +57,33 @@ class Watchdog:
         return self.age(t) > self.timeout_s
 
 
+class SequenceGuard:
+    """Input order per (stream, sender, session): a sample whose ``seq`` is not above the last one
+    accepted from the same session is a replay or a reorder.
+
+    Why per session: a restarted publisher (a new random session id) counts from 0 again and must
+    not be locked out by its own earlier numbers, and a wild ``seq`` from one session cannot block
+    another. At most ``sessions_per_sender`` sessions are remembered per (stream, sender), the
+    least recently used forgotten first, so a stream of fresh session ids cannot grow memory."""
+
+    def __init__(self, sessions_per_sender: int = 8) -> None:
+        if sessions_per_sender < 1:
+            raise InputError(f"sequence guard: sessions_per_sender must be >= 1, got {sessions_per_sender}")
+        self._limit = sessions_per_sender
+        self._last: dict[tuple[Hashable, str], OrderedDict[int, int]] = {}
+
+    def accept(self, stream: Hashable, sender: str, session: int, seq: int) -> bool:
+        sessions = self._last.setdefault((stream, sender), OrderedDict())
+        last = sessions.get(session)
+        if last is not None and seq <= last:
+            return False
+        sessions[session] = seq
+        sessions.move_to_end(session)
+        if len(sessions) > self._limit:
+            sessions.popitem(last=False)
+        return True
+
+
 @dataclass(frozen=True)
 class SafetyDecision:
     """What the control tick must do now, and why.
@@ -67,15 +100,31 @@ class SafetyDecision:
     counters: Mapping[str, int] = field(default_factory=dict)
 
 
+class TakeOver(enum.Enum):
+    """How a take-over went; true unless refused."""
+
+    TAKEN = "taken"
+    FORCED = "forced"  # from another assistant in control: the override the runtime logs
+    REFUSED = "refused"
+
+    def __bool__(self) -> bool:
+        return self is not TakeOver.REFUSED
+
+
 class SafetySupervisor:
     """The chair's safety state machine. Feed it every input with its arrival time; ask
-    ``decide(t)`` once per control tick."""
+    ``decide(t)`` once per control tick.
 
-    def __init__(self, *, assistant_timeout_s: float = 0.15, user_timeout_s: float = 0.08) -> None:
+    ``yielding``: controllers anyone may take over from without forcing (the simulated assistant,
+    which holds HIP2 only until a person asks for it)."""
+
+    def __init__(self, *, assistant_timeout_s: float = 0.15, user_timeout_s: float = 0.08,
+                 yielding: Iterable[str] = ()) -> None:
         self._assistant = Watchdog(assistant_timeout_s)
         self._user = Watchdog(user_timeout_s)
+        self._yielding = frozenset(yielding)
         self._controller: str | None = None
-        self._last_seq: dict[tuple[str, str], int] = {}
+        self._order = SequenceGuard()
         self._estop_reason: str | None = None
         self._was_stale = {"assistant": True, "user": True}
         self.counters: Counter[str] = Counter()
@@ -85,21 +134,39 @@ class SafetySupervisor:
     def controller(self) -> str | None:
         return self._controller
 
-    def take_over(self, sender: str, t: float) -> bool:
-        """Make ``sender`` the one assistant in control. Explicit, so it always succeeds; the
-        previous controller's later inputs are rejected. The new controller's watchdog starts
-        stale: HIP2 stays released until its first input arrives."""
+    def _held_by_other(self, sender: str) -> bool:
+        holder = self._controller
+        return holder is not None and holder != sender and holder not in self._yielding
+
+    def take_over(self, sender: str, t: float, *, force: bool = False) -> TakeOver:
+        """Make ``sender`` the one assistant in control; the previous controller's later inputs
+        are rejected. While another assistant holds control (even released by its watchdog: it
+        may be back in a moment) only ``force`` takes it, counted in ``takeovers_forced``;
+        without it the take-over is refused and counted in ``takeovers_refused``. The new
+        controller's watchdog starts stale: HIP2 stays released until its first input arrives."""
         if not sender:
             raise InputError("take-over: sender id must be non-empty")
-        # A take-over starts the sender's input stream afresh: a console restarted under the same
-        # id counts its sequence numbers from 0 again and must not be rejected as out of order.
-        self._last_seq.pop(("assistant", sender), None)
+        outcome = TakeOver.TAKEN
+        if self._held_by_other(sender):
+            if not force:
+                self.counters["takeovers_refused"] += 1
+                return TakeOver.REFUSED
+            self.counters["takeovers_forced"] += 1
+            outcome = TakeOver.FORCED
         if sender != self._controller:
             self._controller = sender
             self._assistant.reset()
             self._was_stale["assistant"] = True
             self.counters["takeovers"] += 1
-        return True
+        return outcome
+
+    def refusal(self, sender: str, what: str) -> str:
+        """Why ``sender`` may not ``what`` now ("" when it may): while an assistant is in control,
+        only it changes what the chair does. Refusals are counted in ``commands_refused``."""
+        if not self._held_by_other(sender):
+            return ""
+        self.counters["commands_refused"] += 1
+        return f"{self._controller} is in control: only {self._controller} may {what}"
 
     def release(self, sender: str) -> bool:
         """The controller hands back control; returns False when ``sender`` was not in control."""
@@ -110,28 +177,27 @@ class SafetySupervisor:
         return True
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _in_order(self, stream: str, sender: str, seq: int) -> bool:
-        last = self._last_seq.get((stream, sender))
-        if last is not None and seq <= last:
-            self.counters[f"{stream}_out_of_order"] += 1
-            return False
-        self._last_seq[(stream, sender)] = seq
-        return True
+    def _in_order(self, stream: str, sender: str, session: int, seq: int) -> bool:
+        if self._order.accept(stream, sender, session, seq):
+            return True
+        self.counters[f"{stream}_out_of_order"] += 1
+        return False
 
-    def accept_assistant(self, sender: str, seq: int, t: float) -> bool:
-        """An assistant device sample arrived at ``t``: True when it may drive HIP2."""
+    def accept_assistant(self, sender: str, seq: int, t: float, *, session: int = 0) -> bool:
+        """An assistant device sample from ``sender``'s ``session`` arrived at ``t``: True when it
+        may drive HIP2 (the controller's, in order within its session)."""
         if sender != self._controller:
             self.counters["assistant_rejected"] += 1
             return False
-        if not self._in_order("assistant", sender, seq):
+        if not self._in_order("assistant", sender, session, seq):
             return False
         self._assistant.feed(t)
         self.counters["assistant_accepted"] += 1
         return True
 
-    def accept_user(self, sender: str, seq: int, t: float) -> bool:
+    def accept_user(self, sender: str, seq: int, t: float, *, session: int = 0) -> bool:
         """A user device sample arrived at ``t`` (a wired device feeds it every tick)."""
-        if not self._in_order("user", sender, seq):
+        if not self._in_order("user", sender, session, seq):
             return False
         self._user.feed(t)
         self.counters["user_accepted"] += 1
@@ -151,11 +217,17 @@ class SafetySupervisor:
             self._estop_reason = f"e-stop by {sender}" + (f": {reason}" if reason else "")
         self.counters["estops"] += 1
 
-    def reset_estop(self, sender: str) -> None:
-        """The explicit reset: the only way out of an E-stop."""
-        if self._estop_reason is not None:
-            self._estop_reason = None
-            self.counters["estop_resets"] += 1
+    def reset_estop(self, sender: str) -> bool:
+        """The explicit reset: the only way out of an E-stop, and only the controller's while an
+        assistant is in control (anyone may stop the chair; not anyone may start it again)."""
+        if self._estop_reason is None:
+            return True
+        if self.refusal(sender, "reset the E-stop"):
+            self.counters["estop_resets_refused"] += 1
+            return False
+        self._estop_reason = None
+        self.counters["estop_resets"] += 1
+        return True
 
     @property
     def estopped(self) -> bool:

@@ -23,7 +23,8 @@ from chair_runtime.policy import load_model
 from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
 from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, free_tcp_port
+from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, TransportError, free_tcp_port
+from common.errors import InputError
 from console.cli import main
 from tests.helpers import until as _until, ask as _ask
 from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
@@ -89,7 +90,7 @@ def console(runtime: ChairRuntime, port: int) -> Iterator[ConsoleLink]:
 
 
 def _assist(seq: int, sender: str = "ot1", hip=(0.6, 0.3)) -> p.AssistantInput:
-    return p.AssistantInput(t=0.0, sender=sender, seq=seq, hip=list(hip), hip_vel=[0.0, 0.0])
+    return p.AssistantInput(t=0.0, sender=sender, session=1, seq=seq, hip=list(hip), hip_vel=[0.0, 0.0])
 
 
 # --- deadline loops -----------------------------------------------------------------------------
@@ -156,7 +157,7 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         assert user.wait_for_chair(timeout_s=5.0)
         assert rt.health().chair_stopped  # never fed: a chair must not move on an input it has not seen
         stream = _Stream(user, "user_input",
-                         lambda s: p.UserInput(t=0.0, sender="rig", seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
+                         lambda s: p.UserInput(t=0.0, sender="rig", session=1, seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]),
                          rate_hz=100.0)
         _event_after(rt, "chair_moving", 0.0)
         assert _until(lambda: rt.command[0] > 0.0)  # the NIP follows the user past the dead-band
@@ -168,6 +169,59 @@ def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Pat
         assert timeout < stopped.t - last <= timeout + LOOP_MARGIN_S, (stopped, last)
         assert stopped.t - killed <= 0.1, (stopped, killed)
         assert _until(lambda: not rt.command.any())
+
+
+def test_a_huge_seq_is_refused_and_a_restarted_user_device_drives_again(port: int, tmp_path: Path) -> None:
+    with ChairRuntime(_config(tmp_path, user_input="network"), TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
+            ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as user:
+        assert user.wait_for_chair(timeout_s=5.0)
+
+        def device(session: int, first_seq: int) -> _Stream:
+            return _Stream(user, "user_input", lambda s: p.UserInput(t=0.0, sender="rig", session=session,
+                                                                      seq=first_seq + s, hip=[0.9, 0.0],
+                                                                      hip_vel=[0.0, 0.0]), rate_hz=100.0)
+
+        stream = device(session=11, first_seq=10_000)  # a device that has been running for a while
+        _event_after(rt, "chair_moving", 0.0)
+        wild = p.encode(p.UserInput(t=0.0, sender="rig", session=1, seq=0, hip=[0.9, 0.0], hip_vel=[0.0, 0.0]))
+        user.session.put(user.key("user_input", "rig"), wild.replace(b'"seq":0', b'"seq":%d' % 2**62),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+        assert _until(lambda: rt.link.rejected["user_input"] == 1)  # refused by the schema, not remembered
+        accepted = rt.safety.counters["user_accepted"]
+        assert _until(lambda: rt.safety.counters["user_accepted"] > accepted + 5)
+        stream.stop()  # the device process dies…
+        stopped = _event_after(rt, "chair_stopped", rt.last_user_input_t)
+        stream = device(session=12, first_seq=0)  # …and is restarted: a new session, seq from 1 again
+        try:
+            moving = _event_after(rt, "chair_moving", stopped.t)
+            assert moving.t > stopped.t and rt.safety.counters.get("user_out_of_order", 0) == 0
+        finally:
+            stream.stop()
+
+
+def test_a_chair_bound_to_its_user_device_takes_hip1_from_nobody_else(port: int, tmp_path: Path) -> None:
+    config = _config(tmp_path, user_input="network", user_sender="rig")
+    with ChairRuntime(config, TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
+            ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as other:
+        assert other.wait_for_chair(timeout_s=5.0)
+
+        def user(sender: str):
+            return lambda s: p.UserInput(t=0.0, sender=sender, session=3, seq=s, hip=[0.9, 0.0], hip_vel=[0.0, 0.0])
+
+        intruder = _Stream(other, "user_input", user("intruder"), rate_hz=100.0)
+        try:
+            assert _until(lambda: rt.safety.counters["user_rejected"] > 10)
+            assert rt.health().chair_stopped and "no user input yet" in rt.health().reason
+            assert "user_accepted" not in rt.safety.counters
+        finally:
+            intruder.stop()
+        device = _Stream(other, "user_input", user("rig"), rate_hz=100.0)
+        try:
+            _event_after(rt, "chair_moving", 0.0)
+        finally:
+            device.stop()
+    with pytest.raises(InputError, match="user_input='network'"):
+        _config(tmp_path, user_sender="rig")
 
 
 def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,
@@ -204,13 +258,13 @@ def test_10000_malformed_messages_on_every_command_key_leave_the_chair_running(r
                                                                               console: ConsoleLink) -> None:
     rng = np.random.default_rng(7)
     good = {"assistant_input": _assist(1), "estop": p.EStop(sender="ot1", engaged=False),
-            "user_input": p.UserInput(t=0.0, sender="rig", seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
+            "user_input": p.UserInput(t=0.0, sender="ot1", session=1, seq=1, hip=[0.0, 0.0], hip_vel=[0.0, 0.0])}
     for name, msg in good.items():  # the chair's subscribers are known before the flood
         assert _until(lambda: runtime.link.received[name] > 0, send=lambda: console.publish(name, msg))
     valid = json.loads(p.encode(good["assistant_input"]))
     n = 10_000
     for name in good:
-        k = console.key(name)
+        k = console.key(name, "ot1")
         for i in range(n):
             if i % 3 == 0:
                 payload = rng.integers(0, 256, 1 + i % 50, dtype=np.uint8).tobytes()
@@ -249,7 +303,7 @@ def test_without_credentials_a_session_cannot_move_the_chair(port: int, tmp_path
                 anon.publish("estop", p.EStop(sender="anon"))
         with console("rs1", "view-pw") as viewer:  # watches, cannot command
             assert viewer.wait_for_chair(timeout_s=5.0)
-            assert _ask(viewer, "status", p.StatusRequest()).controller == SIM_ASSISTANT
+            assert _ask(viewer, "status", p.StatusRequest(sender="rs1")).controller == SIM_ASSISTANT
             with pytest.raises(QueryTimeout):
                 viewer.query("takeover", p.TakeOverRequest(sender="rs1"), timeout_s=0.3)
             for seq in range(1, 30):
@@ -262,6 +316,72 @@ def test_without_credentials_a_session_cannot_move_the_chair(port: int, tmp_path
             assert _ask(assistant, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
             assert _until(lambda: rt.safety.counters["assistant_accepted"] > 0 and rt.link.received["assistant_input"] > 0,
                           send=lambda: assistant.publish("assistant_input", _assist(rt.link.received["assistant_input"] + 100)))
+
+
+def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_another_is_in_control(
+        port: int, tmp_path: Path) -> None:
+    """The issue's attack: two assistant accounts; ot2 tries everything while ot1 drives."""
+    users = {"ot1": ("pw1", "assistant"), "ot2": ("pw2", "assistant")}
+    transport = TransportConfig.loopback(CHAIR, listen_port=port, users=users)
+
+    def account(user: str, password: str) -> ConsoleLink:
+        return ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port, user=user, password=password))
+
+    with ChairRuntime(_config(tmp_path), transport) as rt, account("ot1", "pw1") as ot1, \
+            account("ot2", "pw2") as ot2:
+        assert ot1.wait_for_chair(timeout_s=5.0) and ot2.wait_for_chair(timeout_s=5.0)
+        assert _ask(ot1, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
+        stream = _Stream(ot1, "assistant_input", lambda s: _assist(s, "ot1", hip=(0.6, 0.3)))
+        try:
+            assert _until(lambda: rt.safety.counters["assistant_accepted"] > 5)
+            attack = (-0.9, -0.98)
+            # control and what the chair does: refused, whatever ot2 asks for
+            refused = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2"))
+            assert not refused.ok and refused.controller == "ot1" and "forcing" in refused.reason
+            for name, request in (
+                    ("mode", p.ModeRequest(sender="ot2", assist=p.AssistSource.NONE, feedback=p.Feedback.NONE)),
+                    ("recording", p.RecordingRequest(sender="ot2", action="start")),
+                    ("train", p.TrainRequest(sender="ot2", recording="last")),
+                    ("initial_pose", p.InitialPoseRequest(sender="ot2", pose=[1.0, 1.0, 0.0])),
+                    ("release", p.ReleaseRequest(sender="ot2"))):
+                reply = _ask(ot2, name, request)
+                assert not reply.ok and "ot1" in reply.reason, (name, reply)
+            status = rt.status()
+            assert status.controller == "ot1" and status.assist is p.AssistSource.HUMAN and not status.recording
+            # HIP2: as itself it is not the controller; as ot1 its link refuses, the ACL drops ot1's
+            # key, and ot1 in the body of its own key is forged
+            with pytest.raises(TransportError, match="not this link's user"):
+                ot2.publish("assistant_input", _assist(1, "ot1", hip=attack))
+            rejected = rt.safety.counters["assistant_rejected"]
+            for seq in range(1, 20):
+                for key_sender, body_sender in (("ot1", "ot1"), ("ot2", "ot1"), (None, "ot1")):
+                    ot2.session.put(ot2.key("assistant_input", key_sender),
+                                    p.encode(_assist(10**9 + seq, body_sender, hip=attack)),
+                                    congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
+            # ot2's own input last: once it is refused, everything ot2 sent before it has landed
+            assert _until(lambda: rt.safety.counters["assistant_rejected"] > rejected,
+                          send=lambda: ot2.publish("assistant_input", _assist(1, "ot2", hip=attack)))
+            assert rt.link.forged["assistant_input"] == 19
+            assert rt.health().counters["forged_assistant_input"] == 19
+            accepted = rt.safety.counters["assistant_accepted"]
+            assert _until(lambda: rt.safety.counters["assistant_accepted"] > accepted + 5)  # ot1 still drives
+            assert rt.safety.counters.get("assistant_out_of_order", 0) == 0
+            np.testing.assert_allclose(rt.remote_hip, [0.6, 0.3])
+            assert _until(lambda: rt.haptic_state is not None and rt.haptic_state.hip2[0] > 0.3)
+            # anyone may stop the chair; only the controller starts it again
+            assert _until(lambda: rt.health().estop, send=lambda: ot2.publish("estop", p.EStop(sender="ot2")))
+            assert _until(lambda: rt.safety.counters["estop_resets_refused"] > 0,
+                          send=lambda: ot2.publish("estop", p.EStop(sender="ot2", engaged=False)))
+            assert rt.health().estop
+            assert _until(lambda: not rt.health().estop,
+                          send=lambda: ot1.publish("estop", p.EStop(sender="ot1", engaged=False)))
+            # the explicit override: forced, logged as a safety event and counted
+            forced = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2", force=True))
+            assert forced.ok and forced.controller == "ot2" and "forced a take-over from ot1" in forced.reason
+            assert [e.reason for e in rt.events if e.kind == "takeover_forced"] == ["ot2 forced a take-over from ot1"]
+            assert rt.health().counters["takeovers_forced"] == 1
+        finally:
+            stream.stop()
 
 
 # --- services ---------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from chair_runtime.safety import SafetySupervisor, Watchdog
+from chair_runtime.safety import SafetySupervisor, SequenceGuard, TakeOver, Watchdog
 from common.errors import InputError
 
 
@@ -92,8 +92,8 @@ def test_only_the_controller_drives_and_others_are_counted() -> None:
     assert not sup.accept_assistant("intruder", 5, 0.01)
     assert not sup.accept_assistant("intruder", 6, 0.02)
     assert sup.decide(0.02).counters["assistant_rejected"] == 2
-    # an explicit take-over hands HIP2 over: the old controller is now rejected
-    sup.take_over("ot2", 0.03)
+    # an explicit, forced take-over hands HIP2 over: the old controller is now rejected
+    assert sup.take_over("ot2", 0.03, force=True) is TakeOver.FORCED
     d = sup.decide(0.03)
     assert d.controller == "ot2" and d.assistant_released and "no assistant ot2 input yet" in d.reason
     assert not sup.accept_assistant("ot1", 1, 0.04)
@@ -131,9 +131,66 @@ def test_decision_counters_are_a_snapshot() -> None:
         d.counters["x"] = 1  # type: ignore[index]
 
 
-def test_a_restarted_console_taking_over_again_may_count_from_zero() -> None:
+def test_a_restarted_publisher_is_a_new_session_counting_from_zero() -> None:
     sup = _driving()
-    assert sup.accept_assistant("ot1", 500, 0.01)
-    assert not sup.accept_assistant("ot1", 0, 0.02)  # out of order within one stream
-    sup.take_over("ot1", 0.03)  # the same console id, a new process
-    assert sup.accept_assistant("ot1", 0, 0.04)
+    assert sup.accept_assistant("ot1", 500, 0.01, session=7)
+    assert not sup.accept_assistant("ot1", 0, 0.02, session=7)  # out of order within one session
+    assert sup.accept_assistant("ot1", 0, 0.03, session=8)  # the same console, a new process: no take-over needed
+    assert sup.accept_user("user", 1, 0.03, session=9)  # and a restarted user device
+    assert sup.accept_user("user", 0, 0.04, session=10)
+    assert not sup.decide(0.05).chair_stopped
+
+
+def test_a_wild_sequence_number_spoils_only_its_own_session() -> None:
+    sup = _driving()
+    assert sup.accept_assistant("ot1", 2**52, 0.01, session=666)  # a bug, or anyone speaking as ot1
+    for k in range(1, 5):  # ot1's own session is not locked out
+        assert sup.accept_assistant("ot1", k, 0.01 * k, session=0)
+    assert sup.decide(0.05).counters.get("assistant_out_of_order", 0) == 0
+
+
+def test_sessions_remembered_per_sender_are_bounded() -> None:
+    guard = SequenceGuard(sessions_per_sender=2)
+    assert guard.accept("assistant", "ot1", 1, 10)
+    assert guard.accept("assistant", "ot1", 2, 10) and guard.accept("assistant", "ot1", 1, 11)  # 1 used last
+    assert guard.accept("assistant", "ot1", 3, 0)  # a third: session 2, least recently used, is forgotten
+    assert not guard.accept("assistant", "ot1", 1, 11)  # 1 is still remembered
+    assert guard.accept("assistant", "ot1", 2, 0)  # 2 starts afresh
+    assert guard.accept("user", "ot1", 1, 0)  # streams apart
+
+
+def test_a_second_assistant_cannot_take_over_from_the_controller_unless_it_forces() -> None:
+    sup = _driving()
+    assert sup.take_over("ot2", 0.01) is TakeOver.REFUSED
+    assert sup.controller == "ot1" and sup.accept_assistant("ot1", 1, 0.02)
+    assert not sup.accept_assistant("ot2", 1, 0.02)  # its inputs never drive HIP2
+    assert not sup.decide(0.03).assistant_released
+    for t in (0.3, 5.0):  # released by its watchdog, ot1 still holds control: it may be back any moment
+        assert sup.decide(t).assistant_released and sup.take_over("ot2", t) is TakeOver.REFUSED
+    assert sup.take_over("ot1", 5.0) is TakeOver.TAKEN  # the controller itself, e.g. its console restarted
+    assert sup.take_over("ot2", 5.1, force=True) is TakeOver.FORCED and sup.controller == "ot2"
+    c = sup.decide(5.1).counters
+    assert c["takeovers_refused"] == 3 and c["takeovers_forced"] == 1
+    assert not sup.release("ot1") and sup.release("ot2")
+    assert sup.take_over("ot1", 5.2) is TakeOver.TAKEN  # nobody in control: no force needed
+
+
+def test_anyone_may_take_over_from_a_yielding_controller() -> None:
+    sup = SafetySupervisor(yielding=("sim-assistant",))
+    sup.take_over("sim-assistant", 0.0)
+    assert sup.refusal("ot1", "change the mode") == ""
+    assert sup.take_over("ot1", 0.1) is TakeOver.TAKEN and sup.controller == "ot1"
+
+
+def test_while_an_assistant_is_in_control_only_it_commands_the_chair() -> None:
+    sup = _driving()
+    assert sup.refusal("ot2", "change the mode") == "ot1 is in control: only ot1 may change the mode"
+    assert sup.refusal("ot1", "change the mode") == ""
+    sup.estop("ot2", "anyone may stop the chair")
+    assert sup.estopped
+    assert not sup.reset_estop("ot2") and sup.estopped  # but not start it again
+    assert sup.reset_estop("ot1") and not sup.estopped
+    c = sup.decide(0.0).counters
+    assert c["commands_refused"] == 2 and c["estop_resets_refused"] == 1 and c["estop_resets"] == 1
+    sup.release("ot1")
+    assert sup.refusal("ot2", "change the mode") == ""  # nobody in control: anyone may

@@ -13,6 +13,7 @@ HIP2 after 150 ms; "release control" lets go at once). Many browsers may watch o
 from __future__ import annotations
 
 import math
+import secrets
 import threading
 import time
 from collections import deque
@@ -129,9 +130,13 @@ class ConsoleApp:
     with ``transport.chair_id``; :meth:`switch_chair` (the Chair dropdown) moves it to another."""
 
     def __init__(self, transport: TransportConfig, *, host: str = "127.0.0.1", port: int = 8080,
-                 sender: str = "console", connect_timeout_s: float = 30.0) -> None:
+                 sender: str | None = None, connect_timeout_s: float = 30.0) -> None:
+        # The chair knows a console by the sender its keys end in; with an account, that is the account.
+        if transport.user is not None and sender not in (None, transport.user):
+            raise InputError(f"console: sender {sender!r} must be the account's user {transport.user!r}: "
+                             "a console with an account speaks only as that account")
         self.transport = transport
-        self.host, self.port, self.sender = host, port, sender
+        self.host, self.port, self.sender = host, port, sender or transport.user or "console"
         self.connect_timeout_s = connect_timeout_s
         self.feed: ChairFeed | None = None
         self.server: viser.ViserServer | None = None
@@ -146,6 +151,7 @@ class ConsoleApp:
         self._leave_hooks: list[ChairHook] = []
         self._join_hooks: list[ChairHook] = []
         self._seq = 0  # never reset: a chair we come back to drops inputs whose seq is not newer
+        self._session = secrets.randbits(53)  # this console's input session: a restart is a new one
         self.inputs_sent = 0
         self._last_input_t = -math.inf  # monotonic time of the last pad input published
         self.switches = 0
@@ -403,8 +409,9 @@ class ConsoleApp:
     def set_mode(self, assist: AssistSource, feedback: Feedback) -> str:
         return self._ask("mode", ModeRequest(sender=self.sender, assist=assist, feedback=feedback))
 
-    def take_over(self) -> str:
-        return self._ask("takeover", TakeOverRequest(sender=self.sender))
+    def take_over(self, force: bool = False) -> str:
+        """Ask for HIP2; refused while another assistant is in control unless ``force`` (logged)."""
+        return self._ask("takeover", TakeOverRequest(sender=self.sender, force=force))
 
     def release(self) -> str:
         """Hand back control: the pad lets go and the chair releases HIP2 now, not at its watchdog."""
@@ -443,7 +450,7 @@ class ConsoleApp:
         vel = np.zeros(2) if last is None else (hip - last[1]) / max(now - last[0], MIN_INPUT_DT_S)
         self._seq += 1
         self.link.publish("assistant_input", AssistantInput(
-            t=now, sender=self.sender, seq=self._seq,
+            t=now, sender=self.sender, session=self._session, seq=self._seq,
             hip=[float(hip[0]), float(hip[1])], hip_vel=[float(vel[0]), float(vel[1])]))
         self.inputs_sent += 1
         self._last_input_t = now

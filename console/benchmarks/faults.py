@@ -6,7 +6,7 @@ this process watches the chair's ``safety`` key, which the chair's 1 kHz loop se
 decision changes. One trial SIGKILLs a device at a random phase of its period and takes the time
 from the kill to the arrival of ``chair_stopped`` (user) or ``assistant_released`` (assistant).
 With ``load`` a fourth process floods the chair the whole time: 5 000 messages a second across the
-command keys (junk, wrong schemas, a non-controller's valid inputs) and five payloads a second of
+command keys (garbage, a non-controller's valid inputs, inputs forging the user's name) and five payloads a second of
 just under 4 MB on the user's key. Also checked: no state after the stop carries a non-zero
 command (one chair I/O period of grace: the command is applied at 40 Hz), and the state rate a
 console sees while all this runs.
@@ -43,6 +43,7 @@ BIG_PER_S = 5
 BIG_BYTES = MAX_PAYLOAD_BYTES - 64 * 1024
 _CHAIR_ID = "faults"
 ASSISTANT_SENDER = "faults-assistant"
+USER_SENDER = "faults-user"  # the chair takes HIP1 from this sender only (--user-sender)
 VOID = float("-inf")  # a trial whose device went silent before the kill
 _DEVICE_RATE_HZ = {"user": 100.0, "assistant": 50.0}
 
@@ -140,8 +141,8 @@ def fault_rig(recordings: Path, *, load: bool) -> Iterator[tuple[int, _Watcher]]
     """A simulated chair in its own process (and the flood, with ``load``), watched from here."""
     port = free_tcp_port()
     chair = _spawn([sys.executable, "-m", "console", "chair", "--sim", "--user-input", "network",
-                    "--chair-id", _CHAIR_ID, "--listen", f"tcp/127.0.0.1:{port}", "--recordings", str(recordings),
-                    "--duration", "900"])
+                    "--user-sender", USER_SENDER, "--chair-id", _CHAIR_ID, "--listen", f"tcp/127.0.0.1:{port}",
+                    "--recordings", str(recordings), "--duration", "900"])
     procs = [chair]
     try:
         with ConsoleLink(TransportConfig.loopback(_CHAIR_ID, connect_port=port)) as link:
@@ -234,9 +235,9 @@ def _device_main(role: str, port: int) -> None:
     from chair_runtime.devices import HipPublisher
     from chair_runtime.protocol import TakeOverRequest
 
-    # The assistant restarts as the same account (a take-over by the controller itself); the user
-    # device under a new name each time.
-    sender = ASSISTANT_SENDER if role == "assistant" else f"faults-user-{os.getpid()}"
+    # Each trial restarts the device as itself: a new input session, the same identity (the
+    # assistant's take-over is then the controller's own).
+    sender = ASSISTANT_SENDER if role == "assistant" else USER_SENDER
     with ConsoleLink(TransportConfig.loopback(_CHAIR_ID, connect_port=port)) as link:
         link.wait_for_chair(timeout_s=30.0)
         if role == "assistant":
@@ -250,21 +251,31 @@ def _load_main(port: int) -> None:
     """5 000 messages a second across the command keys, and five near-limit payloads a second."""
     import zenoh
 
-    from chair_runtime.protocol import AssistantInput, key
+    from chair_runtime.protocol import AssistantInput, UserInput, key
 
     with TransportConfig.loopback(_CHAIR_ID, connect_port=port).zenoh_config() as conf:
         session = zenoh.open(conf)
-    valid = encode(AssistantInput(t=0.0, sender="intruder", seq=1, hip=[-0.9, -0.9], hip_vel=[0.0, 0.0]))
-    junk = [b"\xff" * 40, b'{"schema": "tandem.UserInput", "version": 1, "data": {', valid, valid.replace(b"intruder", b"x" * 70)]
+    intruder = AssistantInput(t=0.0, sender="intruder", session=1, seq=1, hip=[-0.9, -0.9], hip_vel=[0.0, 0.0])
+    forged = UserInput(t=0.0, sender=USER_SENDER, session=1, seq=1, hip=[-0.9, -0.9], hip_vel=[0.0, 0.0])
+    garbage = [b"\xff" * 40, b'{"schema": "tandem.UserInput", "version": 1, "data": {']
+    # On the intruder's own keys: garbage, its valid inputs (not the controller's, not the bound
+    # user's: refused) and inputs whose body names the user (forged: refused). On the user's and
+    # the controller's keys garbage only — without accounts (this rig) a valid message there *is*
+    # them, which is the documented exposure of an unauthenticated chair, not a flood.
+    flood = [(key(n, _CHAIR_ID, "intruder"), garbage + [encode(intruder), encode(forged)])
+             for n in ("assistant_input", "user_input", "estop")]
+    flood += [(key(n, _CHAIR_ID, who), garbage) for n in ("assistant_input", "user_input", "estop")
+              for who in (USER_SENDER, ASSISTANT_SENDER)]
+    pubs = [(session.declare_publisher(k), payloads) for k, payloads in flood]
     big = json.dumps({"schema": "tandem.UserInput", "version": 1, "data": {"pad": "x" * BIG_BYTES}}).encode()
-    keys = [key(n, _CHAIR_ID) for n in ("assistant_input", "user_input", "estop")]
-    pubs = [session.declare_publisher(k) for k in keys]
-    big_pub = session.declare_publisher(key("user_input", _CHAIR_ID), congestion_control=zenoh.CongestionControl.BLOCK)
+    big_pub = session.declare_publisher(key("user_input", _CHAIR_ID, USER_SENDER),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
     batch, period = 10, 10 / FLOOD_PER_S
     next_t, next_big, i = time.monotonic(), time.monotonic(), 0
     while True:
         for _ in range(batch):
-            pubs[i % len(pubs)].put(junk[i % len(junk)])
+            pub, payloads = pubs[i % len(pubs)]
+            pub.put(payloads[(i // len(pubs)) % len(payloads)])
             i += 1
         now = time.monotonic()
         if now >= next_big:
