@@ -27,6 +27,7 @@ REALTIME_FILES = frozenset({
     "test_demo_devices.py",  # tandem demo with fake gamepads
     "test_demo_laps.py",  # tandem demo in a subprocess, chromium
     "test_devices.py",  # device publishers over Zenoh
+    "test_faults.py",  # a chair and its devices in processes of their own, killed and timed
     "test_haptic_process.py",  # the 1 kHz process itself
     "test_lockstep.py",  # chair runtimes with Zenoh services
     "test_many_chairs.py",  # several chair runtimes through a router

@@ -13,7 +13,7 @@ import pytest
 
 from console.benchmarks.faults import ASSISTANT_RELEASE_BOUND_S, USER_STOP_BOUND_S, measure, results
 
-pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+pytestmark = pytest.mark.slow  # and real-time: listed in conftest.REALTIME_FILES
 
 
 def test_killed_inputs_stop_and_release_the_chair_within_their_bounds_under_a_flood(tmp_path: Path) -> None:
