@@ -212,9 +212,9 @@ def test_commands_become_twists_on_cmd_vel_with_scaling_and_deadband(bridge_and_
     t = twists[-1]
     assert (t.linear.x, t.angular.z) == pytest.approx((1.2, -0.4))
     assert (t.linear.y, t.linear.z, t.angular.x, t.angular.y) == (0.0, 0.0, 0.0, 0.0)
-    n = len(twists)
-    assert _until(lambda: len(twists) > n, send=lambda: io.send_command([0.2, 0.6]))
-    assert (twists[-1].linear.x, twists[-1].angular.z) == pytest.approx((0.0, 0.48))  # v in the deadband
+    # Twists of the first command may still be on their way: wait for the newest to be the second's.
+    second = lambda: (twists[-1].linear.x, twists[-1].angular.z) == pytest.approx((0.0, 0.48))  # noqa: E731
+    assert _until(second, send=lambda: io.send_command([0.2, 0.6]))  # v in the deadband
     io.close()  # closing stops the chair: its last Twist is zero (one publisher keeps the order)
     assert _until(lambda: (twists[-1].linear.x, twists[-1].angular.z) == (0.0, 0.0))
 

@@ -226,10 +226,12 @@ def test_a_chair_bound_to_its_user_device_takes_hip1_from_nobody_else(port: int,
 
 def test_an_explicit_release_lets_go_of_hip2_at_once_and_only_for_the_controller(runtime: ChairRuntime,
                                                                                  console: ConsoleLink) -> None:
+    took = runtime.now()
     assert _ask(console, "takeover", p.TakeOverRequest(sender="ot1")).ok
     stream = _Stream(console, "assistant_input", _assist)
-    engaged = _event_after(runtime, "assistant_engaged", 0.0)
+    engaged = _event_after(runtime, "assistant_engaged", took)  # ot1's first input, not an earlier engagement
     try:
+        assert engaged.controller == "ot1", engaged
         refused = _ask(console, "release", p.ReleaseRequest(sender="intruder"))
         assert not refused.ok and "not in control" in refused.reason and runtime.status().controller == "ot1"
         asked = runtime.now()
