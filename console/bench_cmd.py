@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("bench", help=HELP, description=DESCRIPTION,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", action="store_true", help="print the results as a JSON list")
-    p.add_argument("--quick", action="store_true", help="smaller sizes; finishes in under a minute")
+    p.add_argument("--quick", action="store_true", help="smaller sizes: a few minutes in all, most of it the fault trials (--skip faults)")
     p.add_argument("--only", metavar="TOPIC", action="append",
                    help="run only this topic (repeatable): " + ", ".join(_topics()))
     p.add_argument("--skip", metavar="TOPIC", action="append",
