@@ -121,9 +121,12 @@ def _python(*args: str) -> list[str]:
     return [sys.executable, "-m", "console.benchmarks.faults", *args]
 
 
-def _spawn(cmd: list[str]) -> subprocess.Popen:
+def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:
+    """Start ``cmd`` with its stderr in ``log``: a pipe nobody reads while it runs would fill and
+    block a long-running chair."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    with open(log, "ab") as err:
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=env)
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -140,37 +143,39 @@ def _stop(proc: subprocess.Popen) -> None:
 def fault_rig(recordings: Path, *, load: bool) -> Iterator[tuple[int, _Watcher]]:
     """A simulated chair in its own process (and the flood, with ``load``), watched from here."""
     port = free_tcp_port()
+    chair_log = recordings / "chair.stderr.txt"
     chair = _spawn([sys.executable, "-m", "console", "chair", "--sim", "--user-input", "network",
                     "--user-sender", USER_SENDER, "--chair-id", _CHAIR_ID, "--listen", f"tcp/127.0.0.1:{port}",
-                    "--recordings", str(recordings), "--duration", "900"])
+                    "--recordings", str(recordings), "--duration", "900"], chair_log)
     procs = [chair]
     try:
         with ConsoleLink(TransportConfig.loopback(_CHAIR_ID, connect_port=port)) as link:
             watcher = _Watcher(link)
             if not link.wait_for_chair(timeout_s=90.0):
-                raise RuntimeError(f"fault rig: the chair did not come up: {_stderr(chair)}")
+                raise RuntimeError(f"fault rig: the chair did not come up: {_stderr(chair, chair_log)}")
             if load:
-                procs.append(_spawn(_python("load", str(port))))
+                procs.append(_spawn(_python("load", str(port)), recordings / "load.stderr.txt"))
             yield port, watcher
     finally:
         for proc in reversed(procs):
             _stop(proc)
 
 
-def _stderr(proc: subprocess.Popen) -> str:
-    if proc.poll() is None:
-        return "still running"
-    return " ".join((proc.stderr.read() or b"").decode(errors="replace").split())[-400:]
+def _stderr(proc: subprocess.Popen, log: Path) -> str:
+    state = "still running" if proc.poll() is None else f"exit {proc.returncode}"
+    return f"{state}: " + " ".join(log.read_text(errors="replace").split())[-400:]
 
 
-def _kill_trial(port: int, watcher: _Watcher, role: str, rng: np.random.Generator) -> tuple[float, int]:
+def _kill_trial(port: int, watcher: _Watcher, role: str, rng: np.random.Generator,
+                logs: Path) -> tuple[float, int]:
     """Start the ``role`` device, wait until the chair runs on it, kill it; (seconds to react, late)."""
-    device = _spawn(_python("device", role, str(port)))
+    device_log = logs / f"{role}.stderr.txt"
+    device = _spawn(_python("device", role, str(port)), device_log)
     try:
         deadline = time.monotonic() + 30.0
         while not watcher.driven_by(role):
             if time.monotonic() > deadline or device.poll() is not None:
-                raise RuntimeError(f"fault rig: the {role} device never drove the chair: {_stderr(device)}")
+                raise RuntimeError(f"fault rig: the {role} device never drove the chair: {_stderr(device, device_log)}")
             time.sleep(0.01)
         time.sleep(0.2 + rng.uniform(0.0, 1.0 / _DEVICE_RATE_HZ[role]))  # a random phase of its period
         t_kill = time.monotonic()
@@ -201,7 +206,7 @@ def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0) -> Faul
         n0, t0 = len(watcher.states), time.monotonic()
         for role, out in (("user", run.user_stop_s), ("assistant", run.assistant_release_s)):
             while len(out) < trials:
-                latency, late = _kill_trial(port, watcher, role, rng)
+                latency, late = _kill_trial(port, watcher, role, rng, recordings)
                 if latency == VOID and run.void < trials:
                     run.void += 1
                     continue
