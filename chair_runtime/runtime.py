@@ -243,6 +243,7 @@ class ChairRuntime:
         self.events: deque[SafetyEvent] = deque(maxlen=1000)
         self.lockstep = lockstep
         self._lock = threading.Lock()
+        self._send_lock = threading.Lock()  # one writer of the haptic inputs: the 1 kHz thread or an arrival
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.last_loop_error = ""
@@ -440,9 +441,12 @@ class ChairRuntime:
     def _on_assistant(self, msg: AssistantInput, t: float) -> None:
         """``t``: when it arrived, not when it was decoded — a late decode can only make it staler."""
         with self._lock:
-            if self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session):
+            accepted = self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session)
+            if accepted:
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
                 self.last_assistant_input_t = t
+        if accepted:
+            self._push_inputs()
 
     def _on_user(self, msg: UserInput, t: float) -> None:
         if self.config.user_input != "network":
@@ -454,9 +458,18 @@ class ChairRuntime:
             if bound is not None and msg.sender != bound:
                 self.safety.counters["user_rejected"] += 1
                 return
-            if self.safety.accept_user(msg.sender, msg.seq, t, session=msg.session):
+            accepted = self.safety.accept_user(msg.sender, msg.seq, t, session=msg.session)
+            if accepted:
                 self._network_hip1 = np.asarray(msg.hip, dtype=float)
                 self.last_user_input_t = t
+        if accepted:
+            self._push_inputs()
+
+    def _push_inputs(self) -> None:
+        """An accepted input goes to the 1 kHz loop from the thread it arrived on, not at the
+        exchange thread's next tick: a haptic channel wants the put's latency, not a tick's."""
+        if not self.lockstep and self._threads and not self._stop.is_set():  # lockstep: ``step`` hands over
+            self._send_inputs(self.now())
 
     def _on_estop(self, msg: EStop) -> None:
         """Anyone may stop the chair; only the controller (while there is one) may reset it."""
@@ -484,6 +497,10 @@ class ChairRuntime:
         self._take_outputs(t, self._send_inputs(t))
 
     def _send_inputs(self, t: float) -> SafetyDecision:
+        with self._send_lock:
+            return self._send_inputs_locked(t)
+
+    def _send_inputs_locked(self, t: float) -> SafetyDecision:
         io_fault = self.chair_io.stale_reason()
         with self._lock:
             if self.config.user_input == "sim":

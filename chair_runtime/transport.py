@@ -449,47 +449,74 @@ class Inbox(Generic[M]):
             return out
 
 
-# --- the intake: zenoh's thread stamps and queues, a thread of ours decodes ---------------------
+# --- the intake: zenoh's thread stamps and queues, a thread of ours decodes (small ones inline) ---
 
 INTAKE_DEPTH = 64
 """Payloads queued per key before the oldest is dropped: a flood costs CPU, never a backlog."""
+INLINE_MAX_BYTES = 1024
+"""A payload this small (a device sample) is decoded where it arrives when nothing is queued."""
 
 
 class _Intake:
     """One key's bounded, drop-oldest queue of ``(arrival time, sender from the key, payload)``,
-    drained by its own thread.
+    drained by its own thread, with an inline fast path.
 
-    Why: decoding (JSON, validation) must not run on zenoh's network thread, where a slow or flooded
-    key would delay every other key behind it; and the arrival time, not the decode time, is what
-    tells the watchdogs how fresh an input is."""
+    Why: the arrival time, not the decode time, is what tells the watchdogs how fresh an input is;
+    and a slow or flooded key must not delay every other key behind it on zenoh's network thread.
+    A small payload (``inline_max_bytes``: a joystick sample, decoded in tens of µs) arriving while
+    nothing is queued or being decoded is handled on the arriving thread at once — no hand-over
+    to a thread that must first win the GIL — so a haptic input reaches the loop without waiting.
+    Anything else, and everything during a backlog, goes through the queue in order."""
 
-    def __init__(self, name: str, handle: Callable[[float, str, bytes], None]) -> None:
+    def __init__(self, name: str, handle: Callable[[float, str, bytes], None], *, inline_max_bytes: int = 0) -> None:
         self.name = name
         self._handle = handle
+        self._inline_max_bytes = inline_max_bytes
         self._items: collections.deque[tuple[float, str, bytes]] = collections.deque(maxlen=INTAKE_DEPTH)
         self._cond = threading.Condition()
+        self._busy = False  # a payload is being handled (inline or by the thread): order is kept
         self._closed = False
         self.dropped = 0
+        self.inline = 0  # handled on the arriving thread
         self._thread = threading.Thread(target=self._run, name=f"tandem-intake-{name}", daemon=True)
         self._thread.start()
 
     def push(self, arrival_t: float, payload: bytes, sender: str = "") -> None:
         with self._cond:
-            if len(self._items) == INTAKE_DEPTH:
-                self.dropped += 1
-            self._items.append((arrival_t, sender, payload))
-            self._cond.notify()
+            if self._closed:
+                return
+            if not self._busy and not self._items and len(payload) <= self._inline_max_bytes:
+                self._busy = True
+                self.inline += 1
+            else:
+                if len(self._items) == INTAKE_DEPTH:
+                    self.dropped += 1
+                self._items.append((arrival_t, sender, payload))
+                self._cond.notify()
+                return
+        try:
+            self._handle(arrival_t, sender, payload)
+        finally:
+            with self._cond:
+                self._busy = False
+                if self._items:
+                    self._cond.notify()
 
     def _run(self) -> None:
         while True:
             with self._cond:
-                self._cond.wait_for(lambda: self._items or self._closed)
+                self._cond.wait_for(lambda: (self._items and not self._busy) or self._closed)
                 if self._closed:
                     return
                 batch = list(self._items)
                 self._items.clear()
-            for arrival_t, sender, payload in batch:
-                self._handle(arrival_t, sender, payload)
+                self._busy = True
+            try:
+                for arrival_t, sender, payload in batch:
+                    self._handle(arrival_t, sender, payload)
+            finally:
+                with self._cond:
+                    self._busy = False
 
     def close(self) -> None:
         with self._cond:
@@ -616,8 +643,9 @@ class _Link:
 
         Zenoh's thread only refuses an oversized payload by its length (the key's ``max_bytes``),
         stamps the arrival and queues the bytes (:data:`INTAKE_DEPTH` per key, oldest dropped and
-        counted in ``dropped[name]``); the key's own thread decodes and calls back, so the callback
-        must still be short (pass a :class:`Latest` or :class:`Inbox`). Invalid payloads are counted
+        counted in ``dropped[name]``); the key's own thread decodes and calls back — or zenoh's
+        thread itself, for a payload under :data:`INLINE_MAX_BYTES` with nothing queued — so the
+        callback must still be short (pass a :class:`Latest` or :class:`Inbox`). Invalid payloads are counted
         in ``rejected[name]``; a raising callback in ``callback_errors[name]``.
 
         On a console→chair key every sender's messages arrive (``…/*``) and ``message.sender`` is
@@ -642,7 +670,7 @@ class _Link:
             except Exception:  # noqa: BLE001 — an application bug must not kill the intake
                 self._count(self.callback_errors, name)
 
-        intake = _Intake(name, handle)
+        intake = _Intake(name, handle, inline_max_bytes=INLINE_MAX_BYTES)
         self._intakes.append(intake)
         clock = self.clock
 

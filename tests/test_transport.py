@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from chair_runtime.transport import (
     TlsConfig,
     TransportConfig,
     TransportError,
+    _Intake,
     free_tcp_port,
 )
 from common.errors import InputError
@@ -245,6 +247,32 @@ def test_10000_malformed_messages_per_command_key_are_counted_and_survived(chair
         assert chair.rejected[name] + chair.dropped.get(name, 0) == n, (name, chair.last_rejection.get(name))
         assert chair.received[name] == before[name] + 1
     assert console.session.is_closed() is False
+
+
+def test_the_intake_handles_a_small_payload_where_it_arrives_and_queues_the_rest_in_order() -> None:
+    seen: list[tuple[bytes, str]] = []
+    gate = threading.Event()
+
+    def handle(_: float, __: str, payload: bytes) -> None:
+        if payload == b"slow payload":
+            gate.wait(5.0)
+        seen.append((payload, threading.current_thread().name))
+
+    intake = _Intake("k", handle, inline_max_bytes=8)
+    try:
+        intake.push(0.0, b"small")  # nothing queued: handled here, at once
+        assert seen == [(b"small", threading.current_thread().name)] and intake.inline == 1
+        intake.push(0.0, b"a payload over the limit")  # too big to decode inline: the intake's thread
+        assert _until(lambda: len(seen) == 2) and seen[1][1] == "tandem-intake-k"
+        intake.push(0.0, b"slow payload")  # over the limit, and a backlog: while it is handled, small ones queue behind it
+        for i in range(3):
+            intake.push(0.0, b"%d" % i)
+        gate.set()
+        assert _until(lambda: len(seen) == 6)
+        assert [s for s, _ in seen[2:]] == [b"slow payload", b"0", b"1", b"2"]  # arrival order kept
+        assert intake.inline == 1
+    finally:
+        intake.close()
 
 
 def test_a_raising_callback_is_counted_not_propagated(chair: ChairLink, console: ConsoleLink) -> None:
