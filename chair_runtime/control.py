@@ -12,6 +12,9 @@ One control tick (20 Hz) is split in two, around the physics that runs between t
   HIP₂'s source, its target, its velocity (policy: finite difference) and the assistant's grip;
 - :meth:`ControlStep.finish` at its end: the chair's clearance and the lap it may have completed.
 
+Between them, at every chair I/O step, :meth:`ControlStep.limit` passes the negotiated command
+through the laser safety layer (when it is on) on its way to the chair.
+
 At 1 kHz :func:`hip2_inputs` lets a remote assistant in control drive HIP₂ directly, and
 ``negotiation.applied_command`` zeroes the command whenever the safety decision stops the chair.
 """
@@ -30,6 +33,7 @@ from chair_runtime.footprint import ChairParams, footprint_clearance
 from chair_runtime.modes import AssistSource
 from chair_runtime.negotiation import FiniteDifference
 from chair_runtime.protocol import LapEvent
+from chair_runtime.safety_layer import Limit, SafetyLayerParams, limit_command
 from chair_runtime.scan import LaserScan
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import LapCounter, Track
@@ -99,11 +103,16 @@ class ControlStep:
     """The control tick's decisions, shared by the simulator and the live chair.
 
     Owns what must persist between ticks: the policy's finite-difference velocity, its rejection
-    count and the lap tracker. ``policy`` may be given (or swapped) later, e.g. once trained."""
+    count and the lap tracker. ``policy`` may be given (or swapped) later, e.g. once trained.
+    ``safety_layer`` None: the layer is off (the paper's study), commands reach the chair as
+    negotiated."""
 
-    def __init__(self, *, policy: Policy | None = None, laps: LapTracker | None = None) -> None:
+    def __init__(self, *, policy: Policy | None = None, laps: LapTracker | None = None,
+                 safety_layer: SafetyLayerParams | None = None, chair: ChairParams | None = None) -> None:
         self.policy = policy
         self.laps = laps
+        self.safety_layer = safety_layer
+        self.chair = chair or ChairParams()
         self.policy_rejected = 0
         self._hip2_fd = FiniteDifference(CONTROL_DT)
 
@@ -132,6 +141,17 @@ class ControlStep:
             if not ok:
                 self.policy_rejected += 1
         return Hip2Plan(Hip2Source.POLICY, user_intent, command, hip2_vel=self._hip2_fd(command), policy_ok=ok)
+
+    def limit(self, command: np.ndarray, scan: LaserScan | None) -> Limit:
+        """The command the chair may be sent now: the layer's limit of the negotiated ``command``
+        against the latest combined ``scan`` (chair frame). With the layer on and no scan yet the
+        chair is held (nothing is known to be free); with it off the command passes untouched."""
+        command = np.asarray(command, dtype=float)
+        if self.safety_layer is None:
+            return Limit(command, 1.0, math.inf)
+        if scan is None:
+            return Limit(np.zeros(2), 0.0, 0.0)
+        return limit_command(command, scan.points(), chair=self.chair, params=self.safety_layer)
 
     def finish(self, t: float, reading: ChairReading) -> tuple[float, LapEvent | None]:
         """End of the tick: the footprint's clearance and the lap completed, if any."""

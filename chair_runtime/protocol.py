@@ -45,6 +45,7 @@ WireAssist = Annotated[AssistSource, Strict(False)]  # the enum's value on the w
 WireFeedback = Annotated[Feedback, Strict(False)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
 Pose2 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Scale = Annotated[float, Field(ge=0.0, le=1.0)]  # a fraction of a command: 1 untouched, 0 held
 
 
 class Message(BaseModel):
@@ -85,6 +86,7 @@ class SessionInfo(Message):
     v_max: Finite
     w_max: Finite
     started_unix: Finite = 0.0
+    safety_layer: bool = False  # the laser safety layer limited the commands (off in the paper)
 
 
 class HapticsSample(Message):
@@ -104,8 +106,9 @@ class HapticsSample(Message):
     f_d2: Vec2
     user_intent: Vec2
     assistant_intent: Vec2
-    command: Vec2
+    command: Vec2  # what the chair was sent: the negotiated command × limit_scale
     assistant_active: bool
+    limit_scale: Scale = 1.0  # the safety layer's least scale this tick (1: it did not act)
 
 
 class ChairSample(Message):
@@ -199,6 +202,8 @@ class ChairState(Message):
     velocity: Vec2  # measured (linear, angular)
     assist: WireAssist
     feedback: WireFeedback
+    safety_layer: bool = False  # the laser safety layer is on
+    limit_scale: Scale = 1.0  # its scale of the negotiated command now (1: not limiting)
     health: ChairHealth = Field(default_factory=ChairHealth)
 
 

@@ -400,16 +400,20 @@ class LazyScans(Sequence):
 
 def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> dict[str, np.ndarray]:
     """Columns of a bulk topic, validated as a whole (per-message pydantic is too slow for
-    review): every row must carry exactly the model's fields, and every number be finite."""
+    review): every row must carry the model's fields — a field added since with a default may be
+    missing (a log of an older version: the default is what that version did) — and no others, and
+    every number be finite."""
     if not rows:
         return {}
     fields = set(model.model_fields)
+    defaults = {k: f.default for k, f in model.model_fields.items() if not f.is_required()}
+    required = fields - defaults.keys()
     for i, row in enumerate(rows):
-        if row.keys() != fields:
-            bad = sorted(set(row) ^ fields)
+        if not required <= row.keys() <= fields:
+            bad = sorted((required - row.keys()) | (row.keys() - fields))
             raise InputError(f"{path}: bad message {i} on {topic}: fields {', '.join(bad)} do not match {model.schema_name}")
     try:
-        columns = {k: np.asarray([r[k] for r in rows]) for k in model.model_fields}
+        columns = {k: np.asarray([r.get(k, defaults.get(k)) for r in rows]) for k in model.model_fields}
     except ValueError as exc:
         raise InputError(f"{path}: bad values on {topic}: {exc}".splitlines()[0]) from None
     for k, col in columns.items():

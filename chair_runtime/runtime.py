@@ -45,7 +45,6 @@ from chair_runtime.control import (
     CONTROL_DT,
     HAPTIC_DT,
     PHYSICS_DT,
-    ControlStep,
     Hip2Plan,
     Hip2Source,
     LapTracker,
@@ -81,6 +80,7 @@ from chair_runtime.protocol import (
 )
 from chair_runtime.recording import SessionWriter
 from chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
+from chair_runtime.safety_layer import Limit
 from chair_runtime.scan import LaserScan
 from chair_runtime.session import (
     SessionConfig,
@@ -235,7 +235,7 @@ class ChairRuntime:
         if config.localise and _localiser_available():
             self.localiser = make_localiser(self.grid, mode="known", start_pose=setting.track.start_pose,
                                             rng=rngs["localisation"])
-        self.control = ControlStep(laps=laps)
+        self.control = config.session.control_step(laps=laps)
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
                                        user_timeout_s=config.user_timeout_s, yielding=(SIM_ASSISTANT,))
         self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
@@ -268,6 +268,8 @@ class ChairRuntime:
         self._estimate_unrecorded = False
         self._initial_pose: tuple[np.ndarray, np.ndarray] | None = None  # asked for, not yet applied
         self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
+        self._limit = Limit(np.zeros(2), 1.0, math.inf)  # the safety layer's last verdict
+        self._tick_scale = 1.0  # its least scale since the last control tick (what the log keeps)
         self._scan: LaserScan | None = chair_io.new_scan()  # the latest combined scan
         self._scan_unrecorded = self._scan is not None
         self._writer: SessionWriter | None = None
@@ -560,7 +562,10 @@ class ChairRuntime:
         io = self.chair_io
         with self._lock:
             command = applied_command(self._command.copy(), chair_stopped=bool(io.stale_reason()))
-        self._twist = io.send_command(command)
+        limit = self.control.limit(command, self._scan)
+        with self._lock:
+            self._limit, self._tick_scale = limit, min(self._tick_scale, limit.scale)
+        self._twist = io.send_command(limit.command)
         io.advance(PHYSICS_DT)
         reading = io.reading()
         if reading is not None:
@@ -607,7 +612,8 @@ class ChairRuntime:
         if reading is None:  # a real chair publishes no state before its first odometry
             return
         with self._lock:
-            out, assist, sent, command = self._out, self._assist, self._sent, self._command.copy()
+            out, assist, sent = self._out, self._assist, self._sent
+            command, scale, self._tick_scale = self._limit.command.copy(), self._tick_scale, 1.0
         if self._steps > 0 and out is not None:
             clearance, lap = self.control.finish(reading.stamp, reading)
             if lap is not None:
@@ -615,7 +621,7 @@ class ChairRuntime:
             self._publish_state(self.now(), out, reading)
             with self._rec_lock:
                 if self._writer is not None:
-                    self._record(self._writer, out, sent, command, reading, clearance, lap)
+                    self._record(self._writer, out, sent, command, reading, clearance, lap, scale)
         hip1 = out.hip1 if out is not None else np.zeros(2)
         hip2 = out.hip2 if out is not None else np.zeros(2)
         intent1, assistant = self.people.step(reading.stamp, reading, self._scan, hip1=hip1, hip2=hip2, dt=CONTROL_DT)
@@ -639,6 +645,7 @@ class ChairRuntime:
             f_on=v(h.f_on), f_d1=v(h.f_d1), f_d2=v(h.f_d2),
             command=v(self._twist),
             velocity=v(reading.odometry_velocity), assist=self._assist, feedback=self._feedback,
+            safety_layer=self.control.safety_layer is not None, limit_scale=self._limit.scale,
             health=self.health(collisions=int(reading.collisions)),
         ))
 
@@ -673,11 +680,11 @@ class ChairRuntime:
         )
 
     def _record(self, writer: SessionWriter, h: CoupledState, sent: tuple[np.ndarray, np.ndarray | None],
-                command: np.ndarray, reading: ChairReading, clearance: float, lap) -> None:
+                command: np.ndarray, reading: ChairReading, clearance: float, lap, limit_scale: float) -> None:
         t = reading.stamp  # the chair's clock, as its scans
         intent1, intent2 = sent
         haptics = haptics_sample(t, h, intent1, np.zeros(2) if intent2 is None else intent2, command,
-                                 self._assist is not AssistSource.NONE)
+                                 self._assist is not AssistSource.NONE, limit_scale=limit_scale)
         scan, self._scan_unrecorded = (self._scan if self._scan_unrecorded else None), False
         estimate, self._estimate_unrecorded = (self._estimate if self._estimate_unrecorded else None), False
         record_tick(writer, Tick(t=t, haptics=haptics, chair=chair_sample(t, reading, clearance), scan=scan, lap=lap,

@@ -42,6 +42,7 @@ from chair_runtime.recording import (
     TOPIC_SCAN,
     SessionWriter,
 )
+from chair_runtime.safety_layer import SafetyLayerParams
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
 from common.errors import InputError
@@ -71,6 +72,7 @@ class SessionConfig:
     kidnap_at_s: float | None = None  # teleport the chair (a kidnapped-robot test for AMCL)
     haptics_single_step: bool = False  # step the 1 kHz negotiation tick by tick (benchmark peer)
     chair: ChairParams = field(default_factory=ChairParams)
+    safety_layer: bool = False  # the laser safety layer between negotiation and chair (the paper: none)
 
     def __post_init__(self) -> None:
         try:
@@ -83,6 +85,13 @@ class SessionConfig:
             raise InputError(f"feedback: must be haptic or none, got {self.feedback!r}") from None
         if self.laps < 1:
             raise InputError(f"laps: must be at least 1, got {self.laps}")
+        if not isinstance(self.safety_layer, bool):
+            raise InputError(f"safety_layer: must be true or false, got {self.safety_layer!r}")
+
+    def control_step(self, *, policy: Policy | None = None, laps: LapTracker | None = None) -> ControlStep:
+        """The control step this configuration runs (its safety layer on or off)."""
+        return ControlStep(policy=policy, laps=laps, chair=self.chair,
+                           safety_layer=SafetyLayerParams() if self.safety_layer else None)
 
 
 def _check_path_on_map(track: Track, grid, config: SessionConfig) -> None:
@@ -173,7 +182,7 @@ class SimulatedSession:
         user_hand, assistant_hand = hand_params(self.people)
         self.haptics = CoupledHaptics(assistant=config.assist, user=user_hand, assistant_hand=assistant_hand)
         laps = LapTracker(self.setting.grid, self.setting.track, config.chair, name=config.track)
-        self.control = ControlStep(policy=policy, laps=laps)
+        self.control = config.control_step(policy=policy, laps=laps)
         self.t = 0.0
         self.localiser = None
         if config.localise is not None:
@@ -205,6 +214,7 @@ class SimulatedSession:
         new_scan, jpeg, estimate, particles = self._first_scan, None, None, None
         self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
+        scale = 1.0
         for _ in range(n_phys):
             if cfg.haptics_single_step:
                 for _ in range(n_hap):
@@ -213,7 +223,8 @@ class SimulatedSession:
             else:  # exact multi-step transition, equal to the loop above (tested)
                 h = self.haptics.advance(n_hap, plan.intent1, plan.intent2, cfg.feedback,
                                          hip2_vel=plan.hip2_vel, assistant_grip=plan.grip)
-            command = velocity_command(h.nip)
+            limit = self.control.limit(velocity_command(h.nip), self.scan)
+            command, scale = limit.command, min(scale, limit.scale)
             self.io.send_command(command)
             self.io.advance(PHYSICS_DT)
             self.t += PHYSICS_DT
@@ -227,7 +238,8 @@ class SimulatedSession:
                 jpeg = frame
         reading = self.io.reading()
         clearance, lap = self.control.finish(self.t, reading)
-        haptics_msg = haptics_sample(self.t, h, plan.intent1, plan.intent2, command, cfg.assist is not AssistSource.NONE)
+        haptics_msg = haptics_sample(self.t, h, plan.intent1, plan.intent2, command, cfg.assist is not AssistSource.NONE,
+                                     limit_scale=scale)
         return Tick(t=self.t, haptics=haptics_msg, chair=chair_sample(self.t, reading, clearance), scan=new_scan,
                     lap=lap, camera_jpeg=jpeg, estimate=estimate, particles=particles)
 
@@ -264,18 +276,19 @@ def session_info(config: SessionConfig, world: str, **update) -> SessionInfo:
         feedback=cfg.feedback, assist=cfg.assist, phase=cfg.phase,
         world=world if cfg.map_yaml is None else "", map_yaml=cfg.map_yaml or "",
         assistant=cfg.assistant_id if cfg.assist is AssistSource.HUMAN else None, model=cfg.model_path or "",
-        v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(),
+        v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(), safety_layer=cfg.safety_layer,
     )
     return info.model_copy(update=update) if update else info
 
 
-def haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool) -> HapticsSample:
+def haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool, *,
+                   limit_scale: float = 1.0) -> HapticsSample:
     v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
     return HapticsSample(
         t=t, hip1=v(h.hip1), hip1_vel=v(h.hip1_vel), hip2=v(h.hip2), hip2_vel=v(h.hip2_vel),
         nip=v(h.nip), nip_vel=v(h.nip_vel), f_h1n=v(h.f_h1n), f_h2n=v(h.f_h2n), f_on=v(h.f_on),
         f_d1=v(h.f_d1), f_d2=v(h.f_d2), user_intent=v(intent1), assistant_intent=v(intent2),
-        command=v(command), assistant_active=active,
+        command=v(command), assistant_active=active, limit_scale=float(limit_scale),
     )
 
 

@@ -70,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ros.add_argument("--ros2-config", metavar="FILE", help="topics, frames, laser mounts, v_max/w_max (YAML)")
     ros.add_argument("--bridge", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                      help="the bridge's Zenoh endpoint (default tcp/127.0.0.1:7447)")
-    add_session_arguments(p)
+    add_session_arguments(p, safety_layer="on")
     p.set_defaults(laps=1_000_000, func=run)
 
 

@@ -42,7 +42,7 @@ examples:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help=HELP, description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_session_arguments(p)
+    add_session_arguments(p, safety_layer="on")
     p.set_defaults(laps=1_000_000)
     p.add_argument("--chair-id", default="arta", help="the simulated chair's id (default arta)")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1: this machine only)")

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from common.errors import InputError
+from console.sim_cmd import add_safety_layer_argument
 
 HELP = "run the paper's study on simulated subjects: protocol, logs, ANOVA, mixed model, figures, report"
 
@@ -58,6 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also measure each HHI subject's learnability ceiling (tandem learnability on its figure-8 "
                         "sessions, about 15 s a subject, cached): the report then says whether RMSE < 0.06 was "
                         "reachable on this data by any learner of the 20-D feature; writes DIR/learnability.csv")
+    add_safety_layer_argument(p, default="off")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
     p.set_defaults(func=run)
@@ -73,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
-    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence)
+    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence,
+                       safety_layer=args.safety_layer == "on")
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0

@@ -25,6 +25,7 @@ examples:
   tandem sim --assist none --subject 7 --seed 3 --json
   tandem sim --map maps/depot.yaml --path loop.csv --laps 1 --localise
   tandem sim --assist learned --model subject7.npz --feedback none
+  tandem sim --assist learned --model subject7.npz --safety-layer on   the learned policy, kept off the walls
 """
 
 
@@ -42,8 +43,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_session_arguments(p: argparse.ArgumentParser) -> None:
-    """The options that choose a session: shared by `sim` and `demo`."""
+SAFETY_LAYER_HELP = ("the laser safety layer between the negotiation and the chair: it slows the command so the "
+                     "chair can always stop before the nearest laser return on its arc, never speeds it up, "
+                     "never steers (default {default}: {why})")
+
+
+def add_safety_layer_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup, *, default: str) -> None:
+    """``--safety-layer on|off``: on for a chair someone sits in, off where the paper's study is rerun."""
+    why = "a chair someone sits in" if default == "on" else "the paper's study ran without one"
+    p.add_argument("--safety-layer", choices=("on", "off"), default=default,
+                   help=SAFETY_LAYER_HELP.format(default=default, why=why))
+
+
+def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "off") -> None:
+    """The options that choose a session: shared by `sim`, `chair` and `demo` (``safety_layer``:
+    the layer's default here)."""
     g = p.add_argument_group("session")
     g.add_argument("--track", default="figure8", help="track name in the world (figure8, rectangle); default figure8")
     g.add_argument("--laps", type=int, default=2, help="laps to drive (default 2)")
@@ -63,6 +77,7 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
                    help="teleport the chair to the track's far side at S seconds (tests AMCL recovery)")
     g.add_argument("--max-lap-time", type=float, default=120.0, metavar="S",
                    help="give up a lap after this many simulated seconds (default 120)")
+    add_safety_layer_argument(g, default=safety_layer)
     w = p.add_argument_group("world (choose one)")
     w.add_argument("--world", default="lab", help="built-in world name or world YAML (default lab)")
     w.add_argument("--map", dest="map_yaml", metavar="M.yaml", help="any ROS map instead of a world")
@@ -96,6 +111,7 @@ def session_config(args: argparse.Namespace):
         localise=args.localise,
         max_lap_time_s=args.max_lap_time,
         kidnap_at_s=args.kidnap,
+        safety_layer=args.safety_layer == "on",
     )
 
 

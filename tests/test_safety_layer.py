@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from chair_runtime.control import ControlStep
 from chair_runtime.footprint import ChairParams
 from chair_runtime.safety_layer import (
     SafetyLayerParams,
@@ -15,6 +16,7 @@ from chair_runtime.safety_layer import (
     rectangle_distance,
     stopping_progress,
 )
+from chair_runtime.scan import LaserScan
 from common.errors import InputError
 from console.benchmarks.safety_layer import reference_scale, room_scan
 
@@ -167,3 +169,48 @@ def test_the_vectorised_layer_equals_the_plain_python_reference() -> None:
         assert ours == pytest.approx(ref, abs=1e-12), (cmd, ours, ref)
         limited += ours < 1.0
     assert limited > 10  # the comparison covers the limiting branch, not only "untouched"
+
+
+# --- the layer in the control step, the simulator and the log -----------------------------------
+
+
+def _scan_of(points: np.ndarray) -> LaserScan:
+    """A 360° scan (one beam per degree) whose returns are ``points`` (nearest per beam), else none."""
+    n = 360
+    ranges = np.full(n, np.inf)
+    angles = np.arctan2(points[:, 1], points[:, 0])
+    beams = np.round((angles + math.pi) / (2 * math.pi / n)).astype(int) % n
+    np.minimum.at(ranges, beams, np.hypot(points[:, 0], points[:, 1]))
+    return LaserScan(ranges=ranges, angle_min=-math.pi, angle_increment=2 * math.pi / n, range_min=0.05,
+                     range_max=30.0)
+
+
+def test_the_control_step_passes_commands_untouched_with_the_layer_off_and_limits_them_with_it_on() -> None:
+    wall = _scan_of(room_scan(ahead_m=0.3))  # a wall 30 cm in front of the nose
+    full = np.array([CHAIR.v_max, 0.0])
+    off = ControlStep()
+    assert off.limit(full, wall).scale == 1.0 and off.limit(full, None).scale == 1.0
+    on = ControlStep(safety_layer=PARAMS, chair=CHAIR)
+    limited = on.limit(full, wall)
+    want = limit_command(full, wall.points(), chair=CHAIR, params=PARAMS)
+    assert limited.scale == want.scale < 1.0
+    np.testing.assert_array_equal(limited.command, want.command)
+    held = on.limit(full, None)  # on, and no scan yet: nothing is known to be free
+    assert held.scale == 0.0 and not held.command.any()
+    np.testing.assert_array_equal(on.limit(-full, wall).command, -full)  # backing away is free
+
+
+def test_tandem_sim_with_the_layer_on_records_it_in_the_header_and_each_tick(tmp_path) -> None:
+    from chair_runtime.recording import read_session
+    from chair_runtime.session import SessionConfig, run_session
+
+    for layer in (False, True):
+        out = tmp_path / f"{layer}.mcap"
+        run_session(SessionConfig(laps=1, assist="none", subject=3, safety_layer=layer, max_lap_time_s=5.0),
+                    out=out, progress=False)
+        log = read_session(out)
+        assert log.info.safety_layer is layer
+        scales = log.haptics["limit_scale"]
+        assert ((0.0 <= scales) & (scales <= 1.0)).all()
+        if not layer:
+            assert (scales == 1.0).all()

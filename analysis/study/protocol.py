@@ -89,7 +89,8 @@ class SubjectPlan:
     the input scaling of the model trained on the demonstration (see ``DEFAULT_SCALING``) and
     which of its samples it is fitted on (every k-th: ``tandem train --every``), and whether it
     scales its command down where its variance says the state was not demonstrated
-    (``tandem train --confidence``)."""
+    (``tandem train --confidence``); and whether every session drives with the laser safety layer
+    (``tandem experiment --safety-layer on``; off in the paper)."""
 
     subject: int
     group: str
@@ -98,6 +99,7 @@ class SubjectPlan:
     scaling: str = DEFAULT_SCALING
     every: int = 1
     confidence: bool = False
+    safety_layer: bool = False
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS:
@@ -108,6 +110,8 @@ class SubjectPlan:
             raise InputError(f"every: must be a positive integer, got {self.every!r}")
         if not isinstance(self.confidence, bool):
             raise InputError(f"confidence: must be true or false, got {self.confidence!r}")
+        if not isinstance(self.safety_layer, bool):
+            raise InputError(f"safety_layer: must be true or false, got {self.safety_layer!r}")
         if self.order not in ORDERS:
             raise InputError(f"order: must be one of {ORDERS}, got {self.order!r}")
 
@@ -140,7 +144,7 @@ class SubjectPlan:
 
 
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
-               confidence: bool = False) -> list[SubjectPlan]:
+               confidence: bool = False, safety_layer: bool = False) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -149,7 +153,7 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
-                        scaling=scaling, every=every, confidence=confidence)
+                        scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer)
             for i in range(n_subjects)]
 
 
@@ -246,7 +250,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
         config = SessionConfig(
             track=spec.track, laps=spec.laps, assist=spec.assist, feedback=spec.feedback, subject=plan.subject,
             assistant_id=ASSISTANT_ID, seed=spec.seed, phase=spec.phase,
-            model_path=str(d / MODEL_FILE) if learned else None,
+            model_path=str(d / MODEL_FILE) if learned else None, safety_layer=plan.safety_layer,
         )
         result = run_session(config, out=path, policy=policy if learned else None)
         runs.append({

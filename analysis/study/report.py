@@ -299,7 +299,9 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_samples_mean": float(np.mean([f["n_samples"] for f in fits])),
         "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
         # how the models were built (the same for every subject of a study: study.json holds it)
-        "model_options": {k: records[0]["plan"].get(k, d) for k, d in plan_defaults().items()} if records else {},
+        "model_options": {k: records[0]["plan"].get(k, d) for k, d in plan_defaults().items()
+                          if k != "safety_layer"} if records else {},
+        "safety_layer": bool(records[0]["plan"].get("safety_layer", False)) if records else False,
         **{k: v for k, v in timings.items()},
     }
 
@@ -359,7 +361,9 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"{s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}"
         f"{_resumed(s['subjects'] - len(s['subjects_computed']))}. "
         f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s; "
-        f"{_model_options(s['model_options'])}.",
+        f"{_model_options(s['model_options'])}. "
+        + ("Every session drove with the laser safety layer on (`--safety-layer on`)." if s.get("safety_layer")
+           else "No safety layer (as in the paper; `--safety-layer on` adds it)."),
         f"- Software: tandem {s['software_version']}, Python {s['python']}, numpy {s['numpy']}, scipy {s['scipy']}, "
         f"statsmodels {s['statsmodels']}.",
         "- Statistics: 2×2×2 between-factors ANOVA on laps (interaction type × feedback × track), OLS with "
