@@ -33,6 +33,8 @@ examples:
   tandem experiment --subjects 4 --out smoke/                         one subject per cell
   tandem experiment --subjects 24 --seed 1 --out study/ --jobs 2     again: resumes / re-analyses
   tandem experiment --subjects 24 --seed 1 --out study/ --ceiling    + whether 0.06 was reachable at all
+  tandem experiment --subjects 4 --session-laps 1,1 --out pilot/      a pilot: 1 lap of each track a session
+  tandem experiment --subjects 24 --seed 1 --safety-layer on --out study_safe/   every session with the layer
 """
 
 
@@ -59,10 +61,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also measure each HHI subject's learnability ceiling (tandem learnability on its figure-8 "
                         "sessions, about 15 s a subject, cached): the report then says whether RMSE < 0.06 was "
                         "reachable on this data by any learner of the 20-D feature; writes DIR/learnability.csv")
+    p.add_argument("--session-laps", type=_session_laps, default=None, metavar="F,R",
+                   help="laps per experimental session on the figure-8 and on the rectangle (default 5,3: the "
+                        "paper's Table 1); fewer make a quick pilot whose statistics have fewer laps behind them")
     add_safety_layer_argument(p, default="off")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
     p.set_defaults(func=run)
+
+
+def _session_laps(text: str) -> tuple[int, int]:
+    """``F,R`` → (F, R), two positive lap counts."""
+    try:
+        laps = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        laps = ()
+    if len(laps) != 2 or min(laps) < 1:
+        raise argparse.ArgumentTypeError(f"must be two positive lap counts F,R (e.g. 5,3), got {text!r}")
+    return laps  # type: ignore[return-value]
 
 
 def _say(message: str) -> None:
@@ -76,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
     plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence,
-                       safety_layer=args.safety_layer == "on")
+                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps)
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0

@@ -77,6 +77,35 @@ def test_trial_numbers_run_1_to_16_over_the_experiment() -> None:
     assert got == list(range(1, 17))
 
 
+def test_a_pilot_runs_fewer_laps_of_each_track_and_numbers_its_trials_on() -> None:
+    pilot = SubjectPlan(subject=1, group="HRI", order="H-NH", study_seed=1, session_laps=(2, 1))
+    assert [(x.track, x.laps) for x in pilot.sessions[3:]] == [("figure8", 2), ("rectangle", 1)] * 2
+    assert pilot.total_laps == 3 + 6
+    got = [A.trial_number(k, track, lap, (2, 1)) for k in (1, 2) for track, n in (("figure8", 2), ("rectangle", 1))
+           for lap in range(1, n + 1)]
+    assert got == list(range(1, 7))
+    paper = SubjectPlan(subject=1, group="HRI", order="H-NH", study_seed=1, session_laps=[5, 3])
+    assert paper.session_laps is None and paper == SubjectPlan(subject=1, group="HRI", order="H-NH", study_seed=1)
+    for bad in ((1,), (0, 1), (1.5, 1), (True, 1)):
+        with pytest.raises(InputError, match="session_laps"):
+            SubjectPlan(subject=1, group="HRI", order="H-NH", study_seed=1, session_laps=bad)
+
+
+@pytest.mark.parametrize("text", ["1", "1,0", "a,b", "1,2,3"])
+def test_bad_session_laps_are_a_cli_error(tmp_path: Path, text: str, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["experiment", "--subjects", "4", "--session-laps", text, "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2 and "--session-laps" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_pilot_and_the_full_study_are_different_studies(tmp_path: Path) -> None:
+    prepare_root(tmp_path, plan_study(4, seed=1, session_laps=(1, 1)))
+    prepare_root(tmp_path, plan_study(4, seed=1, session_laps=(1, 1)))  # itself: resumes
+    with pytest.raises(InputError, match="different study"):
+        prepare_root(tmp_path, plan_study(4, seed=1))
+
+
 def test_a_directory_holding_another_study_is_refused(tmp_path: Path) -> None:
     prepare_root(tmp_path, plan_study(4, seed=1))
     prepare_root(tmp_path, plan_study(4, seed=1))  # the same study: resumable
@@ -189,13 +218,15 @@ def test_bad_subject_count_is_a_cli_error(tmp_path: Path, capsys) -> None:
 
 
 # ------------------------------------------------------------------------------------------
-# End to end (the CI smoke test): the real protocol, 4 subjects
+# End to end (the CI smoke test): the real protocol as a pilot (1 lap of each track a session), 4 subjects
 # ------------------------------------------------------------------------------------------
+SMOKE = ["--subjects", "4", "--seed", "1", "--session-laps", "1,1"]
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("study") / "smoke"
-    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(out), "--jobs", "2",
-                 "--no-progress"]) == 0
+    assert main(["experiment", *SMOKE, "--out", str(out), "--jobs", "2", "--no-progress"]) == 0
     return out
 
 
@@ -207,12 +238,12 @@ def _rows(path: Path) -> list[dict]:
 @pytest.mark.slow
 def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> None:
     rows = _rows(study / "laps.csv")
-    assert len(rows) == 4 * 2 * 8
+    assert len(rows) == 4 * 2 * 2
     assert {"subject", "group", "feedback", "order", "track", "session", "lap", "status", "lap_time_s",
             "proximity_m", "JU", "JA", "FU", "FA", "assist_magnitude", "rmse_linear", "rmse_angular"} <= set(rows[0])
     per_subject = pd.DataFrame(rows).groupby("subject").size()
-    assert (per_subject == 16).all()
-    assert sum(r["status"] == "completed" for r in rows) > 32
+    assert (per_subject == 4).all()
+    assert sum(r["status"] == "completed" for r in rows) > 8
     for name in ("anova.csv", "mixed.csv"):
         measures = set(pd.read_csv(study / name)["measure"])
         assert measures == set(A.MEASURES), name
@@ -271,8 +302,7 @@ def test_resume_rescores_a_subject_scored_by_an_older_version(study: Path) -> No
     hhi_path.write_text(json.dumps(hhi_record))
     laps_before, evals_before = pd.read_csv(study / "laps.csv"), pd.read_csv(study / "model_eval.csv")
     logs = {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")}
-    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--no-progress",
-                 "--no-figures"]) == 0
+    assert main(["experiment", *SMOKE, "--out", str(study), "--no-progress", "--no-figures"]) == 0
     assert {p.name: p.stat().st_mtime_ns for p in subject_dir(study, 1).glob("*.mcap")} == logs  # not redriven
     assert all("FU_device" in row for row in json.loads(path.read_text())["laps"])
     assert all("rmse_angular_ridge" in row for row in json.loads(hhi_path.read_text())["model_eval"])
@@ -283,7 +313,7 @@ def test_resume_rescores_a_subject_scored_by_an_older_version(study: Path) -> No
 
 @pytest.mark.slow
 def test_ceiling_measures_each_hhi_subject_once_and_the_report_cites_it(study: Path) -> None:
-    args = ["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--no-progress", "--no-figures"]
+    args = ["experiment", *SMOKE, "--out", str(study), "--no-progress", "--no-figures"]
     assert main([*args, "--ceiling"]) == 0
     rows = _rows(study / "learnability.csv")
     hhi = sorted({int(r["subject"]) for r in _rows(study / "laps.csv") if r["group"] == "HHI"})
@@ -312,8 +342,7 @@ def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> No
     stamps = {k: (subject_dir(study, k) / DONE_FILE).stat().st_mtime_ns for k in range(4)}
     (subject_dir(study, 2) / DONE_FILE).unlink()
     (subject_dir(study, 2) / "stale.tmp").write_text("an interrupted run")
-    assert main(["experiment", "--subjects", "4", "--seed", "1", "--out", str(study), "--jobs", "2",
-                 "--no-progress", "--no-figures"]) == 0
+    assert main(["experiment", *SMOKE, "--out", str(study), "--jobs", "2", "--no-progress", "--no-figures"]) == 0
     after = {k: (subject_dir(study, k) / DONE_FILE).stat().st_mtime_ns for k in range(4)}
     assert [k for k in range(4) if after[k] != stamps[k]] == [2]
     assert not (subject_dir(study, 2) / "stale.tmp").exists()  # redone from scratch

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.stats import f as f_dist
 
 from analysis.metrics import METRIC_KEYS, session_metrics
-from analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, LAPS_PER_SESSION
+from analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, experiment_tracks
 from chair_runtime.policy.training import evaluate
 from chair_runtime.recording import read_session
 from common.errors import InputError
@@ -55,12 +55,14 @@ EVAL_COLUMNS: tuple[str, ...] = ("subject", "feedback", "session", "track", "lap
                                  "rmse_linear_ridge", "rmse_angular_ridge")
 
 
-def trial_number(session: int, track: str, lap: int) -> int:
-    """1 … 16: the lap's position in the experiment (5 figure-8 then 3 rectangle laps per session)."""
+def trial_number(session: int, track: str, lap: int, session_laps: tuple[int, ...] | None = None) -> int:
+    """1 … 16: the lap's position in the experiment (5 figure-8 then 3 rectangle laps per session,
+    or ``session_laps`` of each)."""
+    tracks = experiment_tracks(session_laps)
     offset = 0
-    for name, n in EXPERIMENT_TRACKS:
+    for name, n in tracks:
         if name == track:
-            return (session - 1) * LAPS_PER_SESSION + offset + lap
+            return (session - 1) * sum(m for _, m in tracks) + offset + lap
         offset += n
     raise InputError(f"track: {track!r} is not an experimental track")
 
@@ -84,7 +86,7 @@ def subject_results(plan, directory: Path, policy) -> tuple[list[dict], list[dic
         feedback = FEEDBACK_CODE[spec.feedback]
         k = spec.session_index
         for lap in range(1, spec.laps + 1):
-            trial = trial_number(k, spec.track, lap)
+            trial = trial_number(k, spec.track, lap, plan.session_laps)
             m, score = metrics.get(lap), scores.get(lap)
             status = "completed" if m is not None else "timed_out" if lap == len(metrics) + 1 else "not_driven"
             row = {"subject": plan.subject, "group": plan.group, "feedback": feedback, "order": plan.order,

@@ -13,7 +13,6 @@ import numpy as np
 
 from analysis.density import DensityGeometry, assistance_density, render_density_figure
 from analysis.study.analysis import completed
-from analysis.study.design import LAPS_PER_SESSION
 from analysis.study.protocol import MODEL_FILE, subject_dir
 from chair_runtime.policy import load_model
 from chair_runtime.policy.replay import replay_features
@@ -67,10 +66,11 @@ def trial_figure(trials, path: Path) -> Path:
     the ridge baseline on the same lap dotted beside it."""
     fig, axes = _figure(9, 5)
     ax = axes[0][0]
+    last_trial = int(trials["trial"].max()) if len(trials) else 0
     for axis, marker in (("linear", "o"), ("angular", "s")):
         for track, colour in (("figure8", "#d62728"), ("rectangle", "#1f77b4")):
             # NaN rows between this track's blocks of trials break the line at the other track's laps
-            d = trials[trials["track"] == track].set_index("trial").reindex(range(1, 2 * LAPS_PER_SESSION + 1)).reset_index()
+            d = trials[trials["track"] == track].set_index("trial").reindex(range(1, last_trial + 1)).reset_index()
             ax.errorbar(d["trial"], d[f"rmse_{axis}_mean"], yerr=d[f"rmse_{axis}_sd"], fmt=marker + "-",
                         color=colour, alpha=0.85 if axis == "linear" else 0.55, capsize=2,
                         label=f"{axis}, {track}")

@@ -40,7 +40,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
-from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS
+from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
 from chair_runtime.files import atomic_write
 from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
 from chair_runtime.policy.training import demonstration, train_policy
@@ -90,7 +90,8 @@ class SubjectPlan:
     which of its samples it is fitted on (every k-th: ``tandem train --every``), and whether it
     scales its command down where its variance says the state was not demonstrated
     (``tandem train --confidence``); and whether every session drives with the laser safety layer
-    (``tandem experiment --safety-layer on``; off in the paper)."""
+    (``tandem experiment --safety-layer on``; off in the paper). ``session_laps``: laps per
+    experimental session on each track (figure-8, rectangle); None is the paper's 5 and 3."""
 
     subject: int
     group: str
@@ -100,6 +101,7 @@ class SubjectPlan:
     every: int = 1
     confidence: bool = False
     safety_layer: bool = False
+    session_laps: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.group not in GROUPS:
@@ -112,6 +114,13 @@ class SubjectPlan:
             raise InputError(f"confidence: must be true or false, got {self.confidence!r}")
         if not isinstance(self.safety_layer, bool):
             raise InputError(f"safety_layer: must be true or false, got {self.safety_layer!r}")
+        if self.session_laps is not None:
+            laps = tuple(self.session_laps)
+            if (len(laps) != len(EXPERIMENT_TRACKS)
+                    or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in laps)):
+                raise InputError(f"session_laps: must be {len(EXPERIMENT_TRACKS)} positive lap counts "
+                                 f"({', '.join(t for t, _ in EXPERIMENT_TRACKS)}), got {self.session_laps!r}")
+            object.__setattr__(self, "session_laps", None if laps == tuple(n for _, n in EXPERIMENT_TRACKS) else laps)
         if self.order not in ORDERS:
             raise InputError(f"order: must be one of {ORDERS}, got {self.order!r}")
 
@@ -135,7 +144,7 @@ class SubjectPlan:
         assist = "human" if self.group == "HHI" else "learned"
         for k, feedback in enumerate(self.feedback_order, start=1):
             specs += [(f"session{k}_{track}", f"session{k}", track, laps, assist, feedback)
-                      for track, laps in EXPERIMENT_TRACKS]
+                      for track, laps in experiment_tracks(self.session_laps)]
         return tuple(SessionSpec(*s, seed=self._seed(i)) for i, s in enumerate(specs))
 
     @property
@@ -144,7 +153,8 @@ class SubjectPlan:
 
 
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
-               confidence: bool = False, safety_layer: bool = False) -> list[SubjectPlan]:
+               confidence: bool = False, safety_layer: bool = False,
+               session_laps: tuple[int, ...] | None = None) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -153,7 +163,8 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     cells = [(g, o) for o in ORDERS for g in GROUPS] * (n_subjects // 4)
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
-                        scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer)
+                        scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer,
+                        session_laps=session_laps)
             for i in range(n_subjects)]
 
 
@@ -214,7 +225,7 @@ def prepare_root(root: Path, plans: Sequence[SubjectPlan]) -> None:
     """Create ``root`` or check that it holds this very study (same subjects, seed, assignment)."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    study = {"subjects": [asdict(p) for p in plans]}
+    study = json.loads(json.dumps({"subjects": [asdict(p) for p in plans]}))  # as it reads back
     path = root / STUDY_FILE
     if path.exists():
         try:

@@ -16,6 +16,7 @@ import numpy as np
 import scipy
 
 from analysis.study import analysis as A
+from analysis.study.design import EXPERIMENT_TRACKS, experiment_tracks
 from analysis.study.figures import study_figures
 from analysis.study.protocol import plain_json, plan_defaults, write_json_atomic
 from common.version import __version__
@@ -300,8 +301,9 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
         # how the models were built (the same for every subject of a study: study.json holds it)
         "model_options": {k: records[0]["plan"].get(k, d) for k, d in plan_defaults().items()
-                          if k != "safety_layer"} if records else {},
+                          if k not in ("safety_layer", "session_laps")} if records else {},
         "safety_layer": bool(records[0]["plan"].get("safety_layer", False)) if records else False,
+        "session_laps": dict(experiment_tracks(records[0]["plan"].get("session_laps")) if records else EXPERIMENT_TRACKS),
         **{k: v for k, v in timings.items()},
     }
 
@@ -351,8 +353,10 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"One simulated assistant (id {s['assistant_id']}) for everybody.",
         "- Per subject: practice (1 rectangle + 1 figure-8 lap, unassisted), demonstration (1 figure-8 lap, "
         "human assistant, haptic), a GP model trained on it (used live by HRI subjects, evaluated against the "
-        "human for HHI subjects), then two experimental sessions in counterbalanced H/NH order, each 5 figure-8 "
-        "+ 3 rectangle laps (two MCAP logs per session).",
+        "human for HHI subjects), then two experimental sessions in counterbalanced H/NH order, each "
+        + " + ".join(f"{n} {track.replace('figure8', 'figure-8')}" for track, n in s["session_laps"].items())
+        + " laps (two MCAP logs per session)"
+        + ("." if s["session_laps"] == dict(EXPERIMENT_TRACKS) else ": a pilot, not the paper's 5 + 3 (`--session-laps`)."),
         f"- {s['planned_experimental_laps']} planned experimental laps: {status['completed']} completed, "
         f"{status['timed_out']} timed out, {status['not_driven']} not driven after a time-out "
         f"({s['sessions_timed_out']} session(s) stopped by the lap time limit). Only completed laps enter the statistics.",
