@@ -6,12 +6,36 @@ Used by the chair runtime's loops and by the haptic process's 1 kHz loop alike.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 
 import numpy as np
+
+
+SWITCH_INTERVAL_S = 2e-4
+"""The GIL hand-over interval for a process hosting the 1 kHz loop (Python's default is 5 ms,
+which would let any other thread hold the haptic loop for five periods)."""
+
+RUNTIME_NICE = -5
+"""The chair process's nice value where permitted: ahead of ordinary processes (a browser, a
+flood of network input being parsed elsewhere on the box), behind the haptic loop's SCHED_FIFO."""
+
+
+def prioritise_chair_process(*, nice: int = RUNTIME_NICE) -> int:
+    """Schedule this process as a chair's runtime: GIL hand-overs every :data:`SWITCH_INTERVAL_S`
+    and, when the OS permits, ``nice`` (never lowered below what it is). The nice value now."""
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    current = os.nice(0)
+    if nice < current:
+        try:
+            return os.nice(nice - current)
+        except OSError:  # not root and no CAP_SYS_NICE: run as is
+            pass
+    return current
 
 
 class PeriodStats:

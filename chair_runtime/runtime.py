@@ -94,7 +94,7 @@ from chair_runtime.session import (
     session_info,
 )
 from chair_runtime.sim.lab import CAMERA_DT, SimChairIO, SimulatedPeople, session_rngs
-from chair_runtime.transport import ChairLink, TransportConfig
+from chair_runtime.transport import ChairLink, Latest, TransportConfig
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 
@@ -269,6 +269,7 @@ class ChairRuntime:
         self._initial_pose: tuple[np.ndarray, np.ndarray] | None = None  # asked for, not yet applied
         self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
         self._limit = Limit(np.zeros(2), 1.0, math.inf)  # the safety layer's last verdict
+        self._scans: Latest[tuple[LaserScan, ChairReading | None]] = Latest()  # I/O loop → localisation thread
         self._tick_scale = 1.0  # its least scale since the last control tick (what the log keeps)
         self._scan: LaserScan | None = chair_io.new_scan()  # the latest combined scan
         self._scan_unrecorded = self._scan is not None
@@ -378,6 +379,9 @@ class ChairRuntime:
                                   name=f"tandem-{name}", daemon=True)
             th.start()
             self._threads.append(th)
+        th = threading.Thread(target=self._localise_loop, name="tandem-localise", daemon=True)
+        th.start()
+        self._threads.append(th)
 
     def step(self) -> None:
         """Lockstep only: one I/O period, everything in this thread, in the simulator's order —
@@ -573,8 +577,21 @@ class ChairRuntime:
         scan = io.new_scan()
         if scan is not None:
             self._scan, self._scan_unrecorded = scan, True
-            self._publish_scan(scan, reading)
+            if self.lockstep:
+                self._publish_scan(scan, reading)  # in order, as the simulator does
+            else:
+                self._scans((scan, reading))  # to the localisation thread: AMCL never delays the I/O
         self._steps += 1
+
+    def _localise_loop(self) -> None:
+        """Publish and localise each new scan (the newest: a slow update skips, never queues)."""
+        seen = 0
+        step = self._guard("localise", lambda _: self._publish_scan(*self._scans.get()))
+        while not self._stop.is_set():
+            if self._scans.wait(timeout_s=0.1, after=seen) is None:
+                continue
+            seen = self._scans.count
+            step(0.0)
 
     def _publish_scan(self, scan: LaserScan, reading: ChairReading | None) -> None:
         t = self.now()
@@ -594,8 +611,9 @@ class ChairRuntime:
             return
         if estimate is None:
             return
-        self._estimate = np.asarray(estimate, dtype=float)
-        self._estimate_unrecorded = True
+        with self._lock:  # the localisation thread writes it, the chair loop records it
+            self._estimate = np.asarray(estimate, dtype=float)
+            self._estimate_unrecorded = True
         particles = self.localiser.display_particles()
         if particles is not None and len(particles):
             shown = np.asarray(particles, dtype=float)[:_PARTICLES_SHOWN]
@@ -666,6 +684,8 @@ class ChairRuntime:
             counters["haptic_period_err_p99_us"] = round(p99 * 1e6)
         counters["haptic_ticks"] = self.haptic_stats.ticks
         counters["haptic_overruns"] = self.haptic_stats.overruns
+        counters["chair_ticks"] = self.control_stats.ticks  # the 40 Hz I/O loop, and the deadlines it
+        counters["chair_overruns"] = self.control_stats.overruns  # missed (each one a step not run)
         counters.update(self._haptic.counters())
         counters["laps"] = self.laps
         reading = self._reading
@@ -686,7 +706,8 @@ class ChairRuntime:
         haptics = haptics_sample(t, h, intent1, np.zeros(2) if intent2 is None else intent2, command,
                                  self._assist is not AssistSource.NONE, limit_scale=limit_scale)
         scan, self._scan_unrecorded = (self._scan if self._scan_unrecorded else None), False
-        estimate, self._estimate_unrecorded = (self._estimate if self._estimate_unrecorded else None), False
+        with self._lock:
+            estimate, self._estimate_unrecorded = (self._estimate if self._estimate_unrecorded else None), False
         record_tick(writer, Tick(t=t, haptics=haptics, chair=chair_sample(t, reading, clearance), scan=scan, lap=lap,
                                  estimate=estimate))
 

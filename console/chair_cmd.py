@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -127,13 +126,14 @@ def transport_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from chair_runtime.runtime import ChairRuntime
-    from webui.live_sim import SWITCH_INTERVAL_S, serve_until
+    from chair_runtime.periodic import prioritise_chair_process
+    from webui.live_sim import serve_until
 
     if args.ros2_check:
         return run_ros2_check(args)
     if args.sim == args.ros2:
         raise InputError("pass --sim (the simulated lab) or --ros2 (a ROS 2 chair through zenoh-bridge-ros2dds)")
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    nice = prioritise_chair_process()
     transport = transport_config(args)
     if args.ros2:
         return run_ros2(args, transport)
@@ -141,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
         where = ", ".join(transport.listen) or "tcp/127.0.0.1:7447"
         print(f"chair {chair.chair_id} running on {where} (Ctrl-C to stop)", flush=True)
         print(transport.exposure(), flush=True)
+        print(f"runtime at nice {nice}; the 1 kHz loop: "
+              + ("SCHED_FIFO" if chair.health().counters.get("haptic_fifo") else "normal scheduling"), flush=True)
         try:
             serve_until(args.duration)
         except KeyboardInterrupt:

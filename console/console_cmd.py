@@ -55,7 +55,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from chair_runtime.transport import TransportConfig
     from webui.console_app import ConsoleApp
-    from webui.live_sim import SWITCH_INTERVAL_S, serve_until
+    from chair_runtime.periodic import SWITCH_INTERVAL_S
+    from webui.live_sim import serve_until
 
     named = args.chair_id is not None or args.config is not None
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")

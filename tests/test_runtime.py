@@ -436,3 +436,34 @@ def test_record_a_demonstration_train_and_switch_to_learned(runtime: ChairRuntim
     learned = _ask(console, "mode", p.ModeRequest(sender="ot1", assist=p.AssistSource.LEARNED, feedback=p.Feedback.HAPTIC))
     assert learned.ok and learned.assist is p.AssistSource.LEARNED
     assert _until(lambda: runtime.haptic_mode is AssistSource.LEARNED)
+
+
+def test_localisation_runs_on_its_own_thread_and_a_slow_update_never_holds_the_chair_loop(port: int,
+                                                                                         tmp_path: Path) -> None:
+    """AMCL (5–30 ms an update) must not sit in the 40 Hz I/O step: it runs on ``tandem-localise``
+    and takes the newest scan, so an update slower than the scans skips scans, never queues them."""
+    with ChairRuntime(_config(tmp_path), TransportConfig.loopback(CHAIR, listen_port=port)) as rt:
+        class SlowLocaliser:
+            def __init__(self) -> None:
+                self.threads: set[str] = set()
+                self.updates = 0
+
+            def update(self, t, scan, *, odom_pose, imu_yaw_rate):
+                self.threads.add(threading.current_thread().name)
+                self.updates += 1
+                time.sleep(0.35)  # over three scans' worth
+                return np.asarray(odom_pose, dtype=float)
+
+            def display_particles(self):
+                return None
+
+            def set_initial_pose(self, *_):
+                pass
+
+        slow = rt.localiser = SlowLocaliser()
+        steps0 = rt.control_stats.ticks
+        time.sleep(1.5)
+        assert slow.threads == {"tandem-localise"}
+        assert 1 <= slow.updates <= 6  # the newest scan each time: ~15 scans arrived meanwhile
+        assert rt.control_stats.ticks - steps0 > 30  # the I/O loop went on at its rate (~60 in 1.5 s)
+        assert rt.estimate is not None and rt.running

@@ -9,20 +9,17 @@ separate device driver would be.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
 
 from chair_runtime.devices import DeviceRig
+from chair_runtime.periodic import prioritise_chair_process
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
 from common.errors import InputError
 
-SWITCH_INTERVAL_S = 2e-4
-"""The GIL hand-over interval for a process hosting the 1 kHz loop (Python's default is 5 ms,
-which would let any other thread hold the haptic loop for five periods)."""
 
 
 def serve_until(duration_s: float | None) -> None:
@@ -73,7 +70,7 @@ def run_demo(config: RuntimeConfig, *, chair_id: str = "arta", host: str = "127.
     """Chair runtime + console on loopback; prints the URL once the page is being served."""
     from webui.console_app import ConsoleApp
 
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    prioritise_chair_process()
     with demo_chair(config, chair_id=chair_id, rig=rig) as demo, \
             ConsoleApp(demo.transport(), host=host, port=port, sender="browser") as console:
         print(f"chair {chair_id} on tcp/127.0.0.1:{demo.zenoh_port}; console at {console.url}  (Ctrl-C to stop)",

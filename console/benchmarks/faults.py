@@ -56,6 +56,8 @@ class FaultRun:
     assistant_release_s: list[float] = field(default_factory=list)
     late_commands: int = 0  # states after a stop that still carried a non-zero command
     state_rate_hz: float = float("nan")
+    published_rate_hz: float = float("nan")  # by the states' seq over the chair's clock: what it sent
+    chair_overruns: int = 0  # deadlines the chair's 40 Hz I/O loop missed meanwhile
     refused: int = 0  # payloads the chair refused or dropped unread (the flood, when there is one)
     void: int = 0  # trials run again: the device fell silent before it was killed
     load: bool = False
@@ -214,6 +216,11 @@ def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0) -> Faul
                 run.late_commands += late
         run.state_rate_hz = (len(watcher.states) - n0) / (time.monotonic() - t0)
         counters = watcher.states[-1][1].health.counters if watcher.states else {}
+        if len(watcher.states) - n0 >= 2:
+            first, last = watcher.states[n0][1], watcher.states[-1][1]
+            run.published_rate_hz = (last.seq - first.seq) / max(last.t - first.t, 1e-9)
+            run.chair_overruns = int(last.health.counters.get("chair_overruns", 0)
+                                     - first.health.counters.get("chair_overruns", 0))
         run.refused = sum(v for k, v in counters.items() if k.startswith(("rejected_", "dropped_")))
     return run
 
@@ -323,7 +330,8 @@ def results(r: FaultRun) -> list[BenchResult]:
     out.append(BenchResult(f"faults: state rate, {cond}", r.state_rate_hz, 20.0, "Hz", better="higher",
                            peer_name="the nominal 20 Hz",
                            note=f"{r.late_commands} states with a non-zero command after a stop (must be 0); "
-                                f"{r.refused} payloads refused or dropped unread"))
+                                f"{r.refused} payloads refused or dropped unread; the chair published "
+                                f"{r.published_rate_hz:.1f} Hz, its 40 Hz loop missed {r.chair_overruns} deadlines"))
     return out
 
 

@@ -31,13 +31,12 @@ import numpy as np
 import zenoh
 
 from chair_runtime.haptic_process import HapticProcessConfig
-from chair_runtime.periodic import PeriodStats, run_periodic
+from chair_runtime.periodic import SWITCH_INTERVAL_S, PeriodStats, run_periodic
 from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.protocol import encode
 from chair_runtime.session import CONTROL_DT, HAPTIC_DT, SessionConfig
 from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
 from console.benchmarks import BenchResult
-from webui.live_sim import SWITCH_INTERVAL_S
 
 
 def bare_loop(seconds: float) -> PeriodStats:
