@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Protocol
 
 import numpy as np
 
 from chair_runtime.chair_io import ChairReading
 from chair_runtime.footprint import ChairParams, footprint_clearance
-from chair_runtime.modes import AssistSource
+from chair_runtime.modes import AssistSource, Hip2Source
 from chair_runtime.negotiation import FiniteDifference
 from chair_runtime.protocol import LapEvent
 from chair_runtime.safety_layer import Limit, SafetyLayerParams, limit_command
@@ -44,22 +43,6 @@ HAPTIC_DT = 0.001  # s: negotiation at 1 kHz (the paper's Δt)
 ASSISTANT_REST_GRIP = 0.15  # a resting hand on the device when the assistant is not intervening
 
 
-class Hip2Source(str, Enum):
-    """Who drives HIP₂ at this moment (the mode says who may; this says who does)."""
-
-    NOBODY = "nobody"  # assist none: the user drives alone
-    ASSISTANT = "assistant"  # a simulated assistant's hand
-    REMOTE = "remote"  # a remote assistant's device or console pad
-    POLICY = "policy"  # the learned policy
-
-    @property
-    def assist(self) -> AssistSource:
-        """The mode in which this source drives HIP₂ (asked at 1 kHz: a lookup, nothing built)."""
-        return _SOURCE_MODE[self]
-
-
-_SOURCE_MODE = {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.ASSISTANT: AssistSource.HUMAN,
-                Hip2Source.REMOTE: AssistSource.HUMAN, Hip2Source.POLICY: AssistSource.LEARNED}
 
 
 class Policy(Protocol):

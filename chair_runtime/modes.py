@@ -2,6 +2,7 @@
 
 Who holds HIP₂ (``AssistSource``) and what the user's device renders (``Feedback``) are each one
 concept from the haptic loop up to the study's tables: the values are the wire's and the CLI's.
+Within a mode, who drives HIP₂ at this moment is ``Hip2Source`` (the state tells the console).
 """
 
 from __future__ import annotations
@@ -15,6 +16,24 @@ class AssistSource(str, Enum):
     NONE = "none"  # no assistant: the HIP₂ spring is absent and the NIP follows the user alone
     HUMAN = "human"  # HHI: a second device driven by the assistant's hand, feeling −F_H2N
     LEARNED = "learned"  # HRI: the device is off; the policy's command is x_HIP2 (velocity given)
+
+
+class Hip2Source(str, Enum):
+    """Who drives HIP₂ at this moment (the mode says who may; this says who does)."""
+
+    NOBODY = "nobody"  # assist none: the user drives alone
+    ASSISTANT = "assistant"  # a simulated assistant's hand
+    REMOTE = "remote"  # a remote assistant's device or console pad
+    POLICY = "policy"  # the learned policy
+
+    @property
+    def assist(self) -> AssistSource:
+        """The mode in which this source drives HIP₂ (asked at 1 kHz: a lookup, nothing built)."""
+        return _SOURCE_MODE[self]
+
+
+_SOURCE_MODE = {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.ASSISTANT: AssistSource.HUMAN,
+                Hip2Source.REMOTE: AssistSource.HUMAN, Hip2Source.POLICY: AssistSource.LEARNED}
 
 
 class Feedback(str, Enum):

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
-from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from chair_runtime.scan import LaserScan
 
 if TYPE_CHECKING:
@@ -43,6 +43,7 @@ def _finite_scalar(value: float) -> float:
 Finite = Annotated[float, AfterValidator(_finite_scalar)]
 WireAssist = Annotated[AssistSource, Strict(False)]  # the enum's value on the wire ("human"), nothing else
 WireFeedback = Annotated[Feedback, Strict(False)]
+WireHip2Source = Annotated[Hip2Source, Strict(False)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
 Pose2 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
 Scale = Annotated[float, Field(ge=0.0, le=1.0)]  # a fraction of a command: 1 untouched, 0 held
@@ -202,6 +203,7 @@ class ChairState(Message):
     velocity: Vec2  # measured (linear, angular)
     assist: WireAssist
     feedback: WireFeedback
+    hip2_source: WireHip2Source = Hip2Source.NOBODY  # who drives HIP₂ now (the mode says who may)
     safety_layer: bool = False  # the laser safety layer is on
     limit_scale: Scale = 1.0  # its scale of the negotiated command now (1: not limiting)
     health: ChairHealth = Field(default_factory=ChairHealth)

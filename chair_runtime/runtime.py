@@ -46,13 +46,12 @@ from chair_runtime.control import (
     HAPTIC_DT,
     PHYSICS_DT,
     Hip2Plan,
-    Hip2Source,
     LapTracker,
     hip2_inputs,
 )
 from chair_runtime.hands import CoupledState
 from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
-from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from chair_runtime.negotiation import NegotiationParams, applied_command
 from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.protocol import (
@@ -663,7 +662,8 @@ class ChairRuntime:
             f_on=v(h.f_on), f_d1=v(h.f_d1), f_d2=v(h.f_d2),
             command=v(self._twist),
             velocity=v(reading.odometry_velocity), assist=self._assist, feedback=self._feedback,
-            safety_layer=self.control.safety_layer is not None, limit_scale=self._limit.scale,
+            hip2_source=self._plan.source, safety_layer=self.control.safety_layer is not None,
+            limit_scale=self._limit.scale,
             health=self.health(collisions=int(reading.collisions)),
         ))
 

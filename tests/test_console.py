@@ -21,7 +21,7 @@ from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
 from map_tools.grid import OccupancyGrid
 from tests.helpers import launch_chromium, needs_chromium
 from webui.console_app import ConsoleApp
-from webui.panels import CommandHistory, LiveDensity, hip_from_pad, laps_markdown, pad_from_hip
+from webui.panels import CommandHistory, LiveDensity, driver_line, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
@@ -93,6 +93,23 @@ def _state(t: float, hip1=(0.0, 0.0), hip2=(0.0, 0.0), nip=(0.0, 0.0)) -> ChairS
     return ChairState(t=t, seq=0, pose=[0.0, 0.0, 0.0], pose_cov=[0.0] * 9, hip1=list(hip1), hip2=list(hip2),
                       nip=list(nip), f_h1n=z, f_h2n=z, f_on=z, f_d1=z, f_d2=z, command=z, velocity=z,
                       assist="human", feedback="haptic")
+
+
+def test_the_driver_line_says_who_drives_hip2_and_what_the_safety_layer_does() -> None:
+    from chair_runtime.protocol import ChairHealth
+
+    def line(source: str, *, released=False, controller="", layer=False, scale=1.0, me=False) -> str:
+        health = ChairHealth(assistant_released=released, controller=controller)
+        state = _state(0.0).model_copy(update=dict(hip2_source=source, safety_layer=layer, limit_scale=scale,
+                                                   health=health))
+        return driver_line(state, controller_is_me=me)
+
+    assert "**user only**" in line("nobody") and "safety layer off" in line("nobody")
+    assert "**learned policy**" in line("policy", layer=True) and "safety layer on, clear" in line("policy", layer=True)
+    assert "**human assistant ot1 (**you**)**" in line("remote", controller="ot1", me=True)
+    assert "user only (human assistant ot1 released)" in line("remote", controller="ot1", released=True)
+    assert "LIMITING: 45% of the command" in line("policy", layer=True, scale=0.45)
+    assert "**simulated assistant**" in line("assistant")
 
 
 def test_pad_from_hip_inverts_hip_from_pad() -> None:

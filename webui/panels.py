@@ -18,6 +18,7 @@ import viser
 from scipy.ndimage import gaussian_filter
 
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
+from chair_runtime.modes import Hip2Source
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer, handle_names
@@ -100,6 +101,27 @@ class JoystickPad:
         self.frame.position = (self.centre[0], self.centre[1], 0.1)
 
 
+_DRIVER = {Hip2Source.NOBODY: "user only", Hip2Source.ASSISTANT: "simulated assistant",
+           Hip2Source.REMOTE: "human assistant", Hip2Source.POLICY: "learned policy"}
+
+
+def driver_line(state: ChairState, *, controller_is_me: bool = False) -> str:
+    """Who drives HIP₂ now and what the safety layer does, in one line an assistant reads at a glance."""
+    h, source = state.health, Hip2Source(state.hip2_source)
+    who = _DRIVER[source]
+    if source is Hip2Source.REMOTE:
+        who += f" {h.controller or '(nobody in control)'}" + (" (**you**)" if controller_is_me else "")
+    if source is not Hip2Source.NOBODY and h.assistant_released:
+        who = f"user only ({who} released)"
+    if not state.safety_layer:
+        layer = "safety layer off"
+    elif state.limit_scale < 1.0:
+        layer = f"**safety layer LIMITING: {state.limit_scale:.0%} of the command**"
+    else:
+        layer = "safety layer on, clear"
+    return f"HIP2 driven by **{who}** · {layer}"
+
+
 class StatusPanel:
     """Mode, laps and lap times, collisions, safety, health and link counters as markdown."""
 
@@ -123,15 +145,12 @@ class StatusPanel:
         safety = "E-STOP" if h.estop else "stopped" if h.chair_stopped else "moving"
         laps = ", ".join(f"{e.lap_time_s:.1f} s" for e in self.laps[-5:]) or "—"
         bell = " 🔔" if self.laps and state.t - self.laps[-1].t < 3.0 else ""
-        who = h.controller or "nobody"
-        who += " (**you**)" if controller_is_me else ""
-        assistant = "released" if h.assistant_released else "engaged"
         p50, p99 = c.get("haptic_period_err_p50_us"), c.get("haptic_period_err_p99_us")
         rej = sum(v for k, v in c.items() if k.startswith("rejected_"))
         self.markdown.content = "\n".join([
             f"**{'connected' if connected else 'DISCONNECTED'}** · state {state_rate_hz:.0f} Hz · t = {state.t:.1f} s",
             f"assist **{state.assist.value}** · feedback **{state.feedback.value}** · chair **{safety}**",
-            f"assistant: {who}, HIP2 {assistant}",
+            driver_line(state, controller_is_me=controller_is_me),
             f"laps **{c.get('laps', 0)}**{bell} ({laps}) · collisions {c.get('collisions', 0)}",
             f"command v = {state.command[0]:+.2f} m/s, ω = {state.command[1]:+.2f} rad/s · "
             f"feedback force F_d2 = ({state.f_d2[0]:+.2f}, {state.f_d2[1]:+.2f})",
