@@ -57,6 +57,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "assist_magnitude",
     "rmse_linear",
     "rmse_angular",
+    "safety_layer_share",
 )
 LAPS_TABLE_COLUMNS: tuple[str, ...] = ("file", "subject", "assist", "feedback", "track", "phase", "lap", *METRIC_KEYS)
 
@@ -168,6 +169,7 @@ class LapMetrics:
     assist_magnitude: float
     rmse_linear: float | None = None
     rmse_angular: float | None = None
+    safety_layer_share: float = 0.0  # the fraction of the lap's ticks in which the safety layer slowed the command
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -178,7 +180,8 @@ class SessionSignals:
     """The columns the metrics need, on the haptics clock ``t`` and the chair clock ``chair_t``.
 
     The chair columns may be empty (then proximity is NaN), and so may ``f_d1`` (logs without the
-    rendered forces: FU_device is NaN). ``source`` names the data in errors.
+    rendered forces: FU_device is NaN) and ``limit_scale`` (no safety layer: it never acted).
+    ``source`` names the data in errors.
     """
 
     t: np.ndarray
@@ -189,6 +192,7 @@ class SessionSignals:
     f_d1: np.ndarray | None = None
     chair_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clearance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    limit_scale: np.ndarray | None = None
     source: str = "session"
 
     def __post_init__(self) -> None:
@@ -201,6 +205,8 @@ class SessionSignals:
             "t": t,
             **{k: sample_series(getattr(self, k), t.size, f"{s}: haptics.{k}") for k in ("hip1", "hip2", "f_h1n", "f_h2n")},
             "f_d1": None if self.f_d1 is None else sample_series(self.f_d1, t.size, f"{s}: haptics.f_d1"),
+            "limit_scale": None if self.limit_scale is None else sample_series(
+                self.limit_scale, t.size, f"{s}: haptics.limit_scale", width=None),
             "chair_t": chair_t,
             "clearance_m": sample_series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
         }
@@ -218,7 +224,7 @@ class SessionSignals:
         return cls(
             t=h["t"], hip1=h["hip1"], hip2=h["hip2"], f_h1n=h["f_h1n"], f_h2n=h["f_h2n"], f_d1=h.get("f_d1"),
             chair_t=c.get("t", np.zeros(0)), clearance_m=c.get("clearance_m", np.zeros(0)),
-            source=str(log.path),
+            limit_scale=h.get("limit_scale"), source=str(log.path),
         )
 
     @cached_property
@@ -265,6 +271,7 @@ def lap_metrics(
         assist_magnitude=mean_norm(signals.hip2[m]),
         rmse_linear=rmse[0],
         rmse_angular=rmse[1],
+        safety_layer_share=0.0 if signals.limit_scale is None else float(np.mean(signals.limit_scale[m] < 1.0)),
     )
 
 

@@ -27,6 +27,9 @@ Compute the paper's per-lap measures (sections 6-7) from session logs (.mcap):
   rmse_linear, rmse_angular
                     with --model: RMSE per axis between the model's replayed prediction and
                     the logged HIP2
+  safety_layer_share
+                    the fraction of the lap's 20 Hz ticks in which the laser safety layer slowed
+                    the command (0 without the layer, or in logs from before it existed)
 """
 
 EPILOG = """\
@@ -50,6 +53,7 @@ _TABLE = (  # (key, header, format); columns are right-aligned to their widest c
     ("assist_magnitude", "|HIP2|", "{:.3f}"),
     ("rmse_linear", "rmse lin", "{:.4f}"),
     ("rmse_angular", "rmse ang", "{:.4f}"),
+    ("safety_layer_share", "layer", "{:.1%}"),
 )
 
 

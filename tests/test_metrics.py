@@ -207,6 +207,18 @@ def test_lap_window_includes_both_ends_and_nothing_outside() -> None:
         assert m.proximity_m == pytest.approx((start + end) / 2, abs=1e-9)
 
 
+def test_the_safety_layer_share_is_the_fraction_of_a_laps_ticks_it_slowed() -> None:
+    t = np.arange(0, 20 * FS + 1) / FS
+    z = np.zeros((t.size, 2))
+    scale = np.where((t >= 5.0) & (t < 7.5), 0.4, 1.0)  # it slowed 2.5 s of the lap [0, 10]
+    s = SessionSignals(t=t, hip1=z, hip2=z, f_h1n=z, f_h2n=z, limit_scale=scale)
+    assert lap_metrics(s, (0.0, 10.0)).safety_layer_share == pytest.approx(2.5 / 10.0, abs=2 / (10 * FS))
+    assert lap_metrics(s, (10.0, 20.0)).safety_layer_share == 0.0
+    assert lap_metrics(signals_of(t, z), (0.0, 10.0)).safety_layer_share == 0.0  # no layer in the log
+    with pytest.raises(InputError, match="limit_scale"):
+        SessionSignals(t=t, hip1=z, hip2=z, f_h1n=z, f_h2n=z, limit_scale=scale[:-1])
+
+
 def test_rmse_per_axis_of_a_constant_offset() -> None:
     t = np.arange(200) / FS
     rng = np.random.default_rng(1)
