@@ -318,7 +318,8 @@ class SessionResult:
 
     def describe(self) -> str:
         cfg = self.config
-        lines = [f"subject {cfg.subject}, {cfg.track}, assist {cfg.assist}, feedback {cfg.feedback}: "
+        layer = ", safety layer on" if cfg.safety_layer else ""
+        lines = [f"subject {cfg.subject}, {cfg.track}, assist {cfg.assist.value}, feedback {cfg.feedback.value}{layer}: "
                  f"{len(self.laps)}/{cfg.laps} laps in {self.sim_time_s:.1f} s simulated "
                  f"({self.sim_time_s / max(self.wall_time_s, 1e-9):.0f}x real time)"]
         for lap in self.laps:

@@ -27,7 +27,7 @@ REGRESSION_ASSISTANT_S = 0.40
 def test_killed_inputs_always_stop_and_release_the_chair_under_a_flood(tmp_path: Path) -> None:
     """User device SIGKILLed → chair stopped; assistant's → released, while 5 000 junk messages a
     second and five near-4 MB payloads a second hit the command keys."""
-    run = measure(3, load=True, recordings=tmp_path)
+    run = measure(3, load=True, recordings=tmp_path, steady_s=2.0)
     assert not any(math.isnan(x) for x in run.user_stop_s + run.assistant_release_s), run
     assert run.late_commands == 0, run  # no state after a stop carries a non-zero command
     assert max(run.user_stop_s) <= REGRESSION_USER_S, run.user_stop_s

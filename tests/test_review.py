@@ -111,6 +111,21 @@ def test_page_shows_map_trajectory_and_densities(app: ReviewApp, data: ReviewDat
     assert "RMSE lin" in app.table.content and "| 1 |" in app.table.content
 
 
+def test_the_trajectory_can_be_coloured_by_who_drove_hip2(app: ReviewApp, data: ReviewData) -> None:
+    from webui.plots import DRIVER_COLOURS, driver_colours, driver_labels
+
+    assert (data.drivers == "human assistant").all()  # a human-assisted session without the layer
+    app.colour_by.value = "who drives"
+    app.select(ALL_LAPS)
+    red = np.array([0xd6, 0x27, 0x28], np.uint8)
+    assert (app.trajectory.handle.colors[:, 0] == red).all()
+    assert "human assistant 100%" in app.drivers.content
+    # the layer's ticks, whatever the mode, are its own colour
+    labels = driver_labels("learned", np.array([1.0, 0.4, 1.0, 0.0]))
+    assert list(labels) == ["learned policy", "safety layer limiting", "learned policy", "safety layer limiting"]
+    assert len({tuple(c) for c in driver_colours(np.array(list(DRIVER_COLOURS), dtype=object))}) == 4
+
+
 def test_slider_moves_the_chair_scan_and_camera(app: ReviewApp, data: ReviewData) -> None:
     k = 2 * data.t.size // 3
     app.slider.value = float(data.t[k])

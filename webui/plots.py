@@ -28,6 +28,28 @@ def magnitude_colours(values: np.ndarray, *, vmax: float, colormap: str = "virid
     return np.round(matplotlib.colormaps[colormap](v)[:, :3] * 255.0).astype(np.uint8)
 
 
+LAYER_COLOUR = "#ff7f0e"  # the safety layer slowing the command (orange)
+DRIVER_COLOURS = {"user only": USER_COLOUR, "human assistant": HUMAN_COLOUR, "learned policy": MODEL_COLOUR,
+                  "safety layer limiting": LAYER_COLOUR}
+_MODE_DRIVER = {"none": "user only", "human": "human assistant", "learned": "learned policy"}
+
+
+def driver_labels(assist: str, limit_scale: np.ndarray) -> np.ndarray:
+    """Per sample, who drove HIP₂ as a session log tells it: the session's mode, except where the
+    safety layer slowed the command (its scale below 1)."""
+    labels = np.full(np.shape(limit_scale), _MODE_DRIVER[str(assist)], dtype=object)
+    labels[np.asarray(limit_scale) < 1.0] = "safety layer limiting"
+    return labels
+
+
+def driver_colours(labels: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 colours of ``driver_labels``."""
+    import matplotlib.colors
+
+    table = {k: np.round(np.array(matplotlib.colors.to_rgb(v)) * 255).astype(np.uint8) for k, v in DRIVER_COLOURS.items()}
+    return np.stack([table[k] for k in labels]) if len(labels) else np.zeros((0, 3), np.uint8)
+
+
 def colourbar_image(*, vmax: float, colormap: str = "viridis", label: str = "‖HIP2‖",
                     width: int = 320, height: int = 56) -> np.ndarray:
     """A horizontal colour scale 0 … vmax with ticks, as an RGB array for ``gui.add_image``."""

@@ -44,7 +44,15 @@ from chair_runtime.session import SessionConfig, load_setting
 from common.errors import InputError, make_parent
 from map_tools.grid import OccupancyGrid
 from map_tools.ros_map import load_map
-from webui.plots import AssistancePlots, colourbar_image, magnitude_colours, metrics_markdown
+from webui.plots import (
+    DRIVER_COLOURS,
+    AssistancePlots,
+    colourbar_image,
+    driver_colours,
+    driver_labels,
+    magnitude_colours,
+    metrics_markdown,
+)
 from webui.scene import (
     Z_TRAJECTORY,
     ChairLayer,
@@ -58,6 +66,9 @@ from webui.scene import (
 ALL_LAPS = "all laps"
 DENSITY_MODES = ("human", "model", "both", "none")
 TRAJECTORY_COLORMAP = "viridis"
+TRAJECTORY_COLOURINGS = ("‖HIP2‖", "who drives")
+DRIVER_COLOUR_NAMES = {"user only": "grey", "human assistant": "red", "learned policy": "blue",
+                       "safety layer limiting": "orange"}
 HUMAN_COLORMAP, MODEL_COLORMAP = "Reds", "Blues"
 
 
@@ -145,6 +156,7 @@ class ReviewData:
     pose: np.ndarray  # (n, 3) chair pose at t
     hip1: np.ndarray
     hip2: np.ndarray
+    drivers: np.ndarray  # (n,) who drove HIP2 (``plots.driver_labels``)
     predicted: np.ndarray | None
     laps: list[LapEvent]
     metrics: list[LapMetrics]
@@ -198,6 +210,7 @@ class ReviewData:
         peaks += [float(s.model_density.max()) for s in selections.values() if s.model_density is not None]
         return cls(
             path=log.path, info=log.info, grid=grid, t=t, pose=pose, hip1=np.asarray(h["hip1"], float), hip2=hip2,
+            drivers=driver_labels(log.info.assist.value, np.asarray(h.get("limit_scale", np.ones(t.size)), float)),
             predicted=predictions, laps=laps, metrics=session_metrics(log, predictions) if laps else [],
             selections=selections,
             scan_index=_held_index(scan_t, t), scan_points=scan_points,
@@ -309,8 +322,12 @@ class ReviewApp:
             self.density = gui.add_dropdown("Density", modes, initial_value="both" if has_model else "human",
                                             hint="magnitude-weighted assistance density: human HIP2 (red), "
                                                  "model estimate (blue)")
+            self.colour_by = gui.add_dropdown("Trajectory colour", TRAJECTORY_COLOURINGS, initial_value="‖HIP2‖",
+                                              hint="‖HIP2‖ on the scale below, or who drove HIP2: "
+                                                   + ", ".join(f"{k} ({v})" for k, v in DRIVER_COLOUR_NAMES.items()))
             gui.add_image(colourbar_image(vmax=d.magnitude_vmax, colormap=TRAJECTORY_COLORMAP,
                                           label="trajectory colour: ‖HIP2‖"), label="scale", format="png")
+            self.drivers = gui.add_markdown("")
             self.plots = AssistancePlots(gui, has_model=has_model)
         with gui.add_folder("Metrics"):
             self.table = gui.add_markdown("")
@@ -325,6 +342,7 @@ class ReviewApp:
         self.lap.on_update(lambda _: self.select(self.lap.value))
         self.slider.on_update(lambda _: self.show_time(self.slider.value))
         self.density.on_update(lambda _: self.set_density(self.density.value))
+        self.colour_by.on_update(lambda _: self.select(self.lap.value))
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
@@ -345,9 +363,15 @@ class ReviewApp:
         d = self.data
         sel = d.selections[label]
         s = sel.samples
-        mags = np.linalg.norm(d.hip2[s], axis=1)
-        self.trajectory.update(d.pose[s, :2], colors=magnitude_colours(mags[:-1], vmax=d.magnitude_vmax,
-                                                                      colormap=TRAJECTORY_COLORMAP))
+        if getattr(self, "colour_by", None) is not None and self.colour_by.value == "who drives":
+            colours = driver_colours(d.drivers[s][:-1])
+        else:
+            mags = np.linalg.norm(d.hip2[s], axis=1)
+            colours = magnitude_colours(mags[:-1], vmax=d.magnitude_vmax, colormap=TRAJECTORY_COLORMAP)
+        self.trajectory.update(d.pose[s, :2], colors=colours)
+        shares = {k: float(np.mean(d.drivers[s] == k)) for k in DRIVER_COLOURS if np.any(d.drivers[s] == k)}
+        if getattr(self, "drivers", None) is not None:
+            self.drivers.content = "who drove HIP2: " + " · ".join(f"{k} {v:.0%}" for k, v in shares.items())
         self.map.set_heatmap("human", density_rgba(sel.human_density, colormap=HUMAN_COLORMAP,
                                                    vmax=d.density_vmax, alpha_max=0.75))
         if sel.model_density is not None:

@@ -55,9 +55,11 @@ class FaultRun:
     user_stop_s: list[float] = field(default_factory=list)
     assistant_release_s: list[float] = field(default_factory=list)
     late_commands: int = 0  # states after a stop that still carried a non-zero command
-    state_rate_hz: float = float("nan")
-    published_rate_hz: float = float("nan")  # by the states' seq over the chair's clock: what it sent
+    state_rate_hz: float = float("nan")  # steady: both devices driving, nothing started or killed
+    published_rate_hz: float = float("nan")  # meanwhile by the states' seq over the chair's clock: what it sent
     chair_overruns: int = 0  # deadlines the chair's 40 Hz I/O loop missed meanwhile
+    trials_rate_hz: float = float("nan")  # over the kill trials, a device process started for each
+    steady_s: float = 10.0
     refused: int = 0  # payloads the chair refused or dropped unread (the flood, when there is one)
     void: int = 0  # trials run again: the device fell silent before it was killed
     load: bool = False
@@ -198,13 +200,41 @@ def _kill_trial(port: int, watcher: _Watcher, role: str, rng: np.random.Generato
         device.wait()
 
 
-def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0) -> FaultRun:
+def _steady_rate(port: int, watcher: _Watcher, run: FaultRun, *, seconds: float, logs: Path) -> None:
+    """The state rate with both devices driving and nothing started or killed (the flood on, with
+    load): what a console sees, what the chair sent, and the deadlines its I/O loop missed."""
+    devices = {role: _spawn(_python("device", role, str(port)), logs / f"steady-{role}.stderr.txt")
+               for role in ("user", "assistant")}
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (watcher.driven_by("user") and watcher.driven_by("assistant")):
+            if time.monotonic() > deadline:
+                raise RuntimeError("fault rig: the devices never drove the chair together")
+            time.sleep(0.05)
+        time.sleep(1.0)  # settled
+        n0, t0 = len(watcher.states), time.monotonic()
+        time.sleep(seconds)
+        n1, t1 = len(watcher.states), time.monotonic()
+        first, last = watcher.states[n0][1], watcher.states[n1 - 1][1]
+        run.state_rate_hz = (n1 - n0) / (t1 - t0)
+        run.published_rate_hz = (last.seq - first.seq) / max(last.t - first.t, 1e-9)
+        run.chair_overruns = int(last.health.counters.get("chair_overruns", 0)
+                                 - first.health.counters.get("chair_overruns", 0))
+    finally:
+        for device in devices.values():
+            device.kill()
+            device.wait()
+
+
+def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0, steady_s: float = 10.0) -> FaultRun:
     """``trials`` kills of the user's device, then of the assistant's, against one chair. A trial
     whose device had fallen silent before the kill (the chair had already reacted) is void and
-    run again, at most ``trials`` times in all; the count is in ``void``."""
+    run again, at most ``trials`` times in all; the count is in ``void``. First the state rate over
+    ``steady_s`` seconds with both devices driving."""
     rng = np.random.default_rng(seed)
-    run = FaultRun(load=load)
+    run = FaultRun(load=load, steady_s=steady_s)
     with fault_rig(recordings, load=load) as (port, watcher):
+        _steady_rate(port, watcher, run, seconds=steady_s, logs=recordings)
         n0, t0 = len(watcher.states), time.monotonic()
         for role, out in (("user", run.user_stop_s), ("assistant", run.assistant_release_s)):
             while len(out) < trials:
@@ -214,13 +244,8 @@ def measure(trials: int, *, load: bool, recordings: Path, seed: int = 0) -> Faul
                     continue
                 out.append(float("nan") if latency == VOID else latency)
                 run.late_commands += late
-        run.state_rate_hz = (len(watcher.states) - n0) / (time.monotonic() - t0)
+        run.trials_rate_hz = (len(watcher.states) - n0) / (time.monotonic() - t0)
         counters = watcher.states[-1][1].health.counters if watcher.states else {}
-        if len(watcher.states) - n0 >= 2:
-            first, last = watcher.states[n0][1], watcher.states[-1][1]
-            run.published_rate_hz = (last.seq - first.seq) / max(last.t - first.t, 1e-9)
-            run.chair_overruns = int(last.health.counters.get("chair_overruns", 0)
-                                     - first.health.counters.get("chair_overruns", 0))
         run.refused = sum(v for k, v in counters.items() if k.startswith(("rejected_", "dropped_")))
     return run
 
@@ -329,20 +354,21 @@ def results(r: FaultRun) -> list[BenchResult]:
                                    peer_name="the watchdog timeout", note=note))
     out.append(BenchResult(f"faults: state rate, {cond}", r.state_rate_hz, 20.0, "Hz", better="higher",
                            peer_name="the nominal 20 Hz",
-                           note=f"{r.late_commands} states with a non-zero command after a stop (must be 0); "
-                                f"{r.refused} payloads refused or dropped unread; the chair published "
-                                f"{r.published_rate_hz:.1f} Hz, its 40 Hz loop missed {r.chair_overruns} deadlines"))
+                           note=f"both devices driving, {r.steady_s:.0f} s: the chair published {r.published_rate_hz:.1f} Hz, "
+                                f"its 40 Hz loop missed {r.chair_overruns} deadlines; over the kill trials (a device "
+                                f"process started for each) {r.trials_rate_hz:.1f} Hz; {r.late_commands} states with a "
+                                f"non-zero command after a stop (must be 0); {r.refused} payloads refused or dropped unread"))
     return out
 
 
 def run(*, quick: bool) -> list[BenchResult]:
     import tempfile
 
-    trials = 5 if quick else 20
+    trials, steady_s = (5, 3.0) if quick else (20, 10.0)
     out: list[BenchResult] = []
     for load in (False, True):
         with tempfile.TemporaryDirectory(prefix="tandem-faults-") as tmp:
-            out += results(measure(trials, load=load, recordings=Path(tmp)))
+            out += results(measure(trials, load=load, recordings=Path(tmp), steady_s=steady_s))
     return out
 
 
