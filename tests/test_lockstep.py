@@ -24,7 +24,8 @@ from chair_runtime.runtime import ChairRuntime, RuntimeConfig
 from chair_runtime.session import SessionConfig, run_session
 from chair_runtime.transport import TransportConfig, free_tcp_port
 
-HAPTICS = ("t", "hip1", "hip2", "nip", "nip_vel", "f_h1n", "f_h2n", "command", "user_intent", "assistant_intent")
+HAPTICS = ("t", "hip1", "hip2", "nip", "nip_vel", "f_h1n", "f_h2n", "command", "user_intent", "assistant_intent",
+           "limit_scale")
 CHAIR = ("t", "pose", "odom_pose", "velocity", "imu_yaw_rate", "collisions", "clearance_m")
 
 
@@ -95,6 +96,18 @@ def test_lockstep_equivalence_holds_for_the_learned_policy(tmp_path: Path) -> No
     live = _lockstep(config, tmp_path, policy=policy_live, localise=False)
     _assert_same(live, sim)
     assert np.abs(sim.haptics["hip2"]).max() > 0.05  # the policy did drive HIP₂
+
+
+@pytest.mark.slow
+def test_lockstep_equivalence_holds_with_the_safety_layer_acting(tmp_path: Path) -> None:
+    """The layer is part of the one control step: the live chair limits exactly as the study does."""
+    config = SessionConfig(laps=1, assist="none", subject=8, seed=7, safety_layer=True)
+    run_session(config, out=tmp_path / "sim.mcap")
+    sim = read_session(tmp_path / "sim.mcap")
+    assert (sim.haptics["limit_scale"] < 1.0).mean() > 0.02  # this lap drives the layer
+    live = _lockstep(config, tmp_path, localise=False)
+    assert live.info.safety_layer
+    _assert_same(live, sim)
 
 
 def test_the_initial_pose_service_moves_a_running_localiser(tmp_path: Path) -> None:
