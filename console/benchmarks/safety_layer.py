@@ -1,7 +1,8 @@
 """The laser safety layer's cost per control tick, beside the same check beam by beam in Python.
 
 Ours: :func:`chair_runtime.safety_layer.limit_command` on a 720-beam scan of a room with a wall
-1.2 m ahead (the layer limiting: the costly case), at full forward speed with a slight turn.
+1.2 m ahead of the nose (within reach, clear: every arc sample is checked) and 0.4 m ahead (the
+layer limiting), at full forward speed with a slight turn.
 Peer: :func:`reference_scale`, the module's four steps written in plain Python floats, one beam
 and one arc sample at a time (what a first implementation would be; the tests hold the two equal).
 Budget: the control tick is 50 ms.
@@ -74,14 +75,17 @@ def room_scan(n_beams: int = 720, ahead_m: float = 1.2) -> np.ndarray:
 
 def run(*, quick: bool) -> list[BenchResult]:
     chair, params = ChairParams(), SafetyLayerParams()
-    scan = room_scan()
     command = (chair.v_max, 0.2 * chair.w_max)
-    points = [(float(x), float(y)) for x, y in scan]
-    ours = time_per_call(lambda: limit_command(command, scan, chair=chair, params=params),
-                         min_time_s=0.05 if quick else 0.3)
-    peer = time_per_call(lambda: reference_scale(command, points, chair=chair, params=params),
-                         min_time_s=0.05 if quick else 0.3, repeats=3)
-    scale = limit_command(command, scan, chair=chair, params=params).scale
-    return [BenchResult("safety layer: limit one command (720-beam scan)", ours * 1e3, peer * 1e3, "ms",
-                        peer_name="the same check in plain Python, beam by beam",
-                        note=f"limiting to {scale:.2f} of the command (a wall 1.2 m ahead); budget: the 50 ms control tick")]
+    out = []
+    for ahead_m in (1.2, 0.4):  # within reach but clear (every arc sample checked), and limiting
+        scan = room_scan(ahead_m=ahead_m)
+        points = [(float(x), float(y)) for x, y in scan]
+        ours = time_per_call(lambda: limit_command(command, scan, chair=chair, params=params),
+                             min_time_s=0.05 if quick else 0.3)
+        peer = time_per_call(lambda: reference_scale(command, points, chair=chair, params=params),
+                             min_time_s=0.05 if quick else 0.3, repeats=3)
+        scale = limit_command(command, scan, chair=chair, params=params).scale
+        out.append(BenchResult(f"safety layer: limit one command (720 beams, wall {ahead_m} m ahead)", ours * 1e3,
+                               peer * 1e3, "ms", peer_name="the same check in plain Python, beam by beam",
+                               note=f"scale {scale:.2f} of the command; budget: the 25 ms I/O period it runs in"))
+    return out
