@@ -48,6 +48,19 @@ def test_demo_and_chair_take_the_world_and_track_of_tandem_sim() -> None:
         assert (session.world, session.track) == ("lab", "figure8")
 
 
+def test_the_safety_layer_is_on_for_a_chair_someone_sits_in_and_off_where_the_study_is_rerun() -> None:
+    from console.chair_cmd import runtime_config
+    from console.sim_cmd import session_config
+
+    parser = build_parser()
+    for argv in (["demo"], ["chair", "--sim"]):
+        assert runtime_config(parser.parse_args(argv)).session.safety_layer is True
+        assert runtime_config(parser.parse_args([*argv, "--safety-layer", "off"])).session.safety_layer is False
+    assert session_config(parser.parse_args(["sim"])).safety_layer is False
+    assert session_config(parser.parse_args(["sim", "--safety-layer", "on"])).safety_layer is True
+    assert parser.parse_args(["experiment", "--out", "x"]).safety_layer == "off"
+
+
 @pytest.mark.parametrize("argv, message", [
     (["demo", "--world", "nope"], "nope: no such world file, and not a built-in world"),
     (["demo", "--track", "nope"], "no track 'nope' (have: figure8, rectangle)"),
