@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +36,13 @@ def needs_chromium(test: Test) -> Test:
 def launch_chromium(pw: Any) -> Any:
     """Headless chromium from a ``sync_playwright()`` handle, started as the project's screenshots are."""
     return pw.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
+
+
+def sigint_as_at_a_terminal() -> None:
+    """``preexec_fn`` for a child that a test interrupts: SIGINT back to its default action. A suite
+    started in the background (CI, ``cmd &``) runs with SIGINT ignored, and a child inherits that:
+    Python then installs no KeyboardInterrupt handler and the interrupt is lost."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def until(done: Callable[[], bool], timeout_s: float = 5.0, send: Callable[[], None] | None = None) -> bool:

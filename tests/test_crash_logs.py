@@ -34,6 +34,7 @@ from chair_runtime.recording import (
 from chair_runtime.scan import LaserScan
 from console.cli import main
 from common.errors import InputError
+from tests.helpers import sigint_as_at_a_terminal
 from tests.test_train_cli import tiny_session
 
 INFO = SessionInfo(software_version="test", subject=3, seed=7, track="figure8", feedback="haptic", assist="human",
@@ -204,7 +205,7 @@ def _sim(out: Path, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
     return subprocess.Popen([PYTHON, "-m", "console.cli", "sim", "--laps", "3", "--no-progress", "--out", str(out),
                              *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=sigint_as_at_a_terminal)
 
 
 def _wait_for(proc: subprocess.Popen, done, timeout_s: float, what: str) -> None:

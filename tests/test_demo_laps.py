@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from chair_runtime.transport import free_tcp_port
-from tests.helpers import launch_chromium, needs_chromium
+from tests.helpers import launch_chromium, needs_chromium, sigint_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACT = REPO / "artifacts" / "screenshots" / "demo-laps.png"
@@ -100,7 +100,8 @@ def test_the_lap_panel_counts_the_laps_driven_in_tandem_demo(tmp_path: Path) -> 
     proc = subprocess.Popen(
         [sys.executable, "-m", "console.cli", "demo", "--world", str(world), "--track", "loop",
          "--port", str(port), "--no-camera", "--duration", "600"],
-        cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=sigint_as_at_a_terminal)
     try:
         url = _console_url(proc, _lines(proc.stdout), timeout_s=120.0)
         with sync_playwright() as pw:

@@ -129,8 +129,9 @@ def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:
     """Start ``cmd`` with its stderr in ``log``: a pipe nobody reads while it runs would fill and
     block a long-running chair."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log, "ab") as err:
-        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=env)
+    with open(log, "ab") as err:  # SIGINT as at a terminal: a rig started in the background ignores it
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=env,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _stop(proc: subprocess.Popen) -> None:
