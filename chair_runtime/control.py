@@ -43,8 +43,6 @@ HAPTIC_DT = 0.001  # s: negotiation at 1 kHz (the paper's Δt)
 ASSISTANT_REST_GRIP = 0.15  # a resting hand on the device when the assistant is not intervening
 
 
-
-
 class Policy(Protocol):
     """What the control step needs of a learned policy (``AssistancePolicy``)."""
 

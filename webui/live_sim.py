@@ -21,7 +21,6 @@ from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
 from common.errors import InputError
 
 
-
 def serve_until(duration_s: float | None) -> None:
     """Block until Ctrl-C, or for ``duration_s`` seconds."""
     deadline = None if duration_s is None else time.monotonic() + duration_s

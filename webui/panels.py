@@ -20,7 +20,7 @@ from scipy.ndimage import gaussian_filter
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from chair_runtime.modes import Hip2Source
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
-from webui.plots import HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
+from webui.plots import DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer, handle_names
 
 
@@ -101,14 +101,10 @@ class JoystickPad:
         self.frame.position = (self.centre[0], self.centre[1], 0.1)
 
 
-_DRIVER = {Hip2Source.NOBODY: "user only", Hip2Source.ASSISTANT: "simulated assistant",
-           Hip2Source.REMOTE: "human assistant", Hip2Source.POLICY: "learned policy"}
-
-
 def driver_line(state: ChairState, *, controller_is_me: bool = False) -> str:
     """Who drives HIP₂ now and what the safety layer does, in one line an assistant reads at a glance."""
     h, source = state.health, Hip2Source(state.hip2_source)
-    who = _DRIVER[source]
+    who = DRIVER_LABELS[source]
     if source is Hip2Source.REMOTE:
         who += f" {h.controller or '(nobody in control)'}" + (" (**you**)" if controller_is_me else "")
     if source is not Hip2Source.NOBODY and h.assistant_released:

@@ -14,6 +14,7 @@ import viser
 import viser.uplot as uplot
 
 from analysis.metrics import LapMetrics
+from chair_runtime.modes import Hip2Source
 
 HUMAN_COLOUR = "#d62728"  # ground truth HIP2 (red, like the human density)
 MODEL_COLOUR = "#1f77b4"  # the model's estimate (blue, like the model density)
@@ -29,16 +30,22 @@ def magnitude_colours(values: np.ndarray, *, vmax: float, colormap: str = "virid
 
 
 LAYER_COLOUR = "#ff7f0e"  # the safety layer slowing the command (orange)
-DRIVER_COLOURS = {"user only": USER_COLOUR, "human assistant": HUMAN_COLOUR, "learned policy": MODEL_COLOUR,
-                  "safety layer limiting": LAYER_COLOUR}
-_MODE_DRIVER = {"none": "user only", "human": "human assistant", "learned": "learned policy"}
+DRIVER_LABELS = {Hip2Source.NOBODY: "user only", Hip2Source.ASSISTANT: "simulated assistant",
+                 Hip2Source.REMOTE: "human assistant", Hip2Source.POLICY: "learned policy"}
+"""Who drives HIP₂, as the console and review say it."""
+LAYER_LABEL = "safety layer limiting"
+DRIVER_COLOURS = {DRIVER_LABELS[Hip2Source.NOBODY]: USER_COLOUR, DRIVER_LABELS[Hip2Source.REMOTE]: HUMAN_COLOUR,
+                  DRIVER_LABELS[Hip2Source.POLICY]: MODEL_COLOUR, LAYER_LABEL: LAYER_COLOUR}
+# A log keeps the mode, not who drove within it: a human-assisted log reads as the human assistant.
+_MODE_DRIVER = {"none": DRIVER_LABELS[Hip2Source.NOBODY], "human": DRIVER_LABELS[Hip2Source.REMOTE],
+                "learned": DRIVER_LABELS[Hip2Source.POLICY]}
 
 
 def driver_labels(assist: str, limit_scale: np.ndarray) -> np.ndarray:
     """Per sample, who drove HIP₂ as a session log tells it: the session's mode, except where the
     safety layer slowed the command (its scale below 1)."""
     labels = np.full(np.shape(limit_scale), _MODE_DRIVER[str(assist)], dtype=object)
-    labels[np.asarray(limit_scale) < 1.0] = "safety layer limiting"
+    labels[np.asarray(limit_scale) < 1.0] = LAYER_LABEL
     return labels
 
 

@@ -363,15 +363,14 @@ class ReviewApp:
         d = self.data
         sel = d.selections[label]
         s = sel.samples
-        if getattr(self, "colour_by", None) is not None and self.colour_by.value == "who drives":
+        if self.colour_by.value == "who drives":
             colours = driver_colours(d.drivers[s][:-1])
         else:
             mags = np.linalg.norm(d.hip2[s], axis=1)
             colours = magnitude_colours(mags[:-1], vmax=d.magnitude_vmax, colormap=TRAJECTORY_COLORMAP)
         self.trajectory.update(d.pose[s, :2], colors=colours)
         shares = {k: float(np.mean(d.drivers[s] == k)) for k in DRIVER_COLOURS if np.any(d.drivers[s] == k)}
-        if getattr(self, "drivers", None) is not None:
-            self.drivers.content = "who drove HIP2: " + " · ".join(f"{k} {v:.0%}" for k, v in shares.items())
+        self.drivers.content = "who drove HIP2: " + " · ".join(f"{k} {v:.0%}" for k, v in shares.items())
         self.map.set_heatmap("human", density_rgba(sel.human_density, colormap=HUMAN_COLORMAP,
                                                    vmax=d.density_vmax, alpha_max=0.75))
         if sel.model_density is not None:
