@@ -15,7 +15,8 @@ lab (:class:`~chair_runtime.sim.lab.SimChairIO`, the default) or a ROS 2 chair
   chair or the chair's inputs go stale), lets the chair advance, takes odometry and the combined
   scan, localises, and every other period runs the control step: laps, state (20 Hz), the log,
   and HIP₂'s plan for the next tick (the simulated people, where there are any, or the policy);
-- **camera, 15 fps** — where the chair has a camera: renders and publishes it as JPEG.
+- **camera, 15 fps** — where the chair has a camera: publishes its JPEG (the simulated one
+  renders in a process of its own, as a real camera's frames are made outside this interpreter).
 
 The loops exchange only the latest values, under one short lock (with the haptic process: seqlocked
 shared memory). Zenoh callbacks stamp arrivals with the runtime clock and hand them to the
@@ -162,6 +163,8 @@ class Camera(Protocol):
 
     def render_jpeg(self) -> bytes: ...
 
+    def close(self) -> None: ...
+
 
 @dataclass(frozen=True)
 class SafetyEvent:
@@ -255,6 +258,9 @@ class ChairRuntime:
         self._network_hip1 = np.zeros(2)  # the user's device, from cmd/user_input
         self._remote_hip = np.zeros(2)  # the controlling console's or device's HIP₂
         self._sent: tuple[np.ndarray, np.ndarray | None] = (np.zeros(2), None)
+        self.hip2_handed: Latest[tuple[float, np.ndarray]] = Latest()
+        """Each new HIP₂ the 1 kHz loop was handed, (runtime time, HIP₂): what a latency probe or a
+        test waits on — a poll of :attr:`haptic_inputs` would itself take the GIL it measures."""
         self._out: CoupledState | None = None
         self._command = np.zeros(2)
         self._decision: SafetyDecision | None = None
@@ -417,6 +423,8 @@ class ChairRuntime:
             self.chair_io.close()
         finally:  # a failing zero Twist (bridge gone) must not leave the haptic process or the log open
             self._haptic.close()
+            if self._camera is not None:
+                self._camera.close()
             with self._rec_lock:
                 if self._writer is not None:
                     self._writer.close()
@@ -517,11 +525,13 @@ class ChairRuntime:
             intent1 = plan.intent1 if plan.intent1 is not None else self._network_hip1
             remote = decision.controller not in (None, SIM_ASSISTANT)
             intent2, grip, hip2_vel = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None)
-            self._sent = (intent1, intent2)
+            previous, self._sent = self._sent[1], (intent1, intent2)
         self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=assist,
                           feedback=feedback, chair_stopped=decision.chair_stopped,
                           assistant_released=decision.assistant_released,
                           user_fresh_s=user_fresh_s, assistant_fresh_s=assistant_fresh_s)
+        if intent2 is not None and intent2 is not previous:  # a new input or plan, not the same one again
+            self.hip2_handed((self.now(), intent2.copy()))
         return decision
 
     def _take_outputs(self, t: float, decision: SafetyDecision) -> None:

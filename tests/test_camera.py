@@ -196,3 +196,27 @@ def test_image_is_invariant_to_moving_map_and_chair_together() -> None:
     here = FrontCamera(grid, **options).render(CHAIR).astype(int)
     there = FrontCamera(moved, **options).render(pose).astype(int)
     assert np.mean(np.abs(here - there) > 2) < 0.001  # float rounding may flip a boundary pixel
+
+
+def test_the_live_camera_renders_in_a_process_of_its_own_the_same_frame() -> None:
+    """The runtime's camera view renders in a child process (its ray casting off the chair's GIL):
+    the same JPEG as rendering here, the process gone once closed, a dead renderer an error."""
+    import multiprocessing as mp
+
+    from chair_runtime.session import SessionConfig, load_setting
+    from chair_runtime.sim.lab import SimChairIO, session_rngs
+
+    lab = SimChairIO(load_setting(SessionConfig()), chair=SessionConfig().chair, rngs=session_rngs(0, 1), camera=True)
+    view = lab.camera_view()
+    try:
+        assert view.render_jpeg() == lab.render_jpeg()  # same camera, same pose, same encoder
+        (child,) = mp.active_children()
+        assert child.name == "tandem-camera"
+        child.kill()
+        child.join()
+        with pytest.raises(RuntimeError, match="camera renderer process exited"):
+            view.render_jpeg()
+        assert view.render_jpeg()[:2] == b"\xff\xd8"  # the next frame starts a new renderer
+    finally:
+        view.close()
+    assert not mp.active_children()

@@ -8,9 +8,14 @@ they look at the world and push their devices; the chair never reaches into them
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +30,9 @@ from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
 from chair_runtime.sim.people import AssistantParams, Observation, SimulatedAssistant, SimulatedUser, UserParams
 from map_tools.grid import OccupancyGrid
 from map_tools.tracks import Track
+
+if TYPE_CHECKING:
+    from chair_runtime.sim.camera import FrontCamera
 
 SCAN_DT = 0.1  # s: the combined scan at the URG's 10 Hz
 LASER_STAGGER_STEPS = 1  # physics steps between consecutive lasers' scans (unsynchronised lasers)
@@ -158,14 +166,77 @@ class SimChairIO:
 
 
 class _CameraView:
-    """The simulated front camera seen from outside: its size and what it sees now."""
+    """The simulated front camera seen from outside: its size and what it sees now, rendered in a
+    process of its own.
+
+    Why a process: a real camera makes its frames outside the runtime's interpreter, and the
+    simulated one's ray casting, run on the runtime's camera thread, took a fifth of the chair
+    process's GIL and doubled the 40 Hz I/O step's wall time under load (p90 12 → 23 ms in the
+    fault rig's flood). The renderer is started on the first frame (spawned: never fork a process
+    holding Zenoh sessions), is sent the chair's pose and answers with the JPEG; it exits when
+    closed or when this process goes (its pipe closes)."""
 
     def __init__(self, lab: SimChairIO) -> None:
         self._lab = lab
         self.width, self.height = lab.camera.width, lab.camera.height
+        self._conn: Connection | None = None
+        self._proc: BaseProcess | None = None
 
     def render_jpeg(self) -> bytes:
-        return self._lab.render_jpeg()
+        pose = np.array(self._lab.chair.pose, dtype=float)
+        if self._conn is None:
+            ctx = mp.get_context("spawn")
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_render_frames, args=(self._lab.camera, child),
+                                     name="tandem-camera", daemon=True)
+            self._proc.start()
+            child.close()
+        try:
+            self._conn.send(pose)
+            reply = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            code = self._proc.exitcode if self._proc is not None else None
+            self.close()  # the next frame starts a new renderer
+            raise RuntimeError(f"camera renderer process exited (exit code {code}): {exc}") from None
+        if isinstance(reply, str):
+            raise RuntimeError(f"camera renderer: {reply}")
+        return reply
+
+    def close(self) -> None:
+        conn, proc, self._conn, self._proc = self._conn, self._proc, None, None
+        if conn is not None:
+            try:
+                conn.send(None)
+            except (OSError, EOFError):
+                pass
+            conn.close()
+        if proc is not None:
+            proc.join(timeout=2.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=1.0)
+
+
+def _render_frames(camera: FrontCamera, conn: Connection) -> None:
+    """The renderer process: a pose in, a JPEG (or the error's text) out, until told to stop. At
+    normal priority: a simulated camera is not the chair (whose process may have been raised)."""
+    if os.nice(0) < 0:
+        try:
+            os.nice(-os.nice(0))
+        except OSError:
+            pass
+    while True:
+        try:
+            pose = conn.recv()
+        except (EOFError, OSError):
+            return  # the runtime is gone
+        if pose is None:
+            return
+        try:
+            reply: bytes | str = camera.render_jpeg(pose)
+        except Exception as exc:  # noqa: BLE001 — the runtime counts it; the renderer goes on
+            reply = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        conn.send(reply)
 
 
 class SimulatedPeople:

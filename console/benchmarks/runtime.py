@@ -11,8 +11,9 @@ same way right after. The notes carry the 1-minute load average: other work move
 
 Joystick-to-chair latency: a console and a chair runtime in this process over Zenoh loopback; from
 the pad being moved on the console (``JoystickPad.move``, what a drag in the page calls) to the
-chair's 1 kHz loop handing the new HIP₂ to the negotiation (``ChairRuntime.haptic_inputs``): the
-console's send, zenoh, the chair's intake and decode, and the wait for the next 1 ms tick. Peer: a
+chair's 1 kHz loop handing the new HIP₂ to the negotiation (stamped by the chair, ``ChairRuntime.hip2_handed``): the
+console's send, zenoh, the chair's intake and decode on arrival, and the write to the haptic
+process's shared memory (its next 1 ms tick reads it). Peer: a
 raw Zenoh put → subscriber callback on a loopback link between two sessions in the same process.
 """
 
@@ -130,22 +131,25 @@ def _wait_for(done, timeout_s: float, poll_s: float = 1e-4) -> float:
     return float("nan")
 
 
-def _handed(chair: ChairRuntime, hip: np.ndarray) -> bool:
-    intent2 = chair.haptic_inputs[1]
-    return intent2 is not None and np.allclose(intent2, hip, atol=1e-9)
-
-
 def joystick_latency(chair: ChairRuntime, app, trials: int) -> np.ndarray:
-    """Seconds from ``app.pad.move(hip)`` to ``hip`` applied at ``chair``, one per trial (NaN: not seen
-    within 1 s). ``app`` (a started ``webui.console_app.ConsoleApp``) must be the controlling assistant."""
+    """Seconds from ``app.pad.move(hip)`` to ``hip`` handed to the 1 kHz loop at ``chair``, one per
+    trial (NaN: not seen within 1 s), on the chair's clock. ``app`` (a started
+    ``webui.console_app.ConsoleApp``) must be the controlling assistant. The chair stamps the
+    hand-over itself (``ChairRuntime.hip2_handed``) and this thread sleeps until it: a poll would
+    take, every few µs, the GIL the chair's intake needs."""
     out = np.full(trials, np.nan)
+    handed = chair.hip2_handed
     for i in range(trials):
         hip = np.array([0.2 + 0.6 * ((i * 0.37) % 1.0), 0.5 - 0.01 * (i % 50)])  # a new value each trial
         time.sleep(0.003 * (i % 7))  # spread the moves over the held pad's 20 ms repeat and the 1 ms tick
-        t0 = time.perf_counter()
+        n = handed.count
+        t0 = chair.now()
         app.pad.move(hip)
-        t1 = _wait_for(lambda: _handed(chair, hip), 1.0, poll_s=2e-5)
-        out[i] = t1 - t0
+        while (got := handed.wait(timeout_s=max(0.0, t0 + 1.0 - chair.now()), after=n)) is not None:
+            if np.allclose(got[1], hip, atol=1e-9):
+                out[i] = got[0] - t0
+                break
+            n = handed.count
     app.pad.release()
     return out
 
@@ -234,8 +238,9 @@ def run(*, quick: bool) -> list[BenchResult]:
     b50, b99 = peer.percentiles()
     state_peer = zenoh_periodic_rate(seconds, rate_hz=1.0 / CONTROL_DT, payload_bytes=ours.state_bytes)
     lost = int(np.isnan(joy).sum())
-    joy_note = (f"{trials} moves, {lost} not seen within 1 s; to the 1 kHz loop's input (≤ 1 ms tick "
-                "wait); console and chair in one process over Zenoh loopback; target p50 ≤ 2 ms, p99 ≤ 5 ms")
+    joy_note = (f"{trials} moves, {lost} not seen within 1 s; to the 1 kHz loop's input (its next tick, "
+                "≤ 1 ms, reads it); console and chair in one process over Zenoh loopback; stamped by the chair "
+                "(no poll); target p50 ≤ 2 ms, p99 ≤ 5 ms")
     j50, j99, z50, z99 = (float(np.nanpercentile(x, q)) * 1e3 for x in (joy, put) for q in (50, 99))
     note = ("console connected from another process" if ours.console_up else "console failed to start: runtime alone")
     note += (f"; {ours.overruns} skipped deadlines of {ours.ticks + ours.overruns} (gaps are not periods: read"
