@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from chair_runtime.samples import rmse_per_axis, sample_series, sample_times, window_mask
+from chair_runtime.samples import rmse_per_axis, sample_labels, sample_series, sample_times, taken_over, window_mask
 from common.errors import InputError
 
 if TYPE_CHECKING:
@@ -58,6 +58,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "rmse_linear",
     "rmse_angular",
     "safety_layer_share",
+    "takeover_share",
 )
 LAPS_TABLE_COLUMNS: tuple[str, ...] = ("file", "subject", "assist", "feedback", "track", "phase", "lap", *METRIC_KEYS)
 
@@ -170,6 +171,7 @@ class LapMetrics:
     rmse_linear: float | None = None
     rmse_angular: float | None = None
     safety_layer_share: float = 0.0  # the fraction of the lap's ticks in which the safety layer slowed the command
+    takeover_share: float = 0.0  # the fraction in which a supervising assistant had taken HIP₂ from the policy
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -180,7 +182,8 @@ class SessionSignals:
     """The columns the metrics need, on the haptics clock ``t`` and the chair clock ``chair_t``.
 
     The chair columns may be empty (then proximity is NaN), and so may ``f_d1`` (logs without the
-    rendered forces: FU_device is NaN) and ``limit_scale`` (no safety layer: it never acted).
+    rendered forces: FU_device is NaN) and ``limit_scale`` (no safety layer: it never acted), and
+    ``hip2_source`` (who drove HIP₂ per sample, "" where the log does not say: nobody took over).
     ``source`` names the data in errors.
     """
 
@@ -193,6 +196,7 @@ class SessionSignals:
     chair_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clearance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     limit_scale: np.ndarray | None = None
+    hip2_source: np.ndarray | None = None
     source: str = "session"
 
     def __post_init__(self) -> None:
@@ -207,6 +211,8 @@ class SessionSignals:
             "f_d1": None if self.f_d1 is None else sample_series(self.f_d1, t.size, f"{s}: haptics.f_d1"),
             "limit_scale": None if self.limit_scale is None else sample_series(
                 self.limit_scale, t.size, f"{s}: haptics.limit_scale", width=None),
+            "hip2_source": None if self.hip2_source is None else sample_labels(
+                self.hip2_source, t.size, f"{s}: haptics.hip2_source"),
             "chair_t": chair_t,
             "clearance_m": sample_series(self.clearance_m, chair_t.size, f"{s}: chair.clearance_m", width=None),
         }
@@ -224,7 +230,7 @@ class SessionSignals:
         return cls(
             t=h["t"], hip1=h["hip1"], hip2=h["hip2"], f_h1n=h["f_h1n"], f_h2n=h["f_h2n"], f_d1=h.get("f_d1"),
             chair_t=c.get("t", np.zeros(0)), clearance_m=c.get("clearance_m", np.zeros(0)),
-            limit_scale=h.get("limit_scale"), source=str(log.path),
+            limit_scale=h.get("limit_scale"), hip2_source=h.get("hip2_source"), source=str(log.path),
         )
 
     @cached_property
@@ -272,6 +278,7 @@ def lap_metrics(
         rmse_linear=rmse[0],
         rmse_angular=rmse[1],
         safety_layer_share=0.0 if signals.limit_scale is None else float(np.mean(signals.limit_scale[m] < 1.0)),
+        takeover_share=0.0 if signals.hip2_source is None else float(np.mean(taken_over(signals.hip2_source[m]))),
     )
 
 

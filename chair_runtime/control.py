@@ -75,6 +75,26 @@ class Hip2Plan:
     policy_ok: bool | None = None  # the policy's verdict on its input, when it was asked
 
 
+@dataclass(frozen=True)
+class Supervision:
+    """When a supervising assistant takes HIP₂ from the learned policy, and when she gives it back.
+
+    She watches the policy drive with her own judgement of danger — a simulated assistant's
+    engagement (``SimulatedAssistant.engagement``: her delayed, smoothed wish to brake or steer,
+    0 … 1), untouched — and takes over once it reaches ``take_over_at``: she would have stepped in.
+    She gives back once it has fallen under ``give_back_at``: she would have let go. The gap keeps a
+    wavering judgement from passing HIP₂ back and forth every tick. Set once from the meaning of
+    engagement (a tenth of a full grip; a hand at rest), not fitted to any study's numbers."""
+
+    take_over_at: float = 0.1
+    give_back_at: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.give_back_at < self.take_over_at <= 1.0:
+            raise ValueError(f"supervision: need 0 <= give_back_at < take_over_at <= 1, got "
+                             f"{self.give_back_at} and {self.take_over_at}")
+
+
 def assistant_grip(engagement: float) -> float:
     """A simulated assistant's grip: a resting hand, firming to a full grip as she engages."""
     return ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * engagement
@@ -86,15 +106,20 @@ class ControlStep:
     Owns what must persist between ticks: the policy's finite-difference velocity, its rejection
     count and the lap tracker. ``policy`` may be given (or swapped) later, e.g. once trained.
     ``safety_layer`` None: the layer is off (the paper's study), commands reach the chair as
-    negotiated."""
+    negotiated. ``supervision``: in assist learned a simulated assistant, when there is one,
+    supervises the policy and takes over by that rule (None: she does not)."""
 
     def __init__(self, *, policy: Policy | None = None, laps: LapTracker | None = None,
-                 safety_layer: SafetyLayerParams | None = None, chair: ChairParams | None = None) -> None:
+                 safety_layer: SafetyLayerParams | None = None, chair: ChairParams | None = None,
+                 supervision: Supervision | None = None) -> None:
         self.policy = policy
         self.laps = laps
         self.safety_layer = safety_layer
         self.chair = chair or ChairParams()
+        self.supervision = supervision
         self.policy_rejected = 0
+        self.takeovers = 0  # interventions begun (a simulated or a remote supervisor)
+        self._taken_over = False
         self._hip2_fd = FiniteDifference(CONTROL_DT)
 
     def reset_policy(self) -> None:
@@ -105,9 +130,15 @@ class ControlStep:
 
     def plan(self, assist: AssistSource, *, user_intent: np.ndarray | None, hip1: np.ndarray,
              reading: ChairReading | None, scan: LaserScan | None,
-             assistant: AssistantIntent | None = None) -> Hip2Plan:
+             assistant: AssistantIntent | None = None, remote_supervisor: bool | None = None) -> Hip2Plan:
         """HIP₂ for the coming tick. ``hip1`` is the user's device now (the policy's input);
-        ``assistant`` a simulated assistant's intent (None: no simulated assistant, or a remote one)."""
+        ``assistant`` a simulated assistant's intent (None: no simulated assistant, or a remote one).
+
+        In assist learned, a supervisor may take HIP₂ from the policy: the simulated assistant by
+        :class:`Supervision` (her intent becomes x_HIP₂, as the policy's command would), or a remote
+        person — ``remote_supervisor`` True while she has taken over (her device reaches HIP₂ at
+        1 kHz through :func:`hip2_inputs`; the plan keeps the policy's command for the moment she
+        lets go), False while she watches, None when nobody does."""
         if assist is AssistSource.NONE:
             return Hip2Plan(Hip2Source.NOBODY, user_intent, np.zeros(2))
         if assist is AssistSource.HUMAN:
@@ -115,13 +146,34 @@ class ControlStep:
                 return Hip2Plan(Hip2Source.REMOTE, user_intent, np.zeros(2))
             return Hip2Plan(Hip2Source.ASSISTANT, user_intent, assistant.intent,
                             grip=assistant_grip(assistant.engagement))
+        simulated = self.supervision is not None and assistant is not None
+        taken_over = self._supervise(assistant.engagement) if simulated else bool(remote_supervisor)
+        if taken_over and simulated:
+            command = np.asarray(assistant.intent, dtype=float)
+            return Hip2Plan(Hip2Source.TAKEN_OVER, user_intent, command, hip2_vel=self._hip2_fd(command))
+        if not simulated:
+            self._count_takeover(taken_over)
         command, ok = np.zeros(2), None
         if self.policy is not None and scan is not None and reading is not None:
             raw, ok = self.policy.predict_command(scan, reading.odometry_velocity, hip1, dt=CONTROL_DT)
             command = np.asarray(raw, dtype=float)
             if not ok:
                 self.policy_rejected += 1
-        return Hip2Plan(Hip2Source.POLICY, user_intent, command, hip2_vel=self._hip2_fd(command), policy_ok=ok)
+        source = (Hip2Source.TAKEN_OVER if taken_over else
+                  Hip2Source.SUPERVISED if simulated or remote_supervisor is not None else Hip2Source.POLICY)
+        return Hip2Plan(source, user_intent, command, hip2_vel=self._hip2_fd(command), policy_ok=ok)
+
+    def _supervise(self, engagement: float) -> bool:
+        """The simulated supervisor's hysteresis: whether she holds HIP₂ this tick."""
+        rule = self.supervision
+        holding = engagement >= rule.take_over_at if not self._taken_over else engagement >= rule.give_back_at
+        self._count_takeover(holding)
+        return holding
+
+    def _count_takeover(self, holding: bool) -> None:
+        if holding and not self._taken_over:
+            self.takeovers += 1
+        self._taken_over = holding
 
     def limit(self, command: np.ndarray, scan: LaserScan | None) -> Limit:
         """The command the chair may be sent now: the layer's limit of the negotiated ``command``
@@ -141,16 +193,20 @@ class ControlStep:
         return self.laps.update(t, reading)
 
 
-def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *,
-                remote_hip: np.ndarray | None) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *, remote_hip: np.ndarray | None,
+                remote_vel: np.ndarray | None = None) -> tuple[np.ndarray | None, float, np.ndarray | None]:
     """(intent2, grip, hip2_vel) for the negotiation now, at 1 kHz.
 
     In assist human a remote assistant in control (``remote_hip`` given) drives HIP₂ with her
-    device's latest position and a firm grip, whatever the plan said 50 ms ago; otherwise the
-    plan holds — unless it was made for another mode (a switch since the last control tick), when
-    HIP₂ is given nothing to follow until the next plan."""
-    if assist is AssistSource.HUMAN and remote_hip is not None:
-        return remote_hip, 1.0, None
+    device's latest position and a firm grip, whatever the plan said 50 ms ago; in assist learned
+    one who has taken over from the policy (``remote_hip`` given only then) sets x_HIP₂ to it, with
+    her device's velocity. Otherwise the plan holds — unless it was made for another mode (a
+    switch since the last control tick), when HIP₂ is given nothing to follow until the next plan."""
+    if remote_hip is not None:
+        if assist is AssistSource.HUMAN:
+            return remote_hip, 1.0, None
+        if assist is AssistSource.LEARNED:
+            return remote_hip, 1.0, remote_vel if remote_vel is not None else np.zeros(2)
     if plan.source.assist is not assist:
         return None, 1.0, None
     return plan.intent2, plan.grip, plan.hip2_vel

@@ -25,6 +25,8 @@ class Hip2Source(str, Enum):
     ASSISTANT = "assistant"  # a simulated assistant's hand
     REMOTE = "remote"  # a remote assistant's device or console pad
     POLICY = "policy"  # the learned policy
+    SUPERVISED = "supervised"  # the learned policy, with a person watching who may take over
+    TAKEN_OVER = "taken_over"  # that person, who took HIP₂ from the policy (an intervention)
 
     @property
     def assist(self) -> AssistSource:
@@ -33,7 +35,8 @@ class Hip2Source(str, Enum):
 
 
 _SOURCE_MODE = {Hip2Source.NOBODY: AssistSource.NONE, Hip2Source.ASSISTANT: AssistSource.HUMAN,
-                Hip2Source.REMOTE: AssistSource.HUMAN, Hip2Source.POLICY: AssistSource.LEARNED}
+                Hip2Source.REMOTE: AssistSource.HUMAN, Hip2Source.POLICY: AssistSource.LEARNED,
+                Hip2Source.SUPERVISED: AssistSource.LEARNED, Hip2Source.TAKEN_OVER: AssistSource.LEARNED}
 
 
 class Feedback(str, Enum):

@@ -88,6 +88,7 @@ class SessionInfo(Message):
     w_max: Finite
     started_unix: Finite = 0.0
     safety_layer: bool = False  # the laser safety layer limited the commands (off in the paper)
+    supervised: bool = False  # in assist learned, the assistant supervised the policy and could take over
 
 
 class HapticsSample(Message):
@@ -110,6 +111,7 @@ class HapticsSample(Message):
     command: Vec2  # what the chair was sent: the negotiated command × limit_scale
     assistant_active: bool
     limit_scale: Scale = 1.0  # the safety layer's least scale this tick (1: it did not act)
+    hip2_source: WireHip2Source | None = None  # who drove HIP₂ this tick (None: a log from before it was kept)
 
 
 class ChairSample(Message):

@@ -27,10 +27,12 @@ import os
 import signal
 import struct
 import threading
+import typing
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import IO, Any
 
@@ -412,14 +414,35 @@ def _columns(path: Path, topic: str, model: type[Message], rows: list[dict]) -> 
         if not required <= row.keys() <= fields:
             bad = sorted((required - row.keys()) | (row.keys() - fields))
             raise InputError(f"{path}: bad message {i} on {topic}: fields {', '.join(bad)} do not match {model.schema_name}")
+    enums = {k: e for k, f in model.model_fields.items() if (e := _enum_of(f.annotation)) is not None}
     try:
-        columns = {k: np.asarray([r.get(k, defaults.get(k)) for r in rows]) for k in model.model_fields}
+        columns = {k: np.asarray([r.get(k, defaults.get(k)) for r in rows]) for k in model.model_fields if k not in enums}
     except ValueError as exc:
         raise InputError(f"{path}: bad values on {topic}: {exc}".splitlines()[0]) from None
+    for k, enum in enums.items():  # a value of the enum, or "" where the log has none (None)
+        values = [r.get(k, defaults.get(k)) for r in rows]
+        allowed = {e.value for e in enum}
+        bad = next((v for v in values if v is not None and v not in allowed), None)
+        if bad is not None:
+            raise InputError(f"{path}: bad values on {topic}: field {k} must be one of {', '.join(sorted(allowed))}, "
+                             f"got {str(bad)[:40]!r}")
+        columns[k] = np.asarray(["" if v is None else v for v in values], dtype=str)
     for k, col in columns.items():
+        if k in enums:
+            continue
         if col.dtype.kind not in "fiub" or (col.dtype.kind == "f" and not np.isfinite(col).all()):
             raise InputError(f"{path}: bad values on {topic}: field {k} must hold finite numbers")
     return columns
+
+
+def _enum_of(annotation: object) -> type[Enum] | None:
+    """The Enum a field holds (through Annotated and Optional), or None."""
+    if isinstance(annotation, type) and issubclass(annotation, Enum):
+        return annotation
+    for arg in typing.get_args(annotation):
+        if (found := _enum_of(arg)) is not None:
+            return found
+    return None
 
 
 _READ_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, struct.error)

@@ -257,6 +257,7 @@ class ChairRuntime:
         self._plan = Hip2Plan(Hip2Source.NOBODY, None, None)
         self._network_hip1 = np.zeros(2)  # the user's device, from cmd/user_input
         self._remote_hip = np.zeros(2)  # the controlling console's or device's HIP₂
+        self._remote_hip_vel = np.zeros(2)
         self._sent: tuple[np.ndarray, np.ndarray | None] = (np.zeros(2), None)
         self.hip2_handed: Latest[tuple[float, np.ndarray]] = Latest()
         """Each new HIP₂ the 1 kHz loop was handed, (runtime time, HIP₂): what a latency probe or a
@@ -457,6 +458,7 @@ class ChairRuntime:
             accepted = self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session)
             if accepted:
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
+                self._remote_hip_vel = np.asarray(msg.hip_vel, dtype=float)
                 self.last_assistant_input_t = t
         if accepted:
             self._push_inputs()
@@ -524,7 +526,10 @@ class ChairRuntime:
             plan, assist, feedback = self._plan, self._assist, self._feedback
             intent1 = plan.intent1 if plan.intent1 is not None else self._network_hip1
             remote = decision.controller not in (None, SIM_ASSISTANT)
-            intent2, grip, hip2_vel = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None)
+            if assist is AssistSource.LEARNED:  # a supervisor drives only while her inputs are fresh
+                remote = remote and not decision.assistant_released
+            intent2, grip, hip2_vel = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None,
+                                                  remote_vel=self._remote_hip_vel)
             previous, self._sent = self._sent[1], (intent1, intent2)
         self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=assist,
                           feedback=feedback, chair_stopped=decision.chair_stopped,
@@ -652,9 +657,14 @@ class ChairRuntime:
         hip1 = out.hip1 if out is not None else np.zeros(2)
         hip2 = out.hip2 if out is not None else np.zeros(2)
         intent1, assistant = self.people.step(reading.stamp, reading, self._scan, hip1=hip1, hip2=hip2, dt=CONTROL_DT)
-        sim_in_control = self.safety.controller == SIM_ASSISTANT
+        with self._lock:
+            controller, decision = self.safety.controller, self._decision
+        sim_in_control = controller == SIM_ASSISTANT
+        supervisor = None  # a remote person in control supervises the policy: taken over while her inputs are fresh
+        if controller is not None and not sim_in_control:
+            supervisor = decision is not None and not decision.assistant_released
         plan = self.control.plan(assist, user_intent=intent1, hip1=hip1, reading=reading, scan=self._scan,
-                                 assistant=assistant if sim_in_control else None)
+                                 assistant=assistant if sim_in_control else None, remote_supervisor=supervisor)
         t = self.now()
         with self._lock:
             self._plan = plan
@@ -714,7 +724,8 @@ class ChairRuntime:
         t = reading.stamp  # the chair's clock, as its scans
         intent1, intent2 = sent
         haptics = haptics_sample(t, h, intent1, np.zeros(2) if intent2 is None else intent2, command,
-                                 self._assist is not AssistSource.NONE, limit_scale=limit_scale)
+                                 self._assist is not AssistSource.NONE, limit_scale=limit_scale,
+                                 hip2_source=self._plan.source)
         scan, self._scan_unrecorded = (self._scan if self._scan_unrecorded else None), False
         with self._lock:
             estimate, self._estimate_unrecorded = (self._estimate if self._estimate_unrecorded else None), False

@@ -1,4 +1,5 @@
-"""Checked sample arrays of a recorded session, lap windows, and the per-axis RMSE.
+"""Checked sample arrays of a recorded session, lap windows, the per-axis RMSE, and the runs of
+samples in which a supervising assistant had taken over.
 
 They sit here, below the offline metrics, because the policy's training and learnability
 helpers in this layer need the same checks and the same score.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from chair_runtime.modes import Hip2Source
 from common.errors import InputError
 
 
@@ -45,3 +47,23 @@ def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray
 def rmse_per_axis(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
     """√mean((ŷ − y)²) per column: (2,) for (linear, angular)."""
     return np.sqrt(np.mean((np.asarray(predicted) - np.asarray(actual)) ** 2, axis=0))
+
+
+def sample_labels(x: np.ndarray, n: int, name: str) -> np.ndarray:
+    """``n`` per-sample labels (strings) as a 1-D str array, or a one-line error naming ``name``."""
+    a = np.asarray(x)
+    if a.shape != (n,) or a.dtype.kind not in "US":
+        raise InputError(f"{name}: expected {n} labels, got an array of shape {a.shape} ({a.dtype})")
+    return a.astype(str)
+
+
+def taken_over(hip2_source: np.ndarray) -> np.ndarray:
+    """Per sample: a supervising assistant had taken HIP₂ from the learned policy (an intervention)."""
+    return np.asarray(hip2_source) == Hip2Source.TAKEN_OVER.value
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The maximal runs of True in ``mask`` as (first, last) indices, inclusive, in order."""
+    m = np.asarray(mask, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], m, [False]]).astype(np.int8)))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]

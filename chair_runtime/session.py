@@ -25,10 +25,11 @@ from chair_runtime.control import (
     LapSummary,
     LapTracker,
     Policy,
+    Supervision,
 )
 from chair_runtime.footprint import ChairParams, footprint_clearance
 from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
-from chair_runtime.modes import AssistSource, Feedback
+from chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from chair_runtime.negotiation import velocity_command
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
 from chair_runtime.recording import (
@@ -73,6 +74,7 @@ class SessionConfig:
     haptics_single_step: bool = False  # step the 1 kHz negotiation tick by tick (benchmark peer)
     chair: ChairParams = field(default_factory=ChairParams)
     safety_layer: bool = False  # the laser safety layer between negotiation and chair (the paper: none)
+    supervised: bool = False  # whenever in assist learned, the simulated assistant supervises and takes over
 
     def __post_init__(self) -> None:
         try:
@@ -87,11 +89,19 @@ class SessionConfig:
             raise InputError(f"laps: must be at least 1, got {self.laps}")
         if not isinstance(self.safety_layer, bool):
             raise InputError(f"safety_layer: must be true or false, got {self.safety_layer!r}")
+        if not isinstance(self.supervised, bool):
+            raise InputError(f"supervised: must be true or false, got {self.supervised!r}")
 
     def control_step(self, *, policy: Policy | None = None, laps: LapTracker | None = None) -> ControlStep:
-        """The control step this configuration runs (its safety layer on or off)."""
+        """The control step this configuration runs (its safety layer on or off, supervised or not)."""
         return ControlStep(policy=policy, laps=laps, chair=self.chair,
-                           safety_layer=SafetyLayerParams() if self.safety_layer else None)
+                           safety_layer=SafetyLayerParams() if self.safety_layer else None,
+                           supervision=Supervision() if self.supervised else None)
+
+    @property
+    def has_assistant(self) -> bool:
+        """A simulated assistant takes part: she assists (assist human) or supervises the policy."""
+        return self.assist is AssistSource.HUMAN or (self.supervised and self.assist is AssistSource.LEARNED)
 
 
 def _check_path_on_map(track: Track, grid, config: SessionConfig) -> None:
@@ -176,7 +186,7 @@ class SimulatedSession:
         self.io = SimChairIO(self.setting, chair=config.chair, rngs=rngs, camera=config.camera)
         self.people = SimulatedPeople.draw(
             self.setting.track, subject=config.subject, chair=config.chair, rngs=rngs,
-            assistant_id=config.assistant_id if config.assist is AssistSource.HUMAN else None)
+            assistant_id=config.assistant_id if config.has_assistant else None)
         if config.assist is AssistSource.LEARNED and policy is None:
             raise InputError("assist learned: a policy is required (load one with --model)")
         user_hand, assistant_hand = hand_params(self.people)
@@ -192,6 +202,8 @@ class SimulatedSession:
         self._kidnapped = False
         self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
         self._first_scan = self.scan
+        self.ticks = 0
+        self.taken_over_ticks = 0  # ticks in which a supervising assistant held HIP₂
 
     @property
     def lap_summaries(self) -> list[LapSummary]:
@@ -209,6 +221,8 @@ class SimulatedSession:
                                               hip2=self.haptics.hip2, dt=CONTROL_DT)
         plan = self.control.plan(cfg.assist, user_intent=intent1, hip1=self.haptics.hip1, reading=reading,
                                  scan=self.scan, assistant=assistant)
+        self.ticks += 1
+        self.taken_over_ticks += plan.source is Hip2Source.TAKEN_OVER
         n_phys = round(CONTROL_DT / PHYSICS_DT)
         n_hap = round(PHYSICS_DT / HAPTIC_DT)
         new_scan, jpeg, estimate, particles = self._first_scan, None, None, None
@@ -239,7 +253,7 @@ class SimulatedSession:
         reading = self.io.reading()
         clearance, lap = self.control.finish(self.t, reading)
         haptics_msg = haptics_sample(self.t, h, plan.intent1, plan.intent2, command, cfg.assist is not AssistSource.NONE,
-                                     limit_scale=scale)
+                                     limit_scale=scale, hip2_source=plan.source)
         return Tick(t=self.t, haptics=haptics_msg, chair=chair_sample(self.t, reading, clearance), scan=new_scan,
                     lap=lap, camera_jpeg=jpeg, estimate=estimate, particles=particles)
 
@@ -275,20 +289,21 @@ def session_info(config: SessionConfig, world: str, **update) -> SessionInfo:
         software_version=__version__, subject=cfg.subject, seed=cfg.seed, track=cfg.track,
         feedback=cfg.feedback, assist=cfg.assist, phase=cfg.phase,
         world=world if cfg.map_yaml is None else "", map_yaml=cfg.map_yaml or "",
-        assistant=cfg.assistant_id if cfg.assist is AssistSource.HUMAN else None, model=cfg.model_path or "",
+        assistant=cfg.assistant_id if cfg.has_assistant else None, model=cfg.model_path or "",
         v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(), safety_layer=cfg.safety_layer,
+        supervised=cfg.supervised,
     )
     return info.model_copy(update=update) if update else info
 
 
 def haptics_sample(t: float, h: CoupledState, intent1, intent2, command, active: bool, *,
-                   limit_scale: float = 1.0) -> HapticsSample:
+                   limit_scale: float = 1.0, hip2_source: Hip2Source | None = None) -> HapticsSample:
     v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
     return HapticsSample(
         t=t, hip1=v(h.hip1), hip1_vel=v(h.hip1_vel), hip2=v(h.hip2), hip2_vel=v(h.hip2_vel),
         nip=v(h.nip), nip_vel=v(h.nip_vel), f_h1n=v(h.f_h1n), f_h2n=v(h.f_h2n), f_on=v(h.f_on),
         f_d1=v(h.f_d1), f_d2=v(h.f_d2), user_intent=v(intent1), assistant_intent=v(intent2),
-        command=v(command), assistant_active=active, limit_scale=float(limit_scale),
+        command=v(command), assistant_active=active, limit_scale=float(limit_scale), hip2_source=hip2_source,
     )
 
 
@@ -318,7 +333,7 @@ class SessionResult:
 
     def describe(self) -> str:
         cfg = self.config
-        layer = ", safety layer on" if cfg.safety_layer else ""
+        layer = (", safety layer on" if cfg.safety_layer else "") + (", supervised" if cfg.supervised else "")
         lines = [f"subject {cfg.subject}, {cfg.track}, assist {cfg.assist.value}, feedback {cfg.feedback.value}{layer}: "
                  f"{len(self.laps)}/{cfg.laps} laps in {self.sim_time_s:.1f} s simulated "
                  f"({self.sim_time_s / max(self.wall_time_s, 1e-9):.0f}x real time)"]
@@ -327,6 +342,10 @@ class SessionResult:
                          f"clearance mean {lap.mean_obstacle_distance_m:.2f} m, min {lap.min_obstacle_distance_m:.2f} m")
         if not self.completed:
             lines.append(f"  stopped: lap not finished within {cfg.max_lap_time_s:.0f} s")
+        if "supervision" in self.extra:
+            sup = self.extra["supervision"]
+            lines.append(f"  the assistant took over {sup['takeovers']} time(s), "
+                         f"{sup['takeover_share']:.1%} of the session's ticks")
         return "\n".join(lines)
 
 
@@ -375,6 +394,9 @@ def run_session(
     extra = {}
     if session.localiser is not None:
         extra["localisation"] = localisation_summary(session.localisation_errors, kidnap_at_s=config.kidnap_at_s)
+    if config.has_assistant and config.assist is AssistSource.LEARNED:
+        extra["supervision"] = {"takeovers": session.control.takeovers,
+                                "takeover_share": round(session.taken_over_ticks / max(session.ticks, 1), 4)}
     return SessionResult(
         config=config, info=info, laps=list(session.lap_summaries), sim_time_s=session.t,
         wall_time_s=time.perf_counter() - wall0, collisions=int(session.io.chair.collisions),

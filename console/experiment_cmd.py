@@ -35,6 +35,7 @@ examples:
   tandem experiment --subjects 24 --seed 1 --out study/ --ceiling    + whether 0.06 was reachable at all
   tandem experiment --subjects 4 --session-laps 1,1 --out pilot/      a pilot: 1 lap of each track a session
   tandem experiment --subjects 24 --seed 1 --safety-layer on --out study_safe/   every session with the layer
+  tandem experiment --subjects 24 --seed 1 --rounds 3 --out study_r3/ --jobs 2   HRI models refined from take-overs
 """
 
 
@@ -64,6 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--session-laps", type=_session_laps, default=None, metavar="F,R",
                    help="laps per experimental session on the figure-8 and on the rectangle (default 5,3: the "
                         "paper's Table 1); fewer make a quick pilot whose statistics have fewer laps behind them")
+    p.add_argument("--rounds", type=int, default=0, metavar="K",
+                   help="learning from interventions: before the experimental sessions each HRI subject's model "
+                        "drives K rounds (one lap of each track) supervised by the simulated assistant, who takes "
+                        "over where she would intervene; her take-overs are added to the model after each round "
+                        "(default 0: the paper's one-shot model). The report gives the per-round curve")
     add_safety_layer_argument(p, default="off")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
@@ -91,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
+    if args.rounds < 0:
+        raise InputError(f"--rounds: must be a number of rounds >= 0, got {args.rounds}")
     plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence,
-                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps)
+                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps, rounds=args.rounds)
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0

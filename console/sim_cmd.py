@@ -26,6 +26,7 @@ examples:
   tandem sim --map maps/depot.yaml --path loop.csv --laps 1 --localise
   tandem sim --assist learned --model subject7.npz --feedback none
   tandem sim --assist learned --model subject7.npz --safety-layer on   the learned policy, kept off the walls
+  tandem sim --assist learned --model subject7.npz --supervised --out r1.mcap   she takes over where it errs
 """
 
 
@@ -77,6 +78,10 @@ def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "of
                    help="teleport the chair to the track's far side at S seconds (tests AMCL recovery)")
     g.add_argument("--max-lap-time", type=float, default=120.0, metavar="S",
                    help="give up a lap after this many simulated seconds (default 120)")
+    g.add_argument("--supervised", action="store_true",
+                   help="in assist learned the simulated assistant supervises the policy: she takes HIP2 over "
+                        "when she would have intervened and gives it back when she would have let go; each "
+                        "take-over is logged per tick, for `tandem train --interventions`")
     add_safety_layer_argument(g, default=safety_layer)
     w = p.add_argument_group("world (choose one)")
     w.add_argument("--world", default="lab", help="built-in world name or world YAML (default lab)")
@@ -112,6 +117,7 @@ def session_config(args: argparse.Namespace):
         max_lap_time_s=args.max_lap_time,
         kidnap_at_s=args.kidnap,
         safety_layer=args.safety_layer == "on",
+        supervised=args.supervised,
     )
 
 

@@ -29,10 +29,17 @@ examples:
   tandem train demo3.mcap --out s3c.npz --confidence --smoothing 0.2
   tandem train demo3.mcap --out s3d.npz --every 4           fit on 5 Hz samples (less overfitting)
   tandem train demo3.mcap --out s3e.npz --lap 2             only the second lap of the session
+
+learning from interventions (the assistant supervises the learned policy and takes over):
+  tandem sim --subject 3 --assist learned --model s3.npz --supervised --laps 2 --out round1.mcap
+  tandem train round1.mcap --append s3.npz --interventions --out s3r1.npz
+                          adds every take-over's samples (features the policy saw, what she did)
+                          to the model's rows and refits: its likelihood weighs them, not a knob
 """
 
 JSON_KEYS: tuple[str, ...] = (
     "n_samples",
+    "interventions",
     "length_scale",
     "signal_variance",
     "noise_variance",
@@ -50,6 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="write the model here (folder created if missing)")
     p.add_argument("--append", type=Path, metavar="MODEL.npz",
                    help="grow this model: keep its samples and options, add the new sessions' laps, refit")
+    p.add_argument("--interventions", action="store_true",
+                   help="the sessions are supervised learned ones (tandem sim --supervised, or a chair in assist "
+                        "learned with a console in control): learn from the samples where the assistant had "
+                        "taken over, not from laps; needs --append (the model that drove)")
     p.add_argument("--json", action="store_true", help="print the fit summary as JSON")
     p.add_argument("--sampling", choices=("point", "sector_min"), default=None,
                    help="range features: nearest beam per 22.5 deg (point, the paper; default) or sector minimum")
@@ -83,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
     if args.lap is not None and args.lap < 1:
         raise InputError(f"--lap: must be a lap number >= 1, got {args.lap}")
+    if args.interventions and args.append is None:
+        raise InputError("--interventions: they refine a model: give the one that drove (--append MODEL.npz)")
+    if args.interventions and args.lap is not None:
+        raise InputError("--interventions: take-overs are read from the whole session; --lap does not apply")
     make_parent(args.out)
 
     base = load_model(args.append) if args.append is not None else None
@@ -101,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
         base=base,
         confidence=ConfidenceOptions(enabled=True) if args.confidence else None,
         smoothing_time_constant=args.smoothing,
+        interventions=args.interventions,
         progress=_progress,
     )
     policy = fitted.policy
@@ -109,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     gp = policy.gp
     summary = {
         "n_samples": int(gp.X_train_.shape[0]),
+        "interventions": fitted.demo.n_interventions,
         "length_scale": gp.length_scale_,
         "signal_variance": gp.signal_variance_,
         "noise_variance": gp.noise_variance_,

@@ -110,6 +110,10 @@ def test_the_driver_line_says_who_drives_hip2_and_what_the_safety_layer_does() -
     assert "user only (human assistant ot1 released)" in line("remote", controller="ot1", released=True)
     assert "LIMITING: 45% of the command" in line("policy", layer=True, scale=0.45)
     assert "**simulated assistant**" in line("assistant")
+    # learning from interventions: who watches the policy, and who took HIP2 from it
+    assert "**learned under supervision by ot1 (**you**)**" in line("supervised", controller="ot1", me=True)
+    assert "**assistant took over: ot1**" in line("taken_over", controller="ot1")
+    assert "**learned under supervision by ot1**" in line("supervised", controller="ot1", released=True)
 
 
 def test_pad_from_hip_inverts_hip_from_pad() -> None:

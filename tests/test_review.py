@@ -123,7 +123,14 @@ def test_the_trajectory_can_be_coloured_by_who_drove_hip2(app: ReviewApp, data: 
     # the layer's ticks, whatever the mode, are its own colour
     labels = driver_labels("learned", np.array([1.0, 0.4, 1.0, 0.0]))
     assert list(labels) == ["learned policy", "safety layer limiting", "learned policy", "safety layer limiting"]
-    assert len({tuple(c) for c in driver_colours(np.array(list(DRIVER_COLOURS), dtype=object))}) == 4
+    assert len({tuple(c) for c in driver_colours(np.array(list(DRIVER_COLOURS), dtype=object))}) == len(DRIVER_COLOURS)
+    # a log that keeps who drove each tick is coloured by it: the supervised policy, her take-over
+    labels = driver_labels("learned", np.array([1.0, 1.0, 0.5, 1.0]),
+                           np.array(["supervised", "taken_over", "taken_over", ""]))
+    assert list(labels) == ["learned under supervision", "assistant took over", "safety layer limiting",
+                            "learned policy"]
+    assert list(driver_labels("human", np.ones(2), np.array(["assistant", "nobody"]))) == ["human assistant",
+                                                                                        "user only"]
 
 
 def test_slider_moves_the_chair_scan_and_camera(app: ReviewApp, data: ReviewData) -> None:

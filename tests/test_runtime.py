@@ -151,6 +151,31 @@ def test_killing_the_console_mid_drive_releases_the_assistant_within_200_ms(runt
     assert runtime.status().controller == "ot1"  # released, not handed back: no silent take-over
 
 
+def test_in_assist_learned_a_console_in_control_supervises_and_takes_over_with_its_inputs(
+        runtime: ChairRuntime, console: ConsoleLink) -> None:
+    """The policy drives HIP₂ until the controller's device moves (taken over, at 1 kHz), and
+    again once her inputs stop (given back: released, so the policy resumes — not "nobody")."""
+    from chair_runtime.modes import Hip2Source
+    from tests.test_interventions import Reckless
+
+    runtime.policy = Reckless()  # full speed ahead: easy to tell from her (0.6, 0.3)
+    assert runtime.set_mode(AssistSource.LEARNED, p.Feedback.HAPTIC).ok
+    assert _until(lambda: runtime.plan.source is Hip2Source.POLICY)  # the simulated assistant does not supervise
+    assert _ask(console, "takeover", p.TakeOverRequest(sender="ot1")).ok
+    stream = _Stream(console, "assistant_input", _assist)
+    try:
+        assert _until(lambda: runtime.plan.source is Hip2Source.TAKEN_OVER)
+        assert _until(lambda: np.allclose(runtime.haptic_inputs[1], [0.6, 0.3]))
+        assert _until(lambda: runtime.haptic_state is not None and np.allclose(runtime.haptic_state.hip2, [0.6, 0.3]))
+    finally:
+        stream.stop()
+    assert _until(lambda: runtime.plan.source is Hip2Source.SUPERVISED)  # she let go; still in control
+    assert _until(lambda: np.allclose(runtime.haptic_inputs[1], [1.0, 0.0]))
+    assert runtime.control.takeovers == 1
+    assert _ask(console, "release", p.ReleaseRequest(sender="ot1")).ok
+    assert _until(lambda: runtime.plan.source is Hip2Source.POLICY)
+
+
 def test_user_input_stale_stops_the_chair_within_100_ms(port: int, tmp_path: Path) -> None:
     with ChairRuntime(_config(tmp_path, user_input="network"), TransportConfig.loopback(CHAIR, listen_port=port)) as rt, \
             ConsoleLink(TransportConfig.loopback(CHAIR, connect_port=port)) as user:

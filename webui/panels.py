@@ -18,7 +18,7 @@ import viser
 from scipy.ndimage import gaussian_filter
 
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
-from chair_runtime.modes import Hip2Source
+from chair_runtime.modes import AssistSource, Hip2Source
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer, handle_names
@@ -105,9 +105,12 @@ def driver_line(state: ChairState, *, controller_is_me: bool = False) -> str:
     """Who drives HIP₂ now and what the safety layer does, in one line an assistant reads at a glance."""
     h, source = state.health, Hip2Source(state.hip2_source)
     who = DRIVER_LABELS[source]
-    if source is Hip2Source.REMOTE:
-        who += f" {h.controller or '(nobody in control)'}" + (" (**you**)" if controller_is_me else "")
-    if source is not Hip2Source.NOBODY and h.assistant_released:
+    joint = {Hip2Source.REMOTE: " ", Hip2Source.TAKEN_OVER: ": ", Hip2Source.SUPERVISED: " by "}.get(source)
+    if joint is not None and h.controller:
+        who += joint + h.controller + (" (**you**)" if controller_is_me else "")
+    elif source is Hip2Source.REMOTE:
+        who += " (nobody in control)"
+    if source.assist is AssistSource.HUMAN and h.assistant_released:  # in learned the policy drives on
         who = f"user only ({who} released)"
     if not state.safety_layer:
         layer = "safety layer off"

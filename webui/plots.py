@@ -31,20 +31,34 @@ def magnitude_colours(values: np.ndarray, *, vmax: float, colormap: str = "virid
 
 LAYER_COLOUR = "#ff7f0e"  # the safety layer slowing the command (orange)
 DRIVER_LABELS = {Hip2Source.NOBODY: "user only", Hip2Source.ASSISTANT: "simulated assistant",
-                 Hip2Source.REMOTE: "human assistant", Hip2Source.POLICY: "learned policy"}
+                 Hip2Source.REMOTE: "human assistant", Hip2Source.POLICY: "learned policy",
+                 Hip2Source.SUPERVISED: "learned under supervision", Hip2Source.TAKEN_OVER: "assistant took over"}
 """Who drives HIP₂, as the console and review say it."""
 LAYER_LABEL = "safety layer limiting"
+SUPERVISED_COLOUR, TAKEN_OVER_COLOUR = "#17becf", "#9467bd"  # cyan: the policy watched; purple: she took over
+# A review colours by these (a simulated assistant reads as the human assistant she stands for).
 DRIVER_COLOURS = {DRIVER_LABELS[Hip2Source.NOBODY]: USER_COLOUR, DRIVER_LABELS[Hip2Source.REMOTE]: HUMAN_COLOUR,
-                  DRIVER_LABELS[Hip2Source.POLICY]: MODEL_COLOUR, LAYER_LABEL: LAYER_COLOUR}
-# A log keeps the mode, not who drove within it: a human-assisted log reads as the human assistant.
+                  DRIVER_LABELS[Hip2Source.POLICY]: MODEL_COLOUR,
+                  DRIVER_LABELS[Hip2Source.SUPERVISED]: SUPERVISED_COLOUR,
+                  DRIVER_LABELS[Hip2Source.TAKEN_OVER]: TAKEN_OVER_COLOUR, LAYER_LABEL: LAYER_COLOUR}
+DRIVER_COLOUR_NAMES = {USER_COLOUR: "grey", HUMAN_COLOUR: "red", MODEL_COLOUR: "blue", SUPERVISED_COLOUR: "cyan",
+                       TAKEN_OVER_COLOUR: "purple", LAYER_COLOUR: "orange"}
+"""The colours' names, for a hint that says which is which."""
+_REVIEW_LABEL = {source.value: DRIVER_LABELS[Hip2Source.REMOTE if source is Hip2Source.ASSISTANT else source]
+                 for source in Hip2Source}
+# A log from before per-tick drivers keeps only the mode: a human-assisted one reads as the human assistant.
 _MODE_DRIVER = {"none": DRIVER_LABELS[Hip2Source.NOBODY], "human": DRIVER_LABELS[Hip2Source.REMOTE],
                 "learned": DRIVER_LABELS[Hip2Source.POLICY]}
 
 
-def driver_labels(assist: str, limit_scale: np.ndarray) -> np.ndarray:
-    """Per sample, who drove HIP₂ as a session log tells it: the session's mode, except where the
-    safety layer slowed the command (its scale below 1)."""
+def driver_labels(assist: str, limit_scale: np.ndarray, hip2_source: np.ndarray | None = None) -> np.ndarray:
+    """Per sample, who drove HIP₂ as a session log tells it: the logged source of each tick (the
+    session's mode where the log has none), except where the safety layer slowed the command
+    (its scale below 1)."""
     labels = np.full(np.shape(limit_scale), _MODE_DRIVER[str(assist)], dtype=object)
+    if hip2_source is not None:
+        logged = np.asarray(hip2_source) != ""
+        labels[logged] = [_REVIEW_LABEL[v] for v in np.asarray(hip2_source)[logged]]
     labels[np.asarray(limit_scale) < 1.0] = LAYER_LABEL
     return labels
 

@@ -45,6 +45,7 @@ from common.errors import InputError, make_parent
 from map_tools.grid import OccupancyGrid
 from map_tools.ros_map import load_map
 from webui.plots import (
+    DRIVER_COLOUR_NAMES,
     DRIVER_COLOURS,
     AssistancePlots,
     colourbar_image,
@@ -67,8 +68,6 @@ ALL_LAPS = "all laps"
 DENSITY_MODES = ("human", "model", "both", "none")
 TRAJECTORY_COLORMAP = "viridis"
 TRAJECTORY_COLOURINGS = ("‖HIP2‖", "who drives")
-DRIVER_COLOUR_NAMES = {"user only": "grey", "human assistant": "red", "learned policy": "blue",
-                       "safety layer limiting": "orange"}
 HUMAN_COLORMAP, MODEL_COLORMAP = "Reds", "Blues"
 
 
@@ -210,7 +209,8 @@ class ReviewData:
         peaks += [float(s.model_density.max()) for s in selections.values() if s.model_density is not None]
         return cls(
             path=log.path, info=log.info, grid=grid, t=t, pose=pose, hip1=np.asarray(h["hip1"], float), hip2=hip2,
-            drivers=driver_labels(log.info.assist.value, np.asarray(h.get("limit_scale", np.ones(t.size)), float)),
+            drivers=driver_labels(log.info.assist.value, np.asarray(h.get("limit_scale", np.ones(t.size)), float),
+                                  h.get("hip2_source")),
             predicted=predictions, laps=laps, metrics=session_metrics(log, predictions) if laps else [],
             selections=selections,
             scan_index=_held_index(scan_t, t), scan_points=scan_points,
@@ -324,7 +324,8 @@ class ReviewApp:
                                                  "model estimate (blue)")
             self.colour_by = gui.add_dropdown("Trajectory colour", TRAJECTORY_COLOURINGS, initial_value="‖HIP2‖",
                                               hint="‖HIP2‖ on the scale below, or who drove HIP2: "
-                                                   + ", ".join(f"{k} ({v})" for k, v in DRIVER_COLOUR_NAMES.items()))
+                                                   + ", ".join(f"{k} ({DRIVER_COLOUR_NAMES[v]})"
+                                                               for k, v in DRIVER_COLOURS.items()))
             gui.add_image(colourbar_image(vmax=d.magnitude_vmax, colormap=TRAJECTORY_COLORMAP,
                                           label="trajectory colour: ‖HIP2‖"), label="scale", format="png")
             self.drivers = gui.add_markdown("")

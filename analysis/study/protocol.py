@@ -39,18 +39,21 @@ import scipy.linalg  # noqa: F401  (its OpenBLAS loaded, so threadpool_limits re
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from analysis.metrics import session_metrics
 from analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
 from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
 from chair_runtime.files import atomic_write
 from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
-from chair_runtime.policy.training import demonstration, train_policy
+from chair_runtime.policy.training import demonstration, intervention_samples, train_policy
 from chair_runtime.recording import read_session
+from chair_runtime.samples import rmse_per_axis
 from chair_runtime.session import SessionConfig, run_session
 from common.errors import InputError
 
 DONE_FILE = "done.json"
 STUDY_FILE = "study.json"
 MODEL_FILE = "model.npz"
+ROUND_SEED_BASE = 1000  # refinement sessions' seed indices: clear of the protocol's own sessions
 SCALINGS: tuple[str, ...] = ("standardise", "none")
 # The paper feeds raw features (ranges in m, normalised velocities and joystick) to an isotropic
 # GP. Fitted on one lap, its length scale (≈ 0.5) makes it a memoriser: off the demonstrated
@@ -72,6 +75,12 @@ class SessionSpec:
     assist: str  # none | human | learned
     feedback: str  # haptic | none
     seed: int
+    supervised: bool = False  # a refinement round: the assistant supervises the policy and takes over
+
+    @property
+    def round(self) -> int | None:
+        """The refinement round (1 …) of a supervised session, None otherwise."""
+        return int(self.phase.removeprefix("round")) if self.phase.startswith("round") else None
 
     @property
     def experimental(self) -> bool:
@@ -83,6 +92,10 @@ class SessionSpec:
         return int(self.phase.removeprefix("session")) if self.experimental else None
 
 
+MODEL_OPTIONS: tuple[str, ...] = ("scaling", "every", "confidence")
+"""The plan's fields that say how the one-shot model is built (what the report calls its options)."""
+
+
 @dataclass(frozen=True)
 class SubjectPlan:
     """One simulated subject: id, group (HHI | HRI), feedback order (H-NH | NH-H), study seed, and
@@ -91,7 +104,10 @@ class SubjectPlan:
     scales its command down where its variance says the state was not demonstrated
     (``tandem train --confidence``); and whether every session drives with the laser safety layer
     (``tandem experiment --safety-layer on``; off in the paper). ``session_laps``: laps per
-    experimental session on each track (figure-8, rectangle); None is the paper's 5 and 3."""
+    experimental session on each track (figure-8, rectangle); None is the paper's 5 and 3.
+    ``rounds``: an HRI subject's model is refined over that many rounds of supervised driving
+    (one lap of each track, the assistant taking over where she would intervene, the model grown
+    by her take-overs) before the experimental sessions; 0 is the paper."""
 
     subject: int
     group: str
@@ -102,8 +118,11 @@ class SubjectPlan:
     confidence: bool = False
     safety_layer: bool = False
     session_laps: tuple[int, ...] | None = None
+    rounds: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or self.rounds < 0:
+            raise InputError(f"rounds: must be an integer >= 0, got {self.rounds!r}")
         if self.group not in GROUPS:
             raise InputError(f"group: must be one of {GROUPS}, got {self.group!r}")
         if self.scaling not in SCALINGS:
@@ -145,7 +164,13 @@ class SubjectPlan:
         for k, feedback in enumerate(self.feedback_order, start=1):
             specs += [(f"session{k}_{track}", f"session{k}", track, laps, assist, feedback)
                       for track, laps in experiment_tracks(self.session_laps)]
-        return tuple(SessionSpec(*s, seed=self._seed(i)) for i, s in enumerate(specs))
+        out = [SessionSpec(*s, seed=self._seed(i)) for i, s in enumerate(specs)]
+        if self.group == "HRI" and self.rounds:  # after the demonstration; seeds of their own, so the
+            rounds = [(f"round{r}_{track}", f"round{r}", track, 1, "learned", "haptic")  # sessions keep theirs
+                      for r in range(1, self.rounds + 1) for track, _ in EXPERIMENT_TRACKS]
+            out[3:3] = [SessionSpec(*s, seed=self._seed(ROUND_SEED_BASE + j), supervised=True)
+                        for j, s in enumerate(rounds)]
+        return tuple(out)
 
     @property
     def total_laps(self) -> int:
@@ -154,7 +179,7 @@ class SubjectPlan:
 
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
                confidence: bool = False, safety_layer: bool = False,
-               session_laps: tuple[int, ...] | None = None) -> list[SubjectPlan]:
+               session_laps: tuple[int, ...] | None = None, rounds: int = 0) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -164,7 +189,7 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
                         scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer,
-                        session_laps=session_laps)
+                        session_laps=session_laps, rounds=rounds)
             for i in range(n_subjects)]
 
 
@@ -254,14 +279,18 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
         shutil.rmtree(d)
     d.mkdir(parents=True)
     policy, fit_s = None, 0.0
+    options = FeatureOptions(scaling=plan.scaling)
     runs: list[dict] = []
-    for spec in plan.sessions:
+    rounds: list[dict] = []
+    sessions = plan.sessions
+    for i, spec in enumerate(sessions):
         path = d / f"{spec.name}.mcap"
         learned = spec.assist == "learned"
+        model = d / (round_model_file(spec.round - 1) if spec.supervised else MODEL_FILE)
         config = SessionConfig(
             track=spec.track, laps=spec.laps, assist=spec.assist, feedback=spec.feedback, subject=plan.subject,
             assistant_id=ASSISTANT_ID, seed=spec.seed, phase=spec.phase,
-            model_path=str(d / MODEL_FILE) if learned else None, safety_layer=plan.safety_layer,
+            model_path=str(model) if learned else None, safety_layer=plan.safety_layer, supervised=spec.supervised,
         )
         result = run_session(config, out=path, policy=policy if learned else None)
         runs.append({
@@ -273,15 +302,25 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
             on_laps(spec.laps)
         if spec.phase == "demonstration":
             t0 = time.perf_counter()
-            options = FeatureOptions(scaling=plan.scaling)
             policy = train_policy(demonstration([read_session(path)], options, every=plan.every),
                                   feature_options=options, confidence=ConfidenceOptions(enabled=plan.confidence))
             fit_s = time.perf_counter() - t0
             save_model(d / MODEL_FILE, policy)
+            if plan.rounds and plan.group == "HRI":
+                save_model(d / round_model_file(0), policy)
+        last_of_round = spec.supervised and (i + 1 == len(sessions) or sessions[i + 1].phase != spec.phase)
+        if last_of_round:
+            done_round = [(s, r) for s, r in zip(sessions[:i + 1], runs) if s.phase == spec.phase]
+            policy, record = refine_round(policy, [d / f"{s.name}.mcap" for s, _ in done_round],
+                                          [r for _, r in done_round], options=options, every=plan.every)
+            rounds.append({"round": spec.round, **record})
+            save_model(d / round_model_file(spec.round), policy)
+            save_model(d / MODEL_FILE, policy)  # what the experimental sessions drive with
     laps, model_eval = subject_results(plan, d, policy)
     done = {
         "plan": asdict(plan),
         "sessions": runs,
+        "rounds": rounds,
         "laps": laps,
         "model_eval": model_eval,
         "model": {"n_samples": int(policy.gp.X_train_.shape[0]), "length_scale": policy.gp.length_scale_,
@@ -291,6 +330,50 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
     }
     write_json_atomic(d / DONE_FILE, plain_json(done))
     return done
+
+
+def round_model_file(r: int) -> str:
+    """The model an HRI subject drove round r + 1 with (0: the demonstration's)."""
+    return f"model_round{r}.npz"
+
+
+ROUND_KEYS: tuple[str, ...] = ("takeover_share", "takeovers", "collisions", "timeouts", "proximity_m", "lap_time_s",
+                               "rmse_linear", "rmse_angular", "n_samples")
+
+
+def refine_round(policy, paths: Sequence[Path], runs: Sequence[dict], *, options: FeatureOptions,
+                 every: int = 1) -> tuple[object, dict]:
+    """One round of learning from interventions: what the round's supervised sessions (``paths``,
+    their ``runs`` records) say of the model that drove them, and that model grown by their
+    take-overs (refitted by ML-II: the likelihood weighs the new rows; unchanged without any).
+
+    The record: the share of ticks she held HIP₂, her take-overs, collisions, time-outs (sessions
+    not completed), mean clearance and lap time of completed laps, the driving model's RMSE
+    against what she did while she held HIP₂ (None without a take-over), and the rows of the
+    model after the round."""
+    logs = [read_session(p) for p in paths]
+    found = [intervention_samples(log, options) for log in logs]
+    ticks = sum(len(log.haptics["t"]) for log in logs)
+    held = sum(f.rows.size for f in found)
+    features = np.concatenate([f.features for f in found])
+    commands = np.concatenate([f.commands for f in found])
+    rmse = rmse_per_axis(policy.predict(features), commands) if held else (None, None)
+    laps = [lap for log in logs for lap in session_metrics(log)]
+    record = {
+        "takeover_share": held / max(ticks, 1),
+        "takeovers": sum(len(f.segments) for f in found),
+        "collisions": int(sum(r["collisions"] for r in runs)),
+        "timeouts": sum(1 for r in runs if not r["completed"]),
+        "proximity_m": float(np.mean([m.proximity_m for m in laps])) if laps else float("nan"),
+        "lap_time_s": float(np.mean([m.lap_time_s for m in laps])) if laps else float("nan"),
+        "rmse_linear": None if rmse[0] is None else float(rmse[0]),
+        "rmse_angular": None if rmse[1] is None else float(rmse[1]),
+    }
+    if held:
+        demo = demonstration(logs, options, every=every, interventions=True)
+        policy = train_policy(demo, feature_options=options, base=policy)
+    record["n_samples"] = int(policy.gp.X_train_.shape[0])
+    return policy, record
 
 
 def plain_json(obj: object, *, finite_only: bool = False) -> object:

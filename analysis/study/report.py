@@ -18,7 +18,7 @@ import scipy
 from analysis.study import analysis as A
 from analysis.study.design import EXPERIMENT_TRACKS, experiment_tracks
 from analysis.study.figures import study_figures
-from analysis.study.protocol import plain_json, plan_defaults, write_json_atomic
+from analysis.study.protocol import MODEL_OPTIONS, plain_json, plan_defaults, write_json_atomic
 from common.version import __version__
 
 RMSE_BOUND = 0.06  # the paper's "relatively low (< 0.06) errors"
@@ -300,12 +300,82 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_samples_mean": float(np.mean([f["n_samples"] for f in fits])),
         "model_fit_time_s_mean": float(np.mean([f["fit_time_s"] for f in fits])),
         # how the models were built (the same for every subject of a study: study.json holds it)
-        "model_options": {k: records[0]["plan"].get(k, d) for k, d in plan_defaults().items()
-                          if k not in ("safety_layer", "session_laps")} if records else {},
+        "model_options": {k: records[0]["plan"].get(k, plan_defaults()[k]) for k in MODEL_OPTIONS} if records else {},
+        "rounds": int(records[0]["plan"].get("rounds", 0)) if records else 0,
         "safety_layer": bool(records[0]["plan"].get("safety_layer", False)) if records else False,
         "session_laps": dict(experiment_tracks(records[0]["plan"].get("session_laps")) if records else EXPERIMENT_TRACKS),
         **{k: v for k, v in timings.items()},
     }
+
+
+def _rounds_summary(records: Sequence[Mapping], laps) -> dict | None:
+    """Learning from interventions, per round over the HRI subjects (None without rounds): the
+    share of ticks the assistant held HIP₂, take-overs, collisions, time-outs, clearance, lap
+    time, the driving model's RMSE against her while she held it; and each group's collisions and
+    time-outs in the experimental sessions that followed."""
+    hri = [rec for rec in records if rec["plan"]["group"] == "HRI" and rec.get("rounds")]
+    if not hri:
+        return None
+
+    def mean(values) -> float:
+        v = [x for x in values if x is not None and math.isfinite(x)]
+        return float(np.mean(v)) if v else float("nan")
+
+    def median(values) -> float:
+        v = [x for x in values if x is not None and math.isfinite(x)]
+        return float(np.median(v)) if v else float("nan")
+
+    per_round = []
+    for r in range(1, max(len(rec["rounds"]) for rec in hri) + 1):
+        rows = [row for rec in hri for row in rec["rounds"] if row["round"] == r]
+        per_round.append({
+            "round": r, "subjects": len(rows),
+            "takeover_share": mean(row["takeover_share"] for row in rows),
+            "takeovers": int(sum(row["takeovers"] for row in rows)),
+            "collisions": int(sum(row["collisions"] for row in rows)),
+            "timeouts": int(sum(row["timeouts"] for row in rows)),
+            "proximity_m": mean(row["proximity_m"] for row in rows),
+            "lap_time_s": mean(row["lap_time_s"] for row in rows),
+            "rmse_linear": median(row["rmse_linear"] for row in rows),
+            "rmse_angular": median(row["rmse_angular"] for row in rows),
+            "n_samples": mean(row["n_samples"] for row in rows),
+        })
+    after = {}
+    for group in ("HHI", "HRI"):
+        g = laps[laps["group"] == group]
+        after[group] = {"laps_completed": int((g["status"] == "completed").sum()),
+                        "collisions": int(np.nansum(g["collisions"].to_numpy(dtype=float))),
+                        "laps_with_collisions": int((g["collisions"].to_numpy(dtype=float) > 0).sum()),
+                        "timeouts": int((g["status"] == "timed_out").sum())}
+    return {"rounds": per_round, "after": after}
+
+
+def _rounds_markdown(rounds: Mapping) -> list[str]:
+    rows = [(str(r["round"]), f"{r['takeover_share']:.1%}", str(r["takeovers"]), str(r["collisions"]),
+             str(r["timeouts"]), _g(r["proximity_m"]), _g(r["lap_time_s"], 4), _g(r["rmse_linear"]),
+             _g(r["rmse_angular"]), f"{r['n_samples']:.0f}") for r in rounds["rounds"]]
+    after = rounds["after"]
+    return [
+        "## Learning from interventions (`--rounds`)",
+        "",
+        "Each HRI subject's one-lap model drove rounds of supervised driving (one figure-8 and one rectangle "
+        "lap, haptic feedback): the simulated assistant watched with her own judgement of danger, took HIP2 "
+        "over when she would have intervened and gave it back when she would have let go; after each round "
+        "her take-overs (the features the policy saw, what she did) were added to the model and it was "
+        "refitted. The experimental sessions then drove the model of the last round.",
+        "",
+        _table(("round", "she held HIP2", "take-overs", "collisions", "time-outs", "clearance m", "lap time s",
+                "RMSE lin (vs her, median)", "RMSE ang", "model rows"), rows),
+        "",
+        "Shares, clearance and lap time are means over subjects; take-overs, collisions and time-outs are sums. "
+        "The RMSE is the driving model's command against hers while she held HIP2.",
+        "",
+        f"Experimental sessions after the rounds: HRI {after['HRI']['collisions']} collision(s) in "
+        f"{after['HRI']['laps_with_collisions']} lap(s) and {after['HRI']['timeouts']} time-out(s); HHI "
+        f"{after['HHI']['collisions']} collision(s) in {after['HHI']['laps_with_collisions']} lap(s) and "
+        f"{after['HHI']['timeouts']} time-out(s).",
+        "",
+    ]
 
 
 def _resumed(n: int) -> str:
@@ -387,6 +457,7 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         "test); the mixed model's p is shown beside it. The 'why' column is our reading of the simulated "
         "people and devices (chair_runtime.sim.people, chair_runtime.hands), not a result of ablations.",
         "",
+        *(_rounds_markdown(summary["interventions"]) if summary.get("interventions") else []),
         "## ANOVA (anova.csv)",
         "",
         _anova_markdown(anova),
@@ -433,6 +504,7 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
             "files": [a["file"] for a in answers],
         },
         "anova": anova.to_dict(orient="records"),
+        "interventions": _rounds_summary(records, laps),
     }
     paths = []
     if figures:

@@ -39,7 +39,7 @@ from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from chair_runtime.policy.replay import replay_features
 from chair_runtime.protocol import AssistSource, LapEvent
 from chair_runtime.recording import SessionLog, read_session
-from chair_runtime.samples import rmse_per_axis, window_mask
+from chair_runtime.samples import rmse_per_axis, runs, taken_over, window_mask
 from common.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
@@ -47,11 +47,13 @@ SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_
 
 @dataclass(frozen=True, eq=False)
 class Demonstration:
-    """Training rows of one or more sessions: raw features (N, D) and the assistant's HIP2 (N, 2)."""
+    """Training rows of one or more sessions: raw features (N, D) and the assistant's HIP2 (N, 2),
+    from ``n_laps`` demonstrated laps or ``n_interventions`` take-overs."""
 
     features: np.ndarray
     commands: np.ndarray
     n_laps: int
+    n_interventions: int = 0
 
     @property
     def n_samples(self) -> int:
@@ -140,8 +142,44 @@ def lap_samples(log: SessionLog, options: FeatureOptions, *, lap: int | None = N
     )
 
 
+@dataclass(frozen=True, eq=False)
+class Interventions:
+    """One supervised session's take-overs: per run of samples in which the assistant held HIP₂
+    instead of the policy, its (start, end) on the haptics clock; and all their samples, with the
+    feature the policy saw and what she did (HIP₂) — where the policy was wrong, and the answer."""
+
+    segments: tuple[tuple[float, float], ...]
+    rows: np.ndarray
+    features: np.ndarray
+    commands: np.ndarray
+
+
+def intervention_samples(log: SessionLog, options: FeatureOptions) -> Interventions:
+    """Every haptics sample of a supervised learned session in which the assistant had taken over.
+
+    Every such sample, in a lap or not: a take-over that saved a lap which then timed out is the
+    most telling of all. A session that is not assist learned, or that does not log who drove
+    HIP₂ per tick (recorded before tandem kept it), is refused; one with no take-over gives none."""
+    if log.info.assist != AssistSource.LEARNED:
+        raise InputError(f"{log.path}: session assist is {log.info.assist.value!r}; interventions come from "
+                         "supervised learned sessions (tandem sim --assist learned --supervised)")
+    sources = log.haptics.get("hip2_source")
+    if sources is None or (sources.size and not np.any(sources != "")):
+        raise InputError(f"{log.path}: the log does not say who drove HIP2 per tick (recorded by an older "
+                         "tandem): no interventions can be read from it")
+    held = taken_over(sources)
+    t = np.asarray(log.haptics["t"], dtype=float)
+    rows = np.flatnonzero(held)
+    return Interventions(
+        segments=tuple((float(t[a]), float(t[b])) for a, b in runs(held)),
+        rows=rows,
+        features=replay_features(log, options)[rows] if rows.size else np.zeros((0, options.n_features)),
+        commands=np.asarray(log.haptics["hip2"], dtype=float)[rows],
+    )
+
+
 def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every: int = 1,
-                  lap: int | None = None) -> Demonstration:
+                  lap: int | None = None, interventions: bool = False) -> Demonstration:
     """The assisted-lap samples of every session (:func:`lap_samples`), concatenated in the order given.
 
     ``lap`` keeps only the lap of that number in each session (default: every completed lap).
@@ -149,18 +187,25 @@ def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every:
     20 Hz samples as independent, but 50 ms apart the assistant's stick barely moves, so the
     likelihood finds a near noise-free function and the GP interpolates the lap (measured over 8
     subjects: in-sample angular RMSE 0.011, later laps 0.15–0.37; every 4th sample: 0.11–0.28).
+
+    ``interventions``: the sessions are supervised learned ones, and the rows are their
+    take-overs (:func:`intervention_samples`) instead of demonstrated laps.
     """
     if not logs:
         raise InputError("no demonstration sessions given")
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InputError(f"every: must be a positive integer (keep every k-th sample), got {every!r}")
-    features, commands, n_laps = [], [], 0
+    features, commands, n_laps, n_interventions = [], [], 0, 0
     for log in logs:
-        samples = lap_samples(log, options, lap=lap)
-        features.append(samples.features[::every])
-        commands.append(samples.commands[::every])
-        n_laps += len(samples.laps)
-    return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps)
+        if interventions:
+            found = intervention_samples(log, options)
+            rows_f, rows_c, n_interventions = found.features, found.commands, n_interventions + len(found.segments)
+        else:
+            samples = lap_samples(log, options, lap=lap)
+            rows_f, rows_c, n_laps = samples.features, samples.commands, n_laps + len(samples.laps)
+        features.append(rows_f[::every])
+        commands.append(rows_c[::every])
+    return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps, n_interventions)
 
 
 def train_policy(
@@ -228,9 +273,13 @@ def fit_from_recordings(
     base: AssistancePolicy | None = None,
     confidence: ConfidenceOptions | None = None,
     smoothing_time_constant: float | None = None,
+    interventions: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> Fitted:
     """Read the session logs, build their :func:`demonstration` and fit the policy on it.
+
+    ``interventions``: the logs are supervised learned sessions whose take-overs grow ``base``
+    (required); with none in them ``base`` comes back as it was, unfitted (``fit_time_s`` 0).
 
     The one path from recordings to a model: ``tandem train`` and the chair's train service both
     call it, so with the same arguments they fit the same rows and get the same model. The fit
@@ -245,9 +294,17 @@ def fit_from_recordings(
     for path in paths:
         say(f"reading {path}")
         logs.append(read_session(path))
-    demo = demonstration(logs, options, every=every, lap=lap)
+    if interventions and base is None:
+        raise InputError("--interventions: they refine a model: give the one that drove (--append MODEL.npz)")
+    demo = demonstration(logs, options, every=every, lap=lap, interventions=interventions)
     grown = f" + {base.gp.X_train_.shape[0]} of the grown model" if base is not None else ""
-    say(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
+    if interventions:
+        if demo.n_samples == 0:
+            say("no take-over in the sessions: the model stays as it was")
+            return Fitted(base, demo, 0.0)
+        say(f"{demo.n_samples} samples from {demo.n_interventions} take-over(s){grown}; fitting the GP")
+    else:
+        say(f"{demo.n_samples} samples from {demo.n_laps} assisted lap(s){grown}; fitting the GP")
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
         policy = train_policy(demo, feature_options=options, base=base, confidence=confidence,
