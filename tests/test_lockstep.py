@@ -25,7 +25,7 @@ from chair_runtime.session import SessionConfig, run_session
 from chair_runtime.transport import TransportConfig, free_tcp_port
 
 HAPTICS = ("t", "hip1", "hip2", "nip", "nip_vel", "f_h1n", "f_h2n", "command", "user_intent", "assistant_intent",
-           "limit_scale")
+           "limit_scale", "hip2_source")
 CHAIR = ("t", "pose", "odom_pose", "velocity", "imu_yaw_rate", "collisions", "clearance_m")
 
 
@@ -85,17 +85,21 @@ def test_live_runtime_in_lockstep_records_the_same_session_as_tandem_sim(tmp_pat
 
 
 @pytest.mark.slow
-def test_lockstep_equivalence_holds_for_the_learned_policy(tmp_path: Path) -> None:
+@pytest.mark.parametrize("supervised", [False, True], ids=["alone", "supervised"])
+def test_lockstep_equivalence_holds_for_the_learned_policy(tmp_path: Path, supervised: bool) -> None:
+    """Supervised, the live chair's simulated assistant takes over exactly where the study's does."""
     demo = SessionConfig(laps=1, assist="human", subject=0, seed=1)
     run_session(demo, out=tmp_path / "demo.mcap")
     demo_set = demonstration([read_session(tmp_path / "demo.mcap")], FeatureOptions(), every=4)
     policy_sim, policy_live = train_policy(demo_set, n_starts=1), train_policy(demo_set, n_starts=1)
-    config = SessionConfig(laps=1, assist="learned", subject=0, seed=2, feedback="none")
+    config = SessionConfig(laps=1, assist="learned", subject=0, seed=2, feedback="none", supervised=supervised)
     run_session(config, out=tmp_path / "sim.mcap", policy=policy_sim)
     sim = read_session(tmp_path / "sim.mcap")
     live = _lockstep(config, tmp_path, policy=policy_live, localise=False)
     _assert_same(live, sim)
     assert np.abs(sim.haptics["hip2"]).max() > 0.05  # the policy did drive HIP₂
+    sources = set(sim.haptics["hip2_source"])
+    assert sources == ({"supervised", "taken_over"} if supervised else {"policy"})
 
 
 @pytest.mark.slow
