@@ -443,10 +443,12 @@ class EStop(Message):
 
 class SafetyTransition(Message):
     """The safety decision changed (sent at once from the 1 kHz loop, not at the state's 20 Hz):
-    ``kind`` names the new state, ``t`` is the chair's clock when it was decided."""
+    ``kind`` names the new state, ``t`` is the chair's clock when it was decided. A forced
+    take-over (``takeover_forced``: ``controller`` is who forced it) goes out the moment it is
+    granted, so the console that lost control knows at once."""
 
     t: Finite
-    kind: Literal["chair_stopped", "chair_moving", "assistant_released", "assistant_engaged"]
+    kind: Literal["chair_stopped", "chair_moving", "assistant_released", "assistant_engaged", "takeover_forced"]
     controller: str = Field(default="", max_length=64)
     reason: str = Field(default="", max_length=400)
 

@@ -789,6 +789,7 @@ class ChairRuntime:
         if outcome is TakeOver.FORCED:
             why = f"{req.sender} forced a take-over from {before}"
             self.events.append(SafetyEvent(t, "takeover_forced", req.sender, why))
+            self.link.publish("safety", SafetyTransition(t=t, kind="takeover_forced", controller=req.sender, reason=why))
             _log.warning("chair %s: %s", self.chair_id, why)
             return self.status(True, f"{why} (override logged)")
         return self.status(True, f"{req.sender} took over from {before or 'nobody'}")

@@ -402,11 +402,14 @@ def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_ano
             assert rt.health().estop
             assert _until(lambda: not rt.health().estop,
                           send=lambda: ot1.publish("estop", p.EStop(sender="ot1", engaged=False)))
-            # the explicit override: forced, logged as a safety event and counted
+            # the explicit override: forced, logged as a safety event, counted, and sent on the safety key
+            transitions: list[p.SafetyTransition] = []
+            ot1.subscribe("safety", transitions.append)
             forced = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2", force=True))
             assert forced.ok and forced.controller == "ot2" and "forced a take-over from ot1" in forced.reason
             assert [e.reason for e in rt.events if e.kind == "takeover_forced"] == ["ot2 forced a take-over from ot1"]
             assert rt.health().counters["takeovers_forced"] == 1
+            assert _until(lambda: any(m.kind == "takeover_forced" and m.controller == "ot2" for m in transitions))
         finally:
             stream.stop()
 
