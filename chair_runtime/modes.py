@@ -49,3 +49,12 @@ class Feedback(str, Enum):
     def code(self) -> str:
         """The paper's label for the condition: H or NH."""
         return "H" if self is Feedback.HAPTIC else "NH"
+
+
+class LocalisationHealth(str, Enum):
+    """What the localiser can honestly say of its estimate (``amcl.localisation_health``)."""
+
+    NONE = "none"  # no localiser: the pose is the simulator's ground truth
+    CONVERGED = "converged"  # one hypothesis, and the scan agrees with the map from it
+    UNCERTAIN = "uncertain"  # the scan agrees, but the weight is split between hypotheses
+    LOST = "lost"  # the scan disagrees with the map from the estimate, or no estimate yet

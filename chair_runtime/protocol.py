@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
-from chair_runtime.modes import AssistSource, Feedback, Hip2Source
+from chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
 from chair_runtime.scan import LaserScan
 
 if TYPE_CHECKING:
@@ -44,6 +44,7 @@ Finite = Annotated[float, AfterValidator(_finite_scalar)]
 WireAssist = Annotated[AssistSource, Strict(False)]  # the enum's value on the wire ("human"), nothing else
 WireFeedback = Annotated[Feedback, Strict(False)]
 WireHip2Source = Annotated[Hip2Source, Strict(False)]
+WireLocalisationHealth = Annotated[LocalisationHealth, Strict(False)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
 Pose2 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
 Scale = Annotated[float, Field(ge=0.0, le=1.0)]  # a fraction of a command: 1 untouched, 0 held
@@ -181,6 +182,8 @@ class ChairHealth(Message):
     chair_stopped: bool = False
     assistant_released: bool = False
     localised: bool = False
+    localisation: WireLocalisationHealth = LocalisationHealth.NONE  # converged | uncertain | lost | none
+    beams_explained: Scale = 0.0  # share of the last scan's beams the map explains from the estimate
     controller: str = ""
     reason: str = ""
     counters: dict[str, int] = Field(default_factory=dict)

@@ -52,7 +52,7 @@ from chair_runtime.control import (
 )
 from chair_runtime.hands import CoupledState
 from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
-from chair_runtime.modes import AssistSource, Feedback, Hip2Source
+from chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
 from chair_runtime.negotiation import NegotiationParams, applied_command
 from chair_runtime.periodic import PeriodStats, run_periodic
 from chair_runtime.protocol import (
@@ -271,6 +271,9 @@ class ChairRuntime:
         self._steps = 0
         self._reading: ChairReading | None = chair_io.reading()
         self._estimate: np.ndarray | None = None
+        # (health, share of beams explained, 3×3 covariance) as the last scan judged the estimate
+        self._localisation: tuple[LocalisationHealth, float, np.ndarray | None] = (
+            LocalisationHealth.NONE if self.localiser is None else LocalisationHealth.LOST, 0.0, None)
         self._estimate_unrecorded = False
         self._initial_pose: tuple[np.ndarray, np.ndarray] | None = None  # asked for, not yet applied
         self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
@@ -625,9 +628,12 @@ class ChairRuntime:
             return
         if estimate is None:
             return
+        judged = self.localiser.estimate
         with self._lock:  # the localisation thread writes it, the chair loop records it
             self._estimate = np.asarray(estimate, dtype=float)
             self._estimate_unrecorded = True
+            self._localisation = (self.localiser.health, 0.0 if judged is None else float(np.nan_to_num(judged.explained)),
+                                  None if judged is None else judged.covariance)
         particles = self.localiser.display_particles()
         if particles is not None and len(particles):
             shown = np.asarray(particles, dtype=float)[:_PARTICLES_SHOWN]
@@ -674,10 +680,13 @@ class ChairRuntime:
 
     def _publish_state(self, t: float, h: CoupledState, reading: ChairReading) -> None:
         v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
-        pose = self._estimate if self._estimate is not None else reading.pose
+        with self._lock:
+            pose = self._estimate if self._estimate is not None else reading.pose
+            cov = self._localisation[2]
         self._state_seq += 1
         self.link.publish("state", ChairState(
-            t=t, seq=self._state_seq, pose=[float(x) for x in pose], pose_cov=[0.0] * 9,
+            t=t, seq=self._state_seq, pose=[float(x) for x in pose],
+            pose_cov=[0.0] * 9 if cov is None else [float(x) for x in np.asarray(cov).ravel()],
             hip1=v(h.hip1), hip2=v(h.hip2), nip=v(h.nip), f_h1n=v(h.f_h1n), f_h2n=v(h.f_h2n),
             f_on=v(h.f_on), f_d1=v(h.f_d1), f_d2=v(h.f_d2),
             command=v(self._twist),
@@ -713,9 +722,12 @@ class ChairRuntime:
         counters["pose_is_ground_truth"] = int(self._estimate is None and self.chair_io.ground_truth)
         counters["policy_rejected"] = self.control.policy_rejected
         counters.update(self.chair_io.counters())
+        with self._lock:
+            localisation, explained, _ = self._localisation
         return ChairHealth(
             estop=bool(d and d.estop), chair_stopped=bool(d and d.chair_stopped),
             assistant_released=bool(d is None or d.assistant_released), localised=self._estimate is not None,
+            localisation=localisation, beams_explained=min(max(explained, 0.0), 1.0),
             controller=(d.controller or "") if d else "", reason=d.reason if d else "starting", counters=counters,
         )
 

@@ -198,7 +198,8 @@ class SimulatedSession:
         if config.localise is not None:
             self.localiser = make_localiser(self.setting.grid, mode=config.localise,
                                             start_pose=self.setting.track.start_pose, rng=rngs["localisation"])
-        self.localisation_errors: list[tuple[float, float, float]] = []  # (t, position m, yaw rad)
+        # (t, position error m, yaw error rad, the localiser's own health then)
+        self.localisation_errors: list[tuple[float, float, float, str]] = []
         self._kidnapped = False
         self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
         self._first_scan = self.scan
@@ -265,7 +266,7 @@ class SimulatedSession:
             return None, None
         err = np.hypot(*(pose[:2] - reading.pose[:2]))
         yaw_err = abs(math.remainder(float(pose[2] - reading.pose[2]), math.tau))
-        self.localisation_errors.append((self.t, float(err), yaw_err))
+        self.localisation_errors.append((self.t, float(err), yaw_err, self.localiser.health.value))
         return pose, self.localiser.display_particles()
 
     def _maybe_kidnap(self) -> None:
@@ -405,15 +406,24 @@ def run_session(
 
 
 CONVERGED_M = 0.2  # a pose estimate within this of the truth counts as converged
+DIVERGED_M = 0.5  # an estimate this far from the truth after converging has diverged (issue #17: never)
 
 
-def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_s: float | None = None) -> dict:
-    """RMSE against ground truth once converged, and when convergence (and recovery) happened.
+def localisation_summary(errors: list[tuple], *, kidnap_at_s: float | None = None) -> dict:
+    """RMSE against ground truth once converged, when convergence (and recovery) happened, and
+    whether the estimate stayed with the truth and said so honestly.
 
-    ``converged_after_s``: first time from which the position error stays under CONVERGED_M for
-    at least 2 s; the RMSE is over the samples after it (before a kidnap, and again after the
-    recovery). ``recovered_after_s``: seconds from the kidnap to convergence again;
-    ``recovered_within_30s``: whether that took at most 30 s (issue #4's criterion).
+    ``converged_after_s``: first time from which the position error — against the simulator's
+    truth, not the filter's belief — stays under CONVERGED_M for at least 2 s; the RMSE is over
+    the samples after it (before a kidnap, and again after the recovery). ``recovered_after_s``:
+    seconds from the kidnap to convergence again; ``recovered_within_30s``: whether that took at
+    most 30 s (issue #4's criterion). ``max_error_m``: the largest position error after
+    convergence (excluding the kidnap's own jump until recovery); ``diverged_after_s``: the first
+    time after convergence the error passed DIVERGED_M (None: it never did) — the summary then
+    says so even when the RMSE looks fine. With the localiser's health per sample (a fourth
+    element), ``time_lost_s`` / ``time_uncertain_s``: the time it reported itself lost or
+    uncertain, and ``wrong_but_converged_s``: the time it reported converged while more than
+    DIVERGED_M from the truth (a confident wrong pose: the worst case).
 
     The times are the session clock, a running sum of PHYSICS_DT: two samples nominally 2 s apart
     may differ by 2 s ± a few ulps, so the 2 s window is closed with a tolerance (without it the
@@ -421,8 +431,9 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
     """
     if not errors:
         return {"position_rmse_m": None, "yaw_rmse_deg": None, "converged_after_s": None}
-    arr = np.asarray(errors)
+    arr = np.asarray([e[:3] for e in errors], dtype=float)
     t, pos, yaw = arr[:, 0], arr[:, 1], arr[:, 2]
+    health = np.asarray([e[3] if len(e) > 3 else "" for e in errors])
 
     def converged_from(mask: np.ndarray) -> float | None:
         ok = (pos < CONVERGED_M) & mask
@@ -444,6 +455,14 @@ def localisation_summary(errors: list[tuple[float, float, float]], *, kidnap_at_
             use |= t >= t_rec
     out["position_rmse_m"] = round(float(np.sqrt(np.mean(pos[use] ** 2))), 4) if use.any() else None
     out["yaw_rmse_deg"] = round(float(np.degrees(np.sqrt(np.mean(yaw[use] ** 2)))), 3) if use.any() else None
+    out["max_error_m"] = round(float(pos[use].max()), 4) if use.any() else None
+    after = np.flatnonzero(use & (pos > DIVERGED_M))
+    out["diverged_after_s"] = round(float(t[after[0]]), 2) if after.size else None
+    if (health != "").any():
+        dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if t.size > 1 else 0.0))  # each sample holds until the next
+        out["time_lost_s"] = round(float(dt[health == "lost"].sum()), 2)
+        out["time_uncertain_s"] = round(float(dt[health == "uncertain"].sum()), 2)
+        out["wrong_but_converged_s"] = round(float(dt[(health == "converged") & (pos > DIVERGED_M)].sum()), 2)
     return out
 
 

@@ -159,6 +159,74 @@ def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
     assert field.likelihood(cloud, endpoints, RANGE_MAX) == pytest.approx(ref, rel=1e-12)
 
 
+def solid_room() -> OccupancyGrid:
+    """The room inside a solid exterior 6 m thick (as CAD maps and filled-in SLAM maps are drawn:
+    the region beside an L-shaped hall's arm is such a block)."""
+    inner = room().cells
+    cells = np.full((inner.shape[0] + 240, inner.shape[1] + 240), 100, dtype=np.int8)
+    cells[120:-120, 120:-120] = inner
+    return OccupancyGrid(cells, RES, origin=(-7.0, -5.5, 0.0))
+
+
+def test_a_pose_inside_the_solid_outscores_the_truth_unless_it_is_weighted_out() -> None:
+    """From inside a filled region every beam ends on an obstacle: the plain likelihood field
+    scores it above the truth. A pose not in a free cell (occupied, unknown, off the map) weighs 0."""
+    grid = solid_room()
+    truth = np.array([1.2, 2.0, 0.7])
+    field = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    endpoints = field.endpoints(simulate(grid, truth), max_beams=60)
+    in_solid = np.array([[-4.0, -2.5, 0.0], [-4.0, 6.0, 1.0]])  # deep in the exterior
+    unknown = grid.cells.copy()
+    unknown[grid.world_to_cell(truth[None, :2])[0, 1], grid.world_to_cell(truth[None, :2])[0, 0]] = -1
+    plain = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    plain._allowed = np.ones_like(plain._allowed)  # the field without the rule, as nav2 weighs
+    unruled = plain.likelihood(np.vstack([truth, in_solid]), endpoints, 8.0)
+    assert (unruled[1:] > unruled[0]).all()  # the flaw: inside the wall beats the truth
+    scores = field.likelihood(np.vstack([truth, in_solid]), endpoints, 8.0)
+    np.testing.assert_array_equal(scores[0], unruled[0])
+    assert scores[0] > 1.0 and (scores[1:] == 0.0).all()
+    assert field.pose_allowed(np.vstack([truth, in_solid, [[100.0, 100.0, 0.0]]])).tolist() == [True, False, False, False]
+    field_u = LikelihoodField(OccupancyGrid(unknown, RES, origin=grid.origin), max_dist=2.0, z_hit=0.5, z_rand=0.5,
+                              sigma_hit=0.2)
+    assert field_u.likelihood(truth[None], endpoints, 8.0)[0] == 0.0  # an unknown cell is not free either
+
+
+def test_a_cloud_wholly_inside_the_solid_is_replaced_by_free_space_poses() -> None:
+    grid = solid_room()
+    truth = np.array([1.2, 2.0, 0.7])
+    amcl = Amcl(grid, AmclParams(max_particles=500, min_particles=100, recovery_alpha_slow=0.001,
+                                 recovery_alpha_fast=0.1), rng=np.random.default_rng(4))
+    amcl.set_initial_pose(np.array([-4.0, 6.0, 0.0]), np.diag([0.05, 0.05, 0.01]))  # wrongly, in the wall
+    rng = np.random.default_rng(5)
+    odom = np.zeros(3)
+    for k in range(6):
+        odom = odom + np.array([0.06, 0.0, 0.0])  # past the update gate each time
+        amcl.update(odom, simulate(grid, truth, rng=rng))
+    field = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    assert field.pose_allowed(amcl.particles).mean() > 0.9  # the impossible cloud is gone
+    assert field.pose_allowed(amcl.estimate().pose[None])[0]
+
+
+def test_health_is_lost_converged_or_uncertain_by_the_scan_and_the_clusters() -> None:
+    from chair_runtime.localisation.amcl import localisation_health
+    from chair_runtime.modes import LocalisationHealth as H
+
+    grid = room()
+    truth = np.array([1.2, 2.0, 0.7])
+    amcl = Amcl(grid, AmclParams(max_particles=500, min_particles=100), rng=np.random.default_rng(1))
+    amcl.set_initial_pose(truth, np.diag([0.01, 0.01, 0.001]))
+    good = amcl.update(np.zeros(3), simulate(grid, truth, rng=np.random.default_rng(2)))
+    assert good.health is H.CONVERGED and good.explained > 0.8 and good.pose_free
+    # the same cloud, 1.5 m and 90° away from where the scan was taken: the map disagrees
+    amcl.set_initial_pose(truth + [0.0, 1.5, np.pi / 2], np.diag([0.01, 0.01, 0.001]))
+    wrong = amcl.update(np.zeros(3), simulate(grid, truth, rng=np.random.default_rng(2)))
+    assert wrong.explained < 1 / 3 and wrong.health is H.LOST
+    assert localisation_health(None) is H.LOST
+    from dataclasses import replace
+    assert replace(good, cluster_weight=0.6).health is H.UNCERTAIN  # a second hypothesis alive
+    assert replace(good, pose_free=False).health is H.LOST
+
+
 def test_endpoints_skip_invalid_beams_and_subsample_evenly() -> None:
     grid = room()
     ranges = np.full(100, 2.0)

@@ -118,6 +118,23 @@ def test_localisation_summary_finds_convergence_and_recovery() -> None:
     assert late["recovered_after_s"] is None and late["recovered_within_30s"] is False
 
 
+def test_localisation_summary_says_when_the_estimate_diverged_and_how_honest_its_health_was() -> None:
+    """The hall of issue #17: tracked to 9 cm, then 4 m away for good while the filter said it was
+    fine. converged_after_s stays what it was; the summary now says it diverged, and for how long
+    the localiser called a wrong pose converged."""
+    t = np.arange(0, 100, 0.1)
+    pos = np.where(t < 52, 0.05, 4.0)
+    health = np.where(t < 52, "converged", np.where(t < 60, "converged", "lost"))
+    out = localisation_summary([(ti, pi, 0.01, hi) for ti, pi, hi in zip(t, pos, health)])
+    assert out["converged_after_s"] == pytest.approx(0.0)
+    assert out["diverged_after_s"] == pytest.approx(52.0, abs=0.11)
+    assert out["max_error_m"] == pytest.approx(4.0)
+    assert out["wrong_but_converged_s"] == pytest.approx(8.0, abs=0.11)  # 52 … 60 s: the worst case
+    assert out["time_lost_s"] == pytest.approx(40.0, abs=0.11) and out["time_uncertain_s"] == 0.0
+    steady = localisation_summary([(ti, 0.03, 0.01, "converged") for ti in t])
+    assert steady["diverged_after_s"] is None and steady["wrong_but_converged_s"] == 0.0
+
+
 def test_localisation_summary_on_the_session_clock() -> None:
     """Scan times as the session makes them, a running sum of PHYSICS_DT: a 2 s window may span
     2 s minus an ulp, which must still count (it once pushed every convergence to 14.4 s)."""

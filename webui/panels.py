@@ -18,7 +18,7 @@ import viser
 from scipy.ndimage import gaussian_filter
 
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
-from chair_runtime.modes import AssistSource, Hip2Source
+from chair_runtime.modes import AssistSource, Hip2Source, LocalisationHealth
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer, handle_names
@@ -121,6 +121,18 @@ def driver_line(state: ChairState, *, controller_is_me: bool = False) -> str:
     return f"HIP2 driven by **{who}** · {layer}"
 
 
+def localisation_line(state: ChairState) -> str:
+    """Where the pose comes from and how far to trust it: a lost localiser stands out."""
+    h = state.health
+    health = LocalisationHealth(h.localisation)
+    if health is LocalisationHealth.NONE:
+        return "pose: ground truth (no localiser)"
+    std = math.sqrt(max(state.pose_cov[0] + state.pose_cov[4], 0.0))
+    said = {LocalisationHealth.CONVERGED: "converged", LocalisationHealth.UNCERTAIN: "**uncertain**",
+            LocalisationHealth.LOST: "**⚠ LOST: do not trust the pose**"}[health]
+    return f"pose: AMCL {said} · {h.beams_explained:.0%} of beams on the map · spread {std:.2f} m"
+
+
 class StatusPanel:
     """Mode, laps and lap times, collisions, safety, health and link counters as markdown."""
 
@@ -154,8 +166,7 @@ class StatusPanel:
             f"command v = {state.command[0]:+.2f} m/s, ω = {state.command[1]:+.2f} rad/s · "
             f"feedback force F_d2 = ({state.f_d2[0]:+.2f}, {state.f_d2[1]:+.2f})",
             f"1 kHz loop error p50/p99 {p50} / {p99} µs · rejected at chair {rej}, here {rejected}",
-            f"pose: {'AMCL' if h.localised else 'ground truth (no localiser)'}"
-            + (f" · {h.reason}" if h.reason else ""),
+            localisation_line(state) + (f" · {h.reason}" if h.reason else ""),
         ])
 
 

@@ -52,19 +52,23 @@ Deliberate differences from nav2, each for a stated reason:
   an aliased aisle takes over: RMSE 1 m);
 - a scan without a single valid beam leaves the weights alone and does not resample (nav2 would
   resample on uniform likelihoods, which only adds variance);
-- yaw bins wrap at ±π when clustering.
+- yaw bins wrap at ±π when clustering;
+- a particle that is not in a free cell weighs 0 (``sensor_model``: no impossible poses); a
+  cloud with no particle left in free space is certainly wrong and is replaced at once by
+  ``max_particles`` scan-consistent random poses (nav2 would divide by a zero total).
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
+from chair_runtime.modes import LocalisationHealth
 from chair_runtime.localisation.sensor_model import LikelihoodField
 from chair_runtime.scan import LaserScan
 from common.errors import InputError
@@ -138,9 +142,18 @@ class AmclParams:
         return (self.alpha1, self.alpha2, self.alpha3, self.alpha4)
 
 
+#: a beam "is explained" when its end point lies this close to a mapped obstacle's edge (m)
+EXPLAINED_WITHIN_M = 0.1
+#: fewer explained beams than this share: the map does not agree with the scan from the estimate
+LOST_BELOW_EXPLAINED = 1.0 / 3.0
+#: a reported cluster holding less of the weight than this: competing hypotheses
+ONE_HYPOTHESIS_WEIGHT = 0.9
+
+
 @dataclass(frozen=True)
 class AmclEstimate:
-    """map → base pose: the heaviest cluster's mean, with the covariance of all particles."""
+    """map → base pose: the heaviest cluster's mean, with the covariance of all particles, and
+    what the last scan says of it."""
 
     pose: np.ndarray  # (3,) x, y, yaw in the map frame
     covariance: np.ndarray  # (3, 3) over (x, y, yaw), yaw residuals wrapped about the mean
@@ -148,6 +161,36 @@ class AmclEstimate:
     n_clusters: int
     cluster_weight: float  # share of the total weight in the reported cluster
     converged: bool  # nav2's test: all particles within 0.5 m of their mean in x and y
+    explained: float = float("nan")  # share of the last scan's beams ending within 10 cm of the map from ``pose``
+    pose_free: bool = True  # ``pose`` stands in a free cell
+
+    @property
+    def health(self) -> LocalisationHealth:
+        """:func:`localisation_health` of this estimate."""
+        return localisation_health(self)
+
+
+def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
+    """Converged, uncertain or lost — from the scan, not from the filter's confidence in itself.
+
+    - **lost**: no estimate; or its pose is not in free space; or fewer than a third of the last
+      scan's beams end within 10 cm of a mapped obstacle seen from it (measured in the lab with
+      its people walking: 58 % at the worst when tracking, 83 % typically; 7–18 % from the wrong
+      place a global start first reports);
+    - **uncertain**: the scan agrees, but the reported cluster holds under 90 % of the weight
+      (another hypothesis is alive: a global start, a near-symmetric room, a recovery);
+    - **converged**: otherwise.
+
+    Not nav2's ``converged`` flag (all particles within 0.5 m of their mean): the few random
+    poses recovery keeps injecting clear it in about one scan in ten while tracking perfectly,
+    and it says nothing of whether the cloud agrees with the map."""
+    if estimate is None:
+        return LocalisationHealth.LOST
+    if not estimate.pose_free or not estimate.explained >= LOST_BELOW_EXPLAINED:
+        return LocalisationHealth.LOST
+    if estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT:
+        return LocalisationHealth.UNCERTAIN
+    return LocalisationHealth.CONVERGED
 
 
 # -- filter pieces, each usable (and tested) on its own -----------------------------------------
@@ -359,19 +402,38 @@ class Amcl:
             self._weights = np.full(p.max_particles, 1.0 / p.max_particles)
             self._spread_pending = False
             return self.estimate()
-        self._sensor_update(self.field.likelihood(self._particles, endpoints, range_max))
+        likelihood = self.field.likelihood(self._particles, endpoints, range_max)
+        if not likelihood.any():  # every particle stands where the chair cannot: all of them are wrong
+            self._relocalise(endpoints, range_max)
+            self._odom_ref = odom  # placed at this scan: the next step moves them from here
+            return self.estimate()
+        self._sensor_update(likelihood)
         self._sensor_updates += 1
         if self._sensor_updates % p.resample_interval == 0:
             self._resample(endpoints, range_max)
-        estimate = self.estimate()
+        estimate = self._estimate = self._judged(self.estimate(), endpoints)
         if self._restart_pending and estimate.converged:  # averages from now on describe tracking
             self._w_slow = self._w_fast = 0.0
             self._restart_pending = False
         return estimate
 
+    def _judged(self, estimate: AmclEstimate, endpoints: np.ndarray) -> AmclEstimate:
+        """``estimate`` with what this scan says of it: the share of beams it explains, and
+        whether its pose stands in free space."""
+        d = self.field.end_point_distances(estimate.pose, endpoints)
+        return replace(estimate, explained=float(np.mean(d <= EXPLAINED_WITHIN_M)),
+                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]))
+
+    def _relocalise(self, endpoints: np.ndarray, range_max: float) -> None:
+        """Replace the whole cloud by ``max_particles`` scan-consistent random poses from free
+        space (as a global localisation places them), the averages restarting with it."""
+        self._reset(self._scan_consistent_poses(self.params.max_particles, endpoints, range_max))
+        self._injected[:] = True
+        self._restart_pending = True
+
     def _sensor_update(self, likelihood: np.ndarray) -> None:
         weighted = self._weights * likelihood
-        w_avg = float(weighted.sum())  # expected likelihood under the prior; ≥ 1 since pz ≥ 0
+        w_avg = float(weighted.sum())  # expected likelihood under the prior (> 0: ``update`` saw to it)
         self._weights = weighted / w_avg
         p = self.params
         self._w_slow = w_avg if self._w_slow == 0.0 else self._w_slow + p.recovery_alpha_slow * (w_avg - self._w_slow)

@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
+from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams, localisation_health
 from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
+from chair_runtime.modes import LocalisationHealth
 from chair_runtime.scan import LaserScan
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
@@ -139,6 +140,11 @@ class Localiser:
     def estimate(self) -> AmclEstimate | None:
         """AMCL's last estimate (pose at its last filter step, covariance, clusters)."""
         return self._last_estimate
+
+    @property
+    def health(self) -> LocalisationHealth:
+        """Converged, uncertain or lost, as the last scan judged AMCL's estimate (lost before one)."""
+        return localisation_health(self._last_estimate)
 
     def update(
         self, t: float, scan: LaserScan, *, odom_pose: np.ndarray, imu_yaw_rate: float

@@ -8,6 +8,15 @@ For a beam end point at distance d from the nearest obstacle (d capped at
 and a particle's weight is multiplied by 1 + Σ_beams pz³ (amcl's ad-hoc combination: robust to
 a few wrong beams, unlike the product). Beams at or beyond range max and NaN are skipped.
 
+**No impossible poses.** A particle whose position is not in a known-free cell (occupied,
+unknown, or off the map) gets the factor 0. The chair cannot stand inside a wall, and a pose
+there is exactly the one the likelihood field rewards most where a map is solid: from inside a
+filled region every beam end point lands on an obstacle cell (d = 0, pz at its peak), so such a
+pose outscores the truth. nav2's ``LikelihoodFieldModel`` has no such rule — it draws its random
+poses from free cells only (as :class:`~chair_runtime.localisation.amcl.Amcl` does) but weighs a
+particle that has drifted into a wall like any other; on maps whose exteriors and walls are
+filled in (CAD drawings, cleaned-up SLAM maps) that lets the cloud settle in the solid.
+
 The obstacle is the occupied cell, not its centre point: d = max(0, D − resolution/2) with D the
 distance between cell centres (nav2 uses D). With D a beam that ends on an obstacle's face
 scores best half a cell further on, inside the obstacle, so the pose is pulled half a cell
@@ -48,6 +57,9 @@ class LikelihoodField:
         edge = np.maximum(grid.distance_field - 0.5 * grid.resolution, 0.0)  # to the cell's edge
         padded[1:-1, 1:-1] = np.minimum(edge, self.max_dist)
         self.distance = padded  # metres, capped; row/col offset by one (the border)
+        allowed = np.zeros((grid.height + 2, grid.width + 2))  # off the map (the border): not allowed
+        allowed[1:-1, 1:-1] = grid.free
+        self._allowed = allowed.ravel()  # 1 where the chair can stand, 0 elsewhere
         self._tables: dict[float, np.ndarray] = {}
 
     def pz(self, d: np.ndarray, range_max: float) -> np.ndarray:
@@ -90,7 +102,8 @@ class LikelihoodField:
         return np.stack([laser_pose[0] + c * lx - s * ly, laser_pose[1] + s * lx + c * ly], axis=-1)
 
     def likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
-        """(n,) factor 1 + Σ pz³ for (n, 3) map-frame particles and (m, 2) base-frame end points.
+        """(n,) factor 1 + Σ pz³ for (n, 3) map-frame particles and (m, 2) base-frame end points,
+        0 for a particle whose position is not in a free cell (module doc).
 
         Evaluated in blocks of BLOCK particles: the (block, m) temporaries then stay in cache
         (measured: 5000 particles 2× faster, 50 000 particles 2–3× faster than in one piece).
@@ -115,8 +128,35 @@ class LikelihoodField:
         bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
         u = pu + c * bx - s * by  # (n, m)
         v = pv + s * bx + c * by
-        w = grid.width + 2
+        w, h = grid.width + 2, grid.height + 2
         # Truncation equals floor for u ≥ 0; anything in (−1, 0) lands on border column 0 either way.
         col = np.clip(u.astype(np.intp), 0, w - 1)
-        row = np.clip(v.astype(np.intp), 0, grid.height + 1)
-        return 1.0 + self._pz3_table(float(range_max))[row * w + col].sum(axis=1)
+        row = np.clip(v.astype(np.intp), 0, h - 1)
+        at = np.clip(np.floor(pv[:, 0]), 0, h - 1).astype(np.intp) * w + np.clip(np.floor(pu[:, 0]), 0, w - 1).astype(np.intp)
+        return (1.0 + self._pz3_table(float(range_max))[row * w + col].sum(axis=1)) * self._allowed[at]
+
+    def end_point_distances(self, pose: np.ndarray, endpoints: np.ndarray) -> np.ndarray:
+        """(m,) metres from each base-frame end point, seen from the map-frame ``pose``, to the
+        nearest mapped obstacle's edge (capped at ``max_dist``; the cap off the map)."""
+        grid, res = self.grid, self.grid.resolution
+        x0, y0, yaw0 = grid.origin
+        c0, s0 = np.cos(yaw0), np.sin(yaw0)
+        dx, dy = pose[0] - x0, pose[1] - y0
+        pu, pv = (c0 * dx + s0 * dy) / res + 1.0, (-s0 * dx + c0 * dy) / res + 1.0
+        c, s = np.cos(pose[2] - yaw0), np.sin(pose[2] - yaw0)
+        bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
+        w, h = grid.width + 2, grid.height + 2
+        col = np.clip(np.floor(pu + c * bx - s * by), 0, w - 1).astype(np.intp)
+        row = np.clip(np.floor(pv + s * bx + c * by), 0, h - 1).astype(np.intp)
+        return self.distance.ravel()[row * w + col]
+
+    def pose_allowed(self, particles: np.ndarray) -> np.ndarray:
+        """(n,) whether each map-frame pose stands in a known-free cell of the map."""
+        grid, res = self.grid, self.grid.resolution
+        x0, y0, yaw0 = grid.origin
+        c0, s0 = np.cos(yaw0), np.sin(yaw0)
+        dx, dy = particles[:, 0] - x0, particles[:, 1] - y0
+        u, v = (c0 * dx + s0 * dy) / res + 1.0, (-s0 * dx + c0 * dy) / res + 1.0
+        w, h = grid.width + 2, grid.height + 2
+        at = np.clip(np.floor(v), 0, h - 1).astype(np.intp) * w + np.clip(np.floor(u), 0, w - 1).astype(np.intp)
+        return self._allowed[at] > 0.0

@@ -24,9 +24,15 @@ SCAN_PERIOD_S = 0.1  # the lasers' 10 Hz
 def per_particle_likelihood(
     grid: OccupancyGrid, particles: np.ndarray, endpoints: np.ndarray, range_max: float, params: AmclParams
 ) -> np.ndarray:
-    """The straightforward likelihood field: a Python loop over particles, numpy over beams."""
+    """The straightforward likelihood field: a Python loop over particles, numpy over beams; 0 for
+    a particle that does not stand in a free cell."""
     out = np.empty(particles.shape[0])
+    cells = grid.world_to_cell(particles[:, :2])
+    inside = grid.in_bounds(cells)
     for i, (x, y, yaw) in enumerate(particles):
+        if not (inside[i] and grid.free[cells[i, 1], cells[i, 0]]):
+            out[i] = 0.0
+            continue
         c, s = np.cos(yaw), np.sin(yaw)
         ex, ey = endpoints[:, 0], endpoints[:, 1]
         hits = np.column_stack([x + c * ex - s * ey, y + s * ex + c * ey])
