@@ -17,6 +17,9 @@ Occupancy maps in ROS map_server format (a YAML file beside a PGM/PNG image).
           world spec (room, obstacles, desk, tracks, start spot) as DIR/lab_world.yaml
   info    size, resolution, origin and free / occupied / unknown cell counts of a map
   render  draw a map to PNG, optionally with a world's objects, tracks and start spot
+  generate  procedural test worlds (rooms with solid or unknown exteriors, thin and thick walls,
+          corridors, L and U halls, pillars, clutter, a symmetric room), each a map plus a closed
+          drivable path CSV: what `tandem sweep` localises on
 """
 
 EPILOG = """\
@@ -27,6 +30,9 @@ examples:
   tandem map info maps/lab.yaml --json            the same as JSON
   tandem map render maps/lab.yaml --out lab.png --world lab
   tandem map render other.yaml --out other.png --world maps/lab_world.yaml
+  tandem map generate l_hall --seed 3 --out worlds/       worlds/l_hall_3.yaml + .pgm + .csv
+  tandem map generate all --count 30 --out worlds/        30 worlds cycling through every kind
+  tandem sim --map worlds/l_hall_3.yaml --path worlds/l_hall_3.csv --laps 1 --localise
 """
 
 
@@ -73,6 +79,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path "
                         "(default: MAP_world.yaml beside the map, when there is one)")
     render.set_defaults(func=run_render)
+
+    from map_tools.generator import KINDS
+
+    generate = sub.add_parser(
+        "generate",
+        help="procedural test worlds with drivable paths",
+        description="Write procedural ROS maps (map_server YAML + PGM) and a closed path CSV through each, the "
+        "path 0.95 m from every obstacle so the chair can drive it. The same kind and seed give the same world.",
+        epilog="examples:\n  tandem map generate corridor --seed 0 --out worlds/\n"
+        "  tandem map generate all --count 30 --out worlds/",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    generate.add_argument("kind", choices=(*KINDS, "all"), help="the kind of world, or all kinds in turn")
+    generate.add_argument("--seed", type=int, default=0, help="the first seed (default 0)")
+    generate.add_argument("--count", type=int, default=None, metavar="N",
+                          help="how many worlds (default: 1, or one of each kind with 'all')")
+    generate.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (created if missing)")
+    generate.set_defaults(func=run_generate)
 
 
 def world_file_beside(map_yaml: Path) -> Path:
@@ -149,4 +173,21 @@ def run_render(args: argparse.Namespace) -> int:
     world = load_world(world_arg) if world_arg else None
     out = render_map(grid, world=world, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
     print(f"wrote {out}" + (f" (world from {beside}, found beside the map)" if found else ""))
+    return 0
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from map_tools.generator import KINDS, generate_world, world_set, write_world
+
+    if args.seed < 0:
+        raise InputError(f"--seed: must be >= 0, got {args.seed}")
+    count = args.count if args.count is not None else (len(KINDS) if args.kind == "all" else 1)
+    if count < 1:
+        raise InputError(f"--count: must be at least 1, got {count}")
+    pairs = world_set(count, first_seed=args.seed) if args.kind == "all" else [
+        (args.kind, args.seed + i) for i in range(count)]
+    for kind, seed in pairs:
+        world = generate_world(kind, seed)
+        yaml_path, csv_path = write_world(world, args.out)
+        print(f"{yaml_path} {csv_path}{'  (symmetric)' if world.symmetric else ''}")
     return 0

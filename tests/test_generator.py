@@ -1,0 +1,59 @@
+"""Procedural test worlds: read back through the normal map code, paths the chair can drive,
+the same world from the same seed, and symmetry only where it is meant."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chair_runtime.footprint import ChairParams, footprint_clearance
+from common.errors import InputError
+from console.cli import main
+from map_tools.generator import KINDS, PATH_CLEARANCE_M, generate_world, world_set, write_world
+from map_tools.grid import OCCUPIED, UNKNOWN
+from map_tools.ros_map import load_map
+from map_tools.tracks import Track
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_kind_is_a_ros_map_with_a_closed_path_the_chair_can_drive(kind: str, tmp_path: Path) -> None:
+    world = generate_world(kind, 3)
+    yaml_path, csv_path = write_world(world, tmp_path)
+    grid, track = load_map(yaml_path), Track.from_csv(csv_path)
+    np.testing.assert_array_equal(grid.cells, world.grid.cells)  # trinary: written and read exactly
+    assert grid.distance_at(track.points).min() >= PATH_CLEARANCE_M - 0.1  # densified along straight edges
+    assert footprint_clearance(grid, track.start_pose, ChairParams()) > 0.3
+    assert track.length > 20.0
+    exterior = grid.cells[0, 0]
+    assert exterior in (OCCUPIED, UNKNOWN)
+    if exterior == UNKNOWN:  # walls drawn around the free space: the free cells never touch the unknown
+        free = grid.free
+        for axis in (0, 1):
+            for shift in (1, -1):
+                assert not (np.roll(free, shift, axis=axis) & (grid.cells == UNKNOWN)).any()
+
+
+def test_the_same_kind_and_seed_give_the_same_world_and_only_the_symmetric_one_is() -> None:
+    a, b, c = generate_world("l_hall", 5), generate_world("l_hall", 5), generate_world("l_hall", 6)
+    np.testing.assert_array_equal(a.grid.cells, b.grid.cells)
+    assert a.grid.cells.shape != c.grid.cells.shape or not np.array_equal(a.grid.cells, c.grid.cells)
+    for kind in KINDS:
+        world = generate_world(kind, 0)
+        occupied = world.grid.occupied
+        half_turn = np.array_equal(occupied, occupied[::-1, ::-1])
+        assert half_turn == world.symmetric, kind  # the alcove breaks a plain rectangle's half turn
+    assert {k for k, _ in world_set(30)} == set(KINDS) and len(world_set(30)) == 30
+
+
+def test_bad_kinds_and_seeds_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(InputError, match="kind must be one of"):
+        generate_world("castle", 0)
+    with pytest.raises(InputError, match="seed must be an integer >= 0"):
+        generate_world("room", -1)
+    assert main(["map", "generate", "all", "--count", "3", "--out", str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"{k}_0.{ext}" for k in KINDS[:3] for ext in ("yaml", "pgm", "csv"))
+    assert main(["map", "generate", "room", "--seed", "-2", "--out", str(tmp_path)]) == 2
+    assert "--seed: must be >= 0" in capsys.readouterr().err
