@@ -405,7 +405,8 @@ def run_session(
     )
 
 
-CONVERGED_M = 0.2  # a pose estimate within this of the truth counts as converged
+CONVERGED_M = 0.2  # a pose estimate within this of the truth (and CONVERGED_YAW_RAD) counts as converged
+CONVERGED_YAW_RAD = math.radians(10.0)  # a position near the truth facing the other way is not converged
 DIVERGED_M = 0.5  # an estimate this far from the truth after converging has diverged (issue #17: never)
 
 
@@ -413,8 +414,10 @@ def localisation_summary(errors: list[tuple], *, kidnap_at_s: float | None = Non
     """RMSE against ground truth once converged, when convergence (and recovery) happened, and
     whether the estimate stayed with the truth and said so honestly.
 
-    ``converged_after_s``: first time from which the position error — against the simulator's
-    truth, not the filter's belief — stays under CONVERGED_M for at least 2 s; the RMSE is over
+    ``converged_after_s``: first time from which the error — against the simulator's truth, not
+    the filter's belief — stays under CONVERGED_M and CONVERGED_YAW_RAD for at least 2 s (a pose
+    on the truth's spot facing the other way, as a near-symmetric room's twin passes it, is not
+    converged); the RMSE is over
     the samples after it (before a kidnap, and again after the recovery). ``recovered_after_s``:
     seconds from the kidnap to convergence again; ``recovered_within_30s``: whether that took at
     most 30 s (issue #4's criterion). ``max_error_m``: the largest position error after
@@ -436,7 +439,7 @@ def localisation_summary(errors: list[tuple], *, kidnap_at_s: float | None = Non
     health = np.asarray([e[3] if len(e) > 3 else "" for e in errors])
 
     def converged_from(mask: np.ndarray) -> float | None:
-        ok = (pos < CONVERGED_M) & mask
+        ok = (pos < CONVERGED_M) & (yaw < CONVERGED_YAW_RAD) & mask
         for i in np.flatnonzero(ok):
             window = mask & (t >= t[i]) & (t <= t[i] + 2.0 + 1e-6)
             if ok[window].all() and t[window][-1] - t[i] >= 2.0 - 1e-6:

@@ -169,8 +169,10 @@ def solid_room() -> OccupancyGrid:
 
 
 def test_a_pose_inside_the_solid_outscores_the_truth_unless_it_is_weighted_out() -> None:
-    """From inside a filled region every beam ends on an obstacle: the plain likelihood field
-    scores it above the truth. A pose not in a free cell (occupied, unknown, off the map) weighs 0."""
+    """From inside a filled region every beam ends on an obstacle: nav2's field (distance to any
+    occupied cell) scores it above the truth. Here a pose not in a free cell (occupied, unknown,
+    off the map) weighs 0, and, rule aside, an end point inside the solid is scored by its depth
+    below the surface, so the same pose scores below the truth even without the rule."""
     grid = solid_room()
     truth = np.array([1.2, 2.0, 0.7])
     field = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
@@ -178,12 +180,17 @@ def test_a_pose_inside_the_solid_outscores_the_truth_unless_it_is_weighted_out()
     in_solid = np.array([[-4.0, -2.5, 0.0], [-4.0, 6.0, 1.0]])  # deep in the exterior
     unknown = grid.cells.copy()
     unknown[grid.world_to_cell(truth[None, :2])[0, 1], grid.world_to_cell(truth[None, :2])[0, 0]] = -1
-    plain = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
-    plain._allowed = np.ones_like(plain._allowed)  # the field without the rule, as nav2 weighs
-    unruled = plain.likelihood(np.vstack([truth, in_solid]), endpoints, 8.0)
-    assert (unruled[1:] > unruled[0]).all()  # the flaw: inside the wall beats the truth
+    def nav2(pose: np.ndarray) -> float:  # 1 + Σ pz³ with d to the nearest occupied cell's edge
+        c, s_ = np.cos(pose[2]), np.sin(pose[2])
+        hits = pose[:2] + endpoints @ np.array([[c, s_], [-s_, c]])
+        d = np.clip(grid.distance_at(hits, outside=np.inf) - RES / 2, 0.0, 2.0)
+        return 1.0 + float(np.sum((0.5 * np.exp(-d**2 / 0.08) + 0.5 / 8.0) ** 3))
+
+    assert all(nav2(p) > nav2(truth) for p in in_solid)  # the flaw: inside the wall beats the truth
+    unruled = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    unruled._allowed = np.ones_like(unruled._allowed)  # the pose rule off: the surface field alone
+    assert (unruled.likelihood(in_solid, endpoints, 8.0) < unruled.likelihood(truth[None], endpoints, 8.0)).all()
     scores = field.likelihood(np.vstack([truth, in_solid]), endpoints, 8.0)
-    np.testing.assert_array_equal(scores[0], unruled[0])
     assert scores[0] > 1.0 and (scores[1:] == 0.0).all()
     assert field.pose_allowed(np.vstack([truth, in_solid, [[100.0, 100.0, 0.0]]])).tolist() == [True, False, False, False]
     field_u = LikelihoodField(OccupancyGrid(unknown, RES, origin=grid.origin), max_dist=2.0, z_hit=0.5, z_rand=0.5,

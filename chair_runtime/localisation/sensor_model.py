@@ -17,8 +17,10 @@ poses from free cells only (as :class:`~chair_runtime.localisation.amcl.Amcl` do
 particle that has drifted into a wall like any other; on maps whose exteriors and walls are
 filled in (CAD drawings, cleaned-up SLAM maps) that lets the cloud settle in the solid.
 
-The obstacle is the occupied cell, not its centre point: d = max(0, D − resolution/2) with D the
-distance between cell centres (nav2 uses D). With D a beam that ends on an obstacle's face
+The obstacle is the occupied cell's *surface* (an occupied cell beside one that is not: see
+:func:`surface_distance`; on thin walls every occupied cell), and its face, not its centre point:
+d = max(0, D − resolution/2) with D the distance between cell centres (nav2 uses D to any
+occupied cell). With D a beam that ends on an obstacle's face
 scores best half a cell further on, inside the obstacle, so the pose is pulled half a cell
 (2.5 cm at 5 cm cells) towards whatever the scan sees on one side only. Measured on the depot
 loop (boxes on one side of the aisle): position RMSE 5.4 → 4.4 cm (seed 0), bias 4.5 → 3.4 cm
@@ -42,6 +44,31 @@ from map_tools.grid import OccupancyGrid
 BLOCK = 1024
 
 
+def surface_distance(grid: OccupancyGrid) -> np.ndarray:
+    """Metres from each cell centre to the nearest *surface* cell centre: an occupied cell with a
+    side on a cell that is not occupied (what a beam can meet first); inf with none.
+
+    On a map of thin walls every occupied cell is surface and this is the grid's distance field
+    (nav2's). Inside a filled region it is not 0 but the depth: an end point 0.2 m inside a
+    solid wall is as wrong as one 0.2 m short of it. With the plain distance to any occupied cell
+    (nav2), every end point inside the solid scores a perfect hit, so the field cannot hold a pose
+    that drifts towards a wall — measured on a generated L-shaped hall with a solid exterior:
+    the error grew to 0.25 m in a minute of tracking and the estimate then jumped 13.8 m."""
+    from scipy import ndimage
+
+    occupied = grid.occupied
+    open_ = ~occupied
+    beside_open = np.zeros_like(occupied)
+    beside_open[1:, :] |= open_[:-1, :]
+    beside_open[:-1, :] |= open_[1:, :]
+    beside_open[:, 1:] |= open_[:, :-1]
+    beside_open[:, :-1] |= open_[:, 1:]
+    surface = occupied & beside_open
+    if not surface.any():
+        return np.full(occupied.shape, np.inf)
+    return ndimage.distance_transform_edt(~surface) * grid.resolution
+
+
 class LikelihoodField:
     """The map's capped distance field turned into a per-cell pz³ table."""
 
@@ -54,7 +81,7 @@ class LikelihoodField:
         self.z_rand = float(z_rand)
         self.sigma_hit = float(sigma_hit)
         padded = np.full((grid.height + 2, grid.width + 2), self.max_dist)
-        edge = np.maximum(grid.distance_field - 0.5 * grid.resolution, 0.0)  # to the cell's edge
+        edge = np.maximum(surface_distance(grid) - 0.5 * grid.resolution, 0.0)  # to the surface cell's edge
         padded[1:-1, 1:-1] = np.minimum(edge, self.max_dist)
         self.distance = padded  # metres, capped; row/col offset by one (the border)
         allowed = np.zeros((grid.height + 2, grid.width + 2))  # off the map (the border): not allowed

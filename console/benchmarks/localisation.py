@@ -10,7 +10,7 @@ import numpy as np
 
 from chair_runtime.localisation.amcl import AmclParams
 from chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
-from chair_runtime.localisation.sensor_model import LikelihoodField
+from chair_runtime.localisation.sensor_model import LikelihoodField, surface_distance
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.raycast import march_rays
 from console.benchmarks import BenchResult, time_per_call
@@ -29,6 +29,7 @@ def per_particle_likelihood(
     out = np.empty(particles.shape[0])
     cells = grid.world_to_cell(particles[:, :2])
     inside = grid.in_bounds(cells)
+    surface = surface_distance(grid)
     for i, (x, y, yaw) in enumerate(particles):
         if not (inside[i] and grid.free[cells[i, 1], cells[i, 0]]):
             out[i] = 0.0
@@ -37,7 +38,11 @@ def per_particle_likelihood(
         ex, ey = endpoints[:, 0], endpoints[:, 1]
         hits = np.column_stack([x + c * ex - s * ey, y + s * ex + c * ey])
         cap = params.laser_likelihood_max_dist
-        edge = grid.distance_at(hits, outside=np.inf) - grid.resolution / 2  # to the obstacle cell's edge
+        cr = grid.world_to_cell(hits)
+        on_map = grid.in_bounds(cr)
+        centre = np.full(hits.shape[0], np.inf)
+        centre[on_map] = surface[cr[on_map, 1], cr[on_map, 0]]
+        edge = centre - grid.resolution / 2  # to the surface cell's edge
         d = np.minimum(np.maximum(edge, 0.0), cap)
         pz = params.z_hit * np.exp(-(d**2) / (2 * params.sigma_hit**2)) + params.z_rand / range_max
         out[i] = 1.0 + np.sum(pz**3)
