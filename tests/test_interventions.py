@@ -127,6 +127,10 @@ def test_train_grows_a_model_by_exactly_the_take_over_samples(reckless_runs, cap
     grown = load_model(root / "m1.npz")
     assert grown.gp.X_train_.shape[0] == base.gp.X_train_.shape[0] + held.rows.size
     np.testing.assert_array_equal(grown.gp.Y_train_[-held.rows.size:], held.commands)
+    # her demonstration's prior is kept: the same hyper-parameters and input scaling, conditioned on more rows
+    assert (grown.gp.length_scale_, grown.gp.signal_variance_, grown.gp.noise_variance_) == (
+        base.gp.length_scale_, base.gp.signal_variance_, base.gp.noise_variance_)
+    np.testing.assert_array_equal(grown.scaling.scale, base.scaling.scale)
     assert f"{held.rows.size} samples from {len(held.segments)} take-over(s)" in err
 
 

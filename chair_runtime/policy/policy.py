@@ -106,11 +106,13 @@ class AssistancePolicy:
         gp: GPPolicy | None = None,
         confidence: ConfidenceOptions = ConfidenceOptions(),
         smoothing_time_constant: float = 0.0,
+        scaling: InputScaling | None = None,
     ) -> AssistancePolicy:
         """Train on one demonstration: raw features (N, D) → the assistant's commands (N, 2).
 
         Rows with a non-finite feature or command are dropped, as they would be rejected at run
-        time; ``dropped_at_fit`` says how many.
+        time; ``dropped_at_fit`` says how many. ``scaling``: keep this input scaling (a grown
+        model keeping its prior) instead of fitting one to the rows.
         """
         F = np.asarray(features, dtype=float)
         Y = np.asarray(commands, dtype=float)
@@ -118,7 +120,7 @@ class AssistancePolicy:
         if F.ndim != 2 or F.shape[1] != d or Y.shape != (F.shape[0], 2):
             raise InputError(f"training data: features must be (N, {d}) and commands (N, 2), got {F.shape} and {Y.shape}")
         keep = np.isfinite(F).all(axis=1) & np.isfinite(Y).all(axis=1)
-        scaling = InputScaling.fit(F[keep], feature_options.scaling)
+        scaling = scaling if scaling is not None else InputScaling.fit(F[keep], feature_options.scaling)
         gp = (gp if gp is not None else GPPolicy()).fit(scaling.apply(F[keep]), Y[keep])
         policy = cls(
             gp,

@@ -223,6 +223,15 @@ def train_policy(
     rows, refits the input scaling and re-optimises the hyper-parameters starting from ``base``'s
     (the likelihood of the larger set has its optimum near the old one). Confidence and smoothing
     default to ``base``'s settings, or off for a fresh model.
+
+    Growing by interventions (``demo.n_interventions``) keeps ``base``'s hyper-parameters and input
+    scaling — its prior of how her command varies with the state, learned from her demonstration —
+    and conditions the GP on the new rows: the posterior weighs each take-over sample by how
+    well the existing rows already explain its neighbourhood, which is the weighting the data
+    gives. Re-optimised instead, ML-II reads a take-over's 20 Hz samples as independent and
+    shrinks the length scale towards memorising them (measured over the 12 HRI subjects of the
+    24-subject study, 3 rounds: 3.04 → 0.16 for one whose first round she drove for 69 % of the
+    time; 2.5 → 1.5–1.9 for others), and the model then reverts to its mean away from them.
     """
     if base is not None:
         if feature_options != base.feature_options:
@@ -231,11 +240,13 @@ def train_policy(
             )
         features = np.vstack([base.training_features, demo.features])
         commands = np.vstack([base.gp.Y_train_, demo.commands])
+        keep_prior = demo.n_interventions > 0
         gp = GPPolicy(
             length_scale=base.gp.length_scale_,
             signal_variance=base.gp.signal_variance_,
             noise_variance=base.gp.noise_variance_,
             n_starts=n_starts,
+            optimize=not keep_prior,
         )
         confidence = base.confidence if confidence is None else confidence
         smoothing_time_constant = (
@@ -252,6 +263,7 @@ def train_policy(
         gp=gp,
         confidence=confidence if confidence is not None else ConfidenceOptions(),
         smoothing_time_constant=smoothing_time_constant if smoothing_time_constant is not None else 0.0,
+        scaling=base.scaling if base is not None and demo.n_interventions > 0 else None,
     )
 
 
