@@ -36,6 +36,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "console.learnability_cmd",
     "console.protocol_cmd",
     "console.experiment_cmd",
+    "console.sweep_cmd",
 )
 
 DESCRIPTION = """\

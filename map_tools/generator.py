@@ -142,16 +142,19 @@ def _interior(rng: np.random.Generator, kind: str, free: np.ndarray, n: int, siz
     return out
 
 
-def _path(grid: OccupancyGrid) -> np.ndarray:
-    """The outer boundary of the free space eroded by PATH_CLEARANCE_M, as a simplified closed polygon."""
-    free = grid.free & (grid.distance_field >= PATH_CLEARANCE_M)
+def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) -> np.ndarray:
+    """The outer boundary of the map's largest free region eroded by ``clearance_m``, as a
+    simplified closed polygon (counter-clockwise, metres): a loop every point of which is that far
+    from any obstacle. Works on any map, generated or not."""
+    free = grid.free & (grid.distance_field >= clearance_m)
     contours, _ = cv2.findContours(free.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
-        raise InputError("world generator: no room for the chair's path (free space too narrow)")
+        raise InputError(f"no loop {clearance_m:.2f} m from every obstacle fits in this map (its free space is "
+                         f"at most {float(grid.distance_field[grid.free].max(initial=0.0)):.2f} m from one)")
     contour = max(contours, key=cv2.contourArea)
     poly = cv2.approxPolyDP(contour, epsilon=0.1 / RESOLUTION_M, closed=True)[:, 0, :].astype(float)  # (col, row)
     if len(poly) < 3:
-        raise InputError("world generator: the path collapsed to fewer than 3 corners")
+        raise InputError("the loop collapsed to fewer than 3 corners")
     xy = grid.cell_to_world(poly)
     area = 0.5 * np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
     return xy if area > 0 else xy[::-1]  # counter-clockwise
@@ -178,7 +181,7 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
     if unknown:
         canvas.walls(RESOLUTION_M if kind == "thin_walls" else 0.5 if kind == "thick_walls" else rng.uniform(0.1, 0.3))
     grid = canvas.grid()
-    path = _path(grid)
+    path = drivable_loop(grid)
     n = {"pillars": int(rng.integers(2, 5)), "clutter": int(rng.integers(6, 12))}.get(kind, 0)
     if n:  # obstacles off the path's corridor (1.2 × the clearance either side)
         corridor = np.zeros(grid.cells.shape, np.uint8)
@@ -189,7 +192,7 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
         for r, c, half in _interior(rng, kind, grid.free, n, size, corridor.astype(bool)):
             canvas.cells[r - half:r + half + 1, c - half:c + half + 1] = OCCUPIED
         grid = canvas.grid()
-        path = _path(grid)
+        path = drivable_loop(grid)
     return GeneratedWorld(name=f"{kind}_{seed}", kind=kind, seed=int(seed), grid=grid, path=path,
                           symmetric=kind in SYMMETRIC_KINDS)
 

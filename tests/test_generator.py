@@ -57,3 +57,33 @@ def test_bad_kinds_and_seeds_are_one_line_errors(tmp_path: Path, capsys: pytest.
         f"{k}_0.{ext}" for k in KINDS[:3] for ext in ("yaml", "pgm", "csv"))
     assert main(["map", "generate", "room", "--seed", "-2", "--out", str(tmp_path)]) == 2
     assert "--seed: must be >= 0" in capsys.readouterr().err
+
+
+def test_the_sweep_localises_on_generated_worlds_and_judges_each_run(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """The quick sweep: two generated worlds, known start, 25 s each. The verdicts are the issue's
+    figures applied to each run's summary; the worlds stay on disk for replay with tandem sim."""
+    import json
+
+    from console.sweep_cmd import Case, verdict
+
+    code = main(["sweep", "--worlds", "2", "--seeds", "1", "--start", "known", "--max-lap-time", "25",
+                 "--out", str(tmp_path), "--no-progress"])
+    out = capsys.readouterr().out
+    result = json.loads((tmp_path / "sweep.json").read_text())
+    assert result["runs"] == 2 and code == (0 if result["passed"] == 2 else 1)
+    for row in result["rows"]:
+        loc = row["localisation"]
+        assert loc["converged_after_s"] is not None and loc["max_error_m"] < 0.5  # tracked, never lost the truth
+        assert loc["time_lost_s"] == 0.0 and loc["wrong_but_converged_s"] == 0.0
+        assert (tmp_path / "worlds" / f"{row['world']}.yaml").is_file()
+    assert "known start:" in out and (tmp_path / "sweep.md").read_text().startswith("| world |")
+    known = Case("w", "m.yaml", "p.csv", 0, "known")
+    assert verdict(known, {"converged_after_s": 0.1, "position_rmse_m": 0.04, "yaw_rmse_deg": 1.0, "max_error_m": 0.1})[0]
+    assert "error reached 0.70 m" in verdict(known, {"converged_after_s": 0.1, "position_rmse_m": 0.04,
+                                                     "yaw_rmse_deg": 1.0, "max_error_m": 0.7})[1]
+    symmetric = Case("s", "m.yaml", "p.csv", 0, "global", symmetric=True)
+    assert verdict(symmetric, {"converged_after_s": None, "wrong_but_converged_s": 0.0})[0]  # said so
+    assert not verdict(symmetric, {"converged_after_s": None, "wrong_but_converged_s": 3.0})[0]  # confidently wrong
+    assert main(["sweep", "--worlds", "0", "--out", str(tmp_path)]) == 2
+    assert "nothing to sweep" in capsys.readouterr().err
