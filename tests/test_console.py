@@ -116,6 +116,22 @@ def test_the_driver_line_says_who_drives_hip2_and_what_the_safety_layer_does() -
     assert "**learned under supervision by ot1**" in line("supervised", controller="ot1", released=True)
 
 
+def test_the_localisation_line_says_how_far_to_trust_the_pose() -> None:
+    from chair_runtime.protocol import ChairHealth
+    from webui.panels import localisation_line
+
+    def line(health: str, explained: float = 0.9, cov: float = 0.01) -> str:
+        state = _state(0.0).model_copy(update=dict(
+            pose_cov=[cov, 0, 0, 0, cov, 0, 0, 0, 0.001],
+            health=ChairHealth(localisation=health, beams_explained=explained)))
+        return localisation_line(state)
+
+    assert line("none") == "pose: ground truth (no localiser)"
+    assert line("converged") == "pose: AMCL converged · 90% of beams on the map · spread 0.14 m"
+    assert "**uncertain**" in line("uncertain")
+    assert "**⚠ LOST: do not trust the pose**" in line("lost", explained=0.1) and "10% of beams" in line("lost", 0.1)
+
+
 def test_pad_from_hip_inverts_hip_from_pad() -> None:
     for hip in ([0.5, 0.0], [0.0, 0.2], [-0.3, 0.9]):
         np.testing.assert_allclose(hip_from_pad(pad_from_hip(np.array(hip), 2.0), 2.0), hip)
