@@ -46,24 +46,26 @@ BLOCK = 1024
 
 def surface_distance(grid: OccupancyGrid) -> np.ndarray:
     """Metres from each cell centre to the nearest *surface* cell centre: an occupied cell with a
-    side on a cell that is not occupied (what a beam can meet first); inf with none.
+    side on a free cell (what a beam from free space can meet first); inf with none.
 
-    On a map of thin walls every occupied cell is surface and this is the grid's distance field
-    (nav2's). Inside a filled region it is not 0 but the depth: an end point 0.2 m inside a
-    solid wall is as wrong as one 0.2 m short of it. With the plain distance to any occupied cell
+    On a map of one-cell walls between free rooms every occupied cell is surface and this is
+    the grid's distance field (nav2's). Inside a filled region it is not 0 but the depth: an end
+    point 0.2 m inside a solid wall is as wrong as one 0.2 m short of it. A wall's far face, on
+    the unknown outside of a SLAM map, is no surface either: a beam cannot have ended there, and
+    counted as one (nav2) a pose shifted by the wall's thickness towards it scores as well as
+    the truth (measured: flat within 1 % over 0.3 m towards a 0.2 m wall). With the plain distance to any occupied cell
     (nav2), every end point inside the solid scores a perfect hit, so the field cannot hold a pose
     that drifts towards a wall — measured on a generated L-shaped hall with a solid exterior:
     the error grew to 0.25 m in a minute of tracking and the estimate then jumped 13.8 m."""
     from scipy import ndimage
 
-    occupied = grid.occupied
-    open_ = ~occupied
-    beside_open = np.zeros_like(occupied)
-    beside_open[1:, :] |= open_[:-1, :]
-    beside_open[:-1, :] |= open_[1:, :]
-    beside_open[:, 1:] |= open_[:, :-1]
-    beside_open[:, :-1] |= open_[:, 1:]
-    surface = occupied & beside_open
+    occupied, free = grid.occupied, grid.free
+    beside_free = np.zeros_like(occupied)
+    beside_free[1:, :] |= free[:-1, :]
+    beside_free[:-1, :] |= free[1:, :]
+    beside_free[:, 1:] |= free[:, :-1]
+    beside_free[:, :-1] |= free[:, 1:]
+    surface = occupied & beside_free
     if not surface.any():
         return np.full(occupied.shape, np.inf)
     return ndimage.distance_transform_edt(~surface) * grid.resolution
