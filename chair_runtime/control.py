@@ -73,6 +73,7 @@ class Hip2Plan:
     hip2_vel: np.ndarray | None = None
     grip: float = 1.0
     policy_ok: bool | None = None  # the policy's verdict on its input, when it was asked
+    hand: bool = False  # in assist learned: ``intent2`` is a supervisor's hand target (taken over), not x_HIP₂
 
 
 @dataclass(frozen=True)
@@ -135,10 +136,12 @@ class ControlStep:
         ``assistant`` a simulated assistant's intent (None: no simulated assistant, or a remote one).
 
         In assist learned, a supervisor may take HIP₂ from the policy: the simulated assistant by
-        :class:`Supervision` (her intent becomes x_HIP₂, as the policy's command would), or a remote
-        person — ``remote_supervisor`` True while she has taken over (her device reaches HIP₂ at
-        1 kHz through :func:`hip2_inputs`; the plan keeps the policy's command for the moment she
-        lets go), False while she watches, None when nobody does."""
+        :class:`Supervision`, or a remote person — ``remote_supervisor`` True while she has taken
+        over (her device reaches HIP₂ at 1 kHz through :func:`hip2_inputs`; the plan keeps the
+        policy's command for the moment she lets go), False while she watches, None when nobody
+        does. While she holds HIP₂ the negotiation runs as in assist human (:func:`plan_mode`): her
+        hand on her device, with its grip and dynamics — what a take-over is, and what makes its
+        samples the same kind of target as her demonstration's."""
         if assist is AssistSource.NONE:
             return Hip2Plan(Hip2Source.NOBODY, user_intent, np.zeros(2))
         if assist is AssistSource.HUMAN:
@@ -148,9 +151,9 @@ class ControlStep:
                             grip=assistant_grip(assistant.engagement))
         simulated = self.supervision is not None and assistant is not None
         taken_over = self._supervise(assistant.engagement) if simulated else bool(remote_supervisor)
-        if taken_over and simulated:
-            command = np.asarray(assistant.intent, dtype=float)
-            return Hip2Plan(Hip2Source.TAKEN_OVER, user_intent, command, hip2_vel=self._hip2_fd(command))
+        if taken_over and simulated:  # her hand holds HIP₂ as in assist human (plan_mode)
+            return Hip2Plan(Hip2Source.TAKEN_OVER, user_intent, assistant.intent,
+                            grip=assistant_grip(assistant.engagement), hand=True)
         if not simulated:
             self._count_takeover(taken_over)
         command, ok = np.zeros(2), None
@@ -193,23 +196,27 @@ class ControlStep:
         return self.laps.update(t, reading)
 
 
-def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *, remote_hip: np.ndarray | None,
-                remote_vel: np.ndarray | None = None) -> tuple[np.ndarray | None, float, np.ndarray | None]:
-    """(intent2, grip, hip2_vel) for the negotiation now, at 1 kHz.
+def plan_mode(plan: Hip2Plan, assist: AssistSource) -> AssistSource:
+    """The negotiation's mode for ``plan``: the session's, except human while a simulated
+    supervisor's hand holds HIP₂ (taken over from the policy: her device, as in assist human). A
+    remote one's device switches it at 1 kHz instead (:func:`hip2_inputs`)."""
+    return AssistSource.HUMAN if plan.hand else assist
 
-    In assist human a remote assistant in control (``remote_hip`` given) drives HIP₂ with her
-    device's latest position and a firm grip, whatever the plan said 50 ms ago; in assist learned
-    one who has taken over from the policy (``remote_hip`` given only then) sets x_HIP₂ to it, with
-    her device's velocity. Otherwise the plan holds — unless it was made for another mode (a
+
+def hip2_inputs(plan: Hip2Plan, assist: AssistSource, *, remote_hip: np.ndarray | None
+                ) -> tuple[np.ndarray | None, float, np.ndarray | None, AssistSource]:
+    """(intent2, grip, hip2_vel, negotiation mode) now, at 1 kHz.
+
+    A remote assistant in control (``remote_hip`` given) drives HIP₂ with her device's latest
+    position and a firm grip, whatever the plan said 50 ms ago: in assist human, and in assist
+    learned once she has taken over (``remote_hip`` is given only then), when the negotiation
+    runs as in assist human. Otherwise the plan holds — unless it was made for another mode (a
     switch since the last control tick), when HIP₂ is given nothing to follow until the next plan."""
-    if remote_hip is not None:
-        if assist is AssistSource.HUMAN:
-            return remote_hip, 1.0, None
-        if assist is AssistSource.LEARNED:
-            return remote_hip, 1.0, remote_vel if remote_vel is not None else np.zeros(2)
+    if remote_hip is not None and assist in (AssistSource.HUMAN, AssistSource.LEARNED):
+        return remote_hip, 1.0, None, AssistSource.HUMAN
     if plan.source.assist is not assist:
-        return None, 1.0, None
-    return plan.intent2, plan.grip, plan.hip2_vel
+        return None, 1.0, None, assist
+    return plan.intent2, plan.grip, plan.hip2_vel, plan_mode(plan, assist)
 
 
 @dataclass(frozen=True)

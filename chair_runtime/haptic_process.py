@@ -45,7 +45,7 @@ from multiprocessing import shared_memory
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
+from chair_runtime.hands import CoupledState, HandParams, NegotiationTick
 from chair_runtime.modes import AssistSource, Feedback
 from chair_runtime.negotiation import NegotiationParams, applied_command, velocity_command
 from chair_runtime.periodic import run_periodic
@@ -286,39 +286,6 @@ def apply_scheduling(config: HapticProcessConfig) -> dict[str, int]:
         except OSError:
             pass
     return granted
-
-
-class NegotiationTick:
-    """What the 1 kHz loop does with its inputs, wherever it runs (its own process, or inline).
-
-    A mode switch keeps the devices where they are; a released assistant's hand lets go of her
-    device (grip 0, target where it is); only the policy's HIP₂ carries a given velocity."""
-
-    def __init__(self, *, user: HandParams, assistant_hand: HandParams, mode: AssistSource,
-                 params: NegotiationParams | None = None) -> None:
-        self.user, self.assistant_hand, self.params = user, assistant_hand, params
-        self.haptics = self._new(mode)
-
-    def _new(self, mode: AssistSource) -> CoupledHaptics:
-        return CoupledHaptics(self.params, assistant=mode, user=self.user, assistant_hand=self.assistant_hand)
-
-    @property
-    def mode(self) -> AssistSource:
-        return self.haptics.assistant
-
-    def __call__(self, *, mode: AssistSource, intent1: np.ndarray, intent2: np.ndarray, grip: float,
-                 hip2_vel: np.ndarray | None, feedback: Feedback, assistant_released: bool,
-                 n_steps: int = 1) -> CoupledState:
-        if mode is not self.haptics.assistant:
-            old, self.haptics = self.haptics, self._new(mode)
-            self.haptics.reset(nip=old.nip, hip1=old.hip1, hip2=old.hip2)
-        if mode is AssistSource.HUMAN and assistant_released:
-            intent2, grip = self.haptics.hip2, 0.0  # hands off: the device is let go
-        if mode is not AssistSource.LEARNED:
-            hip2_vel = None
-        if n_steps == 1:
-            return self.haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
-        return self.haptics.advance(n_steps, intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
 
 
 # --- the loop (the child process) --------------------------------------------------------------

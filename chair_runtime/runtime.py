@@ -257,7 +257,6 @@ class ChairRuntime:
         self._plan = Hip2Plan(Hip2Source.NOBODY, None, None)
         self._network_hip1 = np.zeros(2)  # the user's device, from cmd/user_input
         self._remote_hip = np.zeros(2)  # the controlling console's or device's HIP₂
-        self._remote_hip_vel = np.zeros(2)
         self._sent: tuple[np.ndarray, np.ndarray | None] = (np.zeros(2), None)
         self.hip2_handed: Latest[tuple[float, np.ndarray]] = Latest()
         """Each new HIP₂ the 1 kHz loop was handed, (runtime time, HIP₂): what a latency probe or a
@@ -461,7 +460,6 @@ class ChairRuntime:
             accepted = self.safety.accept_assistant(msg.sender, msg.seq, t, session=msg.session)
             if accepted:
                 self._remote_hip = np.asarray(msg.hip, dtype=float)
-                self._remote_hip_vel = np.asarray(msg.hip_vel, dtype=float)
                 self.last_assistant_input_t = t
         if accepted:
             self._push_inputs()
@@ -531,10 +529,9 @@ class ChairRuntime:
             remote = decision.controller not in (None, SIM_ASSISTANT)
             if assist is AssistSource.LEARNED:  # a supervisor drives only while her inputs are fresh
                 remote = remote and not decision.assistant_released
-            intent2, grip, hip2_vel = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None,
-                                                  remote_vel=self._remote_hip_vel)
+            intent2, grip, hip2_vel, mode = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None)
             previous, self._sent = self._sent[1], (intent1, intent2)
-        self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=assist,
+        self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=mode,
                           feedback=feedback, chair_stopped=decision.chair_stopped,
                           assistant_released=decision.assistant_released,
                           user_fresh_s=user_fresh_s, assistant_fresh_s=assistant_fresh_s)

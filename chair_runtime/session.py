@@ -26,9 +26,10 @@ from chair_runtime.control import (
     LapTracker,
     Policy,
     Supervision,
+    plan_mode,
 )
 from chair_runtime.footprint import ChairParams, footprint_clearance
-from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams
+from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams, NegotiationTick
 from chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from chair_runtime.negotiation import velocity_command
 from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
@@ -190,7 +191,7 @@ class SimulatedSession:
         if config.assist is AssistSource.LEARNED and policy is None:
             raise InputError("assist learned: a policy is required (load one with --model)")
         user_hand, assistant_hand = hand_params(self.people)
-        self.haptics = CoupledHaptics(assistant=config.assist, user=user_hand, assistant_hand=assistant_hand)
+        self.negotiate = NegotiationTick(user=user_hand, assistant_hand=assistant_hand, mode=config.assist)
         laps = LapTracker(self.setting.grid, self.setting.track, config.chair, name=config.track)
         self.control = config.control_step(policy=policy, laps=laps)
         self.t = 0.0
@@ -205,6 +206,11 @@ class SimulatedSession:
         self._first_scan = self.scan
         self.ticks = 0
         self.taken_over_ticks = 0  # ticks in which a supervising assistant held HIP₂
+
+    @property
+    def haptics(self) -> CoupledHaptics:
+        """The negotiation now (its mode is the session's, or human while she has taken over)."""
+        return self.negotiate.haptics
 
     @property
     def lap_summaries(self) -> list[LapSummary]:
@@ -230,14 +236,15 @@ class SimulatedSession:
         self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
         scale = 1.0
+        mode = plan_mode(plan, cfg.assist)
         for _ in range(n_phys):
+            tick = dict(mode=mode, intent1=plan.intent1, intent2=plan.intent2, grip=plan.grip, hip2_vel=plan.hip2_vel,
+                        feedback=cfg.feedback, assistant_released=False)
             if cfg.haptics_single_step:
                 for _ in range(n_hap):
-                    h = self.haptics.step(plan.intent1, plan.intent2, cfg.feedback,
-                                          hip2_vel=plan.hip2_vel, assistant_grip=plan.grip)
+                    h = self.negotiate(**tick)
             else:  # exact multi-step transition, equal to the loop above (tested)
-                h = self.haptics.advance(n_hap, plan.intent1, plan.intent2, cfg.feedback,
-                                         hip2_vel=plan.hip2_vel, assistant_grip=plan.grip)
+                h = self.negotiate(**tick, n_steps=n_hap)
             limit = self.control.limit(velocity_command(h.nip), self.scan)
             command, scale = limit.command, min(scale, limit.scale)
             self.io.send_command(command)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.control import AssistantIntent, ControlStep, Supervision, hip2_inputs
+from chair_runtime.control import AssistantIntent, ControlStep, Supervision, assistant_grip, hip2_inputs, plan_mode
 from chair_runtime.modes import AssistSource, Hip2Source
 from chair_runtime.policy import load_model
 from chair_runtime.policy.features import FeatureOptions
@@ -57,10 +57,14 @@ def test_the_supervisor_takes_over_past_her_threshold_and_gives_back_under_the_l
     assert {pl.source for pl, h in zip(plans, held) if not h} == {Hip2Source.SUPERVISED}
     assert step.takeovers == 2
     assert policy.calls == held.count(False)  # the policy is not asked while she holds HIP2
-    for pl in plans:
-        want = [-0.5, 0.25] if pl.source is Hip2Source.TAKEN_OVER else [1.0, 0.0]
-        np.testing.assert_array_equal(pl.intent2, want)
-        assert pl.hip2_vel is not None  # x_HIP2 is set directly in learned mode: it needs its velocity
+    for pl, e in zip(plans, engagements):
+        if pl.source is Hip2Source.TAKEN_OVER:  # her hand on her device, as in assist human
+            np.testing.assert_array_equal(pl.intent2, [-0.5, 0.25])
+            assert pl.grip == pytest.approx(assistant_grip(e)) and pl.hip2_vel is None
+            assert plan_mode(pl, AssistSource.LEARNED) is AssistSource.HUMAN
+        else:  # the policy's command is x_HIP2, with its velocity
+            np.testing.assert_array_equal(pl.intent2, [1.0, 0.0])
+            assert pl.hip2_vel is not None and plan_mode(pl, AssistSource.LEARNED) is AssistSource.LEARNED
     with pytest.raises(ValueError, match="give_back_at < take_over_at"):
         Supervision(take_over_at=0.1, give_back_at=0.1)
 
@@ -72,12 +76,12 @@ def test_without_a_supervisor_the_policy_drives_and_a_remote_one_takes_over_at_1
     held = _plan(step, None, remote_supervisor=True)
     assert held.source is Hip2Source.TAKEN_OVER and step.takeovers == 1
     np.testing.assert_array_equal(held.intent2, [1.0, 0.0])  # the policy's, for the moment she lets go
-    intent2, grip, vel = hip2_inputs(held, AssistSource.LEARNED, remote_hip=np.array([0.3, -0.2]),
-                                     remote_vel=np.array([0.1, 0.0]))
+    intent2, grip, vel, mode = hip2_inputs(held, AssistSource.LEARNED, remote_hip=np.array([0.3, -0.2]))
     np.testing.assert_array_equal(intent2, [0.3, -0.2])
-    np.testing.assert_array_equal(vel, [0.1, 0.0])
-    intent2, _, vel = hip2_inputs(held, AssistSource.LEARNED, remote_hip=None)  # she let go: the plan
+    assert (grip, vel, mode) == (1.0, None, AssistSource.HUMAN)  # her device, her hand: as in assist human
+    intent2, _, vel, mode = hip2_inputs(held, AssistSource.LEARNED, remote_hip=None)  # she let go: the plan
     np.testing.assert_array_equal(intent2, [1.0, 0.0])
+    assert mode is AssistSource.LEARNED
 
 
 @pytest.fixture(scope="module")

@@ -166,11 +166,14 @@ def test_in_assist_learned_a_console_in_control_supervises_and_takes_over_with_i
     try:
         assert _until(lambda: runtime.plan.source is Hip2Source.TAKEN_OVER)
         assert _until(lambda: np.allclose(runtime.haptic_inputs[1], [0.6, 0.3]))
-        assert _until(lambda: runtime.haptic_state is not None and np.allclose(runtime.haptic_state.hip2, [0.6, 0.3]))
+        assert _until(lambda: runtime.haptic_mode is AssistSource.HUMAN)  # her device in her hand, as in assist human
+        assert _until(lambda: runtime.haptic_state is not None
+                      and np.allclose(runtime.haptic_state.hip2, [0.6, 0.3], atol=0.1))
     finally:
         stream.stop()
     assert _until(lambda: runtime.plan.source is Hip2Source.SUPERVISED)  # she let go; still in control
     assert _until(lambda: np.allclose(runtime.haptic_inputs[1], [1.0, 0.0]))
+    assert _until(lambda: runtime.haptic_mode is AssistSource.LEARNED)
     assert runtime.control.takeovers == 1
     assert _ask(console, "release", p.ReleaseRequest(sender="ot1")).ok
     assert _until(lambda: runtime.plan.source is Hip2Source.POLICY)
@@ -481,6 +484,9 @@ def test_localisation_runs_on_its_own_thread_and_a_slow_update_never_holds_the_c
                 self.updates += 1
                 time.sleep(0.35)  # over three scans' worth
                 return np.asarray(odom_pose, dtype=float)
+
+            estimate = None  # no AMCL estimate to judge: the health says lost
+            health = p.LocalisationHealth.LOST
 
             def display_particles(self):
                 return None
