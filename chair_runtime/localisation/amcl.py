@@ -174,9 +174,9 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
     """Converged, uncertain or lost — from the scan, not from the filter's confidence in itself.
 
     - **lost**: no estimate; or its pose is not in free space; or fewer than a third of the last
-      scan's beams end within 10 cm of a mapped obstacle seen from it (measured in the lab with
-      its people walking: 58 % at the worst when tracking, 83 % typically; 7–18 % from the wrong
-      place a global start first reports);
+      scan's beams end within 10 cm of a mapped obstacle seen from it (measured on a figure-8 lap
+      in the lab: 58 % at the worst while tracking, 83 % typically; 7–18 % from the wrong place a
+      global start first reports);
     - **uncertain**: the scan agrees, but the reported cluster holds under 90 % of the weight
       (another hypothesis is alive: a global start, a near-symmetric room, a recovery);
     - **converged**: otherwise.
