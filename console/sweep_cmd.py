@@ -23,8 +23,9 @@ given with a path, for each seed and start, with the scan matcher and AMCL runni
 each run against the simulator's truth:
 
   known start   position RMSE <= 5 cm, yaw RMSE <= 2 deg, and the error never above 0.5 m
-  global start  converged to the truth (0.2 m, 10 deg) within 15 s; on a symmetric world, either
-                that or never a confident wrong pose (it said uncertain or lost instead)
+  global start  converged to the truth (0.2 m, 10 deg) within 15 s and never above 0.5 m after;
+                on a symmetric world, either that or never a confident wrong pose (it said
+                uncertain or lost instead)
 
 Writes DIR/sweep.json (every run's localisation summary and verdict) and DIR/sweep.md (the
 table); the worlds are written to DIR/worlds/ so any run can be replayed with `tandem sim`.
@@ -83,7 +84,10 @@ def verdict(case: Case, loc: dict) -> tuple[bool, str]:
         if rmse > KNOWN_RMSE_M or yaw > KNOWN_YAW_DEG:
             return False, f"RMSE {100 * rmse:.1f} cm / {yaw:.2f}°"
         return True, ""
+    worst, diverged = loc.get("max_error_m"), loc.get("diverged_after_s")
     if conv is not None and conv <= GLOBAL_WITHIN_S:
+        if worst is not None and worst > NEVER_ABOVE_M:
+            return False, f"converged after {conv} s, then the error reached {worst:.2f} m (at {diverged} s)"
         return True, ""
     if case.symmetric and loc.get("wrong_but_converged_s", math.inf) == 0.0:
         return True, "ambiguous, said so (never a confident wrong pose)"

@@ -82,6 +82,9 @@ def test_the_sweep_localises_on_generated_worlds_and_judges_each_run(tmp_path: P
     assert verdict(known, {"converged_after_s": 0.1, "position_rmse_m": 0.04, "yaw_rmse_deg": 1.0, "max_error_m": 0.1})[0]
     assert "error reached 0.70 m" in verdict(known, {"converged_after_s": 0.1, "position_rmse_m": 0.04,
                                                      "yaw_rmse_deg": 1.0, "max_error_m": 0.7})[1]
+    diverged = Case("w", "m.yaml", "p.csv", 0, "global")
+    assert "then the error reached 9.00 m" in verdict(diverged, {"converged_after_s": 3.0, "max_error_m": 9.0,
+                                                                 "diverged_after_s": 40.0})[1]
     symmetric = Case("s", "m.yaml", "p.csv", 0, "global", symmetric=True)
     assert verdict(symmetric, {"converged_after_s": None, "wrong_but_converged_s": 0.0})[0]  # said so
     assert not verdict(symmetric, {"converged_after_s": None, "wrong_but_converged_s": 3.0})[0]  # confidently wrong
