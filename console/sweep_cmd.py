@@ -85,12 +85,13 @@ def verdict(case: Case, loc: dict) -> tuple[bool, str]:
             return False, f"RMSE {100 * rmse:.1f} cm / {yaw:.2f}°"
         return True, ""
     worst, diverged = loc.get("max_error_m"), loc.get("diverged_after_s")
-    if conv is not None and conv <= GLOBAL_WITHIN_S:
-        if worst is not None and worst > NEVER_ABOVE_M:
-            return False, f"converged after {conv} s, then the error reached {worst:.2f} m (at {diverged} s)"
+    stayed = worst is None or worst <= NEVER_ABOVE_M
+    if conv is not None and conv <= GLOBAL_WITHIN_S and stayed:
         return True, ""
-    if case.symmetric and loc.get("wrong_but_converged_s", math.inf) == 0.0:
+    if case.symmetric and loc.get("wrong_but_converged_s", math.inf) == 0.0:  # no pose can be told from its twin
         return True, "ambiguous, said so (never a confident wrong pose)"
+    if conv is not None and conv <= GLOBAL_WITHIN_S:
+        return False, f"converged after {conv} s, then the error reached {worst:.2f} m (at {diverged} s)"
     wrong = loc.get("wrong_but_converged_s")
     return False, (f"converged after {conv} s" if conv is not None else "never converged") + (
         f"; {wrong:.1f} s converged on a wrong pose" if wrong else "")
