@@ -26,13 +26,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from common.errors import InputError
-from map_tools.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
-from map_tools.ros_map import save_map
+
+if TYPE_CHECKING:
+    from map_tools.grid import OccupancyGrid
+
+# OpenCV, scipy (through map_tools.grid) and the map writer are imported where they are used:
+# `tandem map` lists KINDS when any `tandem` command builds its parser, which must stay quick.
 
 KINDS: tuple[str, ...] = ("room", "pillars", "clutter", "corridor", "l_hall", "u_hall", "symmetric",
                           "thin_walls", "thick_walls")
@@ -71,12 +75,18 @@ class _Canvas:
 
     def walls(self, thickness_m: float) -> None:
         """Occupied walls of ``thickness_m`` around the free space, wherever it meets the exterior."""
+        import cv2
+
+        from map_tools.grid import FREE, OCCUPIED, UNKNOWN
+
         free = self.cells == FREE
         k = max(1, int(round(thickness_m / RESOLUTION_M)))
         grown = cv2.dilate(free.astype(np.uint8), np.ones((2 * k + 1, 2 * k + 1), np.uint8)) > 0
         self.cells[grown & ~free & (self.cells == UNKNOWN)] = OCCUPIED
 
     def grid(self) -> OccupancyGrid:
+        from map_tools.grid import OccupancyGrid
+
         return OccupancyGrid(self.cells.copy(), RESOLUTION_M, origin=(-MARGIN_M, -MARGIN_M, 0.0))
 
 
@@ -146,6 +156,8 @@ def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) ->
     """The outer boundary of the map's largest free region eroded by ``clearance_m``, as a
     simplified closed polygon (counter-clockwise, metres): a loop every point of which is that far
     from any obstacle. Works on any map, generated or not."""
+    import cv2
+
     free = grid.free & (grid.distance_field >= clearance_m)
     contours, _ = cv2.findContours(free.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -166,6 +178,10 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
         raise InputError(f"world generator: kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"world generator: seed must be an integer >= 0, got {seed!r}")
+    import cv2
+
+    from map_tools.grid import FREE, OCCUPIED, UNKNOWN
+
     rng = np.random.default_rng([int(seed), KINDS.index(kind)])
     w, h, rooms, blocks = _outline(rng, kind)
     unknown = kind in ("thin_walls", "thick_walls") or (kind in ("room", "pillars", "clutter") and rng.random() < 0.5)
@@ -199,6 +215,8 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
 
 def write_world(world: GeneratedWorld, out_dir: str | Path) -> tuple[Path, Path]:
     """``DIR/NAME.yaml`` + ``NAME.pgm`` (map_server's trinary form) and ``DIR/NAME.csv`` (x,y)."""
+    from map_tools.ros_map import save_map
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     yaml_path, csv_path = out / f"{world.name}.yaml", out / f"{world.name}.csv"
