@@ -53,10 +53,11 @@ def surface_distance(grid: OccupancyGrid) -> np.ndarray:
     point 0.2 m inside a solid wall is as wrong as one 0.2 m short of it. A wall's far face, on
     the unknown outside of a SLAM map, is no surface either: a beam cannot have ended there, and
     counted as one (nav2) a pose shifted by the wall's thickness towards it scores as well as
-    the truth (measured: flat within 1 % over 0.3 m towards a 0.2 m wall). With the plain distance to any occupied cell
-    (nav2), every end point inside the solid scores a perfect hit, so the field cannot hold a pose
-    that drifts towards a wall — measured on a generated L-shaped hall with a solid exterior:
-    the error grew to 0.25 m in a minute of tracking and the estimate then jumped 13.8 m."""
+    the truth (measured: flat within 1 % over 0.3 m towards a 0.2 m wall). With the plain
+    distance to any occupied cell (nav2), every end point inside the solid scores a perfect hit,
+    so the field cannot hold a pose that drifts towards a wall — measured on a generated L-shaped
+    hall with a solid exterior: the error grew to 0.25 m in a minute of tracking and the estimate
+    then jumped 13.8 m."""
     from scipy import ndimage
 
     occupied, free = grid.occupied, grid.free
@@ -144,48 +145,42 @@ class LikelihoodField:
         )
 
     def _likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
-        grid = self.grid
-        res = grid.resolution
-        # Particles into the grid frame, in cell units (folds the map origin and resolution in once).
-        x0, y0, yaw0 = grid.origin
-        c0, s0 = np.cos(yaw0), np.sin(yaw0)
-        dx, dy = particles[:, 0] - x0, particles[:, 1] - y0
-        pu = ((c0 * dx + s0 * dy) / res + 1.0)[:, None]  # +1: the padding border
-        pv = ((-s0 * dx + c0 * dy) / res + 1.0)[:, None]
-        yaw = particles[:, 2] - yaw0
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
-        u = pu + c * bx - s * by  # (n, m)
-        v = pv + s * bx + c * by
-        w, h = grid.width + 2, grid.height + 2
-        # Truncation equals floor for u ≥ 0; anything in (−1, 0) lands on border column 0 either way.
-        col = np.clip(u.astype(np.intp), 0, w - 1)
-        row = np.clip(v.astype(np.intp), 0, h - 1)
-        at = np.clip(np.floor(pv[:, 0]), 0, h - 1).astype(np.intp) * w + np.clip(np.floor(pu[:, 0]), 0, w - 1).astype(np.intp)
-        return (1.0 + self._pz3_table(float(range_max))[row * w + col].sum(axis=1)) * self._allowed[at]
+        ends, at = self._cells(particles, endpoints)
+        return (1.0 + self._pz3_table(float(range_max))[ends].sum(axis=1)) * self._allowed[at]
 
     def end_point_distances(self, pose: np.ndarray, endpoints: np.ndarray) -> np.ndarray:
         """(m,) metres from each base-frame end point, seen from the map-frame ``pose``, to the
         nearest mapped obstacle's edge (capped at ``max_dist``; the cap off the map)."""
-        grid, res = self.grid, self.grid.resolution
-        x0, y0, yaw0 = grid.origin
-        c0, s0 = np.cos(yaw0), np.sin(yaw0)
-        dx, dy = pose[0] - x0, pose[1] - y0
-        pu, pv = (c0 * dx + s0 * dy) / res + 1.0, (-s0 * dx + c0 * dy) / res + 1.0
-        c, s = np.cos(pose[2] - yaw0), np.sin(pose[2] - yaw0)
-        bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
-        w, h = grid.width + 2, grid.height + 2
-        col = np.clip(np.floor(pu + c * bx - s * by), 0, w - 1).astype(np.intp)
-        row = np.clip(np.floor(pv + s * bx + c * by), 0, h - 1).astype(np.intp)
-        return self.distance.ravel()[row * w + col]
+        ends, _ = self._cells(np.asarray(pose, dtype=float)[None], endpoints)
+        return self.distance.ravel()[ends[0]]
 
     def pose_allowed(self, particles: np.ndarray) -> np.ndarray:
         """(n,) whether each map-frame pose stands in a known-free cell of the map."""
+        u, v, _ = self._grid_frame(particles)
+        return self._allowed[self._flat(u, v)] > 0.0
+
+    def _grid_frame(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(n, 3) map-frame poses in the padded tables' frame: (u, v) in cells (+1: the border) and
+        the yaw relative to the grid (folds the map origin and resolution in once)."""
         grid, res = self.grid, self.grid.resolution
         x0, y0, yaw0 = grid.origin
         c0, s0 = np.cos(yaw0), np.sin(yaw0)
         dx, dy = particles[:, 0] - x0, particles[:, 1] - y0
-        u, v = (c0 * dx + s0 * dy) / res + 1.0, (-s0 * dx + c0 * dy) / res + 1.0
-        w, h = grid.width + 2, grid.height + 2
-        at = np.clip(np.floor(v), 0, h - 1).astype(np.intp) * w + np.clip(np.floor(u), 0, w - 1).astype(np.intp)
-        return self._allowed[at] > 0.0
+        return (c0 * dx + s0 * dy) / res + 1.0, (-s0 * dx + c0 * dy) / res + 1.0, particles[:, 2] - yaw0
+
+    def _flat(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Flat indices into the padded tables of cell coordinates (u, v). Truncation equals floor
+        for u ≥ 0; anything below lands on border column 0 either way, as anything past the far
+        side on the far border."""
+        w, h = self.grid.width + 2, self.grid.height + 2
+        return np.clip(v.astype(np.intp), 0, h - 1) * w + np.clip(u.astype(np.intp), 0, w - 1)
+
+    def _cells(self, particles: np.ndarray, endpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """((n, m) cells of the base-frame ``endpoints`` seen from each particle, (n,) the
+        particles' own cells), as flat indices into the padded tables."""
+        u, v, yaw = self._grid_frame(particles)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        res = self.grid.resolution
+        bx, by = endpoints[:, 0] / res, endpoints[:, 1] / res
+        ends = self._flat(u[:, None] + c * bx - s * by, v[:, None] + s * bx + c * by)
+        return ends, self._flat(u, v)
