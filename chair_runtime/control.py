@@ -150,12 +150,13 @@ class ControlStep:
             return Hip2Plan(Hip2Source.ASSISTANT, user_intent, assistant.intent,
                             grip=assistant_grip(assistant.engagement))
         simulated = self.supervision is not None and assistant is not None
-        taken_over = self._supervise(assistant.engagement) if simulated else bool(remote_supervisor)
+        taken_over = self._holds(assistant.engagement) if simulated else bool(remote_supervisor)
+        if taken_over and not self._taken_over:
+            self.takeovers += 1
+        self._taken_over = taken_over
         if taken_over and simulated:  # her hand holds HIP₂ as in assist human (plan_mode)
             return Hip2Plan(Hip2Source.TAKEN_OVER, user_intent, assistant.intent,
                             grip=assistant_grip(assistant.engagement), hand=True)
-        if not simulated:
-            self._count_takeover(taken_over)
         command, ok = np.zeros(2), None
         if self.policy is not None and scan is not None and reading is not None:
             raw, ok = self.policy.predict_command(scan, reading.odometry_velocity, hip1, dt=CONTROL_DT)
@@ -166,17 +167,10 @@ class ControlStep:
                   Hip2Source.SUPERVISED if simulated or remote_supervisor is not None else Hip2Source.POLICY)
         return Hip2Plan(source, user_intent, command, hip2_vel=self._hip2_fd(command), policy_ok=ok)
 
-    def _supervise(self, engagement: float) -> bool:
+    def _holds(self, engagement: float) -> bool:
         """The simulated supervisor's hysteresis: whether she holds HIP₂ this tick."""
         rule = self.supervision
-        holding = engagement >= rule.take_over_at if not self._taken_over else engagement >= rule.give_back_at
-        self._count_takeover(holding)
-        return holding
-
-    def _count_takeover(self, holding: bool) -> None:
-        if holding and not self._taken_over:
-            self.takeovers += 1
-        self._taken_over = holding
+        return engagement >= (rule.give_back_at if self._taken_over else rule.take_over_at)
 
     def limit(self, command: np.ndarray, scan: LaserScan | None) -> Limit:
         """The command the chair may be sent now: the layer's limit of the negotiated ``command``

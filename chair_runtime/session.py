@@ -236,10 +236,9 @@ class SimulatedSession:
         self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
         scale = 1.0
-        mode = plan_mode(plan, cfg.assist)
+        tick = dict(mode=plan_mode(plan, cfg.assist), intent1=plan.intent1, intent2=plan.intent2, grip=plan.grip,
+                    hip2_vel=plan.hip2_vel, feedback=cfg.feedback, assistant_released=False)
         for _ in range(n_phys):
-            tick = dict(mode=mode, intent1=plan.intent1, intent2=plan.intent2, grip=plan.grip, hip2_vel=plan.hip2_vel,
-                        feedback=cfg.feedback, assistant_released=False)
             if cfg.haptics_single_step:
                 for _ in range(n_hap):
                     h = self.negotiate(**tick)
