@@ -186,6 +186,15 @@ def _stopped(decision: SafetyDecision, why: str) -> SafetyDecision:
 # --- the runtime -------------------------------------------------------------------------------
 
 
+def remote_supervision(decision: SafetyDecision | None) -> bool | None:
+    """Whether a remote person in control holds HIP₂ now: True while her inputs are fresh, False
+    while she is released (in assist learned: she watches the policy), None when nobody remote
+    is in control. Both the 1 kHz hand-over and the control tick ask this."""
+    if decision is None or decision.controller in (None, SIM_ASSISTANT):
+        return None
+    return not decision.assistant_released
+
+
 def _with_loop_watchdogs(decision: SafetyDecision, user_stale: bool, assistant_stale: bool) -> SafetyDecision:
     """What the 1 kHz loop applied by itself (an input's freshness ran out before this thread
     looked): the decision reported and logged must say so too."""
@@ -526,9 +535,8 @@ class ChairRuntime:
             user_fresh_s, assistant_fresh_s = self.safety.fresh_for(t)
             plan, assist, feedback = self._plan, self._assist, self._feedback
             intent1 = plan.intent1 if plan.intent1 is not None else self._network_hip1
-            remote = decision.controller not in (None, SIM_ASSISTANT)
-            if assist is AssistSource.LEARNED:  # a supervisor drives only while her inputs are fresh
-                remote = remote and not decision.assistant_released
+            supervising = remote_supervision(decision)
+            remote = supervising if assist is AssistSource.LEARNED else supervising is not None
             intent2, grip, hip2_vel, mode = hip2_inputs(plan, assist, remote_hip=self._remote_hip if remote else None)
             previous, self._sent = self._sent[1], (intent1, intent2)
         self._haptic.send(intent1=intent1, intent2=intent2, grip=grip, hip2_vel=hip2_vel, mode=mode,
@@ -661,13 +669,10 @@ class ChairRuntime:
         hip2 = out.hip2 if out is not None else np.zeros(2)
         intent1, assistant = self.people.step(reading.stamp, reading, self._scan, hip1=hip1, hip2=hip2, dt=CONTROL_DT)
         with self._lock:
-            controller, decision = self.safety.controller, self._decision
-        sim_in_control = controller == SIM_ASSISTANT
-        supervisor = None  # a remote person in control supervises the policy: taken over while her inputs are fresh
-        if controller is not None and not sim_in_control:
-            supervisor = decision is not None and not decision.assistant_released
+            sim_in_control, decision = self.safety.controller == SIM_ASSISTANT, self._decision
         plan = self.control.plan(assist, user_intent=intent1, hip1=hip1, reading=reading, scan=self._scan,
-                                 assistant=assistant if sim_in_control else None, remote_supervisor=supervisor)
+                                 assistant=assistant if sim_in_control else None,
+                                 remote_supervisor=remote_supervision(decision))
         t = self.now()
         with self._lock:
             self._plan = plan
