@@ -34,7 +34,7 @@ learning from interventions (the assistant supervises the learned policy and tak
   tandem sim --subject 3 --assist learned --model s3.npz --supervised --laps 2 --out round1.mcap
   tandem train round1.mcap --append s3.npz --interventions --out s3r1.npz
                           adds every take-over's samples (features the policy saw, what she did)
-                          to the model's rows and refits: its likelihood weighs them, not a knob
+                          to the model's rows; its hyper-parameters (her demonstration's prior) stay
 """
 
 JSON_KEYS: tuple[str, ...] = (
@@ -94,8 +94,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
     if args.lap is not None and args.lap < 1:
         raise InputError(f"--lap: must be a lap number >= 1, got {args.lap}")
-    if args.interventions and args.append is None:
-        raise InputError("--interventions: they refine a model: give the one that drove (--append MODEL.npz)")
     if args.interventions and args.lap is not None:
         raise InputError("--interventions: take-overs are read from the whole session; --lap does not apply")
     make_parent(args.out)

@@ -18,7 +18,7 @@ import viser
 from scipy.ndimage import gaussian_filter
 
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
-from chair_runtime.modes import AssistSource, Hip2Source, LocalisationHealth
+from chair_runtime.modes import Hip2Source, LocalisationHealth
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
 from webui.plots import DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
 from webui.scene import MapLayer, handle_names

@@ -44,7 +44,7 @@ from analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
 from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
 from chair_runtime.files import atomic_write
 from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
-from chair_runtime.policy.training import demonstration, intervention_samples, train_policy
+from chair_runtime.policy.training import Demonstration, demonstration, intervention_samples, train_policy
 from chair_runtime.recording import read_session
 from chair_runtime.samples import rmse_per_axis
 from chair_runtime.session import SessionConfig, run_session
@@ -337,15 +337,11 @@ def round_model_file(r: int) -> str:
     return f"model_round{r}.npz"
 
 
-ROUND_KEYS: tuple[str, ...] = ("takeover_share", "takeovers", "collisions", "timeouts", "proximity_m", "lap_time_s",
-                               "rmse_linear", "rmse_angular", "n_samples")
-
-
 def refine_round(policy, paths: Sequence[Path], runs: Sequence[dict], *, options: FeatureOptions,
                  every: int = 1) -> tuple[object, dict]:
     """One round of learning from interventions: what the round's supervised sessions (``paths``,
     their ``runs`` records) say of the model that drove them, and that model grown by their
-    take-overs (refitted by ML-II: the likelihood weighs the new rows; unchanged without any).
+    take-overs (``train_policy``: its prior kept, conditioned on them; unchanged without any).
 
     The record: the share of ticks she held HIP₂, her take-overs, collisions, time-outs (sessions
     not completed), mean clearance and lap time of completed laps, the driving model's RMSE
@@ -370,8 +366,7 @@ def refine_round(policy, paths: Sequence[Path], runs: Sequence[dict], *, options
         "rmse_angular": None if rmse[1] is None else float(rmse[1]),
     }
     if held:
-        demo = demonstration(logs, options, every=every, interventions=True)
-        policy = train_policy(demo, feature_options=options, base=policy)
+        policy = train_policy(Demonstration.of_interventions(found, every=every), feature_options=options, base=policy)
     record["n_samples"] = int(policy.gp.X_train_.shape[0])
     return policy, record
 

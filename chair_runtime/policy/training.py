@@ -55,6 +55,12 @@ class Demonstration:
     n_laps: int
     n_interventions: int = 0
 
+    @classmethod
+    def of_interventions(cls, found: Sequence[Interventions], *, every: int = 1) -> Demonstration:
+        """The training rows of sessions' take-overs (:func:`intervention_samples`), every k-th."""
+        return cls(np.concatenate([f.features[::every] for f in found]),
+                   np.concatenate([f.commands[::every] for f in found]), 0, sum(len(f.segments) for f in found))
+
     @property
     def n_samples(self) -> int:
         return int(self.features.shape[0])
@@ -195,17 +201,15 @@ def demonstration(logs: Sequence[SessionLog], options: FeatureOptions, *, every:
         raise InputError("no demonstration sessions given")
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InputError(f"every: must be a positive integer (keep every k-th sample), got {every!r}")
-    features, commands, n_laps, n_interventions = [], [], 0, 0
+    if interventions:
+        return Demonstration.of_interventions([intervention_samples(log, options) for log in logs], every=every)
+    features, commands, n_laps = [], [], 0
     for log in logs:
-        if interventions:
-            found = intervention_samples(log, options)
-            rows_f, rows_c, n_interventions = found.features, found.commands, n_interventions + len(found.segments)
-        else:
-            samples = lap_samples(log, options, lap=lap)
-            rows_f, rows_c, n_laps = samples.features, samples.commands, n_laps + len(samples.laps)
-        features.append(rows_f[::every])
-        commands.append(rows_c[::every])
-    return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps, n_interventions)
+        samples = lap_samples(log, options, lap=lap)
+        features.append(samples.features[::every])
+        commands.append(samples.commands[::every])
+        n_laps += len(samples.laps)
+    return Demonstration(np.concatenate(features), np.concatenate(commands), n_laps)
 
 
 def train_policy(
@@ -233,6 +237,7 @@ def train_policy(
     24-subject study, 3 rounds: 3.04 → 0.16 for one whose first round she drove for 69 % of the
     time; 2.5 → 1.5–1.9 for others), and the model then reverts to its mean away from them.
     """
+    keep_prior = base is not None and demo.n_interventions > 0
     if base is not None:
         if feature_options != base.feature_options:
             raise InputError(
@@ -240,7 +245,6 @@ def train_policy(
             )
         features = np.vstack([base.training_features, demo.features])
         commands = np.vstack([base.gp.Y_train_, demo.commands])
-        keep_prior = demo.n_interventions > 0
         gp = GPPolicy(
             length_scale=base.gp.length_scale_,
             signal_variance=base.gp.signal_variance_,
@@ -263,7 +267,7 @@ def train_policy(
         gp=gp,
         confidence=confidence if confidence is not None else ConfidenceOptions(),
         smoothing_time_constant=smoothing_time_constant if smoothing_time_constant is not None else 0.0,
-        scaling=base.scaling if base is not None and demo.n_interventions > 0 else None,
+        scaling=base.scaling if keep_prior else None,
     )
 
 
@@ -302,12 +306,12 @@ def fit_from_recordings(
 
     say = progress if progress is not None else (lambda _message: None)
     _check_lap(lap)
+    if interventions and base is None:
+        raise InputError("--interventions: they refine a model: give the one that drove (--append MODEL.npz)")
     logs = []
     for path in paths:
         say(f"reading {path}")
         logs.append(read_session(path))
-    if interventions and base is None:
-        raise InputError("--interventions: they refine a model: give the one that drove (--append MODEL.npz)")
     demo = demonstration(logs, options, every=every, lap=lap, interventions=interventions)
     grown = f" + {base.gp.X_train_.shape[0]} of the grown model" if base is not None else ""
     if interventions:
