@@ -126,9 +126,10 @@ def test_likelihood_field_by_hand() -> None:
     # 0.4 m and 0.3 m from the obstacle centre → 0.5 m between centres → d = 0.45 m.
     particle = np.array([[0.05, 0.05, 0.0]])
     assert field.likelihood(particle, np.array([[0.3, 0.2]]), 4.0) == pytest.approx([1 + pz(0.45) ** 3])
-    # Ending in cell (7, 4) (one cell below the obstacle): d = 0.1 − 0.05 m; in the obstacle cell, 0.
+    # Ending in cell (7, 4) (one cell below the obstacle): d = 0.1 − 0.05 m. In the obstacle cell its
+    # centre is half a cell behind the face, d = 0 + 0.05 m: the field is symmetric about the face.
     assert field.likelihood(particle, np.array([[0.7, 0.4]]), 4.0) == pytest.approx([1 + pz(0.05) ** 3])
-    assert field.likelihood(particle, np.array([[0.72, 0.52]]), 4.0) == pytest.approx([1 + pz(0.0) ** 3])
+    assert field.likelihood(particle, np.array([[0.72, 0.52]]), 4.0) == pytest.approx([1 + pz(0.05) ** 3])
     # Two beams add; an end point off the map counts as the cap (0.5 m), as does one far inside free space.
     beams = np.array([[0.7, 0.4], [-3.0, 0.0], [0.0, 0.9]])
     assert field.likelihood(particle, beams, 4.0) == pytest.approx([1 + pz(0.05) ** 3 + 2 * pz(0.5) ** 3])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.localisation.combiner import LaserCombiner, pose_at
+from chair_runtime.localisation.combiner import ARTA_RANGE_NOISE, SAME_SURFACE_SIGMAS, LaserCombiner, pose_at
 from chair_runtime.scan import LaserScan
 from chair_runtime.sim.chair import integrate_arc
 from chair_runtime.sim.lasers import ARTA_RIG
@@ -22,7 +22,7 @@ def one_beam(frame: str, r: float, angle: float = 0.0) -> LaserScan:
     return LaserScan(np.array([r]), angle, 0.01, 0.02, 5.6, frame=frame)
 
 
-def test_nearest_return_per_bin_by_hand() -> None:
+def test_nearest_surface_per_bin_by_hand() -> None:
     combiner = LaserCombiner({"a": (0.5, 0.0, 0.0), "b": (0.0, 0.0, 0.0), "c": (0.0, 0.0, math.pi / 2)}, n_bins=720)
     out = combiner.combine(
         [one_beam("a", 2.0), one_beam("b", 1.0), one_beam("c", 3.0), one_beam("a", math.inf)], stamp=4.0
@@ -34,7 +34,43 @@ def test_nearest_return_per_bin_by_hand() -> None:
     assert out.angles[360] == pytest.approx(0.0) and out.angles[540] == pytest.approx(math.pi / 2)
 
 
+def test_one_surface_keeps_the_return_nearest_the_bin_centre_another_surface_the_nearest() -> None:
+    """σ at 2 m is 6 cm (3 %), so returns within 4σ = 24 cm of the nearest are the same wall."""
+    combiner = LaserCombiner({"a": (0.0, 0.0, 0.0)}, n_bins=720, range_noise=(0.03, 0.03))
+    step = 2 * math.pi / 720
+    same = combiner.combine([one_beam("a", 2.0, 0.3 * step), one_beam("a", 2.1, 0.1 * step)], stamp=0.0)
+    assert same.ranges[360] == pytest.approx(2.1)  # 10 cm further, but 0.1 bin off centre against 0.3
+    behind = combiner.combine([one_beam("a", 2.0, 0.3 * step), one_beam("a", 2.3, 0.1 * step)], stamp=0.0)
+    assert behind.ranges[360] == pytest.approx(2.0)  # 30 cm > 4σ: a surface behind, the nearest stays
+
+
+def test_overlapping_noisy_fans_merge_without_bias() -> None:
+    """Four lasers of one wall per bin: the nearest of them would be about 1σ short."""
+    rng = np.random.default_rng(0)
+    sigma, n = 0.03, 2000
+    combiner = LaserCombiner({f"l{k}": (0.0, 0.0, 0.0) for k in range(4)}, n_bins=720, range_noise=(sigma, 0.0))
+    angles = np.linspace(-0.5, 0.5, 100)
+    merged = []
+    for _ in range(n // 100):
+        scans = [LaserScan(1.5 + rng.normal(0, sigma, angles.size), -0.5, 1.0 / 99, 0.02, 5.6, frame=f"l{k}")
+                 for k in range(4)]
+        merged.append(combiner.combine(scans, stamp=0.0).ranges)
+    ranges = np.concatenate(merged)
+    ranges = ranges[np.isfinite(ranges)]
+    assert abs(ranges.mean() - 1.5) < 0.1 * sigma
+    assert ranges.std() == pytest.approx(sigma, rel=0.15)
+    nearest = np.minimum.reduce([1.5 + rng.normal(0, sigma, 10_000) for _ in range(4)])
+    assert nearest.mean() - 1.5 < -0.9 * sigma  # what keeping the nearest return does (E = −1.03σ)
+
+
+def test_the_arta_rig_hands_the_combiner_its_noisiest_laser() -> None:
+    assert ARTA_RIG.range_noise == ARTA_RANGE_NOISE
+    assert SAME_SURFACE_SIGMAS > math.sqrt(2) * 2  # beyond 2σ of the difference of two returns of one surface
+
+
 def test_bad_input() -> None:
+    with pytest.raises(InputError, match="range_noise"):
+        LaserCombiner({"a": (0.0, 0.0, 0.0)}, range_noise=(0.03, -1.0))
     combiner = LaserCombiner({"a": (0.0, 0.0, 0.0)})
     with pytest.raises(InputError, match="'z'"):
         combiner.combine([one_beam("z", 1.0)], stamp=0.0)

@@ -142,7 +142,7 @@ def test_slider_moves_the_chair_scan_and_camera(app: ReviewApp, data: ReviewData
     yaw = data.pose[k, 2]
     np.testing.assert_allclose(app.chair.frame.wxyz, (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)), atol=1e-6)
     # viser keeps point clouds in float16
-    np.testing.assert_allclose(app.scan.cloud.points[:, :2], data.scan_points[data.scan_index[k]], rtol=1e-3)
+    np.testing.assert_allclose(app.scan.cloud.points[:, :2], data.scan_points[data.scan_index[k]], rtol=1e-3, atol=1e-6)
     c = data.camera_index[k]
     assert app.camera is not None and app.camera.image.shape == (240, 320, 3)
     assert abs(float(app.camera.image.mean()) - c % 250) < 2  # the frame current at t, decoded

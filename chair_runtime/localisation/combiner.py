@@ -8,8 +8,20 @@ target time, when the chair is at T_t, as
 
     p_target = T_t⁻¹ · T_s · T_mount(L) · p
 
-then binned by bearing, keeping the nearest range per bin. Poses at the scan stamps come from
-odometry (``pose_at`` interpolates a pose history); the module itself is pure.
+then binned by bearing. Poses at the scan stamps come from odometry (``pose_at`` interpolates a
+pose history); the module itself is pure.
+
+**One return per bin, not the nearest of several.** Where fans overlap (the two URGs ahead of
+the chair) a 0.5° bin holds two to four returns of the same wall, each with its own noise, and
+the nearest of them is the most negative noise draw: measured beside a wall of the generated
+room, the merged ranges were 5–10 cm short ahead of the chair (URG σ 3 cm, 3 % of the range),
+and AMCL, reading those ranges as truth, held the pose 4–5 cm towards the nearer wall. So returns
+within ``SAME_SURFACE_SIGMAS`` · σ(r) of the bin's nearest are taken for one surface (σ the
+noisiest laser's at that range; two returns of one surface differ by σ√2, so 4σ is 2.8 of
+those: more would merge a table leg into the wall behind it, fewer leaves the bias in), and the bin keeps the one whose bearing is closest to the bin's centre — a choice
+that does not look at the noise, so the bin's range is unbiased, and the smallest bearing
+rounding besides. Returns further out than that are another surface behind the nearest: the
+nearest is kept, as the ROS merger does.
 """
 
 from __future__ import annotations
@@ -21,6 +33,11 @@ import numpy as np
 
 from chair_runtime.scan import LaserScan
 from common.errors import InputError
+
+#: returns within this many σ(r) of a bin's nearest are one surface (module doc)
+SAME_SURFACE_SIGMAS = 4.0
+#: (σ floor in m, σ as a fraction of the range) of the ARTA chair's noisiest laser, the URG-04LX
+ARTA_RANGE_NOISE = (0.03, 0.03)
 
 
 def se2(pose: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -44,11 +61,13 @@ def pose_at(stamps: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
 
 
 class LaserCombiner:
-    """All lasers → one 360° ``LaserScan`` in base_link, nearest return per bearing bin.
+    """All lasers → one 360° ``LaserScan`` in base_link, one return of the nearest surface per
+    bearing bin (module doc).
 
     ``mounts`` maps each laser's frame name to its pose (x, y, yaw) in base_link. Bin i is
     centred on bearing −π + i·2π/n_bins. Only real returns (finite, within the laser's range
-    window) are merged; a bin with none is +inf (REP-117 "no return").
+    window) are merged; a bin with none is +inf (REP-117 "no return"). ``range_noise`` is the
+    (floor m, fraction of range) σ of the noisiest laser, which sets what counts as one surface.
     """
 
     def __init__(
@@ -58,11 +77,15 @@ class LaserCombiner:
         n_bins: int = 720,
         range_min: float = 0.0,
         range_max: float = 10.0,
+        range_noise: tuple[float, float] = ARTA_RANGE_NOISE,
     ) -> None:
         if n_bins < 1:
             raise InputError(f"laser combiner: n_bins must be ≥ 1, got {n_bins}")
         if not 0.0 <= range_min < range_max:
             raise InputError(f"laser combiner: need 0 ≤ range_min < range_max, got {range_min}, {range_max}")
+        if len(range_noise) != 2 or not all(math.isfinite(v) and v >= 0 for v in range_noise):
+            raise InputError(f"laser combiner: range_noise must be two finite σ ≥ 0 (m, fraction), got {range_noise!r}")
+        self.range_noise = (float(range_noise[0]), float(range_noise[1]))
         self.mounts = {frame: se2(pose) for frame, pose in mounts.items()}
         self.n_bins = int(n_bins)
         self.range_min = float(range_min)
@@ -102,9 +125,19 @@ class LaserCombiner:
         ranges = np.hypot(xy[:, 0], xy[:, 1])
         keep = (ranges >= self.range_min) & (ranges < self.range_max)
         xy, ranges = xy[keep], ranges[keep]
-        bins = np.rint((np.arctan2(xy[:, 1], xy[:, 0]) + math.pi) / self.angle_increment).astype(np.int64)
         out = np.full(self.n_bins, np.inf)
-        np.minimum.at(out, bins % self.n_bins, ranges)
+        at = (np.arctan2(xy[:, 1], xy[:, 0]) + math.pi) / self.angle_increment  # in bins
+        nearest_bin = np.rint(at)
+        off_centre = np.abs(at - nearest_bin)
+        bins = nearest_bin.astype(np.int64) % self.n_bins
+        np.minimum.at(out, bins, ranges)
+        nearest = out[bins]
+        floor, fraction = self.range_noise
+        same_surface = np.flatnonzero(ranges <= nearest + SAME_SURFACE_SIGMAS * np.maximum(floor, fraction * nearest))
+        by_bin_then_centre = same_surface[np.lexsort((off_centre[same_surface], bins[same_surface]))]
+        _, first = np.unique(bins[by_bin_then_centre], return_index=True)
+        keep = by_bin_then_centre[first]
+        out[bins[keep]] = ranges[keep]
         return LaserScan(
             ranges=out,
             angle_min=-math.pi,

@@ -18,13 +18,16 @@ particle that has drifted into a wall like any other; on maps whose exteriors an
 filled in (CAD drawings, cleaned-up SLAM maps) that lets the cloud settle in the solid.
 
 The obstacle is the occupied cell's *surface* (an occupied cell beside one that is not: see
-:func:`surface_distance`; on thin walls every occupied cell), and its face, not its centre point:
-d = max(0, D − resolution/2) with D the distance between cell centres (nav2 uses D to any
-occupied cell). With D a beam that ends on an obstacle's face
-scores best half a cell further on, inside the obstacle, so the pose is pulled half a cell
-(2.5 cm at 5 cm cells) towards whatever the scan sees on one side only. Measured on the depot
-loop (boxes on one side of the aisle): position RMSE 5.4 → 4.4 cm (seed 0), bias 4.5 → 3.4 cm
-across the aisle; in the lab 2.5–2.8 → 2.1–2.2 cm.
+:func:`surface_distance`; on thin walls every occupied cell), and its face, not its centre point.
+With D the distance between a cell's centre and the nearest surface cell's centre (nav2 uses D
+to any occupied cell), a cell's d is D − resolution/2 where the cell is free (its centre lies in
+front of the face) and D + resolution/2 where it is not (behind the face), so the field is
+symmetric about the face. With D itself a beam that ends on an obstacle's face scores best half
+a cell further on, inside the obstacle, and the pose is pulled half a cell (2.5 cm at 5 cm
+cells) towards whatever the scan sees on one side only; clamping D − resolution/2 at 0 (this
+module's previous rule) leaves the peak inside the obstacle all the same. Measured on a
+generated room (15 × 9 m, loop 1 m from the walls, known start, 150 s): position RMSE 3.1 cm
+with the clamped rule, 0.6 cm with the symmetric one (the combiner's unbiased merge in both).
 
 Speed. pz depends only on the cell, so pz³ is tabulated once per (map, range_max) on a copy of
 the distance field padded by one cell of the cap; then an update is: transform the beam end
@@ -84,8 +87,8 @@ class LikelihoodField:
         self.z_rand = float(z_rand)
         self.sigma_hit = float(sigma_hit)
         padded = np.full((grid.height + 2, grid.width + 2), self.max_dist)
-        edge = np.maximum(surface_distance(grid) - 0.5 * grid.resolution, 0.0)  # to the surface cell's edge
-        padded[1:-1, 1:-1] = np.minimum(edge, self.max_dist)
+        to_face = surface_distance(grid) + np.where(grid.free, -0.5, 0.5) * grid.resolution  # module doc
+        padded[1:-1, 1:-1] = np.minimum(to_face, self.max_dist)
         self.distance = padded  # metres, capped; row/col offset by one (the border)
         allowed = np.zeros((grid.height + 2, grid.width + 2))  # off the map (the border): not allowed
         allowed[1:-1, 1:-1] = grid.free

@@ -80,7 +80,7 @@ class SimChairIO:
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(
             maxlen=LASER_STAGGER_STEPS * len(self.lasers) + 1)
         self._next_scan = 0.0
-        self.combiner = LaserCombiner(ARTA_RIG.poses_by_frame())
+        self.combiner = LaserCombiner(ARTA_RIG.poses_by_frame(), range_noise=ARTA_RIG.range_noise)
         self.t = 0.0
         self._command = np.zeros(2)
         self.camera = None

@@ -152,6 +152,11 @@ class ChairLaserRig:
     def n_beams(self) -> int:
         return sum(laser.spec.n_beams for laser in self.lasers)
 
+    @property
+    def range_noise(self) -> tuple[float, float]:
+        """(σ floor m, σ fraction of range) of the noisiest laser: what ``LaserCombiner`` takes."""
+        return (max(laser.spec.noise_abs for laser in self.lasers), max(laser.spec.noise_rel for laser in self.lasers))
+
 
 # ARTA: URGs at the front corners of the 1.1 m × 0.65 m footprint, turned 45° outward so their
 # 240° fans overlap ahead and cover the sides; the LMS-200 (0.5° mode) at the back facing back.

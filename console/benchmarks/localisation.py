@@ -40,10 +40,10 @@ def per_particle_likelihood(
         cap = params.laser_likelihood_max_dist
         cr = grid.world_to_cell(hits)
         on_map = grid.in_bounds(cr)
-        centre = np.full(hits.shape[0], np.inf)
-        centre[on_map] = surface[cr[on_map, 1], cr[on_map, 0]]
-        edge = centre - grid.resolution / 2  # to the surface cell's edge
-        d = np.minimum(np.maximum(edge, 0.0), cap)
+        to_face = np.full(hits.shape[0], np.inf)  # off the map: the cap
+        in_front = grid.free[cr[on_map, 1], cr[on_map, 0]]  # a free cell's centre is before the face
+        to_face[on_map] = surface[cr[on_map, 1], cr[on_map, 0]] + np.where(in_front, -0.5, 0.5) * grid.resolution
+        d = np.minimum(to_face, cap)
         pz = params.z_hit * np.exp(-(d**2) / (2 * params.sigma_hit**2)) + params.z_rand / range_max
         out[i] = 1.0 + np.sum(pz**3)
     return out

@@ -49,7 +49,7 @@ def run(*, quick: bool) -> list[BenchResult]:
 
     pose = np.array([10.0, 6.5, 0.3])
     scans = [laser.scan(grid, pose, 0.0, None) for laser in ARTA_RIG.lasers]
-    combiner = LaserCombiner(ARTA_RIG.poses_by_frame())
+    combiner = LaserCombiner(ARTA_RIG.poses_by_frame(), range_noise=ARTA_RIG.range_noise)
     poses = [pose] * len(scans)
     compensated = time_per_call(
         lambda: combiner.combine(scans, scan_poses=poses, target_pose=pose, stamp=0.0), min_time_s=min_time
