@@ -238,8 +238,8 @@ class LapEvent:
 class LapCounter:
     """Counts laps: a forward crossing of the start gate after covering most of the track.
 
-    The gate is the segment through the start spot perpendicular to the track, ``gate_half_width``
-    either side. Progress is the signed arc length driven since the last forward crossing
+    The gate is the segment through the start spot perpendicular to the track (to the bisector
+    of its last and first segments, should it start at a corner), ``gate_half_width`` either side. Progress is the signed arc length driven since the last forward crossing
     (projection with a hint, so the figure-8's crossing does not jump branches); a forward
     crossing with progress ≥ ``min_fraction`` · length completes a lap. Reversing across the gate
     or dithering over it therefore never counts.
@@ -254,7 +254,13 @@ class LapCounter:
         self.gate_half_width = float(gate_half_width)
         self.min_fraction = float(min_fraction)
         self._gate_point = track.points[0].copy()
-        self._gate_normal = track.direction
+        # Square to the bisector of the segments that meet at the start, not to the first one: on
+        # a track that starts at a corner (a polygon drawn from its corners) a gate square to the
+        # first segment lies along the last, and a chair that cuts the corner never crosses it
+        # (measured: 17 of 64 generated loops timed out). Where the track is straight at the
+        # start (every built-in track) the two are the same.
+        bisector = track.tangent_at(0.0) + track.tangent_at(track.length - 1e-9)
+        self._gate_normal = bisector / np.linalg.norm(bisector)
         self.reset()
 
     def reset(self) -> None:

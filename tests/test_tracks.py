@@ -161,6 +161,19 @@ def test_starting_mid_track_waits_for_a_full_lap() -> None:
     assert laps[0].lap_time == pytest.approx(12.0, abs=0.02)
 
 
+def test_a_track_that_starts_at_a_corner_counts_a_chair_that_cuts_it() -> None:
+    """The square starts at its corner (0, 0); the chair drives a loop 0.4 m inside it with the
+    corners rounded (radius 0.5 m), never reaching the first segment's perpendicular."""
+    track = Track(SQUARE)
+    inner = Track(rectangle_vertices((2.0, 1.0), (3.2, 1.2), corner_radius=0.5))
+    assert np.allclose(track.points[0], (0.0, 0.0))
+    s = inner.project(track.point_at(0.0)) + np.arange(0.0, 3 * inner.length + 0.5, 0.05)
+    counter = LapCounter(track)
+    laps = [e for k, p in enumerate(inner.point_at(s)) if (e := counter.update(0.05 * k, p)) is not None]
+    assert [e.lap for e in laps] == [1, 2, 3]
+    assert laps[1].lap_time == pytest.approx(inner.length, rel=0.01)
+
+
 def test_crossing_outside_the_gate_width_does_not_count() -> None:
     track = Track(SQUARE)
     counter = LapCounter(track, gate_half_width=1.0)
