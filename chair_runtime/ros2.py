@@ -76,8 +76,14 @@ def _deserialize(payload: bytes, typename: str) -> Any:
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
-    """Yaw (rotation about z) of a unit quaternion: atan2(2(wz + xy), 1 − 2(y² + z²))."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    """Yaw (rotation about z) of a quaternion of any non-zero length, as tf2 and scipy normalise:
+    atan2(2(wz + xy), w² + x² − y² − z²), which both scale by |q|² (the unit-only form
+    1 − 2(y² + z²) gives 0.785 rad for (0, 0, .5, .5), whose yaw is 1.571). A zero or non-finite
+    quaternion is refused: the caller counts the message as rejected."""
+    norm2 = x * x + y * y + z * z + w * w
+    if not (math.isfinite(norm2) and norm2 > 1e-12):
+        raise InputError(f"ros2: orientation quaternion ({x}, {y}, {z}, {w}) has no rotation (zero or non-finite)")
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
 
 
 def laser_scan_from_cdr(payload: bytes) -> LaserScan:

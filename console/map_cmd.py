@@ -57,8 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info = sub.add_parser(
         "info",
         help="size and cell counts of a ROS map",
-        description="Print width, height (cells), resolution (m/cell), origin [x, y, yaw] and the counts of "
-        "free (0), occupied (100) and unknown (-1) cells as map_server loads them.",
+        description="Print width, height (cells), resolution (m/cell), origin [x, y, yaw] and how many cells "
+        "the chair reads as free (0-19), in between (20-64: neither free nor an obstacle, a scale "
+        "map's greys), occupied (65-100) and unknown (-1); every cell is in one count.",
         epilog="examples:\n  tandem map info maps/lab.yaml\n  tandem map info maps/lab.yaml --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -156,8 +157,8 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"  size        {w} x {h} cells ({w * r:.2f} m x {h * r:.2f} m)")
     print(f"  resolution  {r:g} m/cell")
     print(f"  origin      [{x:g}, {y:g}, {yaw:g}]")
-    for key in ("free", "occupied", "unknown"):
-        print(f"  {key:<11} {info[key]:>9} ({100.0 * info[key] / total:5.1f} %)")
+    for key in ("free", "in_between", "occupied", "unknown"):
+        print(f"  {key.replace('_', ' '):<11} {info[key]:>9} ({100.0 * info[key] / total:5.1f} %)")
     return 0
 
 

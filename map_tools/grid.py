@@ -17,6 +17,8 @@ from common.errors import InputError
 UNKNOWN = -1
 FREE = 0
 OCCUPIED = 100
+#: cells below this value are known free (map_server's default free_thresh 0.196 → 19.6)
+FREE_BELOW = 20
 
 
 @dataclass(eq=False)
@@ -104,8 +106,8 @@ class OccupancyGrid:
 
     @property
     def free(self) -> np.ndarray:
-        """Boolean mask of known-free cells (value below the free level of 20, i.e. ROS's 0.196)."""
-        return (self.cells >= 0) & (self.cells < 20)
+        """Boolean mask of known-free cells (value below FREE_BELOW, i.e. ROS's 0.196)."""
+        return (self.cells >= 0) & (self.cells < FREE_BELOW)
 
     @property
     def distance_field(self) -> np.ndarray:
@@ -129,9 +131,14 @@ class OccupancyGrid:
         return out
 
     def counts(self) -> dict[str, int]:
-        """Cell counts as map_server reads them: free (0), occupied (100), unknown (−1)."""
+        """Cell counts by how the chair reads each value, every cell in exactly one: free (0 …
+        FREE_BELOW − 1, where it may stand), in_between (… the occupied threshold − 1: neither free
+        nor an obstacle, as a ``scale`` mode map's greys), occupied (≥ the threshold) and unknown (−1).
+        A trinary map has only 0, 100 and −1, and in_between is 0."""
+        cells = self.cells
         return {
-            "free": int(np.count_nonzero(self.cells == FREE)),
-            "occupied": int(np.count_nonzero(self.cells == OCCUPIED)),
-            "unknown": int(np.count_nonzero(self.cells == UNKNOWN)),
+            "free": int(np.count_nonzero(self.free)),
+            "in_between": int(np.count_nonzero((cells >= FREE_BELOW) & (cells < self.occupied_threshold))),
+            "occupied": int(np.count_nonzero(self.occupied)),
+            "unknown": int(np.count_nonzero(cells == UNKNOWN)),
         }

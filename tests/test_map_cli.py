@@ -45,7 +45,7 @@ def test_map_info_json_has_exactly_the_documented_keys(lab_dir: Path) -> None:
     result = tandem("info", lab_dir / "lab.yaml", "--json")
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
-    assert set(info) == {"width", "height", "resolution", "origin", "free", "occupied", "unknown"}
+    assert set(info) == {"width", "height", "resolution", "origin", "free", "in_between", "occupied", "unknown"}
     grid = load_map(lab_dir / "lab.yaml")
     assert info == {
         "width": grid.width,

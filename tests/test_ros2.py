@@ -121,6 +121,19 @@ def test_yaw_from_quaternion_matches_a_rotation_about_z_and_ignores_a_half_turn_
         assert yaw_from_quaternion(0.0, 0.0, -math.sin(yaw / 2), -math.cos(yaw / 2)) == pytest.approx(yaw)  # q ≡ −q
 
 
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.5, 0.5), (0.0, 0.0, 2.0, -1.0), (0.1, -0.2, 0.3, 0.9), (0.3, 0.4, -1.2, 0.2)])
+def test_yaw_of_a_quaternion_that_is_not_unit_length_is_scipys(q: tuple[float, float, float, float]) -> None:
+    from scipy.spatial.transform import Rotation
+
+    assert yaw_from_quaternion(*q) == pytest.approx(Rotation.from_quat(q).as_euler("ZYX")[0], abs=1e-12)
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, math.nan, 1.0), (0.0, 0.0, math.inf, 1.0)])
+def test_a_quaternion_without_a_rotation_is_refused(q: tuple[float, float, float, float]) -> None:
+    with pytest.raises(InputError, match="quaternion"):
+        yaw_from_quaternion(*q)
+
+
 def test_garbled_cdr_is_an_input_error():
     with pytest.raises(InputError, match="not a CDR sensor_msgs/msg/LaserScan"):
         laser_scan_from_cdr(b"\x00\x01\x00\x00garbage")

@@ -77,6 +77,9 @@ def test_scale_mode_ramps_between_thresholds(tmp_path: Path) -> None:
     assert grid.cells[0].tolist() == expected.astype(int).tolist()
     # Hand-worked: v = 128 → occ 0.49804 → (0.30204 / 0.454) · 100 = 66.53 → 67.
     assert grid.cells[0, 3] == 67
+    # Every cell is in one count: cells [100, 100, 91, 67, 22, 4, 0, 0] → 22 alone is in between.
+    assert grid.cells[0].tolist() == [100, 100, 91, 67, 22, 4, 0, 0]
+    assert grid.counts() == {"free": 3, "in_between": 1, "occupied": 4, "unknown": 0}
 
 
 def test_scale_mode_transparent_is_unknown_and_trinary_averages_alpha(tmp_path: Path) -> None:
@@ -177,6 +180,7 @@ def test_shared_maps_load_and_agree_with_independent_counts(yaml_path: Path) -> 
     assert grid.origin == pytest.approx(tuple(doc["origin"]))
     assert grid.counts() == {
         "free": int((expected == 0).sum()),
+        "in_between": 0,
         "occupied": int((expected == 100).sum()),
         "unknown": int((expected == -1).sum()),
     }

@@ -28,7 +28,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import f as f_dist
 
 from analysis.metrics import METRIC_KEYS, session_metrics
 from analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, experiment_tracks
@@ -195,20 +194,28 @@ def mixed_table(laps, measures: Sequence[str] = MEASURES):
 def cell_contrast(laps, measure: str, weights: Mapping[tuple[str, str, str], float]) -> dict:
     """F(1, N − 8) test of Σ w·μ_cell = 0 against the full factorial model's pooled residual.
 
-    ``weights`` maps (group, feedback, track) → w. With s² = SSE / (N − 8),
-    F = (Σ w μ)² / (s² Σ w²/n). For a main effect in a balanced design it equals the ANOVA's F.
+    ``weights`` maps (group, feedback, track) → w. statsmodels' ``OLSResults.f_test`` on the
+    cell-means model (one indicator per cell, so the coefficients are the eight means): with
+    s² = SSE / (N − 8), F = (Σ w μ)² / (s² Σ w²/n), and for a main effect in a balanced design it
+    equals the ANOVA's F (both checked by hand in the tests).
     """
+    import statsmodels.api as sm
+
     df = completed(laps)
-    g = df.groupby(list(FACTORS))[measure]
-    means, counts = g.mean(), g.size()
-    n, k = len(df), len(means)
-    sse = float(((df[measure] - g.transform("mean")) ** 2).sum())
-    dof = n - k
-    s2 = sse / dof
-    c = sum(w * float(means[cell]) for cell, w in weights.items())
-    var = s2 * sum(w**2 / float(counts[cell]) for cell, w in weights.items())
-    F = c**2 / var if var > 0 else math.inf
-    return {"estimate": c, "F": F, "df": 1, "df_resid": dof, "p": float(f_dist.sf(F, 1, dof))}
+    _check_cells(df, measure)
+    cells = sorted(df.groupby(list(FACTORS)).groups)
+    column = {cell: i for i, cell in enumerate(cells)}
+    design = np.zeros((len(df), len(cells)))
+    design[np.arange(len(df)), [column[cell] for cell in zip(*(df[f] for f in FACTORS))]] = 1.0
+    contrast = np.zeros((1, len(cells)))
+    for cell, w in weights.items():
+        if cell not in column:
+            raise InputError(f"{measure}: no completed laps in cell {cell}")
+        contrast[0, column[cell]] = w
+    fit = sm.OLS(df[measure].to_numpy(dtype=float), design).fit()
+    test = fit.f_test(contrast)
+    return {"estimate": float(contrast[0] @ fit.params), "F": float(np.squeeze(test.fvalue)), "df": int(test.df_num),
+            "df_resid": int(test.df_denom), "p": float(np.squeeze(test.pvalue))}
 
 
 def group_difference_at(laps, measure: str, *, feedback: str | None = None, track: str | None = None) -> dict:
