@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from common.errors import InputError
+from common.extras import require
 from console.sim_cmd import add_safety_layer_argument
 
 HELP = "run the paper's study on simulated subjects: protocol, logs, ANOVA, mixed model, figures, report"
@@ -92,6 +93,7 @@ def _say(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    require("study", purpose="tandem experiment")
     from analysis.study.protocol import plan_study, run_study
     from analysis.study.report import write_outputs
 

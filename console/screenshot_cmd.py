@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import InputError, make_parent
+from common.extras import require
 
 HELP = "save a picture of the console (a session's review, or any URL) from headless chromium"
 DESCRIPTION = """\
@@ -39,6 +40,19 @@ CHROMIUM_ARGS = (
 )
 WALL_RGB = (30, 30, 30)  # webui.scene.occupancy_image's occupied colour
 POLL_S = 0.5
+# No toast over a picture. viser warns "Software WebGL rendering detected" (an orange-barred card
+# over the scene's top-left) when the WebGL renderer string names SwiftShader, which it reads
+# through WEBGL_debug_renderer_info: without that extension it skips the check (its own log says
+# so). Any other toast (Mantine's notifications) is hidden by style.
+NO_RENDERER_PROBE_JS = """
+for (const Context of [WebGLRenderingContext, WebGL2RenderingContext]) {
+  const getExtension = Context.prototype.getExtension;
+  Context.prototype.getExtension = function (name) {
+    return name === "WEBGL_debug_renderer_info" ? null : getExtension.call(this, name);
+  };
+}
+"""
+NO_TOASTS_CSS = '[class*="mantine-Notifications"], [class*="mantine-Notification-root"] { display: none !important; }'
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -86,12 +100,15 @@ def map_drawn(rgb: np.ndarray, *, min_fraction: float = 1e-3) -> bool:
 
 
 def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int = 800, timeout_s: float = 60.0,
-                    ready: Callable[[np.ndarray], bool] | None = None, settle_s: float = 1.0) -> Path:
+                    ready: Callable[[np.ndarray], bool] | None = None, settle_s: float = 1.0,
+                    toasts: bool = False) -> Path:
     """Open ``url`` in headless chromium and save a PNG once ``ready`` holds and the picture is stable.
 
-    Without ``ready``, any non-uniform picture counts. Raises InputError when chromium is missing
-    or the page is not ready within ``timeout_s``.
+    Without ``ready``, any non-uniform picture counts. Notices and toasts are kept off the picture
+    unless ``toasts``. Raises InputError when chromium is missing or the page is not ready within
+    ``timeout_s``.
     """
+    require("screenshot", purpose="tandem screenshot", hint=" and Debian's chromium (apt-get install chromium)")
     if not Path(CHROMIUM).is_file():
         raise InputError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
     if width < 16 or height < 16:
@@ -110,8 +127,12 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
         except PlaywrightError as exc:
             raise InputError(f"{CHROMIUM} did not start: {str(exc).splitlines()[0]}") from None
         try:
+            if not toasts:
+                context.add_init_script(NO_RENDERER_PROBE_JS)
             page = context.pages[0] if context.pages else context.new_page()
             page.goto(with_fixed_dpr(url), wait_until="load", timeout=timeout_s * 1000)
+            if not toasts:
+                page.add_style_tag(content=NO_TOASTS_CSS)
             deadline = time.monotonic() + timeout_s
             previous: np.ndarray | None = None
             stable_since: float | None = None
@@ -141,7 +162,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
 
 
 def screenshot_session(session: str | Path, out: str | Path, *, model: str | Path | None = None,
-                       width: int = 1280, height: int = 800, timeout_s: float = 60.0) -> Path:
+                       width: int = 1280, height: int = 800, timeout_s: float = 60.0, toasts: bool = False) -> Path:
     """Serve the session's review on a free port, photograph it, stop the server."""
     from webui.review_app import open_review
 
@@ -149,7 +170,7 @@ def screenshot_session(session: str | Path, out: str | Path, *, model: str | Pat
     app = open_review(session, model=model, port=port)
     try:
         return take_screenshot(f"http://127.0.0.1:{port}/", out, width=width, height=height,
-                               timeout_s=timeout_s, ready=map_drawn)
+                               timeout_s=timeout_s, ready=map_drawn, toasts=toasts)
     finally:
         app.server.stop()
 

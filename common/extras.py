@@ -1,0 +1,26 @@
+"""Optional extras: a one-line error that says how to install one, instead of a traceback.
+
+A chair computer installs ``tandem-chair`` alone; the study's statistics (``[study]``:
+statsmodels, pandas) and the headless screenshots (``[screenshot]``: playwright, with Debian's
+chromium) are extras, each checked where a command first needs it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+from common.errors import InputError
+
+#: extra → the modules it provides
+EXTRAS: dict[str, tuple[str, ...]] = {
+    "study": ("statsmodels", "pandas"),
+    "screenshot": ("playwright",),
+}
+
+
+def require(extra: str, *, purpose: str, hint: str = "") -> None:
+    """Raise a one-line InputError naming the extra and how to get it when any of its modules is missing."""
+    missing = [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"{purpose} needs the '{extra}' extra ({', '.join(missing)} not installed): "
+                         f"pip install 'tandem-chair[{extra}]'{hint}")
