@@ -2,8 +2,9 @@
 
 Chromium is driven by playwright's Python package but is the system's ``/usr/bin/chromium``
 (``apt-get install chromium``); playwright never downloads a browser here. WebGL runs on
-SwiftShader (SPEC §7). The page is ready when consecutive screenshots agree and, for a session,
-the map's walls are drawn: viser streams the scene after the page loads, so "load" is not enough.
+SwiftShader (SPEC §7). The page is ready when the map's walls are drawn and consecutive
+screenshots agree, or, for a live console whose chair never holds still, when the walls have
+been drawn for LIVE_SETTLE_S: viser streams the scene after the page loads, so "load" is not enough.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ CHROMIUM_ARGS = (
 )
 WALL_RGB = (30, 30, 30)  # webui.scene.occupancy_image's occupied colour
 POLL_S = 0.5
+LIVE_SETTLE_S = 4.0  # a page that is ready but never still (a moving chair) is taken after this
 # No toast over a picture. viser warns "Software WebGL rendering detected" (an orange-barred card
 # over the scene's top-left) when the WebGL renderer string names SwiftShader, which it reads
 # through WEBGL_debug_renderer_info: without that extension it skips the check (its own log says
@@ -136,16 +138,21 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
             deadline = time.monotonic() + timeout_s
             previous: np.ndarray | None = None
             stable_since: float | None = None
+            ready_since: float | None = None
             while True:
                 png = page.screenshot()
                 rgb = decode_png(png)
                 now = time.monotonic()
-                if ready(rgb) and previous is not None and np.array_equal(rgb, previous):
+                is_ready = ready(rgb)
+                ready_since = (ready_since if ready_since is not None else now) if is_ready else None
+                if is_ready and previous is not None and np.array_equal(rgb, previous):
                     stable_since = stable_since if stable_since is not None else now
                     if now - stable_since >= settle_s:
                         break
                 else:
                     stable_since = None
+                if ready_since is not None and now - ready_since >= LIVE_SETTLE_S:
+                    break  # a live console never holds still: drawn for this long is drawn
                 if now > deadline:
                     raise InputError(f"{url}: the scene was not drawn within {timeout_s:g} s")
                 previous = rgb
@@ -180,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
         path = screenshot_session(args.session, args.out, model=args.model, width=args.width, height=args.height,
                                   timeout_s=args.timeout)
     else:
-        path = take_screenshot(args.url, args.out, width=args.width, height=args.height, timeout_s=args.timeout)
+        path = take_screenshot(args.url, args.out, width=args.width, height=args.height, timeout_s=args.timeout,
+                               ready=map_drawn)
     print(f"wrote {path}")
     return 0

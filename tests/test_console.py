@@ -21,7 +21,7 @@ from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
 from map_tools.grid import OccupancyGrid
 from tests.helpers import launch_chromium, needs_chromium
 from webui.console_app import ConsoleApp
-from webui.panels import CommandHistory, LiveDensity, driver_line, hip_from_pad, laps_markdown, pad_from_hip
+from webui.panels import CommandHistory, LiveDensity, Level, driver_text, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
@@ -68,7 +68,8 @@ def test_a_connected_client_gets_the_map_chair_and_scan(system: tuple[ChairRunti
     pose = np.asarray(app.state.get().pose)
     np.testing.assert_allclose(app.chair.frame.position[:2], pose[:2], atol=1.0)  # drawn where the chair is
     assert len(app.scan_layer.cloud.points) > 10
-    assert "assist **human**" in app.status_panel.markdown.content
+    assert app.status_panel.view.row("mode")[0] == "assist human · feedback haptic"
+    assert "assist human · feedback haptic" in app.status_panel.content
 
 
 def test_the_joystick_drives_hip2_until_released(system: tuple[ChairRuntime, ConsoleApp]) -> None:
@@ -84,8 +85,7 @@ def test_the_joystick_drives_hip2_until_released(system: tuple[ChairRuntime, Con
     released = [e for e in list(chair.events) if e.kind == "assistant_released"]
     assert _until(lambda: len([e for e in list(chair.events) if e.kind == "assistant_released"]) > len(released))
     assert app.inputs_sent - sent <= 2  # stopped publishing on release
-    assert "released" in app.status_panel.markdown.content or _until(
-        lambda: "released" in app.status_panel.markdown.content)
+    assert _until(lambda: "released" in app.status_panel.view.driver)
 
 
 def _state(t: float, hip1=(0.0, 0.0), hip2=(0.0, 0.0), nip=(0.0, 0.0)) -> ChairState:
@@ -95,41 +95,75 @@ def _state(t: float, hip1=(0.0, 0.0), hip2=(0.0, 0.0), nip=(0.0, 0.0)) -> ChairS
                       assist="human", feedback="haptic")
 
 
-def test_the_driver_line_says_who_drives_hip2_and_what_the_safety_layer_does() -> None:
+def test_the_driver_says_who_drives_hip2_and_the_safety_layer_what_it_does() -> None:
     from chair_runtime.protocol import ChairHealth
+    from webui.panels import safety_layer_status
 
-    def line(source: str, *, released=False, controller="", layer=False, scale=1.0, me=False) -> str:
+    def state_of(source: str, *, released=False, controller="", layer=False, scale=1.0) -> ChairState:
         health = ChairHealth(assistant_released=released, controller=controller)
-        state = _state(0.0).model_copy(update=dict(hip2_source=source, safety_layer=layer, limit_scale=scale,
-                                                   health=health))
-        return driver_line(state, controller_is_me=me)
+        return _state(0.0).model_copy(update=dict(hip2_source=source, safety_layer=layer, limit_scale=scale,
+                                                  health=health))
 
-    assert "**user only**" in line("nobody") and "safety layer off" in line("nobody")
-    assert "**learned policy**" in line("policy", layer=True) and "safety layer on, clear" in line("policy", layer=True)
-    assert "**human assistant ot1 (**you**)**" in line("remote", controller="ot1", me=True)
-    assert "user only (human assistant ot1 released)" in line("remote", controller="ot1", released=True)
-    assert "LIMITING: 45% of the command" in line("policy", layer=True, scale=0.45)
-    assert "**simulated assistant**" in line("assistant")
+    def who(source: str, me=False, **kw) -> str:
+        return driver_text(state_of(source, **kw), controller_is_me=me)
+
+    assert who("nobody") == "user only" and safety_layer_status(state_of("nobody")) == ("off", Level.INFO)
+    assert who("policy") == "learned policy"
+    assert safety_layer_status(state_of("policy", layer=True)) == ("on, clear", Level.OK)
+    assert who("remote", controller="ot1", me=True) == "human assistant ot1 (you)"
+    assert who("remote", controller="ot1", released=True) == "user only (human assistant ot1 released)"
+    assert safety_layer_status(state_of("policy", layer=True, scale=0.45)) == ("LIMITING: 45% of the command", Level.WARN)
+    assert who("assistant") == "simulated assistant"
     # learning from interventions: who watches the policy, and who took HIP2 from it
-    assert "**learned under supervision by ot1 (**you**)**" in line("supervised", controller="ot1", me=True)
-    assert "**assistant took over: ot1**" in line("taken_over", controller="ot1")
-    assert "**learned under supervision by ot1**" in line("supervised", controller="ot1", released=True)
+    assert who("supervised", controller="ot1", me=True) == "learned under supervision by ot1 (you)"
+    assert who("taken_over", controller="ot1") == "assistant took over: ot1"
+    assert who("supervised", controller="ot1", released=True) == "learned under supervision by ot1"
 
 
-def test_the_localisation_line_says_how_far_to_trust_the_pose() -> None:
+def test_the_status_block_puts_the_driver_first_and_makes_warnings_stand_out() -> None:
     from chair_runtime.protocol import ChairHealth
-    from webui.panels import localisation_line
+    from webui.panels import status_html, status_view
+    from webui.plots import HUMAN_COLOUR, USER_COLOUR
 
-    def line(health: str, explained: float = 0.9, cov: float = 0.01) -> str:
+    calm = _state(3.0).model_copy(update=dict(hip2_source="remote", health=ChairHealth(controller="ot1")))
+    view = status_view(calm, connected=True, rejected=0, state_rate_hz=20.0, controller_is_me=True)
+    assert view.driver == "human assistant ot1 (you)" and view.driver_colour == HUMAN_COLOUR
+    assert view.warnings == ()
+    assert view.row("link") == ("live · state 20 Hz · t = 3.0 s", Level.OK)
+    assert view.row("E-stop") == ("off", Level.OK) and view.row("mode")[0] == "assist human · feedback haptic"
+    page = status_html(view)
+    assert page.index("HIP2 DRIVEN BY") < page.index("human assistant ot1 (you)") < page.index("link")
+    assert "⚠" not in page
+    trouble = calm.model_copy(update=dict(health=ChairHealth(
+        estop=True, reason="assistant ot1 input stale (600 ms > 150 ms)", assistant_released=True, controller="ot1",
+        localisation="lost", beams_explained=0.1, counters={"rejected_payload": 3})))
+    view = status_view(trouble, connected=True, rejected=2, state_rate_hz=9.0, controller_is_me=True)
+    assert view.driver_colour == USER_COLOUR  # released: the user drives alone
+    assert view.warnings[:2] == ("E-stop: ENGAGED", "pose: ⚠ LOST: do not trust the pose · 10% of beams on the map "
+                                 "· spread 0.00 m")
+    assert {"link: slow: 9 Hz · state 9 Hz · t = 3.0 s", "watchdog: assistant ot1 input stale (600 ms > 150 ms)",
+            "messages: rejected at the chair 3, here 2"} <= set(view.warnings)
+    page = status_html(view)
+    assert page.index("⚠ E-stop: ENGAGED") < page.index("<table")  # the banners come before the rows
+    gone = status_view(None, connected=False, rejected=0, state_rate_hz=0.0, controller_is_me=False)
+    assert gone.driver == "chair not connected" and gone.warnings == ("link: NO LINK to the chair",)
+
+
+def test_the_localisation_row_says_how_far_to_trust_the_pose() -> None:
+    from chair_runtime.protocol import ChairHealth
+    from webui.panels import localisation_status
+
+    def row(health: str, explained: float = 0.9, cov: float = 0.01) -> tuple[str, Level]:
         state = _state(0.0).model_copy(update=dict(
             pose_cov=[cov, 0, 0, 0, cov, 0, 0, 0, 0.001],
             health=ChairHealth(localisation=health, beams_explained=explained)))
-        return localisation_line(state)
+        return localisation_status(state)
 
-    assert line("none") == "pose: ground truth (no localiser)"
-    assert line("converged") == "pose: AMCL converged · 90% of beams on the map · spread 0.14 m"
-    assert "**uncertain**" in line("uncertain")
-    assert "**⚠ LOST: do not trust the pose**" in line("lost", explained=0.1) and "10% of beams" in line("lost", 0.1)
+    assert row("none") == ("ground truth (no localiser)", Level.INFO)
+    assert row("converged") == ("AMCL converged · 90% of beams on the map · spread 0.14 m", Level.OK)
+    assert row("uncertain")[1] is Level.WARN and row("uncertain")[0].startswith("AMCL uncertain")
+    assert row("lost", explained=0.1) == ("⚠ LOST: do not trust the pose · 10% of beams on the map · spread 0.14 m",
+                                         Level.ALARM)
 
 
 def test_pad_from_hip_inverts_hip_from_pad() -> None:
@@ -174,9 +208,11 @@ def test_laps_markdown_counts_and_lists_newest_first() -> None:
 
 def test_the_feedback_force_is_drawn_on_the_pad(system: tuple[ChairRuntime, ConsoleApp]) -> None:
     _, app = system
-    np.testing.assert_allclose(app.pad.show_force(np.array([4.5, -9.0])), [1.0, 0.5])  # half forward, full right
-    np.testing.assert_allclose(app.pad.force.points[0, 1, :2], [1.0, 0.5])
-    np.testing.assert_allclose(app.pad.show_force(np.array([30.0, 0.0])), [0.0, 1.0])  # beyond the limit: clipped
+    r = app.pad.radius  # in radii: half forward, full right
+    np.testing.assert_allclose(app.pad.show_force(np.array([4.5, -9.0])), [r, 0.5 * r])
+    np.testing.assert_allclose(app.pad.force.points[0, 1, :2], [r, 0.5 * r])
+    assert np.hypot(*(app.pad.force.points[1, 1, :2] - [r, 0.5 * r])) > 0.1 * r  # with an arrowhead
+    np.testing.assert_allclose(app.pad.show_force(np.array([30.0, 0.0])), [0.0, r])  # beyond the limit: clipped
 
 
 def test_density_plot_and_laps_follow_the_state_stream(system: tuple[ChairRuntime, ConsoleApp]) -> None:
@@ -222,8 +258,11 @@ def _project(client: viser.ClientHandle, point: np.ndarray) -> np.ndarray:
 
 @needs_chromium
 def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRuntime, ConsoleApp]) -> None:
-    """Load the page, see map, pose and scan drawn, drag the pad's forward arrow with the mouse."""
+    """Load the page, see map, pose and scan drawn and framed, drag the pad's forward arrow with the mouse."""
     from playwright.sync_api import sync_playwright
+
+    from webui.panels import chair_title
+    from webui.scene import PANEL_PX, map_bounds
 
     chair, app = system
     assert "ot1" in app.take_over()
@@ -241,6 +280,15 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
             page.wait_for_timeout(3000)  # the scene streams in after load
             nodes = app.scene_nodes()
             assert {"/map/occupancy", "/chair", "/scan", "/map/heatmap_assistance", "/joystick/pad"} <= nodes
+            assert page.title() == chair_title(CHAIR)  # the tab names the chair, not "Viser"
+            # Framed on load: the map and the pad fill the canvas left of the control panel.
+            x0, x1, y0, y1 = map_bounds(app.grid)
+            corners = np.array([_project(client, np.array([x, y, 0.0])) for x in (x0, x1) for y in (y0, y1)])
+            pad = _project(client, np.array([*app.pad.centre, 0.1]))
+            free_w = client.camera.image_width - PANEL_PX
+            assert corners.min() >= 0 and corners[:, 0].max() <= free_w and corners[:, 1].max() <= 800
+            assert np.ptp(corners[:, 0]) > 0.7 * free_w or np.ptp(corners[:, 1]) > 0.7 * 800, corners
+            assert 0 < pad[0] < free_w and 0 < pad[1] < 800
             box = page.evaluate("""() => { const c = [...document.querySelectorAll('canvas')]
                 .sort((a, b) => b.width * b.height - a.width * a.height)[0].getBoundingClientRect();
                 return [c.left, c.top, c.width, c.height]; }""")

@@ -98,7 +98,7 @@ def test_switching_releases_a_resets_the_page_and_the_pad_then_drives_b(fleet: F
     assert state.feedback is p.Feedback.NONE and state.seq <= b.state_seq
     history, trail, samples = len(app.history.arrays()[0]), len(app.trail_xy), app.density.samples
     assert max(history, trail, samples) <= app.state.count  # every one of them came from B
-    assert until(lambda: "feedback **none**" in app.status_panel.markdown.content)
+    assert until(lambda: "feedback none" in app.status_panel.view.row("mode")[0])
 
     # take over B and move the pad: B's HIP2 follows, A's does not
     assert "ot1 took over" in app.take_over()

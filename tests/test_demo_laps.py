@@ -111,8 +111,8 @@ def test_the_lap_panel_counts_the_laps_driven_in_tandem_demo(tmp_path: Path) -> 
                 page.goto(f"{url}/?fixedDpr=1", timeout=90_000)
                 deadline = time.monotonic() + LAP_WAIT_S
                 text = page.inner_text("body", timeout=LAP_WAIT_S * 1000)
-                # the lap panel ("laps N · best …") and the status line ("laps N (…)") both count one
-                while not (re.search(r"laps [1-9]\d* · best", text) and re.search(r"laps [1-9]\d* \(", text)):
+                # the lap panel ("laps N · best …") and the status block's row ("laps ● N · last …") both count one
+                while not (re.search(r"laps [1-9]\d* · best", text) and re.search(r"laps\s+●\s+[1-9]\d* · last", text)):
                     assert proc.poll() is None, f"tandem demo exited with {proc.returncode}"
                     assert time.monotonic() < deadline, f"no lap on the page within {LAP_WAIT_S:g} s:\n{text}"
                     page.wait_for_timeout(1000)
@@ -124,6 +124,6 @@ def test_the_lap_panel_counts_the_laps_driven_in_tandem_demo(tmp_path: Path) -> 
     finally:
         _stop(proc)
     assert "no lap completed yet" not in text  # the lap panel: "laps N · best … s" and its table
-    assert "laps 0" not in text  # neither the lap panel nor the status line says no laps any more
+    assert "laps 0" not in text and not re.search(r"laps\s+●\s+0 ", text)  # neither says no laps any more
     assert re.search(r"\n1\t\d+\.\d\t\d+\n", text), text  # lap 1's row in the lap table: lap, time s, collisions
     assert ARTIFACT.stat().st_size > 10_000

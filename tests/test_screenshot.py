@@ -38,28 +38,27 @@ def test_map_trajectory_and_density_are_visible(shot: np.ndarray) -> None:
     assert free > 0.03 and walls > 0.003 and heat > 0.001 and trajectory > 0.0005, (free, walls, heat, trajectory)
 
 
-# Where viser's "Software WebGL rendering detected" card sits at 1100 × 720: its orange bar at
-# x ≈ 18–22, and its text, over the scene's top-left (measured on a picture taken with toasts on).
-NOTICE = (slice(10, 150), slice(10, 320))
+# Where viser's "Software WebGL rendering detected" card sits at 1100 × 720, over the scene's
+# top-left: its orange bar is the strip x ≈ 18–22, y ≈ 15–145 (measured on a picture taken with
+# toasts on). Nothing else on the page draws an orange strip there.
+NOTICE_BAR = (slice(20, 140), slice(18, 22))
 
 
-def notice_pixels(rgb: np.ndarray) -> tuple[float, float]:
-    """(orange bar, dark text) shares of the notice's place."""
-    r, g, b = (rgb[NOTICE][..., k].astype(np.int16) for k in range(3))
-    return float(((r > 200) & (g > 80) & (g < 170) & (b < 80)).mean()), float(((r < 120) & (g < 120) & (b < 120)).mean())
+def notice_bar(rgb: np.ndarray) -> float:
+    """The share of the notice bar's place that is its orange."""
+    r, g, b = (rgb[NOTICE_BAR][..., k].astype(np.int16) for k in range(3))
+    return float(((r > 200) & (g > 80) & (g < 170) & (b < 80)).mean())
 
 
 def test_no_notice_over_the_picture(shot: np.ndarray, tmp_path_factory: pytest.TempPathFactory) -> None:
-    orange, text = notice_pixels(shot)
-    assert orange == 0.0 and text < 1e-3, (orange, text)
+    assert notice_bar(shot) < 0.05
     # … where the same review, photographed with toasts allowed, shows the notice.
     from console.screenshot_cmd import screenshot_session
 
     session = next(Path(tmp_path_factory.getbasetemp()).glob("shot*/s1.mcap"))
     noisy = tmp_path_factory.mktemp("noisy") / "with_toasts.png"
     screenshot_session(session, noisy, width=1100, height=720, toasts=True)
-    orange, text = notice_pixels(decode_png(noisy.read_bytes()))
-    assert orange > 0.005 and text > 0.005, (orange, text)
+    assert notice_bar(decode_png(noisy.read_bytes())) > 0.8
 
 
 def test_map_is_not_mirrored(shot: np.ndarray) -> None:

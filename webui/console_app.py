@@ -50,9 +50,9 @@ from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig,
 from common.errors import InputError
 from map_tools.grid import OccupancyGrid
 from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
-                          JoystickPad, LapPanel, LiveDensity, StatusPanel)
-from webui.scene import (Z_PARTICLES, Z_TRAJECTORY, ChairLayer, MapLayer, PolylineLayer, ScanLayer, handle_names,
-                         set_top_down_view)
+                          JoystickPad, LapPanel, LiveDensity, StatusPanel, pad_place)
+from webui.scene import (Z_PARTICLES, Z_TRAJECTORY, Bounds, ChairLayer, MapLayer, PolylineLayer, ScanLayer,
+                         handle_names, map_bounds, set_top_down_view, union)
 
 VIEW_PERIOD_S = 0.05
 INPUT_PERIOD_S = 0.02  # a held pad repeats its input at 50 Hz; a move is sent at once
@@ -246,12 +246,13 @@ class ConsoleApp:
         self.history = CommandHistory()
         self.command_plot = CommandPlot(server, self.history)
         self.camera_panel = CameraPanel(server)
-        self.pad = JoystickPad(server, self._on_pad, centre=pad_centre(grid), radius=1.0)
+        centre, radius = pad_place(map_bounds(grid))
+        self.pad = JoystickPad(server, self._on_pad, centre=centre, radius=radius)
         self._reset_view_cursor()
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            set_top_down_view(server, self.grid, client)
+            set_top_down_view(server, self.view_bounds, client)
 
         for name, target in (("view", self._view_loop), ("input", self._input_loop)):
             th = threading.Thread(target=target, name=f"tandem-console-{name}", daemon=True)
@@ -278,6 +279,11 @@ class ConsoleApp:
         (once two poses are in), scan, particles and the joystick pad."""
         layers = (self.map_layer, self.trail, self.chair, self.scan_layer, self.pad)
         return set().union(*(layer.nodes() for layer in layers), handle_names(self.particle_cloud))
+
+    @property
+    def view_bounds(self) -> Bounds:
+        """What every page frames: the map's known part and the pad beside it."""
+        return union(map_bounds(self.grid), self.pad.bounds)
 
     @property
     def trail_xy(self) -> np.ndarray:
@@ -376,10 +382,10 @@ class ConsoleApp:
         self.camera_panel.reset()
         self.status_panel.reset()
         self.lap_panel.reset()
-        self.pad.reset(pad_centre(grid))
+        self.pad.reset(*pad_place(map_bounds(grid)))
         self._reset_view_cursor()
         if self.server is not None:
-            set_top_down_view(self.server, grid)
+            set_top_down_view(self.server, self.view_bounds)
 
     def _reset_view_cursor(self) -> None:
         self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
@@ -522,9 +528,3 @@ class ConsoleApp:
         self.status_panel.update(state, connected=feed.link.wait_for_chair(timeout_s=0.0),
                                  rejected=sum(feed.link.rejected.values()), state_rate_hz=feed.state_rate_hz,
                                  controller_is_me=me)
-
-
-def pad_centre(grid: OccupancyGrid) -> tuple[float, float]:
-    """Below the map's left corner: on screen in the top-down view, clear of the GUI panel on the right."""
-    x0, _, y0, _ = grid.extent
-    return (x0 + 1.0, y0 - 1.5)

@@ -7,10 +7,14 @@ thread pool); the joystick uses ``async`` callbacks so drag phases arrive in ord
 
 from __future__ import annotations
 
+import html
+import json
 import math
 import threading
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from enum import Enum
 
 import cv2
 import numpy as np
@@ -20,8 +24,8 @@ from scipy.ndimage import gaussian_filter
 from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from chair_runtime.modes import Hip2Source, LocalisationHealth
 from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
-from webui.plots import DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
-from webui.scene import MapLayer, handle_names
+from webui.plots import DRIVER_COLOURS, DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
+from webui.scene import Bounds, MapLayer, handle_names
 
 
 def hip_from_pad(position_xy: np.ndarray, radius: float) -> np.ndarray:
@@ -32,33 +36,91 @@ def hip_from_pad(position_xy: np.ndarray, radius: float) -> np.ndarray:
     return np.clip(np.array([y, -x]) / radius, -1.0, 1.0)
 
 
+PAD_GAP_M = 0.3  # between the map's known edge and the pad's rim
+PAD_RADIUS_SHARE = 0.14  # of the map's shorter side …
+PAD_RADIUS_M = (0.6, 2.0)  # … within these
+
+
+def pad_place(bounds: Bounds) -> tuple[tuple[float, float], float]:
+    """(centre, radius) of the pad beside a map with ``bounds``: below its right-hand corner when
+    the map is wider than tall, else beside its lower right; next to the control panel either way,
+    and framed with the map (``set_top_down_view``) so the assistant sees both at once."""
+    x0, x1, y0, y1 = bounds
+    w, h = x1 - x0, y1 - y0
+    r = float(np.clip(PAD_RADIUS_SHARE * min(w, h), *PAD_RADIUS_M))
+    if w >= h:
+        return (x1 - r, y0 - PAD_GAP_M - r), r
+    return (x1 + PAD_GAP_M + r, y0 + r), r
+
+
+def pad_bounds(centre: tuple[float, float], radius: float) -> Bounds:
+    """The pad's footprint with its labels."""
+    cx, cy = centre
+    m = 1.25 * radius
+    return (cx - m, cx + m, cy - m, cy + m)
+
+
+def _disc_mesh(radius: float, segments: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    angles = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
+    rim = np.column_stack([radius * np.cos(angles), radius * np.sin(angles), np.zeros(segments)])
+    vertices = np.vstack([np.zeros((1, 3)), rim]).astype(np.float32)
+    faces = np.array([[0, 1 + k, 1 + (k + 1) % segments] for k in range(segments)], dtype=np.uint32)
+    return vertices, faces
+
+
 class JoystickPad:
-    """A 2-D joystick in the scene: transform controls on two axes, limited to ±``radius``,
-    springing back to the centre on release.
+    """A joystick in the scene beside the map: a round base with forward / back / left / right
+    marked, a knob the assistant drags (transform controls on two axes, limited to ±``radius``)
+    that springs back to the centre on release, and the feedback force as an arrow.
 
     ``on_move(hip)`` gets the HIP while the pad is held and ``None`` once released. The feedback
-    force F_d2 is drawn as a segment from the pad's centre in the same axes, one radius at the
-    device's force limit, so the assistant sees which way the negotiation pulls."""
+    force F_d2 is drawn from the pad's centre in the same axes, one radius at the device's force
+    limit, so the assistant sees which way the negotiation pulls."""
+
+    BASE_RGB, RIM_RGB, KNOB_RGB, FORCE_RGB = (225, 230, 240), (90, 100, 120), (40, 110, 220), (220, 30, 160)
 
     def __init__(self, server: viser.ViserServer, on_move: Callable[[np.ndarray | None], None], *,
                  centre: tuple[float, float], radius: float = 1.0, name: str = "/joystick",
                  force_limit: float = 9.0) -> None:
-        self.radius = float(radius)
-        self.centre = (float(centre[0]), float(centre[1]))
+        self._server, self._name = server, name
         self._on_move = on_move
-        self.frame = server.scene.add_frame(name, show_axes=False, position=(centre[0], centre[1], 0.1))
-        self.base = server.scene.add_box(f"{name}/base", color=(210, 215, 225),
-                                         dimensions=(2 * radius, 2 * radius, 0.02), opacity=0.6,
-                                         position=(0.0, 0.0, -0.02))
-        r = self.radius
-        self.controls = server.scene.add_transform_controls(
+        self.force_limit = float(force_limit)
+        self.held = False
+        self.frame = server.scene.add_frame(name, show_axes=False)
+        self.controls: viser.TransformControlsHandle | None = None
+        self._drawn: list[viser.SceneNodeHandle] = []
+        self.force = server.scene.add_line_segments(
+            f"{name}/force", np.zeros((1, 2, 3), np.float32), self.FORCE_RGB, thickness=0.08)
+        self.reset(centre, radius)
+
+    def _draw(self) -> None:
+        """Base, rim, axes, labels and the knob's controls at the current radius."""
+        scene, name, r = self._server.scene, self._name, self.radius
+        for handle in self._drawn:
+            handle.remove()
+        vertices, faces = _disc_mesh(r)
+        rim_angles = np.linspace(0.0, 2.0 * math.pi, 49)
+        rim = np.column_stack([r * np.cos(rim_angles), r * np.sin(rim_angles), np.full(49, 0.005)])
+        cross = np.array([[[-r, 0, 0.005], [r, 0, 0.005]], [[0, -r, 0.005], [0, r, 0.005]]], np.float32)
+        label = 1.12 * r
+        self._drawn = [
+            scene.add_mesh_simple(f"{name}/base", vertices, faces, color=self.BASE_RGB, side="double",
+                                  position=(0.0, 0.0, -0.01), cast_shadow=False, receive_shadow=False),
+            scene.add_line_segments(f"{name}/rim", np.stack([rim[:-1], rim[1:]], axis=1).astype(np.float32),
+                                    self.RIM_RGB, thickness=0.04),
+            scene.add_line_segments(f"{name}/axes", cross, self.RIM_RGB, thickness=0.02),
+            *(scene.add_label(f"{name}/label_{text}", text, position=(x, y, 0.02), anchor=anchor)
+              for text, x, y, anchor in (("forward", 0.0, label, "bottom-center"), ("back", 0.0, -label, "top-center"),
+                                         ("left", -label, 0.0, "center-right"), ("right", label, 0.0, "center-left"))),
+        ]
+        if self.controls is not None:
+            self.controls.remove()
+        self.controls = scene.add_transform_controls(
             f"{name}/pad", scale=0.8 * r, active_axes=(True, True, False), disable_rotations=True,
             translation_limits=((-r, r), (-r, r), (0.0, 0.0)), depth_test=False,
         )
-        self.force_limit = float(force_limit)
-        self.force = server.scene.add_line_segments(
-            f"{name}/force", np.zeros((1, 2, 3), np.float32), (220, 30, 160), thickness=0.06)
-        self.held = False
+        self.knob = scene.add_icosphere(f"{name}/pad/knob", radius=0.22 * r, color=self.KNOB_RGB,
+                                        position=(0.0, 0.0, 0.05), cast_shadow=False, receive_shadow=False)
 
         @self.controls.on_update
         async def _(event: viser.TransformControlsEvent) -> None:
@@ -69,7 +131,11 @@ class JoystickPad:
             self._on_move(hip_from_pad(np.asarray(event.target.position), self.radius))
 
     def nodes(self) -> set[str]:
-        return handle_names(self.frame, self.base, self.controls, self.force)
+        return handle_names(self.frame, self.controls, self.knob, self.force, *self._drawn)
+
+    @property
+    def bounds(self) -> Bounds:
+        return pad_bounds(self.centre, self.radius)
 
     def move(self, hip_or_xy: np.ndarray, *, as_hip: bool = True) -> None:
         """Drive the pad from code (tests, keyboard): a HIP, or a pad offset with ``as_hip=False``."""
@@ -80,11 +146,21 @@ class JoystickPad:
         self.controls.position = (float(xy[0]), float(xy[1]), 0.0)
 
     def show_force(self, f_d2: np.ndarray) -> np.ndarray:
-        """Draw F_d2 (linear, angular) in N; returns the segment's end point on the pad (x, y)."""
+        """Draw F_d2 (linear, angular) in N; returns the arrow's tip on the pad (x, y)."""
         f = np.asarray(f_d2, dtype=float)
         tip = pad_from_hip(np.clip(f / self.force_limit, -1.0, 1.0), self.radius)
-        seg = np.zeros((1, 2, 3), np.float32)
+        seg = np.zeros((3, 2, 3), np.float32)
+        seg[:, :, 2] = 0.03
         seg[0, 1, :2] = tip
+        length = float(np.hypot(*tip))
+        if length > 1e-6:  # an arrowhead: two strokes back from the tip at ±25°
+            back = -tip / length * min(0.25 * self.radius, length)
+            for k, a in enumerate((0.44, -0.44)):
+                c, s_ = math.cos(a), math.sin(a)
+                seg[1 + k, 0, :2] = tip
+                seg[1 + k, 1, :2] = tip + np.array([c * back[0] - s_ * back[1], s_ * back[0] + c * back[1]])
+        else:
+            seg[1:] = seg[:1]
         self.force.points = seg
         return tip
 
@@ -93,81 +169,207 @@ class JoystickPad:
         self._on_move(None)
         self.controls.position = (0.0, 0.0, 0.0)
 
-    def reset(self, centre: tuple[float, float]) -> None:
-        """Another chair: released, no force drawn, moved to ``centre`` (below its map's corner)."""
-        self.release()
-        self.show_force(np.zeros(2))
+    def reset(self, centre: tuple[float, float], radius: float | None = None) -> None:
+        """Another chair (or the first): released, no force drawn, at ``centre`` beside its map."""
         self.centre = (float(centre[0]), float(centre[1]))
         self.frame.position = (self.centre[0], self.centre[1], 0.1)
+        if radius is not None or self.controls is None:
+            self.radius = float(radius if radius is not None else self.radius)
+            self._draw()
+        self.release()
+        self.show_force(np.zeros(2))
 
 
-def driver_line(state: ChairState, *, controller_is_me: bool = False) -> str:
-    """Who drives HIP₂ now and what the safety layer does, in one line an assistant reads at a glance."""
+class Level(Enum):
+    """How much a status row asks for the assistant's eye, and its colour."""
+
+    OK = "#2b8a3e"
+    INFO = "#495057"
+    WARN = "#e8590c"
+    ALARM = "#c92a2a"
+
+
+#: a state stream slower than this is shown as slow (the chair publishes at 20 Hz)
+SLOW_STATE_HZ = 15.0
+
+
+def driver_text(state: ChairState, *, controller_is_me: bool = False) -> str:
+    """Who drives HIP₂ now, in words an assistant reads at a glance."""
     h, source = state.health, Hip2Source(state.hip2_source)
     who = DRIVER_LABELS[source]
     joint = {Hip2Source.REMOTE: " ", Hip2Source.TAKEN_OVER: ": ", Hip2Source.SUPERVISED: " by "}.get(source)
     if joint is not None and h.controller:
-        who += joint + h.controller + (" (**you**)" if controller_is_me else "")
+        who += joint + h.controller + (" (you)" if controller_is_me else "")
     elif source is Hip2Source.REMOTE:
         who += " (nobody in control)"
     if source.assist is AssistSource.HUMAN and h.assistant_released:  # in learned the policy drives on
         who = f"user only ({who} released)"
+    return who
+
+
+def driver_colour(state: ChairState) -> str:
+    """The driver's colour, as the review colours the trajectory (grey when the user drives alone)."""
+    source = Hip2Source(state.hip2_source)
+    if source.assist is AssistSource.HUMAN and state.health.assistant_released:
+        source = Hip2Source.NOBODY
+    label = DRIVER_LABELS[Hip2Source.REMOTE if source is Hip2Source.ASSISTANT else source]
+    return DRIVER_COLOURS[label]
+
+
+def safety_layer_status(state: ChairState) -> tuple[str, Level]:
     if not state.safety_layer:
-        layer = "safety layer off"
-    elif state.limit_scale < 1.0:
-        layer = f"**safety layer LIMITING: {state.limit_scale:.0%} of the command**"
-    else:
-        layer = "safety layer on, clear"
-    return f"HIP2 driven by **{who}** · {layer}"
+        return "off", Level.INFO
+    if state.limit_scale < 1.0:
+        return f"LIMITING: {state.limit_scale:.0%} of the command", Level.WARN
+    return "on, clear", Level.OK
 
 
-def localisation_line(state: ChairState) -> str:
+def localisation_status(state: ChairState) -> tuple[str, Level]:
     """Where the pose comes from and how far to trust it: a lost localiser stands out."""
     h = state.health
     health = LocalisationHealth(h.localisation)
     if health is LocalisationHealth.NONE:
-        return "pose: ground truth (no localiser)"
+        return "ground truth (no localiser)", Level.INFO
     std = math.sqrt(max(state.pose_cov[0] + state.pose_cov[4], 0.0))
-    said = {LocalisationHealth.CONVERGED: "converged", LocalisationHealth.UNCERTAIN: "**uncertain**",
-            LocalisationHealth.LOST: "**⚠ LOST: do not trust the pose**"}[health]
-    return f"pose: AMCL {said} · {h.beams_explained:.0%} of beams on the map · spread {std:.2f} m"
+    said, level = {LocalisationHealth.CONVERGED: ("AMCL converged", Level.OK),
+                   LocalisationHealth.UNCERTAIN: ("AMCL uncertain", Level.WARN),
+                   LocalisationHealth.LOST: ("⚠ LOST: do not trust the pose", Level.ALARM)}[health]
+    return f"{said} · {h.beams_explained:.0%} of beams on the map · spread {std:.2f} m", level
+
+
+@dataclass(frozen=True)
+class StatusView:
+    """What the status block says, before it is HTML: the driver, the rows and the warnings."""
+
+    driver: str
+    driver_colour: str
+    rows: tuple[tuple[str, str, Level], ...]
+    details: str = ""
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Every row that asks for attention, worst first."""
+        order = (Level.ALARM, Level.WARN)
+        return tuple(f"{label}: {text}" for level in order for label, text, lv in self.rows if lv is level)
+
+    def row(self, label: str) -> tuple[str, Level]:
+        for name, text, level in self.rows:
+            if name == label:
+                return text, level
+        raise KeyError(label)
+
+
+def status_view(state: ChairState | None, *, connected: bool, rejected: int, state_rate_hz: float,
+                controller_is_me: bool, laps: Sequence[LapEvent] = ()) -> StatusView:
+    """The status block's content for the latest state (None: none received yet)."""
+    link = ("live" if state_rate_hz >= SLOW_STATE_HZ else f"slow: {state_rate_hz:.0f} Hz",
+            Level.OK if state_rate_hz >= SLOW_STATE_HZ else Level.WARN)
+    if not connected:
+        link = ("NO LINK to the chair", Level.ALARM)
+    if state is None:
+        return StatusView("waiting for the chair…" if connected else "chair not connected", "#868e96",
+                          (("link", link[0], link[1] if not connected else Level.INFO),))
+    h, c = state.health, state.health.counters
+    if connected:
+        link = (f"{link[0]} · state {state_rate_hz:.0f} Hz · t = {state.t:.1f} s", link[1])
+    rej = sum(v for k, v in c.items() if k.startswith("rejected_"))
+    times = [e.lap_time_s for e in laps]
+    lap_text = f"{c.get('laps', 0)}" + (f" · last {times[-1]:.1f} s · best {min(times):.1f} s" if times else "")
+    collisions = int(c.get("collisions", 0))
+    p50, p99 = c.get("haptic_period_err_p50_us"), c.get("haptic_period_err_p99_us")
+    rows = (
+        ("link", *link),
+        ("watchdog", h.reason, Level.WARN) if h.reason else ("watchdog", "inputs fresh", Level.OK),
+        ("E-stop", "ENGAGED", Level.ALARM) if h.estop else ("E-stop", "off", Level.OK),
+        ("chair", "stopped" if h.chair_stopped else "moving", Level.INFO),
+        ("mode", f"assist {state.assist.value} · feedback {state.feedback.value}", Level.INFO),
+        ("speed", f"{state.velocity[0]:+.2f} m/s · {state.velocity[1]:+.2f} rad/s", Level.INFO),
+        ("laps", lap_text + f" · collisions {collisions}", Level.WARN if collisions else Level.INFO),
+        ("safety layer", *safety_layer_status(state)),
+        ("pose", *localisation_status(state)),
+        ("messages", f"rejected at the chair {rej}, here {rejected}", Level.WARN if rej or rejected else Level.OK),
+    )
+    details = (f"command v {state.command[0]:+.2f} m/s, ω {state.command[1]:+.2f} rad/s · feedback force "
+               f"F_d2 ({state.f_d2[0]:+.2f}, {state.f_d2[1]:+.2f}) N · 1 kHz loop error p50/p99 {p50} / {p99} µs")
+    return StatusView(driver_text(state, controller_is_me=controller_is_me), driver_colour(state), rows, details)
+
+
+def status_html(view: StatusView) -> str:
+    """The block: the driver big on its colour, warnings on red or orange, then the rows."""
+    esc = html.escape
+    parts = [f'<div style="font-family:sans-serif;line-height:1.25">',
+             f'<div style="background:{view.driver_colour};color:#fff;border-radius:6px;padding:6px 10px;'
+             f'margin-bottom:6px"><div style="font-size:11px;opacity:0.85">HIP2 DRIVEN BY</div>'
+             f'<div style="font-size:20px;font-weight:700">{esc(view.driver)}</div></div>']
+    for level in (Level.ALARM, Level.WARN):
+        for label, text, lv in view.rows:
+            if lv is level:
+                parts.append(f'<div style="background:{level.value};color:#fff;border-radius:4px;padding:3px 8px;'
+                             f'margin:3px 0;font-weight:700">⚠ {esc(label)}: {esc(text)}</div>')
+    parts.append('<table style="width:100%;font-size:13px;border-collapse:collapse">')
+    for label, text, level in view.rows:
+        weight = "700" if level in (Level.WARN, Level.ALARM) else "400"
+        parts.append(f'<tr><td style="color:#868e96;padding:1px 6px 1px 0;white-space:nowrap">{esc(label)}</td>'
+                     f'<td style="color:{level.value};font-weight:{weight}">'
+                     f'<span style="font-size:10px">●</span> {esc(text)}</td></tr>')
+    parts.append("</table>")
+    if view.details:
+        parts.append(f'<div style="font-size:11px;color:#868e96;margin-top:4px">{esc(view.details)}</div>')
+    parts.append("</div>")
+    return "".join(parts)
+
+
+def page_title_html(title: str) -> str:
+    """HTML that names the browser tab. viser 1.1 serves its page as "Viser" and has no call
+    for the title; its HTML elements are set as innerHTML, where a failing image's onerror runs,
+    so this one-pixel element sets ``document.title`` whenever it is drawn."""
+    script = html.escape(f"document.title = {json.dumps(title)}", quote=True)
+    return f'<img src="data:," alt="" style="display:none" onerror="{script}">'
+
+
+def chair_title(chair_id: str) -> str:
+    return f"Tandem · chair {chair_id}"
+
+
+class PageTitle:
+    """The browser tab's title (``page_title_html``)."""
+
+    def __init__(self, server: viser.ViserServer, title: str) -> None:
+        self.title = title
+        self.html = server.gui.add_html(page_title_html(title))
+
+    def set(self, title: str) -> None:
+        self.title = title
+        self.html.content = page_title_html(title)
 
 
 class StatusPanel:
-    """Mode, laps and lap times, collisions, safety, health and link counters as markdown."""
+    """The status block an assistant reads at a glance (``status_view``, ``status_html``)."""
 
     def __init__(self, server: viser.ViserServer) -> None:
-        self.markdown = server.gui.add_markdown("waiting for the chair…")
         self.laps: list[LapEvent] = []
+        self.view = status_view(None, connected=True, rejected=0, state_rate_hz=0.0, controller_is_me=False)
+        self.html = server.gui.add_html(status_html(self.view))
+
+    @property
+    def content(self) -> str:
+        return self.html.content
 
     def lap(self, event: LapEvent) -> None:
         self.laps.append(event)
 
     def reset(self) -> None:
         self.laps = []
-        self.markdown.content = "waiting for the chair…"
+        self.view = status_view(None, connected=True, rejected=0, state_rate_hz=0.0, controller_is_me=False)
+        self.html.content = status_html(self.view)
 
     def update(self, state: ChairState | None, *, connected: bool, rejected: int, state_rate_hz: float,
                controller_is_me: bool) -> None:
-        if state is None:
-            self.markdown.content = "**chair not connected**" if not connected else "waiting for state…"
-            return
-        h, c = state.health, state.health.counters
-        safety = "E-STOP" if h.estop else "stopped" if h.chair_stopped else "moving"
-        laps = ", ".join(f"{e.lap_time_s:.1f} s" for e in self.laps[-5:]) or "—"
-        bell = " 🔔" if self.laps and state.t - self.laps[-1].t < 3.0 else ""
-        p50, p99 = c.get("haptic_period_err_p50_us"), c.get("haptic_period_err_p99_us")
-        rej = sum(v for k, v in c.items() if k.startswith("rejected_"))
-        self.markdown.content = "\n".join([
-            f"**{'connected' if connected else 'DISCONNECTED'}** · state {state_rate_hz:.0f} Hz · t = {state.t:.1f} s",
-            f"assist **{state.assist.value}** · feedback **{state.feedback.value}** · chair **{safety}**",
-            driver_line(state, controller_is_me=controller_is_me),
-            f"laps **{c.get('laps', 0)}**{bell} ({laps}) · collisions {c.get('collisions', 0)}",
-            f"command v = {state.command[0]:+.2f} m/s, ω = {state.command[1]:+.2f} rad/s · "
-            f"feedback force F_d2 = ({state.f_d2[0]:+.2f}, {state.f_d2[1]:+.2f})",
-            f"1 kHz loop error p50/p99 {p50} / {p99} µs · rejected at chair {rej}, here {rejected}",
-            localisation_line(state) + (f" · {h.reason}" if h.reason else ""),
-        ])
+        self.view = status_view(state, connected=connected, rejected=rejected, state_rate_hz=state_rate_hz,
+                                controller_is_me=controller_is_me, laps=self.laps)
+        content = status_html(self.view)
+        if content != self.html.content:
+            self.html.content = content
 
 
 class ControlPanel:
@@ -392,6 +594,7 @@ class ChairPanel:
         self.chair_id = chair_id
         self.reachable: tuple[str, ...] = (chair_id,)
         self.note = ""
+        self.title = PageTitle(server, chair_title(chair_id))
         self.header = server.gui.add_markdown(chair_header(chair_id))
         self.dropdown = server.gui.add_dropdown("Chair", (chair_id,), initial_value=chair_id,
                                                 hint="the chairs this console can reach (liveliness)")
@@ -416,3 +619,5 @@ class ChairPanel:
         header = chair_header(chair_id, reachable=chair_id in self.reachable, note=self.note)
         if header != self.header.content:
             self.header.content = header
+        if chair_title(chair_id) != self.title.title:
+            self.title.set(chair_title(chair_id))

@@ -54,6 +54,7 @@ from webui.plots import (
     magnitude_colours,
     metrics_markdown,
 )
+from webui.panels import PageTitle
 from webui.scene import (
     Z_TRAJECTORY,
     ChairLayer,
@@ -61,6 +62,7 @@ from webui.scene import (
     ParticlesLayer,
     PolylineLayer,
     ScanLayer,
+    map_bounds,
     set_top_down_view,
 )
 
@@ -306,6 +308,7 @@ class ReviewApp:
 
         gui = server.gui
         info = d.info
+        self.title = PageTitle(server, f"Tandem review · {d.path.name}")
         gui.add_markdown(f"## Review: `{d.path.name}`\nsubject {info.subject} · assist **{info.assist.value}** · "
                          f"feedback **{info.feedback.value}** · {info.world or info.map_yaml} · "
                          f"{len(d.laps)} laps" + (f" · model `{Path(info.model).name}`" if info.model else ""))
@@ -347,7 +350,7 @@ class ReviewApp:
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            set_top_down_view(server, d.grid, client)
+            set_top_down_view(server, map_bounds(d.grid), client)
 
         self.select(ALL_LAPS)
         self.set_density(self.density.value)

@@ -177,15 +177,59 @@ class PolylineLayer:
         self.handle = self._server.scene.add_line_segments(self._name, seg, col, thickness=self._thickness)
 
 
-def set_top_down_view(server: viser.ViserServer, grid: OccupancyGrid, client: viser.ClientHandle | None = None) -> None:
-    """Point every (or one) client's camera straight down at the map, +x to the right."""
-    cx, cy, w, h = _map_centre(grid)
-    distance = 1.1 * max(w, h)
+#: CSS px the control panel covers at the viewport's right edge (viser's "medium" floating panel
+#: and its margin); the map is framed in what is left of the viewport
+PANEL_PX = 340
+FRAME_MARGIN = 0.04  # of the free region, each side
+
+
+Bounds = tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) in the map frame
+
+
+def map_bounds(grid: OccupancyGrid) -> Bounds:
+    """The known part of the map (free or occupied cells): what framing should show. A SLAM map's
+    image is mostly unknown margin; framing the whole image would leave the rooms small."""
+    known = np.argwhere(grid.cells >= 0)
+    if known.size == 0:
+        return grid.extent
+    (r0, c0), (r1, c1) = known.min(axis=0), known.max(axis=0) + 1
+    corners = grid.cell_to_world(np.array([[c0, r0], [c1, r0], [c0, r1], [c1, r1]], dtype=float) - 0.5)
+    return (float(corners[:, 0].min()), float(corners[:, 0].max()), float(corners[:, 1].min()), float(corners[:, 1].max()))
+
+
+def union(*boxes: Bounds) -> Bounds:
+    return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
+
+
+def top_down_camera(bounds: Bounds, *, width_px: int, height_px: int, fov_rad: float,
+                    panel_px: int = PANEL_PX) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(position, look_at) of a camera straight above ``bounds`` that fits them, with a margin,
+    into the viewport left of the control panel (a ``width_px`` × ``height_px`` canvas, vertical
+    field of view ``fov_rad``), +y up on screen."""
+    x0, x1, y0, y1 = bounds
+    free_w = max(width_px - panel_px, 0.3 * width_px)
+    px_per_m = min(free_w * (1 - 2 * FRAME_MARGIN) / max(x1 - x0, 1e-6),
+                   height_px * (1 - 2 * FRAME_MARGIN) / max(y1 - y0, 1e-6))
+    distance = 0.5 * height_px / px_per_m / math.tan(0.5 * fov_rad)
+    # The canvas centre sits half the panel to the right of the free region's centre.
+    cx = 0.5 * (x0 + x1) + 0.5 * (width_px - free_w) / px_per_m
+    cy = 0.5 * (y0 + y1)
+    return (cx, cy, distance), (cx, cy, 0.0)
+
+
+def set_top_down_view(server: viser.ViserServer, bounds: Bounds, client: viser.ClientHandle | None = None) -> None:
+    """Frame ``bounds`` for every (or one) client: straight down, fitted to its canvas left of the
+    control panel. A client whose canvas size is not known yet is framed as a 1280 × 800 page."""
     clients = [client] if client is not None else list(server.get_clients().values())
     for c in clients:
+        try:
+            width, height, fov = c.camera.image_width, c.camera.image_height, c.camera.fov
+        except AssertionError:  # no camera message from this client yet
+            width, height, fov = 1280, 800, math.radians(50.0)
+        position, look_at = top_down_camera(bounds, width_px=width or 1280, height_px=height or 800, fov_rad=fov)
         c.camera.up_direction = (0.0, 1.0, 0.0)
-        c.camera.position = (cx, cy - 0.35 * distance, distance)
-        c.camera.look_at = (cx, cy, 0.0)
+        c.camera.position = position
+        c.camera.look_at = look_at
 
 
 def _arrow_mesh(length: float, width: float) -> tuple[np.ndarray, np.ndarray]:
