@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
-from map_tools.render import grid_image, save_figure
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.render import grid_image, save_figure
 
 DEFAULT_BIN_M = 0.1
 DEFAULT_SIGMA_M = 0.25

@@ -36,11 +36,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from chair_runtime.samples import rmse_per_axis, sample_labels, sample_series, sample_times, taken_over, window_mask
-from common.errors import InputError
+from tandem.chair_runtime.samples import rmse_per_axis, sample_labels, sample_series, sample_times, taken_over, window_mask
+from tandem.common.errors import InputError
 
 if TYPE_CHECKING:
-    from chair_runtime.recording import SessionLog
+    from tandem.chair_runtime.recording import SessionLog
 
 JERK_CUTOFF_HZ = 5.0
 JERK_FILTER_ORDER = 4

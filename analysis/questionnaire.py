@@ -20,8 +20,8 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
-from chair_runtime.files import atomic_write
-from common.errors import InputError
+from tandem.chair_runtime.files import atomic_write
+from tandem.common.errors import InputError
 
 LIKERT_MIN, LIKERT_MAX = 1, 7
 LIKERT_ANCHORS = {1: "totally disagree", 4: "neutral", 7: "totally agree"}

@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.scan import LaserScan
+from tandem.chair_runtime.scan import LaserScan
 
 
 @dataclass(frozen=True)

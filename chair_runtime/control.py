@@ -27,15 +27,15 @@ from typing import Protocol
 
 import numpy as np
 
-from chair_runtime.chair_io import ChairReading
-from chair_runtime.footprint import ChairParams, footprint_clearance
-from chair_runtime.modes import AssistSource, Hip2Source
-from chair_runtime.negotiation import FiniteDifference
-from chair_runtime.protocol import LapEvent
-from chair_runtime.safety_layer import Limit, SafetyLayerParams, limit_command
-from chair_runtime.scan import LaserScan
-from map_tools.grid import OccupancyGrid
-from map_tools.tracks import LapCounter, Track
+from tandem.chair_runtime.chair_io import ChairReading
+from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
+from tandem.chair_runtime.modes import AssistSource, Hip2Source
+from tandem.chair_runtime.negotiation import FiniteDifference
+from tandem.chair_runtime.protocol import LapEvent
+from tandem.chair_runtime.safety_layer import Limit, SafetyLayerParams, limit_command
+from tandem.chair_runtime.scan import LaserScan
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.tracks import LapCounter, Track
 
 CONTROL_DT = 0.05  # s: people, policy and logging at 20 Hz (the paper logs at 20 Hz)
 PHYSICS_DT = 0.025  # s: the chair's I/O at 40 Hz (a simulated chair sub-steps its own collisions)

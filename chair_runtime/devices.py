@@ -39,11 +39,11 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from chair_runtime.periodic import run_periodic
-from chair_runtime.safety import SequenceGuard
-from chair_runtime.protocol import (AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode,
+from tandem.chair_runtime.periodic import run_periodic
+from tandem.chair_runtime.safety import SequenceGuard
+from tandem.chair_runtime.protocol import (AssistantInput, ChairState, ProtocolError, TakeOverRequest, UserInput, decode,
                                     identity_of, key)
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 Role = Literal["user", "assistant"]
 ROLES: tuple[Role, ...] = ("user", "assistant")

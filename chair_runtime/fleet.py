@@ -19,9 +19,9 @@ from typing import Any
 
 import zenoh
 
-from chair_runtime.protocol import KEYS
-from chair_runtime.transport import TlsConfig
-from common.errors import InputError
+from tandem.chair_runtime.protocol import KEYS
+from tandem.chair_runtime.transport import TlsConfig
+from tandem.common.errors import InputError
 
 _ALIVE = KEYS["alive"].template
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 
 @dataclass(frozen=True)

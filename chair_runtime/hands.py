@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import (
+from tandem.chair_runtime.modes import AssistSource, Feedback
+from tandem.chair_runtime.negotiation import (
     WORKSPACE_BOUND,
     AffineRecurrence,
     NegotiationParams,
@@ -40,7 +40,7 @@ from chair_runtime.negotiation import (
     rendered_forces,
     semi_implicit_euler,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 # rows of the per-axis state
 NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)

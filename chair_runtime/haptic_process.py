@@ -45,11 +45,11 @@ from multiprocessing import shared_memory
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.hands import CoupledState, HandParams, NegotiationTick
-from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import NegotiationParams, applied_command, velocity_command
-from chair_runtime.periodic import run_periodic
-from common.errors import InputError
+from tandem.chair_runtime.hands import CoupledState, HandParams, NegotiationTick
+from tandem.chair_runtime.modes import AssistSource, Feedback
+from tandem.chair_runtime.negotiation import NegotiationParams, applied_command, velocity_command
+from tandem.chair_runtime.periodic import run_periodic
+from tandem.common.errors import InputError
 
 MODES: tuple[AssistSource, ...] = tuple(AssistSource)  # coded by index in the records
 FEEDBACKS: tuple[Feedback, ...] = tuple(Feedback)

@@ -36,8 +36,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.modes import Feedback
-from common.errors import InputError
+from tandem.chair_runtime.modes import Feedback
+from tandem.common.errors import InputError
 
 WORKSPACE_BOUND = 1.0  # normalised device / NIP range, per axis
 

@@ -19,11 +19,11 @@ from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
-from chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
-from chair_runtime.scan import LaserScan
+from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
+from tandem.chair_runtime.scan import LaserScan
 
 if TYPE_CHECKING:
-    from map_tools.grid import OccupancyGrid
+    from tandem.map_tools.grid import OccupancyGrid
 
 PROTOCOL_VERSION = 1
 
@@ -430,7 +430,7 @@ class MapReply(Message):
                    origin=list(grid.origin), data_b64=data)
 
     def to_grid(self) -> OccupancyGrid:
-        from map_tools.grid import OccupancyGrid
+        from tandem.map_tools.grid import OccupancyGrid
 
         cells = np.frombuffer(base64.b64decode(self.data_b64), dtype=np.int8).reshape(self.height, self.width)
         return OccupancyGrid(cells.copy(), self.resolution, tuple(self.origin))  # type: ignore[arg-type]

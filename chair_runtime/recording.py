@@ -41,9 +41,9 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
-from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
-from chair_runtime.scan import LaserScan
-from common.errors import InputError, InputWarning, make_parent
+from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError, InputWarning, make_parent
 
 CHUNK_SECONDS = 0.5  # a chunk ends once it spans this much log time: what a kill may lose
 CHUNK_SIZE = 64 * 1024  # … or holds this many bytes (≈ 0.75 s of a 20 Hz session with scans)

@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.chair_io import ChairReading
-from chair_runtime.localisation.combiner import LaserCombiner, pose_at
-from chair_runtime.negotiation import DeadbandMode, velocity_command
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.chair_io import ChairReading
+from tandem.chair_runtime.localisation.combiner import LaserCombiner, pose_at
+from tandem.chair_runtime.negotiation import DeadbandMode, velocity_command
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -162,7 +162,7 @@ def twist_to_cdr(v: float, w: float) -> bytes:
 
 
 def _arta_mounts() -> dict[str, tuple[float, float, float]]:
-    from chair_runtime.sim.lasers import ARTA_RIG
+    from tandem.chair_runtime.sim.lasers import ARTA_RIG
 
     return dict(ARTA_RIG.poses_by_frame())
 

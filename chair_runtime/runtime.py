@@ -41,8 +41,8 @@ from typing import Protocol
 
 import numpy as np
 
-from chair_runtime.chair_io import ChairIO, ChairReading
-from chair_runtime.control import (
+from tandem.chair_runtime.chair_io import ChairIO, ChairReading
+from tandem.chair_runtime.control import (
     CONTROL_DT,
     HAPTIC_DT,
     PHYSICS_DT,
@@ -50,12 +50,12 @@ from chair_runtime.control import (
     LapTracker,
     hip2_inputs,
 )
-from chair_runtime.hands import CoupledState
-from chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
-from chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
-from chair_runtime.negotiation import NegotiationParams, applied_command
-from chair_runtime.periodic import PeriodStats, run_periodic
-from chair_runtime.protocol import (
+from tandem.chair_runtime.hands import CoupledState
+from tandem.chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
+from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source, LocalisationHealth
+from tandem.chair_runtime.negotiation import NegotiationParams, applied_command
+from tandem.chair_runtime.periodic import PeriodStats, run_periodic
+from tandem.chair_runtime.protocol import (
     AssistantInput,
     CameraFrame,
     ChairHealth,
@@ -78,11 +78,11 @@ from chair_runtime.protocol import (
     UserInput,
     check_identity,
 )
-from chair_runtime.recording import SessionWriter
-from chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
-from chair_runtime.safety_layer import Limit
-from chair_runtime.scan import LaserScan
-from chair_runtime.session import (
+from tandem.chair_runtime.recording import SessionWriter
+from tandem.chair_runtime.safety import SafetyDecision, SafetySupervisor, TakeOver
+from tandem.chair_runtime.safety_layer import Limit
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.session import (
     SessionConfig,
     Tick,
     chair_sample,
@@ -93,10 +93,10 @@ from chair_runtime.session import (
     record_tick,
     session_info,
 )
-from chair_runtime.sim.lab import CAMERA_DT, SimChairIO, SimulatedPeople, session_rngs
-from chair_runtime.transport import ChairLink, Latest, TransportConfig
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.sim.lab import CAMERA_DT, SimChairIO, SimulatedPeople, session_rngs
+from tandem.chair_runtime.transport import ChairLink, Latest, TransportConfig
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 SIM_ASSISTANT = "sim-assistant"  # the simulated assistant's sender id in the supervisor
 SIM_USER = "sim-user"
@@ -149,7 +149,7 @@ class RuntimeConfig:
 
 def _localiser_available() -> bool:
     try:
-        import chair_runtime.localisation.localiser  # noqa: F401
+        import tandem.chair_runtime.localisation.localiser  # noqa: F401
     except ImportError:
         return False
     return True
@@ -879,7 +879,7 @@ class ChairRuntime:
 
     def _train(self, path: Path, lap: int | None) -> None:
         """``tandem train`` in-process (same builder, defaults and refusals); the model is kept beside the recording."""
-        from chair_runtime.policy.training import train_from_recording
+        from tandem.chair_runtime.policy.training import train_from_recording
 
         def progress(message: str) -> None:
             self.training_status = f"training: {message}"

@@ -25,7 +25,7 @@ from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 
 class Watchdog:

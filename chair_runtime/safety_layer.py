@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.footprint import ChairParams
-from common.errors import InputError
+from tandem.chair_runtime.footprint import ChairParams
+from tandem.common.errors import InputError
 
 
 @dataclass(frozen=True)

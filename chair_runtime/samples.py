@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chair_runtime.modes import Hip2Source
-from common.errors import InputError
+from tandem.chair_runtime.modes import Hip2Source
+from tandem.common.errors import InputError
 
 
 def sample_times(t: np.ndarray, name: str) -> np.ndarray:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.chair_io import ChairReading
-from chair_runtime.control import (
+from tandem.chair_runtime.chair_io import ChairReading
+from tandem.chair_runtime.control import (
     CONTROL_DT,
     HAPTIC_DT,
     PHYSICS_DT,
@@ -28,12 +28,12 @@ from chair_runtime.control import (
     Supervision,
     plan_mode,
 )
-from chair_runtime.footprint import ChairParams, footprint_clearance
-from chair_runtime.hands import CoupledHaptics, CoupledState, HandParams, NegotiationTick
-from chair_runtime.modes import AssistSource, Feedback, Hip2Source
-from chair_runtime.negotiation import velocity_command
-from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
-from chair_runtime.recording import (
+from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
+from tandem.chair_runtime.hands import CoupledHaptics, CoupledState, HandParams, NegotiationTick
+from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
+from tandem.chair_runtime.negotiation import velocity_command
+from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
+from tandem.chair_runtime.recording import (
     TOPIC_AMCL_POSE,
     TOPIC_CAMERA,
     TOPIC_CHAIR,
@@ -44,12 +44,12 @@ from chair_runtime.recording import (
     TOPIC_SCAN,
     SessionWriter,
 )
-from chair_runtime.safety_layer import SafetyLayerParams
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
-from common.errors import InputError
-from common.version import __version__
-from map_tools.tracks import Track
+from tandem.chair_runtime.safety_layer import SafetyLayerParams
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
+from tandem.common.errors import InputError
+from tandem.common.version import __version__
+from tandem.map_tools.tracks import Track
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ def _check_path_on_map(track: Track, grid, config: SessionConfig) -> None:
 def load_setting(config: SessionConfig) -> Setting:
     """A built-in or YAML world (rasterised), or any ROS map with a CSV waypoint path."""
     if config.map_yaml is not None:
-        from map_tools.ros_map import load_map
+        from tandem.map_tools.ros_map import load_map
 
         if config.path_csv is None:
             raise InputError("a ROS map needs a waypoint path (--path P.csv)")
@@ -131,7 +131,7 @@ def load_setting(config: SessionConfig) -> Setting:
         track = Track.from_csv(config.path_csv, name="path")
         _check_path_on_map(track, grid, config)
         return Setting(name=str(config.map_yaml), grid=grid, track=track)
-    from map_tools.world import load_world
+    from tandem.map_tools.world import load_world
 
     world = load_world(config.world)
     grid = world.rasterise(resolution=0.05)
@@ -172,7 +172,7 @@ def chair_sample(t: float, reading: ChairReading, clearance: float) -> ChairSamp
 
 def make_localiser(grid, *, mode: str, start_pose: np.ndarray, rng: np.random.Generator):
     """AMCL on ``grid`` (the localisation stack is imported only when a session localises)."""
-    from chair_runtime.localisation.localiser import Localiser
+    from tandem.chair_runtime.localisation.localiser import Localiser
 
     return Localiser(grid, mode=mode, initial_pose=start_pose, rng=rng)
 
@@ -365,7 +365,7 @@ def run_session(
     if config.assist == "learned" and policy is None:
         if config.model_path is None:
             raise InputError("assist learned: needs a model (--model MODEL.npz)")
-        from chair_runtime.policy import load_model
+        from tandem.chair_runtime.policy import load_model
 
         policy = load_model(config.model_path)
     session = SimulatedSession(config, policy=policy)

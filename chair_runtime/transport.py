@@ -38,7 +38,7 @@ from typing import Any, Generic, Literal, TypeVar
 import yaml
 import zenoh
 
-from chair_runtime.protocol import (
+from tandem.chair_runtime.protocol import (
     CHAIR_TO_CONSOLE,
     CONSOLE_TO_CHAIR,
     KEYS,
@@ -51,7 +51,7 @@ from chair_runtime.protocol import (
     identity_of,
     key,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 DEFAULT_PORT = 7447
 LOOPBACK_LISTEN = (f"tcp/127.0.0.1:{DEFAULT_PORT}",)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 #: extra → the modules it provides
 EXTRAS: dict[str, tuple[str, ...]] = {

@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from common.version import __version__
+from tandem.common.version import __version__
 
 __all__ = ["__version__"]

@@ -8,8 +8,8 @@ import importlib
 import json
 import sys
 
-from common.errors import InputError
-from console.benchmarks import BENCH_MODULES
+from tandem.common.errors import InputError
+from tandem.console.benchmarks import BENCH_MODULES
 
 HELP = "measure speed: ours vs a peer measured in the same run"
 DESCRIPTION = """\

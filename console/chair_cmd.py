@@ -9,8 +9,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from common.errors import InputError
-from console.sim_cmd import add_session_arguments, session_config
+from tandem.common.errors import InputError
+from tandem.console.sim_cmd import add_session_arguments, session_config
 
 HELP = "run the chair runtime (--sim: the simulated ARTA lab; --ros2: a ROS 2 chair) and serve it over Zenoh"
 DESCRIPTION = """\
@@ -82,7 +82,7 @@ def add_nip_damping_argument(p: argparse.ArgumentParser) -> None:
 
 
 def _negotiation(args: argparse.Namespace):
-    from chair_runtime.negotiation import NegotiationParams
+    from tandem.chair_runtime.negotiation import NegotiationParams
 
     kd = getattr(args, "nip_damping", None)
     if kd is None:
@@ -96,7 +96,7 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
     """The RuntimeConfig from the session options (shared with `tandem demo`). A ROS 2 chair takes
     HIP1 from the network, has no camera, and localises only when asked (--localise: AMCL needs
     the chair's real map, --map/--path)."""
-    from chair_runtime.runtime import RuntimeConfig
+    from tandem.chair_runtime.runtime import RuntimeConfig
 
     if args.assist == "learned":
         raise InputError("--assist learned: start with none or human, then train from the console")
@@ -114,7 +114,7 @@ def runtime_config(args: argparse.Namespace, *, camera: bool = True, ros2: bool 
 
 
 def transport_config(args: argparse.Namespace):
-    from chair_runtime.transport import TransportConfig
+    from tandem.chair_runtime.transport import TransportConfig
 
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")
     if args.chair_id:
@@ -125,9 +125,9 @@ def transport_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from chair_runtime.runtime import ChairRuntime
-    from chair_runtime.periodic import prioritise_chair_process
-    from webui.live_sim import serve_until
+    from tandem.chair_runtime.runtime import ChairRuntime
+    from tandem.chair_runtime.periodic import prioritise_chair_process
+    from tandem.webui.live_sim import serve_until
 
     if args.ros2_check:
         return run_ros2_check(args)
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def ros2_topics(args: argparse.Namespace):
-    from chair_runtime.ros2 import Ros2Topics
+    from tandem.chair_runtime.ros2 import Ros2Topics
 
     return (Ros2Topics.from_file(args.ros2_config, namespace=args.namespace) if args.ros2_config
             else Ros2Topics(namespace=args.namespace or ""))
@@ -175,9 +175,9 @@ def _keys(topics) -> str:
 def run_ros2(args: argparse.Namespace, transport) -> int:
     """The full runtime on a ROS 2 chair; every way out (Ctrl-C, --duration, an error) ends on a
     zero Twist (the runtime's close, then the I/O's own as a backstop)."""
-    from chair_runtime.ros2 import Ros2ChairIO
-    from chair_runtime.runtime import ChairRuntime
-    from webui.live_sim import serve_until
+    from tandem.chair_runtime.ros2 import Ros2ChairIO
+    from tandem.chair_runtime.runtime import ChairRuntime
+    from tandem.webui.live_sim import serve_until
 
     topics = ros2_topics(args)
     config = runtime_config(args, ros2=True)
@@ -200,7 +200,7 @@ def run_ros2(args: argparse.Namespace, transport) -> int:
 
 def run_ros2_check(args: argparse.Namespace) -> int:
     """Connect to the bridge, report what the chair publishes once a second, hold cmd_vel at zero."""
-    from chair_runtime.ros2 import Ros2ChairIO
+    from tandem.chair_runtime.ros2 import Ros2ChairIO
 
     topics = ros2_topics(args)
     deadline = None if args.duration is None else time.monotonic() + args.duration

@@ -17,26 +17,26 @@ import threading
 import warnings
 from collections.abc import Iterator, Sequence
 
-from common.errors import InputError, InputWarning
-from common.version import __version__
+from tandem.common.errors import InputError, InputWarning
+from tandem.common.version import __version__
 
 # Order here is the order in `tandem --help`.
 COMMAND_MODULES: tuple[str, ...] = (
-    "console.map_cmd",
-    "console.demo_cmd",
-    "console.chair_cmd",
-    "console.console_cmd",
-    "console.sim_cmd",
-    "console.bench_cmd",
-    "console.metrics_cmd",
-    "console.review_cmd",
-    "console.screenshot_cmd",
-    "console.train_cmd",
-    "console.evaluate_cmd",
-    "console.learnability_cmd",
-    "console.protocol_cmd",
-    "console.experiment_cmd",
-    "console.sweep_cmd",
+    "tandem.console.map_cmd",
+    "tandem.console.demo_cmd",
+    "tandem.console.chair_cmd",
+    "tandem.console.console_cmd",
+    "tandem.console.sim_cmd",
+    "tandem.console.bench_cmd",
+    "tandem.console.metrics_cmd",
+    "tandem.console.review_cmd",
+    "tandem.console.screenshot_cmd",
+    "tandem.console.train_cmd",
+    "tandem.console.evaluate_cmd",
+    "tandem.console.learnability_cmd",
+    "tandem.console.protocol_cmd",
+    "tandem.console.experiment_cmd",
+    "tandem.console.sweep_cmd",
 )
 
 DESCRIPTION = """\

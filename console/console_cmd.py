@@ -8,9 +8,9 @@ from dataclasses import replace
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from chair_runtime.devices import HipPublisher
-    from chair_runtime.transport import TransportConfig
-    from webui.console_app import ConsoleApp
+    from tandem.chair_runtime.devices import HipPublisher
+    from tandem.chair_runtime.transport import TransportConfig
+    from tandem.webui.console_app import ConsoleApp
 
 HELP = "serve the assistant console for a chair (http://127.0.0.1:8080)"
 DESCRIPTION = """\
@@ -53,10 +53,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chair_runtime.transport import TransportConfig
-    from webui.console_app import ConsoleApp
-    from chair_runtime.periodic import SWITCH_INTERVAL_S
-    from webui.live_sim import serve_until
+    from tandem.chair_runtime.transport import TransportConfig
+    from tandem.webui.console_app import ConsoleApp
+    from tandem.chair_runtime.periodic import SWITCH_INTERVAL_S
+    from tandem.webui.live_sim import serve_until
 
     named = args.chair_id is not None or args.config is not None
     cfg = TransportConfig.from_file(args.config) if args.config else TransportConfig(chair_id=args.chair_id or "arta")
@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
 def pick_chair(cfg: TransportConfig, *, timeout_s: float = 2.0) -> tuple[str | None, str]:
     """The chair to start on when none was named: the only one reachable, else the first (sorted)
     of several, saying so; None with the reason when no chair is reachable."""
-    from chair_runtime.fleet import discover_chairs
-    from chair_runtime.transport import ConsoleLink
+    from tandem.chair_runtime.fleet import discover_chairs
+    from tandem.chair_runtime.transport import ConsoleLink
 
     with ConsoleLink(cfg) as link:
         chairs = discover_chairs(link.session, timeout_s=timeout_s)
@@ -101,8 +101,8 @@ def pick_chair(cfg: TransportConfig, *, timeout_s: float = 2.0) -> tuple[str | N
 
 
 def list_chairs(cfg) -> int:
-    from chair_runtime.fleet import discover_chairs
-    from chair_runtime.transport import ConsoleLink
+    from tandem.chair_runtime.fleet import discover_chairs
+    from tandem.chair_runtime.transport import ConsoleLink
 
     with ConsoleLink(cfg) as link:
         chairs = discover_chairs(link.session, timeout_s=2.0)
@@ -116,7 +116,7 @@ class DeviceRig:
     starts them again on the new one (sequence numbers carry on: a chair drops older ones)."""
 
     def __init__(self, app: ConsoleApp, args: argparse.Namespace) -> None:
-        from chair_runtime.devices import load_device_file, open_evdev_devices
+        from tandem.chair_runtime.devices import load_device_file, open_evdev_devices
 
         self.app, self.rate_hz = app, args.device_rate
         self.devices = open_evdev_devices(load_device_file(args.devices))
@@ -126,7 +126,7 @@ class DeviceRig:
         app.on_join_chair(self.start)
 
     def start(self, chair_id: str) -> None:
-        from chair_runtime.devices import HipPublisher
+        from tandem.chair_runtime.devices import HipPublisher
 
         for role, device in self.devices.items():
             # with an account every key ends in its user name: the user device speaks as it too

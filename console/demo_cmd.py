@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from common.errors import InputError
-from console.chair_cmd import add_nip_damping_argument, runtime_config
-from console.sim_cmd import add_session_arguments
+from tandem.common.errors import InputError
+from tandem.console.chair_cmd import add_nip_damping_argument, runtime_config
+from tandem.console.sim_cmd import add_session_arguments
 
 HELP = "simulated chair + console in the browser (http://127.0.0.1:8080)"
 DESCRIPTION = """\
@@ -67,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def device_rig(args: argparse.Namespace):
     """The devices the options name, opened now (a missing or unreadable pad fails before the chair
     starts), or None for the simulated agents only."""
-    from chair_runtime.devices import DeviceRig, load_device_file, open_gamepad
+    from tandem.chair_runtime.devices import DeviceRig, load_device_file, open_gamepad
 
     if args.gamepad_name is not None and args.gamepad is None:
         raise InputError("--gamepad-name needs --gamepad user or --gamepad assistant")
@@ -79,7 +79,7 @@ def device_rig(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from webui.live_sim import run_demo
+    from tandem.webui.live_sim import run_demo
 
     config = runtime_config(args, camera=not args.no_camera)
     return run_demo(config, chair_id=args.chair_id, host=args.host, port=args.port, duration_s=args.duration,

@@ -61,9 +61,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chair_runtime.policy import load_model
-    from chair_runtime.policy.training import evaluate
-    from chair_runtime.recording import read_session
+    from tandem.chair_runtime.policy import load_model
+    from tandem.chair_runtime.policy.training import evaluate
+    from tandem.chair_runtime.recording import read_session
 
     policy = load_model(args.model)
     logs = [read_session(path) for path in args.sessions]

@@ -7,9 +7,9 @@ import sys
 import time
 from pathlib import Path
 
-from common.errors import InputError
-from common.extras import require
-from console.sim_cmd import add_safety_layer_argument
+from tandem.common.errors import InputError
+from tandem.common.extras import require
+from tandem.console.sim_cmd import add_safety_layer_argument
 
 HELP = "run the paper's study on simulated subjects: protocol, logs, ANOVA, mixed model, figures, report"
 
@@ -94,8 +94,8 @@ def _say(message: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     require("study", purpose="tandem experiment")
-    from analysis.study.protocol import plan_study, run_study
-    from analysis.study.report import write_outputs
+    from tandem.analysis.study.protocol import plan_study, run_study
+    from tandem.analysis.study.report import write_outputs
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     ceilings = None
     if args.ceiling:
-        from analysis.study.ceiling import study_ceilings
+        from tandem.analysis.study.ceiling import study_ceilings
 
         ceilings = study_ceilings(args.out, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")

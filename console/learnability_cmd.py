@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 HELP = "the lowest RMSE any learner of the 20-D features could reach on these sessions (a ceiling)"
 
@@ -60,9 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from chair_runtime.policy.learnability import MIN_FOLDS, n_fits
-    from chair_runtime.policy.training import learnability
-    from chair_runtime.recording import read_session
+    from tandem.chair_runtime.policy.learnability import MIN_FOLDS, n_fits
+    from tandem.chair_runtime.policy.training import learnability
+    from tandem.chair_runtime.recording import read_session
 
     if args.folds < MIN_FOLDS:
         raise InputError(f"--folds: must be at least {MIN_FOLDS}, got {args.folds}")

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 HELP = "ROS maps: write the ARTA lab, inspect a map, render a map to PNG"
 
@@ -81,7 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(default: MAP_world.yaml beside the map, when there is one)")
     render.set_defaults(func=run_render)
 
-    from map_tools.generator import KINDS
+    from tandem.map_tools.generator import KINDS
 
     generate = sub.add_parser(
         "generate",
@@ -107,8 +107,8 @@ def world_file_beside(map_yaml: Path) -> Path:
 
 
 def run_lab(args: argparse.Namespace) -> int:
-    from map_tools.ros_map import save_map
-    from map_tools.world import load_world
+    from tandem.map_tools.ros_map import save_map
+    from tandem.map_tools.world import load_world
 
     if not args.resolution > 0:
         raise InputError(f"--resolution must be > 0, got {args.resolution}")
@@ -133,7 +133,7 @@ def run_lab(args: argparse.Namespace) -> int:
 
 def map_summary(path: Path) -> dict:
     """The ``info`` fields of a map file."""
-    from map_tools.ros_map import load_map
+    from tandem.map_tools.ros_map import load_map
 
     grid = load_map(path)
     return {
@@ -163,9 +163,9 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from map_tools.render import render_map
-    from map_tools.ros_map import load_map
-    from map_tools.world import load_world
+    from tandem.map_tools.render import render_map
+    from tandem.map_tools.ros_map import load_map
+    from tandem.map_tools.world import load_world
 
     grid = load_map(args.map)
     beside = world_file_beside(args.map)
@@ -178,7 +178,7 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    from map_tools.generator import KINDS, generate_world, world_set, write_world
+    from tandem.map_tools.generator import KINDS, generate_world, world_set, write_world
 
     if args.seed < 0:
         raise InputError(f"--seed: must be >= 0, got {args.seed}")

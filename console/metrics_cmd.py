@@ -8,7 +8,7 @@ import json
 import math
 from pathlib import Path
 
-from common.errors import InputError, make_parent
+from tandem.common.errors import InputError, make_parent
 
 HELP = "per-lap metrics of session logs: lap time, proximity, jerk, forces, assistance, model RMSE"
 
@@ -81,14 +81,14 @@ def _cell(fmt: str, value: object) -> str:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table
-    from chair_runtime.policy.replay import replay_features
-    from chair_runtime.recording import read_session
+    from tandem.analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, laps_table
+    from tandem.chair_runtime.policy.replay import replay_features
+    from tandem.chair_runtime.recording import read_session
     logs = [read_session(path) for path in args.sessions]
     predictions: list[np.ndarray | None] = [None] * len(logs)
     if args.model is not None:
         try:
-            from chair_runtime.policy import load_model
+            from tandem.chair_runtime.policy import load_model
         except ImportError as exc:
             raise InputError(f"--model: the policy module is not available ({exc})") from None
         policy = load_model(args.model)

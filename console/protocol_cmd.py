@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chair_runtime.protocol import protocol_table
+    from tandem.chair_runtime.protocol import protocol_table
 
     rows = protocol_table()
     if args.json:
@@ -61,7 +61,7 @@ def render_table(rows: list[dict]) -> str:
 
 def render_markdown() -> str:
     """The protocol reference page; docs/protocol.md is exactly this text (a test keeps it so)."""
-    from chair_runtime.protocol import MAX_PAYLOAD_BYTES, PROTOCOL_VERSION, protocol_table
+    from tandem.chair_runtime.protocol import MAX_PAYLOAD_BYTES, PROTOCOL_VERSION, protocol_table
 
     rows = protocol_table()
     out = [

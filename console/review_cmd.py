@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from webui.review_app import export_html, open_review, serve_forever
+    from tandem.webui.review_app import export_html, open_review, serve_forever
 
     app = open_review(args.session, model=args.model, host=args.host, port=args.port)
     if args.export_html is not None:

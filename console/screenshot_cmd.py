@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InputError, make_parent
-from common.extras import require
+from tandem.common.errors import InputError, make_parent
+from tandem.common.extras import require
 
 HELP = "save a picture of the console (a session's review, or any URL) from headless chromium"
 DESCRIPTION = """\
@@ -171,7 +171,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
 def screenshot_session(session: str | Path, out: str | Path, *, model: str | Path | None = None,
                        width: int = 1280, height: int = 800, timeout_s: float = 60.0, toasts: bool = False) -> Path:
     """Serve the session's review on a free port, photograph it, stop the server."""
-    from webui.review_app import open_review
+    from tandem.webui.review_app import open_review
 
     port = free_port()
     app = open_review(session, model=model, port=port)

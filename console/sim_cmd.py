@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 HELP = "run a simulated session headless and record it as MCAP"
 DESCRIPTION = """\
@@ -91,7 +91,7 @@ def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "of
 
 
 def session_config(args: argparse.Namespace):
-    from chair_runtime.session import SessionConfig
+    from tandem.chair_runtime.session import SessionConfig
 
     if (args.map_yaml is None) != (args.path_csv is None):
         raise InputError("--map and --path go together: a ROS map needs a waypoint path to drive")
@@ -124,7 +124,7 @@ def session_config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from chair_runtime.session import run_session
+    from tandem.chair_runtime.session import run_session
     config = session_config(args)
     if args.out and Path(args.out).exists() and not args.force:
         raise InputError(f"{args.out} exists: pass --force to replace it")

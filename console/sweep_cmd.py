@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 HELP = "localisation sweep: AMCL over generated worlds × seeds × known and global start, and ROS maps"
 
@@ -98,7 +98,7 @@ def verdict(case: Case, loc: dict) -> tuple[bool, str]:
 
 
 def run_case(case: Case, max_lap_time_s: float) -> dict:
-    from chair_runtime.session import SessionConfig, run_session
+    from tandem.chair_runtime.session import SessionConfig, run_session
 
     config = SessionConfig(track="path", laps=1, assist="human", seed=case.seed, localise=case.start,
                            map_yaml=case.map_yaml, path_csv=case.path_csv, max_lap_time_s=max_lap_time_s)
@@ -110,7 +110,7 @@ def run_case(case: Case, max_lap_time_s: float) -> dict:
 
 
 def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
-    from map_tools.generator import generate_world, world_set, write_world
+    from tandem.map_tools.generator import generate_world, world_set, write_world
 
     starts = [s.strip() for s in args.start.split(",") if s.strip()]
     if not starts or any(s not in STARTS for s in starts):
@@ -156,7 +156,7 @@ def _markdown(rows: list[dict]) -> str:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from chair_runtime.files import atomic_write
+    from tandem.chair_runtime.files import atomic_write
 
     if args.jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {args.jobs}")

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.errors import InputError, make_parent
+from tandem.common.errors import InputError, make_parent
 
 HELP = "train the GP assistance policy on the assisted lap(s) of demonstration sessions"
 
@@ -86,8 +86,8 @@ def _progress(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model
-    from chair_runtime.policy.training import fit_from_recordings, write_model
+    from tandem.chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model
+    from tandem.chair_runtime.policy.training import fit_from_recordings, write_model
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")
     if args.every < 1:

@@ -30,10 +30,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 if TYPE_CHECKING:
-    from map_tools.grid import OccupancyGrid
+    from tandem.map_tools.grid import OccupancyGrid
 
 # OpenCV, scipy (through map_tools.grid) and the map writer are imported where they are used:
 # `tandem map` lists KINDS when any `tandem` command builds its parser, which must stay quick.
@@ -77,7 +77,7 @@ class _Canvas:
         """Occupied walls of ``thickness_m`` around the free space, wherever it meets the exterior."""
         import cv2
 
-        from map_tools.grid import FREE, OCCUPIED, UNKNOWN
+        from tandem.map_tools.grid import FREE, OCCUPIED, UNKNOWN
 
         free = self.cells == FREE
         k = max(1, int(round(thickness_m / RESOLUTION_M)))
@@ -85,7 +85,7 @@ class _Canvas:
         self.cells[grown & ~free & (self.cells == UNKNOWN)] = OCCUPIED
 
     def grid(self) -> OccupancyGrid:
-        from map_tools.grid import OccupancyGrid
+        from tandem.map_tools.grid import OccupancyGrid
 
         return OccupancyGrid(self.cells.copy(), RESOLUTION_M, origin=(-MARGIN_M, -MARGIN_M, 0.0))
 
@@ -180,7 +180,7 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
         raise InputError(f"world generator: seed must be an integer >= 0, got {seed!r}")
     import cv2
 
-    from map_tools.grid import FREE, OCCUPIED, UNKNOWN
+    from tandem.map_tools.grid import FREE, OCCUPIED, UNKNOWN
 
     rng = np.random.default_rng([int(seed), KINDS.index(kind)])
     w, h, rooms, blocks = _outline(rng, kind)
@@ -215,7 +215,7 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
 
 def write_world(world: GeneratedWorld, out_dir: str | Path) -> tuple[Path, Path]:
     """``DIR/NAME.yaml`` + ``NAME.pgm`` (map_server's trinary form) and ``DIR/NAME.csv`` (x,y)."""
-    from map_tools.ros_map import save_map
+    from tandem.map_tools.ros_map import save_map
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 UNKNOWN = -1
 FREE = 0

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InputError, make_parent
-from map_tools.grid import OccupancyGrid
-from map_tools.tracks import Track
-from map_tools.world import Box, World
+from tandem.common.errors import InputError, make_parent
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.tracks import Track
+from tandem.map_tools.world import Box, World
 
 TRACK_COLOURS = ("#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#e377c2")
 

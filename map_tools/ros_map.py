@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InputError, read_yaml_file
-from map_tools.grid import OccupancyGrid
+from tandem.common.errors import InputError, read_yaml_file
+from tandem.map_tools.grid import OccupancyGrid
 
 MODES = ("trinary", "scale", "raw")
 SAVE_FREE, SAVE_OCCUPIED, SAVE_UNKNOWN = 254, 0, 205

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InputError, read_text_file
+from tandem.common.errors import InputError, read_text_file
 
 DEFAULT_SPACING = 0.05
 

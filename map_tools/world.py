@@ -35,9 +35,9 @@ from typing import Any, Union
 import numpy as np
 import yaml
 
-from common.errors import InputError, read_yaml_file
-from map_tools.grid import FREE, OCCUPIED, OccupancyGrid
-from map_tools.tracks import Track, figure8_vertices, rectangle_vertices
+from tandem.common.errors import InputError, read_yaml_file
+from tandem.map_tools.grid import FREE, OCCUPIED, OccupancyGrid
+from tandem.map_tools.tracks import Track, figure8_vertices, rectangle_vertices
 
 BUILTIN_WORLDS = {"lab": "arta_lab", "arta_lab": "arta_lab"}
 
@@ -354,7 +354,7 @@ class World:
 def builtin_world_path(name: str) -> Path:
     """Path of a built-in world (``lab`` / ``arta_lab``) shipped as package data."""
     stem = BUILTIN_WORLDS[name]
-    return Path(str(resources.files("map_tools") / "worlds" / f"{stem}.yaml"))
+    return Path(str(resources.files("tandem.map_tools") / "worlds" / f"{stem}.yaml"))
 
 
 def load_world(name_or_path: str | Path) -> World:

@@ -12,9 +12,9 @@ from typing import Any, TypeVar
 
 import pytest
 
-from chair_runtime import protocol as p
-from chair_runtime.transport import ConsoleLink
-from console.screenshot_cmd import CHROMIUM_ARGS
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.transport import ConsoleLink
+from tandem.console.screenshot_cmd import CHROMIUM_ARGS
 
 CHROMIUM = Path("/usr/bin/chromium")
 Test = TypeVar("Test", bound=Callable[..., Any])

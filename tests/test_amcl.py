@@ -6,21 +6,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.localisation.amcl import (
+from tandem.chair_runtime.localisation.amcl import (
     Amcl,
     AmclParams,
     cluster_labels,
     kld_sample_limit,
     low_variance_resample,
 )
-from chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive, wrap_angle
-from chair_runtime.localisation.scan_matcher import between, compose
-from chair_runtime.localisation.sensor_model import LikelihoodField
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.raycast import march_rays
-from common.errors import InputError
-from console.benchmarks.localisation import per_particle_likelihood
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive, wrap_angle
+from tandem.chair_runtime.localisation.scan_matcher import between, compose
+from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.localisation import per_particle_likelihood
+from tandem.map_tools.grid import OccupancyGrid
 
 RES = 0.05
 N_BEAMS = 360
@@ -216,8 +216,8 @@ def test_a_cloud_wholly_inside_the_solid_is_replaced_by_free_space_poses() -> No
 
 
 def test_health_is_lost_converged_or_uncertain_by_the_scan_and_the_clusters() -> None:
-    from chair_runtime.localisation.amcl import localisation_health
-    from chair_runtime.modes import LocalisationHealth as H
+    from tandem.chair_runtime.localisation.amcl import localisation_health
+    from tandem.chair_runtime.modes import LocalisationHealth as H
 
     grid = room()
     truth = np.array([1.2, 2.0, 0.7])

@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from console.benchmarks import BENCH_MODULES
+from tandem.console.benchmarks import BENCH_MODULES
 
 
 @pytest.mark.slow
 def test_bench_quick_json_has_a_measured_peer_for_every_entry() -> None:
     """Every topic but the fault trials (tests/test_faults.py runs their rig and their entries)."""
-    out = subprocess.run([sys.executable, "-m", "console", "bench", "--quick", "--json", "--skip", "faults"],
+    out = subprocess.run([sys.executable, "-m", "tandem.console", "bench", "--quick", "--json", "--skip", "faults"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     entries = json.loads(out.stdout)  # stdout is the JSON alone (no viser banner): pipeable to jq

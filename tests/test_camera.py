@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from chair_runtime.sim.camera import FrontCamera
-from common.errors import InputError
-from console.benchmarks.camera import demo_world
-from map_tools.grid import OCCUPIED, OccupancyGrid
+from tandem.chair_runtime.sim.camera import FrontCamera
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.camera import demo_world
+from tandem.map_tools.grid import OCCUPIED, OccupancyGrid
 
 RES = 0.05
 MOUNT = (0.5, 0.0, 1.1)
@@ -203,8 +203,8 @@ def test_the_live_camera_renders_in_a_process_of_its_own_the_same_frame() -> Non
     the same JPEG as rendering here, the process gone once closed, a dead renderer an error."""
     import multiprocessing as mp
 
-    from chair_runtime.session import SessionConfig, load_setting
-    from chair_runtime.sim.lab import SimChairIO, session_rngs
+    from tandem.chair_runtime.session import SessionConfig, load_setting
+    from tandem.chair_runtime.sim.lab import SimChairIO, session_rngs
 
     lab = SimChairIO(load_setting(SessionConfig()), chair=SessionConfig().chair, rngs=session_rngs(0, 1), camera=True)
     view = lab.camera_view()

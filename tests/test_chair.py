@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.footprint import ChairParams, footprint_clearance
-from chair_runtime.sim.chair import SimulatedChair, integrate_arc
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
+from tandem.chair_runtime.sim.chair import SimulatedChair, integrate_arc
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 RES = 0.05
 QUIET = dict(wheel_noise=0.0, imu_noise=0.0, imu_bias=0.0)

@@ -7,12 +7,12 @@ import sys
 
 import pytest
 
-from console import __version__
-from console.cli import COMMAND_MODULES, build_parser
+from tandem.console import __version__
+from tandem.console.cli import COMMAND_MODULES, build_parser
 
 
 def test_version_prints_and_exits_zero() -> None:
-    out = subprocess.run([sys.executable, "-m", "console", "--version"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "tandem.console", "--version"], capture_output=True, text=True)
     assert out.returncode == 0
     assert out.stdout.strip() == f"tandem {__version__}"
 
@@ -26,9 +26,9 @@ def test_help_lists_every_subcommand() -> None:
 
 
 def test_nip_damping_reaches_the_runtime_config_and_a_bad_value_is_refused() -> None:
-    from common.errors import InputError
-    from console.chair_cmd import runtime_config
-    from console.cli import build_parser
+    from tandem.common.errors import InputError
+    from tandem.console.chair_cmd import runtime_config
+    from tandem.console.cli import build_parser
 
     parser = build_parser()
     assert runtime_config(parser.parse_args(["chair", "--sim", "--nip-damping", "5"])).negotiation.kd_no == 5.0
@@ -38,7 +38,7 @@ def test_nip_damping_reaches_the_runtime_config_and_a_bad_value_is_refused() -> 
 
 
 def test_demo_and_chair_take_the_world_and_track_of_tandem_sim() -> None:
-    from console.chair_cmd import runtime_config
+    from tandem.console.chair_cmd import runtime_config
 
     parser = build_parser()
     for argv in (["demo"], ["chair", "--sim"]):
@@ -49,8 +49,8 @@ def test_demo_and_chair_take_the_world_and_track_of_tandem_sim() -> None:
 
 
 def test_the_safety_layer_is_on_for_a_chair_someone_sits_in_and_off_where_the_study_is_rerun() -> None:
-    from console.chair_cmd import runtime_config
-    from console.sim_cmd import session_config
+    from tandem.console.chair_cmd import runtime_config
+    from tandem.console.sim_cmd import session_config
 
     parser = build_parser()
     for argv in (["demo"], ["chair", "--sim"]):
@@ -68,15 +68,15 @@ def test_the_safety_layer_is_on_for_a_chair_someone_sits_in_and_off_where_the_st
     (["chair", "--sim", "--track", "nope"], "no track 'nope'"),
 ])
 def test_a_bad_world_or_track_is_a_one_line_error(argv: list[str], message: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "console", *argv, "--no-camera", "--duration", "1"],
+    out = subprocess.run([sys.executable, "-m", "tandem.console", *argv, "--no-camera", "--duration", "1"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and message in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
 
 
 def test_user_sender_binds_the_network_user_and_needs_it() -> None:
-    from common.errors import InputError
-    from console.chair_cmd import runtime_config
+    from tandem.common.errors import InputError
+    from tandem.console.chair_cmd import runtime_config
 
     parser = build_parser()
     config = runtime_config(parser.parse_args(["chair", "--sim", "--user-input", "network", "--user-sender", "rig"]))

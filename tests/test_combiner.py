@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.localisation.combiner import ARTA_RANGE_NOISE, SAME_SURFACE_SIGMAS, LaserCombiner, pose_at
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.chair import integrate_arc
-from chair_runtime.sim.lasers import ARTA_RIG
-from chair_runtime.sim.raycast import march_rays
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.combiner import ARTA_RANGE_NOISE, SAME_SURFACE_SIGMAS, LaserCombiner, pose_at
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.chair import integrate_arc
+from tandem.chair_runtime.sim.lasers import ARTA_RIG
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 RES = 0.05
 

@@ -12,16 +12,16 @@ import pytest
 import viser
 from websockets.sync.client import connect
 
-from analysis.density import DensityGeometry, assistance_density
-from chair_runtime.protocol import ChairState, LapEvent
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import TransportConfig, free_tcp_port
-from console.benchmarks.runtime import joystick_latency, zenoh_put_latency
-from map_tools.grid import OccupancyGrid
+from tandem.analysis.density import DensityGeometry, assistance_density
+from tandem.chair_runtime.protocol import ChairState, LapEvent
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
+from tandem.console.benchmarks.runtime import joystick_latency, zenoh_put_latency
+from tandem.map_tools.grid import OccupancyGrid
 from tests.helpers import launch_chromium, needs_chromium
-from webui.console_app import ConsoleApp
-from webui.panels import CommandHistory, LiveDensity, Level, driver_text, hip_from_pad, laps_markdown, pad_from_hip
+from tandem.webui.console_app import ConsoleApp
+from tandem.webui.panels import CommandHistory, LiveDensity, Level, driver_text, hip_from_pad, laps_markdown, pad_from_hip
 
 CHAIR = f"con-{os.getpid()}"  # unique: other test runs on this machine use their own chairs
 ARTIFACT = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots" / "console.png"
@@ -96,8 +96,8 @@ def _state(t: float, hip1=(0.0, 0.0), hip2=(0.0, 0.0), nip=(0.0, 0.0)) -> ChairS
 
 
 def test_the_driver_says_who_drives_hip2_and_the_safety_layer_what_it_does() -> None:
-    from chair_runtime.protocol import ChairHealth
-    from webui.panels import safety_layer_status
+    from tandem.chair_runtime.protocol import ChairHealth
+    from tandem.webui.panels import safety_layer_status
 
     def state_of(source: str, *, released=False, controller="", layer=False, scale=1.0) -> ChairState:
         health = ChairHealth(assistant_released=released, controller=controller)
@@ -121,9 +121,9 @@ def test_the_driver_says_who_drives_hip2_and_the_safety_layer_what_it_does() -> 
 
 
 def test_the_status_block_puts_the_driver_first_and_makes_warnings_stand_out() -> None:
-    from chair_runtime.protocol import ChairHealth
-    from webui.panels import status_html, status_view
-    from webui.plots import HUMAN_COLOUR, USER_COLOUR
+    from tandem.chair_runtime.protocol import ChairHealth
+    from tandem.webui.panels import status_html, status_view
+    from tandem.webui.plots import HUMAN_COLOUR, USER_COLOUR
 
     calm = _state(3.0).model_copy(update=dict(hip2_source="remote", health=ChairHealth(controller="ot1")))
     view = status_view(calm, connected=True, rejected=0, state_rate_hz=20.0, controller_is_me=True)
@@ -150,8 +150,8 @@ def test_the_status_block_puts_the_driver_first_and_makes_warnings_stand_out() -
 
 
 def test_the_localisation_row_says_how_far_to_trust_the_pose() -> None:
-    from chair_runtime.protocol import ChairHealth
-    from webui.panels import localisation_status
+    from tandem.chair_runtime.protocol import ChairHealth
+    from tandem.webui.panels import localisation_status
 
     def row(health: str, explained: float = 0.9, cov: float = 0.01) -> tuple[str, Level]:
         state = _state(0.0).model_copy(update=dict(
@@ -261,8 +261,8 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
     """Load the page, see map, pose and scan drawn and framed, drag the pad's forward arrow with the mouse."""
     from playwright.sync_api import sync_playwright
 
-    from webui.panels import chair_title
-    from webui.scene import PANEL_PX, map_bounds
+    from tandem.webui.panels import chair_title
+    from tandem.webui.scene import PANEL_PX, map_bounds
 
     chair, app = system
     assert "ot1" in app.take_over()
@@ -320,7 +320,7 @@ def test_a_drag_on_the_pad_in_chromium_reaches_the_chair(system: tuple[ChairRunt
 
 def test_the_chair_dropdown_lists_the_one_chair_and_switching_to_it_changes_nothing(
         system: tuple[ChairRuntime, ConsoleApp]) -> None:
-    from webui.panels import chair_header
+    from tandem.webui.panels import chair_header
 
     _, app = system
     assert _until(lambda: CHAIR in app.chair_panel.dropdown.options)

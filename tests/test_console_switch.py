@@ -15,14 +15,14 @@ from contextlib import ExitStack
 import numpy as np
 import pytest
 
-from chair_runtime import protocol as p
-from chair_runtime.fleet import RouterConfig, open_router
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import TransportConfig, free_tcp_port
-from console.console_cmd import pick_chair
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.fleet import RouterConfig, open_router
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
+from tandem.console.console_cmd import pick_chair
 from tests.helpers import launch_chromium, needs_chromium, until
-from webui.console_app import ConsoleApp
+from tandem.webui.console_app import ConsoleApp
 
 TAG = os.getpid()
 A, B = f"sw-a-{TAG}", f"sw-b-{TAG}"

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from chair_runtime.protocol import ChairSample, HapticsSample, SessionInfo
-from chair_runtime.recording import (
+from tandem.chair_runtime.protocol import ChairSample, HapticsSample, SessionInfo
+from tandem.chair_runtime.recording import (
     CHUNK_SECONDS,
     TOPIC_CHAIR,
     TOPIC_HAPTICS,
@@ -31,9 +31,9 @@ from chair_runtime.recording import (
     SessionWriter,
     read_session,
 )
-from chair_runtime.scan import LaserScan
-from console.cli import main
-from common.errors import InputError
+from tandem.chair_runtime.scan import LaserScan
+from tandem.console.cli import main
+from tandem.common.errors import InputError
 from tests.helpers import sigint_as_at_a_terminal
 from tests.test_train_cli import tiny_session
 
@@ -104,7 +104,7 @@ def test_a_process_that_dies_without_closing_leaves_a_readable_partial(tmp_path:
     script = textwrap.dedent(f"""
         import os
         from pathlib import Path
-        from chair_runtime.recording import SessionWriter
+        from tandem.chair_runtime.recording import SessionWriter
         from tests.test_crash_logs import INFO, TICK_S, _write_tick
         log = SessionWriter(Path({str(tmp_path / "s.mcap")!r}), INFO)
         for i in range(1, round({written_s} / TICK_S) + 1):
@@ -179,10 +179,10 @@ def test_a_killed_runs_partial_is_never_reused(tmp_path: Path) -> None:
 
 
 def test_a_chair_recording_whose_name_is_taken_gets_a_new_one(tmp_path: Path, monkeypatch) -> None:
-    from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-    from chair_runtime.runtime import time as runtime_time
-    from chair_runtime.session import SessionConfig
-    from chair_runtime.transport import TransportConfig, free_tcp_port
+    from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+    from tandem.chair_runtime.runtime import time as runtime_time
+    from tandem.chair_runtime.session import SessionConfig
+    from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
 
     monkeypatch.setattr(runtime_time, "strftime", lambda fmt: "20260101-000000")
     taken = tmp_path / "demo-20260101-000000.mcap"
@@ -203,7 +203,7 @@ def test_a_chair_recording_whose_name_is_taken_gets_a_new_one(tmp_path: Path, mo
 # ------------------------------------------------------------------------------------------
 def _sim(out: Path, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
-    return subprocess.Popen([PYTHON, "-m", "console.cli", "sim", "--laps", "3", "--no-progress", "--out", str(out),
+    return subprocess.Popen([PYTHON, "-m", "tandem.console.cli", "sim", "--laps", "3", "--no-progress", "--out", str(out),
                              *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True, preexec_fn=sigint_as_at_a_terminal)
 
@@ -332,13 +332,13 @@ def test_every_output_file_goes_into_a_missing_folder(tmp_path: Path, capsys) ->
 def test_sigterm_stops_the_chair_in_order_and_finishes_its_recording(tmp_path: Path) -> None:
     """`tandem chair --sim` recording on a console's request, then SIGTERM (systemctl stop): the
     recording is a finished log under its own name, no partial left."""
-    from chair_runtime import protocol as p
-    from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+    from tandem.chair_runtime import protocol as p
+    from tandem.chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
     from tests.helpers import ask
 
     port, chair_id = free_tcp_port(), f"crash-{os.getpid()}"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
-    proc = subprocess.Popen([PYTHON, "-m", "console.cli", "chair", "--sim", "--no-camera", "--chair-id", chair_id,
+    proc = subprocess.Popen([PYTHON, "-m", "tandem.console.cli", "chair", "--sim", "--no-camera", "--chair-id", chair_id,
                              "--listen", f"tcp/127.0.0.1:{port}", "--recordings", str(tmp_path), "--duration", "300"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
     try:

@@ -19,15 +19,15 @@ from dataclasses import dataclass, field
 import pytest
 from evdev import AbsInfo, InputEvent, ecodes
 
-from chair_runtime import protocol as p
-from chair_runtime.devices import DeviceRig, EvdevSpec, DeviceMatch, ReleasedAtCentre, open_evdev_devices, open_gamepad
-from chair_runtime.runtime import RuntimeConfig
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, Latest
-from common.errors import InputError
-from console.cli import main
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.devices import DeviceRig, EvdevSpec, DeviceMatch, ReleasedAtCentre, open_evdev_devices, open_gamepad
+from tandem.chair_runtime.runtime import RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import ConsoleLink, Latest
+from tandem.common.errors import InputError
+from tandem.console.cli import main
 from tests.helpers import EvdevInfo, until
-from webui.live_sim import demo_chair
+from tandem.webui.live_sim import demo_chair
 
 CHAIR = f"demo-dev-{os.getpid()}"
 PAD_NAME = f"Tandem test pad {os.getpid()}"  # unique: never a real gamepad on a developer's machine
@@ -258,7 +258,7 @@ def test_unreadable_nodes_are_named_with_the_fix():
 
 
 def test_a_network_assistant_in_the_device_file_is_taken_over_for_by_sender(tmp_path):
-    from chair_runtime.devices import load_device_file
+    from tandem.chair_runtime.devices import load_device_file
 
     f = tmp_path / "rig.yaml"
     f.write_text("devices:\n  assistant: {kind: network, sender: falcon-1}\n")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from chair_runtime.transport import free_tcp_port
+from tandem.chair_runtime.transport import free_tcp_port
 from tests.helpers import launch_chromium, needs_chromium, sigint_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parents[1]
@@ -98,7 +98,7 @@ def test_the_lap_panel_counts_the_laps_driven_in_tandem_demo(tmp_path: Path) -> 
     world.write_text(SMALL_WORLD, encoding="utf-8")
     port = free_tcp_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "console.cli", "demo", "--world", str(world), "--track", "loop",
+        [sys.executable, "-m", "tandem.console.cli", "demo", "--world", str(world), "--track", "loop",
          "--port", str(port), "--no-camera", "--duration", "600"],
         cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         preexec_fn=sigint_as_at_a_terminal)

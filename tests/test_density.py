@@ -9,15 +9,15 @@ import matplotlib
 import numpy as np
 import pytest
 
-from analysis.density import (
+from tandem.analysis.density import (
     DensityGeometry,
     assistance_density,
     density_rgba,
     density_similarity,
     render_density_figure,
 )
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 
 def lab_grid(origin: tuple[float, float, float] = (-1.0, -0.5, 0.0)) -> OccupancyGrid:

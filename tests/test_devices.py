@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from evdev import AbsInfo, InputEvent, ecodes
 
-from chair_runtime import protocol as p
-from chair_runtime.devices import (
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.devices import (
     AxisMap,
     BrowserPad,
     DeviceIdentity,
@@ -32,8 +32,8 @@ from chair_runtime.devices import (
     normalise_axis,
     open_evdev_devices,
 )
-from chair_runtime.transport import ChairLink, ConsoleLink, Inbox, TransportConfig, free_tcp_port
-from common.errors import InputError
+from tandem.chair_runtime.transport import ChairLink, ConsoleLink, Inbox, TransportConfig, free_tcp_port
+from tandem.common.errors import InputError
 from tests.helpers import EvdevInfo, until as _until
 
 CHAIR = f"dev-{os.getpid()}"
@@ -317,8 +317,8 @@ def test_publisher_sends_the_device_as_its_role_and_feeds_force_back(links):
 
 def test_a_gamepad_drives_a_running_chair_as_the_user(tmp_path):
     """The recorded gamepad → HipPublisher → Zenoh → ChairRuntime(user_input="network")."""
-    from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-    from chair_runtime.session import SessionConfig
+    from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+    from tandem.chair_runtime.session import SessionConfig
 
     port = free_tcp_port()
     dev = EvdevHip(FakePad("usb-1/input0"), EvdevMapping(deadzone=0.0))

@@ -16,9 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.study import analysis as A
-from analysis.study.design import GROUPS, ORDERS
-from analysis.study.protocol import (
+from tandem.analysis.study import analysis as A
+from tandem.analysis.study.design import GROUPS, ORDERS
+from tandem.analysis.study.protocol import (
     DONE_FILE,
     SubjectPlan,
     plan_study,
@@ -26,8 +26,8 @@ from analysis.study.protocol import (
     subject_dir,
     write_json_atomic,
 )
-from common.errors import InputError
-from console.cli import main
+from tandem.common.errors import InputError
+from tandem.console.cli import main
 
 
 # ------------------------------------------------------------------------------------------

@@ -6,9 +6,9 @@ import importlib.util
 
 import pytest
 
-from common import extras
-from common.errors import InputError
-from console.screenshot_cmd import take_screenshot
+from tandem.common import extras
+from tandem.common.errors import InputError
+from tandem.console.screenshot_cmd import take_screenshot
 
 
 def hide(monkeypatch: pytest.MonkeyPatch, *names: str) -> None:
@@ -36,7 +36,7 @@ def test_screenshot_without_playwright_says_which_extra_and_chromium(monkeypatch
 
 
 def test_experiment_without_statsmodels_says_which_extra(monkeypatch: pytest.MonkeyPatch, tmp_path, capsys) -> None:
-    from console.cli import main
+    from tandem.console.cli import main
 
     hide(monkeypatch, "statsmodels")
     assert main(["experiment", "--subjects", "2", "--out", str(tmp_path / "study")]) == 2

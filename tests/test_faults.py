@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from console.benchmarks.faults import measure, results
+from tandem.console.benchmarks.faults import measure, results
 
 pytestmark = pytest.mark.slow  # and real-time: listed in conftest.REALTIME_FILES
 

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.footprint import ChairParams, footprint_clearance
-from common.errors import InputError
-from console.cli import main
-from map_tools.generator import KINDS, PATH_CLEARANCE_M, generate_world, world_set, write_world
-from map_tools.grid import OCCUPIED, UNKNOWN
-from map_tools.ros_map import load_map
-from map_tools.tracks import Track
+from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
+from tandem.common.errors import InputError
+from tandem.console.cli import main
+from tandem.map_tools.generator import KINDS, PATH_CLEARANCE_M, generate_world, world_set, write_world
+from tandem.map_tools.grid import OCCUPIED, UNKNOWN
+from tandem.map_tools.ros_map import load_map
+from tandem.map_tools.tracks import Track
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -65,7 +65,7 @@ def test_the_sweep_localises_on_generated_worlds_and_judges_each_run(tmp_path: P
     figures applied to each run's summary; the worlds stay on disk for replay with tandem sim."""
     import json
 
-    from console.sweep_cmd import Case, verdict
+    from tandem.console.sweep_cmd import Case, verdict
 
     code = main(["sweep", "--worlds", "2", "--seeds", "1", "--start", "known", "--max-lap-time", "25",
                  "--out", str(tmp_path), "--no-progress"])

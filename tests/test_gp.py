@@ -11,9 +11,9 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-from chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
-from common.errors import InputError
-from console.benchmarks.gp import synthetic_demonstration
+from tandem.chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.gp import synthetic_demonstration
 
 
 

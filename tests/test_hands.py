@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.hands import (
+from tandem.chair_runtime.hands import (
     HIP1,
     HIP2,
     NIP,
@@ -14,9 +14,9 @@ from chair_runtime.hands import (
     DeviceParams,
     HandParams,
 )
-from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import FiniteDifference, NegotiationParams, coupling_forces
-from common.errors import InputError
+from tandem.chair_runtime.modes import AssistSource, Feedback
+from tandem.chair_runtime.negotiation import FiniteDifference, NegotiationParams, coupling_forces
+from tandem.common.errors import InputError
 
 H, NH = Feedback.HAPTIC, Feedback.NONE
 FIELDS = ("nip", "nip_vel", "hip1", "hip1_vel", "hip2", "hip2_vel", "f_h1n", "f_h2n", "f_on", "f_d1", "f_d2")

@@ -18,20 +18,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.hands import CoupledHaptics, HandParams
-from chair_runtime.haptic_process import (
+from tandem.chair_runtime.hands import CoupledHaptics, HandParams
+from tandem.chair_runtime.haptic_process import (
     STATE_FIELDS,
     HapticChannel,
     HapticLoop,
     HapticProcess,
     SeqlockBlock,
 )
-from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.negotiation import NegotiationParams, velocity_command
-from chair_runtime.periodic import PeriodStats
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import TransportConfig, free_tcp_port
+from tandem.chair_runtime.modes import AssistSource, Feedback
+from tandem.chair_runtime.negotiation import NegotiationParams, velocity_command
+from tandem.chair_runtime.periodic import PeriodStats
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
 
 USER, HELPER = HandParams(stiffness=40.0, damping=3.5), HandParams.weak()
 
@@ -270,9 +270,9 @@ def test_the_process_stops_with_the_runtime(tmp_path: Path) -> None:
 def test_the_process_exits_when_its_parent_is_killed() -> None:
     script = (
         "import os, signal, sys\n"
-        "from chair_runtime.hands import HandParams\n"
-        "from chair_runtime.modes import AssistSource\n"
-        "from chair_runtime.haptic_process import HapticProcess\n"
+        "from tandem.chair_runtime.hands import HandParams\n"
+        "from tandem.chair_runtime.modes import AssistSource\n"
+        "from tandem.chair_runtime.haptic_process import HapticProcess\n"
         "h = HapticProcess(user=HandParams(), assistant_hand=HandParams(), mode=AssistSource.HUMAN)\n"
         "h.start()\n"
         "print(h.pid, flush=True)\n"

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.control import AssistantIntent, ControlStep, Supervision, assistant_grip, hip2_inputs, plan_mode
-from chair_runtime.modes import AssistSource, Hip2Source
-from chair_runtime.policy import load_model
-from chair_runtime.policy.features import FeatureOptions
-from chair_runtime.policy.training import demonstration, intervention_samples
-from chair_runtime.recording import read_session
-from chair_runtime.session import SessionConfig, run_session
-from common.errors import InputError
+from tandem.chair_runtime.control import AssistantIntent, ControlStep, Supervision, assistant_grip, hip2_inputs, plan_mode
+from tandem.chair_runtime.modes import AssistSource, Hip2Source
+from tandem.chair_runtime.policy import load_model
+from tandem.chair_runtime.policy.features import FeatureOptions
+from tandem.chair_runtime.policy.training import demonstration, intervention_samples
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.common.errors import InputError
 from tests.test_train_cli import tandem, tiny_session
 
 

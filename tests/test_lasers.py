@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.sim.lasers import (
+from tandem.chair_runtime.sim.lasers import (
     ARTA_RIG,
     LMS200_1DEG,
     LMS200_HALF_DEG,
@@ -16,7 +16,7 @@ from chair_runtime.sim.lasers import (
     LaserSpec,
     SimulatedLaser,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 from tests.test_raycast import box_ranges, box_room
 
 

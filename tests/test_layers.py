@@ -23,6 +23,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS: tuple[str, ...] = ("common", "map_tools", "chair_runtime", "analysis", "webui", "console")
 ALLOWED_CYCLES: frozenset[frozenset[str]] = frozenset()  # none: keep it so
+PREFIX = "tandem."
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class Edge:
 # ------------------------------------------------------------------------------------------
 # The checker
 # ------------------------------------------------------------------------------------------
-def project_modules(root: Path = ROOT, packages: Iterable[str] = LAYERS) -> dict[str, Path]:
+def project_modules(root: Path = ROOT, packages: Iterable[str] = LAYERS, prefix: str = PREFIX) -> dict[str, Path]:
     """Every module of ``packages`` by dotted name (a package by its own name) → its source file."""
     modules: dict[str, Path] = {}
 
@@ -50,8 +51,8 @@ def project_modules(root: Path = ROOT, packages: Iterable[str] = LAYERS) -> dict
             else:
                 modules[f"{name}.{info.name}"] = directory / f"{info.name}.py"
 
-    for package in packages:
-        walk(package, root / package)
+    for package in packages:  # installed as tandem.<package> (tandem/__init__.py)
+        walk(f"{prefix}{package}", root / package)
     return modules
 
 
@@ -98,7 +99,11 @@ def import_edges(modules: Mapping[str, Path]) -> list[Edge]:
 def upward_imports(edges: Iterable[Edge], layers: Iterable[str] = LAYERS) -> list[Edge]:
     """Imports from a lower layer's module of a higher layer's module."""
     rank = {package: i for i, package in enumerate(layers)}
-    return [e for e in edges if rank[e.source.split(".")[0]] < rank[e.target.split(".")[0]]]
+    return [e for e in edges if rank[_layer(e.source)] < rank[_layer(e.target)]]
+
+
+def _layer(module: str) -> str:
+    return module.removeprefix(PREFIX).split(".")[0]
 
 
 def cycles(edges: Iterable[Edge], *, with_local: bool) -> list[list[str]]:
@@ -176,8 +181,8 @@ EDGES = import_edges(MODULES)
 
 
 def test_every_package_is_walked() -> None:
-    assert {m.split(".")[0] for m in MODULES} == set(LAYERS)
-    assert "analysis.study.protocol" in MODULES and "chair_runtime.policy.training" in MODULES
+    assert {_layer(m) for m in MODULES} == set(LAYERS)
+    assert "tandem.analysis.study.protocol" in MODULES and "tandem.chair_runtime.policy.training" in MODULES
 
 
 def test_imports_point_down() -> None:
@@ -238,7 +243,7 @@ def synthetic(tmp_path: Path) -> dict[str, Path]:
     for name, text in files.items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
-    return project_modules(tmp_path, ("low", "high"))
+    return project_modules(tmp_path, ("low", "high"), prefix="")
 
 
 def test_the_checker_finds_a_cycle_and_an_upward_import(synthetic: dict[str, Path], tmp_path: Path) -> None:

@@ -10,9 +10,9 @@ import pytest
 from sklearn.linear_model import LinearRegression
 from sklearn.model_selection import PredefinedSplit, cross_val_predict
 
-from chair_runtime.policy.learnability import assess_learnability, block_folds, cross_validated_rmse, n_fits
-from common.errors import InputError
-from console.cli import main
+from tandem.chair_runtime.policy.learnability import assess_learnability, block_folds, cross_validated_rmse, n_fits
+from tandem.common.errors import InputError
+from tandem.console.cli import main
 from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
 
 

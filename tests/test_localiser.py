@@ -8,10 +8,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from chair_runtime.localisation.localiser import MAX_DISPLAY_PARTICLES, Localiser, LocaliserParams, invert
-from chair_runtime.localisation.motion_model import wrap_angle
-from chair_runtime.localisation.scan_matcher import between, compose
-from common.errors import InputError
+from tandem.chair_runtime.localisation.localiser import MAX_DISPLAY_PARTICLES, Localiser, LocaliserParams, invert
+from tandem.chair_runtime.localisation.motion_model import wrap_angle
+from tandem.chair_runtime.localisation.scan_matcher import between, compose
+from tandem.common.errors import InputError
 from tests.test_amcl import loop, pose_error, room, simulate
 
 GRID = room()

@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.control import PHYSICS_DT
-from chair_runtime.modes import AssistSource, Feedback
-from chair_runtime.policy.features import FeatureOptions
-from chair_runtime.policy.training import demonstration, train_policy
-from chair_runtime.recording import SessionLog, read_session
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.session import SessionConfig, run_session
-from chair_runtime.transport import TransportConfig, free_tcp_port
+from tandem.chair_runtime.control import PHYSICS_DT
+from tandem.chair_runtime.modes import AssistSource, Feedback
+from tandem.chair_runtime.policy.features import FeatureOptions
+from tandem.chair_runtime.policy.training import demonstration, train_policy
+from tandem.chair_runtime.recording import SessionLog, read_session
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
 
 HAPTICS = ("t", "hip1", "hip2", "nip", "nip_vel", "f_h1n", "f_h2n", "command", "user_intent", "assistant_intent",
            "limit_scale", "hip2_source")
@@ -117,8 +117,8 @@ def test_lockstep_equivalence_holds_with_the_safety_layer_acting(tmp_path: Path)
 def test_the_initial_pose_service_moves_a_running_localiser(tmp_path: Path) -> None:
     """The state said ``localised: true`` while ``initial_pose`` always refused ("no localiser
     running"). A console's pose estimate now reaches AMCL through the chair loop."""
-    from chair_runtime import protocol as p
-    from chair_runtime.transport import ConsoleLink
+    from tandem.chair_runtime import protocol as p
+    from tandem.chair_runtime.transport import ConsoleLink
     from tests.helpers import ask
 
     clock = ManualClock()

@@ -14,12 +14,12 @@ from contextlib import ExitStack
 import numpy as np
 import pytest
 
-from chair_runtime import protocol as p
-from chair_runtime.fleet import RouterConfig, discover_chairs, open_router
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
-from common.errors import InputError
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.fleet import RouterConfig, discover_chairs, open_router
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
+from tandem.common.errors import InputError
 from tests.helpers import until as _until, ask as _ask
 
 TAG = os.getpid()

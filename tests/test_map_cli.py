@@ -11,15 +11,15 @@ import cv2
 import numpy as np
 import pytest
 
-from map_tools.ros_map import load_map
-from map_tools.world import World, load_world
+from tandem.map_tools.ros_map import load_map
+from tandem.map_tools.world import World, load_world
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def tandem(*args: str | Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "console", "map", *map(str, args)], capture_output=True, text=True, cwd=REPO_ROOT
+        [sys.executable, "-m", "tandem.console", "map", *map(str, args)], capture_output=True, text=True, cwd=REPO_ROOT
     )
 
 

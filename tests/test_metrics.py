@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from analysis.metrics import (
+from tandem.analysis.metrics import (
     LAPS_TABLE_COLUMNS,
     SessionSignals,
     jerk_cost,
@@ -18,12 +18,12 @@ from analysis.metrics import (
     laps_table,
     session_metrics,
 )
-from chair_runtime.policy.features import FeatureOptions, extract_features
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
-from chair_runtime.recording import TOPIC_CHAIR, TOPIC_HAPTICS, TOPIC_LAPS, TOPIC_SCAN, SessionWriter, read_session
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.policy.features import FeatureOptions, extract_features
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
+from tandem.chair_runtime.recording import TOPIC_CHAIR, TOPIC_HAPTICS, TOPIC_LAPS, TOPIC_SCAN, SessionWriter, read_session
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 FS = 20.0
 INFO = SessionInfo(

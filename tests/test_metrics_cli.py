@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, session_metrics
-from chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy, save_model
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.recording import read_session
+from tandem.analysis.metrics import LAPS_TABLE_COLUMNS, METRIC_KEYS, session_metrics
+from tandem.chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy, save_model
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.recording import read_session
 from tests.test_metrics import noisy_session
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +22,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 def tandem(*args: str | Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "console", "metrics", *map(str, args)], capture_output=True, text=True, cwd=REPO_ROOT
+        [sys.executable, "-m", "tandem.console", "metrics", *map(str, args)], capture_output=True, text=True, cwd=REPO_ROOT
     )
 
 

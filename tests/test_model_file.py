@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import chair_runtime.policy.model_file as model_file
-from chair_runtime.policy.features import FeatureOptions
-from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.policy.model_file import REQUIRED_KEYS, checksum, load_model, policy_arrays, save_model, write_arrays
-from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
-from common.errors import InputError
-from console.benchmarks.gp import synthetic_demonstration
+import tandem.chair_runtime.policy.model_file as model_file
+from tandem.chair_runtime.policy.features import FeatureOptions
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.policy.model_file import REQUIRED_KEYS, checksum, load_model, policy_arrays, save_model, write_arrays
+from tandem.chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.gp import synthetic_demonstration
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +177,7 @@ def test_a_model_with_a_valid_checksum_is_still_checked_for_meaning(policy: Assi
 
 
 def test_an_insane_model_is_a_one_line_cli_error(policy: AssistancePolicy, tmp_path: Path, capsys) -> None:
-    from console.cli import main
+    from tandem.console.cli import main
 
     path = _write_edited(tmp_path / "tiny.npz", policy, length_scale=np.array(1e-300))
     assert main(["sim", "--laps", "1", "--assist", "learned", "--model", str(path), "--no-progress"]) == 2

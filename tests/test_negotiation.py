@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.modes import Feedback
-from chair_runtime.negotiation import (
+from tandem.chair_runtime.modes import Feedback
+from tandem.chair_runtime.negotiation import (
     FiniteDifference,
     HapticNegotiation,
     NegotiationParams,
     clamp_force,
     velocity_command,
 )
-from common.errors import InputError
-from console.benchmarks.negotiation import reference_step
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.negotiation import reference_step
 
 H, NH = Feedback.HAPTIC, Feedback.NONE
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.people import (
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.people import (
     FOOTPRINT_WIDTH,
     AssistantParams,
     DelayLine,
@@ -24,7 +24,7 @@ from chair_runtime.sim.people import (
     rectangle_distance,
     arc_threat,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 V_MAX, W_MAX = 0.8, 1.0  # chair limits of the test unicycle (m/s, rad/s)
 DT = 0.02  # 50 Hz control

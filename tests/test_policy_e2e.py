@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.policy import AssistancePolicy, FeatureOptions, load_model
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.policy.training import demonstration, train_policy
-from chair_runtime.recording import read_session
-from chair_runtime.session import CONTROL_DT, SessionConfig, run_session
-from console.cli import main
+from tandem.chair_runtime.policy import AssistancePolicy, FeatureOptions, load_model
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.policy.training import demonstration, train_policy
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.session import CONTROL_DT, SessionConfig, run_session
+from tandem.console.cli import main
 from tests.test_train_cli import tiny_session
 
 SIM_SECONDS = 3.0
@@ -70,7 +70,7 @@ def test_smoothing_filters_the_live_command_at_the_control_rate(policy: Assistan
 
 
 def test_sim_cli_drives_with_a_trained_model_file(policy: AssistancePolicy, tmp_path: Path) -> None:
-    from chair_runtime.policy import save_model
+    from tandem.chair_runtime.policy import save_model
 
     model = tmp_path / "m.npz"
     save_model(model, policy)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features, extract_features_batch
-from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, ConfidenceOptions
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
-from console.benchmarks.gp import synthetic_demonstration
+from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features, extract_features_batch
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, ConfidenceOptions
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.gp import synthetic_demonstration
 
 DEG = np.pi / 180.0
 

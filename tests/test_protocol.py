@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from chair_runtime import protocol as p
-from chair_runtime.scan import LaserScan
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.scan import LaserScan
+from tandem.map_tools.grid import OccupancyGrid
 
 
 def _assistant(**kw: object) -> p.AssistantInput:
@@ -214,7 +214,7 @@ def test_protocol_table_lists_every_key_with_schema() -> None:
 
 
 def test_protocol_command_prints_every_key_and_json_schemas(capsys: pytest.CaptureFixture[str]) -> None:
-    from console.cli import main
+    from tandem.console.cli import main
 
     assert main(["protocol"]) == 0
     text = capsys.readouterr().out
@@ -229,7 +229,7 @@ def test_protocol_command_prints_every_key_and_json_schemas(capsys: pytest.Captu
 def test_docs_protocol_md_is_the_generated_page() -> None:
     from pathlib import Path
 
-    from console.protocol_cmd import render_markdown
+    from tandem.console.protocol_cmd import render_markdown
 
     page = render_markdown()
     for name, spec in p.KEYS.items():

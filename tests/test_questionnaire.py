@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.questionnaire import (
+from tandem.analysis.questionnaire import (
     STATEMENT_KEYS,
     STATEMENTS,
     answers_markdown,
@@ -16,7 +16,7 @@ from analysis.questionnaire import (
     questionnaire_path,
     save_answers,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 
 def _ratings(value: int = 4) -> dict[str, int]:

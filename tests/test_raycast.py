@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 RES = 0.05
 

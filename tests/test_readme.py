@@ -6,7 +6,7 @@ import argparse
 import re
 from pathlib import Path
 
-from console.cli import build_parser
+from tandem.console.cli import build_parser
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
-from chair_runtime.recording import (
+from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
+from tandem.chair_runtime.recording import (
     TOPIC_CAMERA,
     TOPIC_CHAIR,
     TOPIC_HAPTICS,
@@ -21,8 +21,8 @@ from chair_runtime.recording import (
     SessionWriter,
     read_session,
 )
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 INFO = SessionInfo(
     software_version="test", subject=3, seed=7, track="figure8", feedback="haptic", assist="human",

@@ -11,17 +11,17 @@ import pytest
 import viser
 import zstandard
 
-from analysis.density import assistance_density
-from analysis.metrics import session_metrics
-from analysis.questionnaire import load_answers
-from chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.recording import read_session
-from chair_runtime.session import SessionConfig, run_session
-from console.cli import main
-from webui.plots import magnitude_colours, metrics_markdown
-from webui.review_app import ALL_LAPS, ReviewApp, ReviewData, session_grid
-from webui.scene import occupancy_image
+from tandem.analysis.density import assistance_density
+from tandem.analysis.metrics import session_metrics
+from tandem.analysis.questionnaire import load_answers
+from tandem.chair_runtime.policy import AssistancePolicy, FeatureOptions, GPPolicy
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.console.cli import main
+from tandem.webui.plots import magnitude_colours, metrics_markdown
+from tandem.webui.review_app import ALL_LAPS, ReviewApp, ReviewData, session_grid
+from tandem.webui.scene import occupancy_image
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +112,7 @@ def test_page_shows_map_trajectory_and_densities(app: ReviewApp, data: ReviewDat
 
 
 def test_the_trajectory_can_be_coloured_by_who_drove_hip2(app: ReviewApp, data: ReviewData) -> None:
-    from webui.plots import DRIVER_COLOURS, driver_colours, driver_labels
+    from tandem.webui.plots import DRIVER_COLOURS, driver_colours, driver_labels
 
     assert (data.drivers == "human assistant").all()  # a human-assisted session without the layer
     app.colour_by.value = "who drives"

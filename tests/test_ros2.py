@@ -16,7 +16,7 @@ import pytest
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
-from chair_runtime.ros2 import (
+from tandem.chair_runtime.ros2 import (
     Ros2ChairIO,
     Ros2Topics,
     bridge_key,
@@ -26,8 +26,8 @@ from chair_runtime.ros2 import (
     odometry_from_cdr,
     yaw_from_quaternion,
 )
-from chair_runtime.transport import free_tcp_port
-from common.errors import InputError
+from tandem.chair_runtime.transport import free_tcp_port
+from tandem.common.errors import InputError
 from tests.helpers import until as _until
 
 TS = get_typestore(Stores.ROS2_HUMBLE)

@@ -20,17 +20,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime import protocol as p
-from chair_runtime.devices import BrowserPad, HipPublisher
-from chair_runtime.ros2 import Ros2ChairIO, Ros2Topics, command_to_twist
-from chair_runtime.recording import read_session
-from chair_runtime.periodic import run_periodic
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent
-from chair_runtime.session import SessionConfig
-from chair_runtime.sim.chair import integrate_arc
-from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
-from common.errors import InputError
-from console.cli import main
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.devices import BrowserPad, HipPublisher
+from tandem.chair_runtime.ros2 import Ros2ChairIO, Ros2Topics, command_to_twist
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.periodic import run_periodic
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig, SafetyEvent
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.sim.chair import integrate_arc
+from tandem.chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
+from tandem.common.errors import InputError
+from tandem.console.cli import main
 from tests.helpers import ask, until
 from tests.test_ros2 import MOUNTS, NS, TS, _session, beam_at, imu_cdr, odom_cdr, scan_cdr
 

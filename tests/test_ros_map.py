@@ -10,9 +10,9 @@ import pytest
 import yaml
 from PIL import Image
 
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
-from map_tools.ros_map import load_map, load_map_with_metadata, read_pgm, save_map
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.ros_map import load_map, load_map_with_metadata, read_pgm, save_map
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_MAPS = REPO_ROOT.parent / "shared" / "data" / "ros_maps"

@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from chair_runtime import protocol as p
-from chair_runtime.modes import AssistSource
-from chair_runtime.policy import load_model
-from chair_runtime.periodic import PeriodStats, run_periodic
-from chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
-from chair_runtime.session import SessionConfig
-from chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, TransportError, free_tcp_port
-from common.errors import InputError
-from console.cli import main
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.modes import AssistSource
+from tandem.chair_runtime.policy import load_model
+from tandem.chair_runtime.periodic import PeriodStats, run_periodic
+from tandem.chair_runtime.runtime import SIM_ASSISTANT, ChairRuntime, RuntimeConfig, SafetyEvent
+from tandem.chair_runtime.session import SessionConfig
+from tandem.chair_runtime.transport import ConsoleLink, QueryTimeout, TransportConfig, TransportError, free_tcp_port
+from tandem.common.errors import InputError
+from tandem.console.cli import main
 from tests.helpers import until as _until, ask as _ask
 from tests.test_train_cli import N_LAP_SAMPLES, tiny_session
 
@@ -155,7 +155,7 @@ def test_in_assist_learned_a_console_in_control_supervises_and_takes_over_with_i
         runtime: ChairRuntime, console: ConsoleLink) -> None:
     """The policy drives HIP₂ until the controller's device moves (taken over, at 1 kHz), and
     again once her inputs stop (given back: released, so the policy resumes — not "nobody")."""
-    from chair_runtime.modes import Hip2Source
+    from tandem.chair_runtime.modes import Hip2Source
     from tests.test_interventions import Reckless
 
     runtime.policy = Reckless()  # full speed ahead: easy to tell from her (0.6, 0.3)

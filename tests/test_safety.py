@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from chair_runtime.safety import SafetySupervisor, SequenceGuard, TakeOver, Watchdog
-from common.errors import InputError
+from tandem.chair_runtime.safety import SafetySupervisor, SequenceGuard, TakeOver, Watchdog
+from tandem.common.errors import InputError
 
 
 def test_watchdog_is_stale_until_fed_and_after_the_timeout() -> None:

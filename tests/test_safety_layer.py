@@ -7,18 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from chair_runtime.control import ControlStep
-from chair_runtime.footprint import ChairParams
-from chair_runtime.safety_layer import (
+from tandem.chair_runtime.control import ControlStep
+from tandem.chair_runtime.footprint import ChairParams
+from tandem.chair_runtime.safety_layer import (
     SafetyLayerParams,
     arc_poses,
     limit_command,
     rectangle_distance,
     stopping_progress,
 )
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
-from console.benchmarks.safety_layer import reference_scale, room_scan
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
+from tandem.console.benchmarks.safety_layer import reference_scale, room_scan
 
 CHAIR = ChairParams()
 PARAMS = SafetyLayerParams()
@@ -201,8 +201,8 @@ def test_the_control_step_passes_commands_untouched_with_the_layer_off_and_limit
 
 
 def test_tandem_sim_with_the_layer_on_records_it_in_the_header_and_each_tick(tmp_path) -> None:
-    from chair_runtime.recording import read_session
-    from chair_runtime.session import SessionConfig, run_session
+    from tandem.chair_runtime.recording import read_session
+    from tandem.chair_runtime.session import SessionConfig, run_session
 
     for layer in (False, True):
         out = tmp_path / f"{layer}.mcap"

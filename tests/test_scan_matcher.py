@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chair_runtime.localisation.motion_model import wrap_angle
-from chair_runtime.localisation.scan_matcher import (
+from tandem.chair_runtime.localisation.motion_model import wrap_angle
+from tandem.chair_runtime.localisation.scan_matcher import (
     Reference,
     ScanMatcher,
     ScanMatcherParams,
@@ -14,10 +14,10 @@ from chair_runtime.localisation.scan_matcher import (
     compose,
     register,
 )
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.raycast import march_rays
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 N_BEAMS = 1727
 RANGE_MAX = 8.0

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.session import SessionConfig, run_session
-from console.screenshot_cmd import CHROMIUM, WALL_RGB, colour_fraction, decode_png, with_fixed_dpr
-from console.cli import main
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.console.screenshot_cmd import CHROMIUM, WALL_RGB, colour_fraction, decode_png, with_fixed_dpr
+from tandem.console.cli import main
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "screenshots"
 
@@ -53,7 +53,7 @@ def notice_bar(rgb: np.ndarray) -> float:
 def test_no_notice_over_the_picture(shot: np.ndarray, tmp_path_factory: pytest.TempPathFactory) -> None:
     assert notice_bar(shot) < 0.05
     # … where the same review, photographed with toasts allowed, shows the notice.
-    from console.screenshot_cmd import screenshot_session
+    from tandem.console.screenshot_cmd import screenshot_session
 
     session = next(Path(tmp_path_factory.getbasetemp()).glob("shot*/s1.mcap"))
     noisy = tmp_path_factory.mktemp("noisy") / "with_toasts.png"

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from chair_runtime.recording import TOPIC_CAMERA, TOPIC_POSE, TOPIC_SCAN, read_session
-from chair_runtime.session import SessionConfig, SimulatedSession, localisation_summary, run_session
-from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
-from common.errors import InputError
-from map_tools.world import load_world
+from tandem.chair_runtime.recording import TOPIC_CAMERA, TOPIC_POSE, TOPIC_SCAN, read_session
+from tandem.chair_runtime.session import SessionConfig, SimulatedSession, localisation_summary, run_session
+from tandem.chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from tandem.common.errors import InputError
+from tandem.map_tools.world import load_world
 
 
 def tandem(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "console", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "tandem.console", *args], capture_output=True, text=True, timeout=300)
 
 
 @pytest.fixture(scope="module")
@@ -164,8 +164,8 @@ def test_bad_options_give_one_line_and_exit_2(args: list[str], message: str) -> 
 
 
 def test_a_path_off_its_map_is_refused_naming_the_csv(tmp_path) -> None:
-    from map_tools.ros_map import save_map
-    from map_tools.world import load_world
+    from tandem.map_tools.ros_map import save_map
+    from tandem.map_tools.world import load_world
 
     save_map(load_world("lab").rasterise(resolution=0.05), tmp_path / "lab.yaml")
     (tmp_path / "off.csv").write_text("x,y\n100,100\n101,100\n101,101\n100,101\n")

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from chair_runtime.session import SessionConfig, run_session
-from console.cli import main
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.console.cli import main
 
 DEPOT = Path("/work/shared/data/ros_maps/nav2_depot.yaml")
 DEPOT_LOOP = Path(__file__).parent / "data" / "depot_loop.csv"

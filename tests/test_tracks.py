@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import InputError
-from map_tools.tracks import LapCounter, Track, figure8_vertices, rectangle_vertices
+from tandem.common.errors import InputError
+from tandem.map_tools.tracks import LapCounter, Track, figure8_vertices, rectangle_vertices
 
 SQUARE = [(0.0, 0.0), (4.0, 0.0), (4.0, 2.0), (0.0, 2.0)]  # 12 m, counter-clockwise
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chair_runtime.policy import FeatureOptions, load_model
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.policy.training import (
+from tandem.chair_runtime.policy import FeatureOptions, load_model
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.policy.training import (
     BASELINE_KEYS,
     SCORE_KEYS,
     RidgeBaseline,
@@ -20,11 +20,11 @@ from chair_runtime.policy.training import (
     model_path_for,
     train_from_recording,
 )
-from chair_runtime.protocol import AssistSource
-from chair_runtime.recording import read_session
-from common.errors import InputError
-from console.cli import main
-from console.train_cmd import JSON_KEYS
+from tandem.chair_runtime.protocol import AssistSource
+from tandem.chair_runtime.recording import read_session
+from tandem.common.errors import InputError
+from tandem.console.cli import main
+from tandem.console.train_cmd import JSON_KEYS
 from tests.test_metrics import INFO, write_session
 
 FS = 20.0
@@ -277,7 +277,7 @@ def test_an_unassisted_recording_is_refused_with_one_message_by_both(
 def test_evaluate_scores_the_samples_the_builder_gives_training(
     runs: dict[str, Path], model: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import chair_runtime.policy.training as training
+    import tandem.chair_runtime.policy.training as training
 
     built: list[training.LapSamples] = []
 

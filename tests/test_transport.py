@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from chair_runtime import protocol as p
-from chair_runtime.transport import (
+from tandem.chair_runtime import protocol as p
+from tandem.chair_runtime.transport import (
     ChairLink,
     ConsoleLink,
     Inbox,
@@ -26,7 +26,7 @@ from chair_runtime.transport import (
     _Intake,
     free_tcp_port,
 )
-from common.errors import InputError
+from tandem.common.errors import InputError
 from tests.helpers import ask as _ask, until as _until
 
 USERS = {"ot1": ("assist-pw", "assistant"), "rs1": ("view-pw", "viewer")}

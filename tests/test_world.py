@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from common.errors import InputError
-from map_tools.ros_map import load_map, save_map
-from map_tools.world import World, builtin_world_path, load_world
+from tandem.common.errors import InputError
+from tandem.map_tools.ros_map import load_map, save_map
+from tandem.map_tools.world import World, builtin_world_path, load_world
 
 CHAIR_LENGTH, CHAIR_WIDTH = 1.1, 0.65  # SPEC §3; rotation centre at the middle
 MARGIN = 0.3

@@ -23,9 +23,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import viser
 
-from analysis.density import DensityGeometry
-from chair_runtime.periodic import run_periodic
-from chair_runtime.protocol import (
+from tandem.analysis.density import DensityGeometry
+from tandem.chair_runtime.periodic import run_periodic
+from tandem.chair_runtime.protocol import (
     AssistantInput,
     AssistSource,
     CameraFrame,
@@ -46,12 +46,12 @@ from chair_runtime.protocol import (
     TakeOverRequest,
     TrainRequest,
 )
-from chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
-from webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
+from tandem.chair_runtime.transport import ConsoleLink, Inbox, Latest, TransportConfig, TransportError
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.webui.panels import (CameraPanel, ChairPanel, CommandHistory, CommandPlot, ControlPanel, HeatmapPanel,
                           JoystickPad, LapPanel, LiveDensity, StatusPanel, pad_place)
-from webui.scene import (Z_PARTICLES, Z_TRAJECTORY, Bounds, ChairLayer, MapLayer, PolylineLayer, ScanLayer,
+from tandem.webui.scene import (Z_PARTICLES, Z_TRAJECTORY, Bounds, ChairLayer, MapLayer, PolylineLayer, ScanLayer,
                          handle_names, map_bounds, set_top_down_view, union)
 
 VIEW_PERIOD_S = 0.05

@@ -14,11 +14,11 @@ from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
 
-from chair_runtime.devices import DeviceRig
-from chair_runtime.periodic import prioritise_chair_process
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
-from common.errors import InputError
+from tandem.chair_runtime.devices import DeviceRig
+from tandem.chair_runtime.periodic import prioritise_chair_process
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+from tandem.common.errors import InputError
 
 
 def serve_until(duration_s: float | None) -> None:
@@ -67,7 +67,7 @@ def demo_chair(config: RuntimeConfig, *, chair_id: str = "arta", rig: DeviceRig 
 def run_demo(config: RuntimeConfig, *, chair_id: str = "arta", host: str = "127.0.0.1", port: int = 8080,
              duration_s: float | None = None, rig: DeviceRig | None = None) -> int:
     """Chair runtime + console on loopback; prints the URL once the page is being served."""
-    from webui.console_app import ConsoleApp
+    from tandem.webui.console_app import ConsoleApp
 
     prioritise_chair_process()
     with demo_chair(config, chair_id=chair_id, rig=rig) as demo, \

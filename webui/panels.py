@@ -21,11 +21,11 @@ import numpy as np
 import viser
 from scipy.ndimage import gaussian_filter
 
-from analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
-from chair_runtime.modes import Hip2Source, LocalisationHealth
-from chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
-from webui.plots import DRIVER_COLOURS, DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
-from webui.scene import Bounds, MapLayer, handle_names
+from tandem.analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
+from tandem.chair_runtime.modes import Hip2Source, LocalisationHealth
+from tandem.chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
+from tandem.webui.plots import DRIVER_COLOURS, DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
+from tandem.webui.scene import Bounds, MapLayer, handle_names
 
 
 def hip_from_pad(position_xy: np.ndarray, radius: float) -> np.ndarray:

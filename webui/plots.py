@@ -13,8 +13,8 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from analysis.metrics import LapMetrics
-from chair_runtime.modes import Hip2Source
+from tandem.analysis.metrics import LapMetrics
+from tandem.chair_runtime.modes import Hip2Source
 
 HUMAN_COLOUR = "#d62728"  # ground truth HIP2 (red, like the human density)
 MODEL_COLOUR = "#1f77b4"  # the model's estimate (blue, like the model density)

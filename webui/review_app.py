@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from analysis.density import DensityGeometry, assistance_density, density_rgba
-from analysis.metrics import LapMetrics, session_metrics
-from analysis.questionnaire import (
+from tandem.analysis.density import DensityGeometry, assistance_density, density_rgba
+from tandem.analysis.metrics import LapMetrics, session_metrics
+from tandem.analysis.questionnaire import (
     LIKERT_ANCHORS,
     LIKERT_MAX,
     LIKERT_MIN,
@@ -36,15 +36,15 @@ from analysis.questionnaire import (
     make_answers,
     save_answers,
 )
-from chair_runtime.protocol import LapEvent, SessionInfo
-from chair_runtime.recording import SessionLog, read_session
-from chair_runtime.samples import window_mask
-from chair_runtime.scan import LaserScan
-from chair_runtime.session import SessionConfig, load_setting
-from common.errors import InputError, make_parent
-from map_tools.grid import OccupancyGrid
-from map_tools.ros_map import load_map
-from webui.plots import (
+from tandem.chair_runtime.protocol import LapEvent, SessionInfo
+from tandem.chair_runtime.recording import SessionLog, read_session
+from tandem.chair_runtime.samples import window_mask
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.session import SessionConfig, load_setting
+from tandem.common.errors import InputError, make_parent
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.ros_map import load_map
+from tandem.webui.plots import (
     DRIVER_COLOUR_NAMES,
     DRIVER_COLOURS,
     AssistancePlots,
@@ -54,8 +54,8 @@ from webui.plots import (
     magnitude_colours,
     metrics_markdown,
 )
-from webui.panels import PageTitle
-from webui.scene import (
+from tandem.webui.panels import PageTitle
+from tandem.webui.scene import (
     Z_TRAJECTORY,
     ChairLayer,
     MapLayer,
@@ -92,8 +92,8 @@ def session_grid(info: SessionInfo, session_path: str | Path) -> OccupancyGrid:
 
 def model_predictions(log: SessionLog, model_path: str | Path) -> np.ndarray:
     """The model's assistance at every haptics sample, replayed as ``tandem metrics --model`` does."""
-    from chair_runtime.policy import load_model
-    from chair_runtime.policy.replay import replay_features
+    from tandem.chair_runtime.policy import load_model
+    from tandem.chair_runtime.policy.replay import replay_features
 
     policy = load_model(model_path)
     return np.asarray(policy.predict(replay_features(log, policy.feature_options)), dtype=float)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import viser
 
-from map_tools.grid import OccupancyGrid
+from tandem.map_tools.grid import OccupancyGrid
 
 Z_MAP = 0.0
 Z_HEATMAP = 0.01

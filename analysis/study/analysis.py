@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.metrics import METRIC_KEYS, session_metrics
-from analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, experiment_tracks
-from chair_runtime.policy.training import evaluate
-from chair_runtime.recording import read_session
-from common.errors import InputError
+from tandem.analysis.metrics import METRIC_KEYS, session_metrics
+from tandem.analysis.study.design import EXPERIMENT_TRACKS, FEEDBACK_CODE, GROUPS, experiment_tracks
+from tandem.chair_runtime.policy.training import evaluate
+from tandem.chair_runtime.recording import read_session
+from tandem.common.errors import InputError
 
 MEASURES: tuple[str, ...] = ("lap_time_s", "proximity_m", "JU", "JA", "FU", "FA", "FU_device")
 FACTORS: tuple[str, ...] = ("group", "feedback", "track")

@@ -16,9 +16,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from analysis.study.protocol import subject_dir, write_json_atomic
-from chair_runtime.policy.training import learnability
-from chair_runtime.recording import read_session
+from tandem.analysis.study.protocol import subject_dir, write_json_atomic
+from tandem.chair_runtime.policy.training import learnability
+from tandem.chair_runtime.recording import read_session
 
 SESSIONS: tuple[str, ...] = ("session1_figure8", "session2_figure8")
 CACHE = "learnability.json"

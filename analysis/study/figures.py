@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.density import DensityGeometry, assistance_density, render_density_figure
-from analysis.study.analysis import completed
-from analysis.study.protocol import MODEL_FILE, subject_dir
-from chair_runtime.policy import load_model
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.recording import read_session
-from chair_runtime.session import SessionConfig, load_setting
+from tandem.analysis.density import DensityGeometry, assistance_density, render_density_figure
+from tandem.analysis.study.analysis import completed
+from tandem.analysis.study.protocol import MODEL_FILE, subject_dir
+from tandem.chair_runtime.policy import load_model
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.session import SessionConfig, load_setting
 
 CONDITIONS: tuple[tuple[str, str], ...] = (("HHI", "H"), ("HHI", "NH"), ("HRI", "H"), ("HRI", "NH"))
 COLOURS = {("HHI", "H"): "#1f77b4", ("HHI", "NH"): "#9ecae1", ("HRI", "H"): "#d62728", ("HRI", "NH"): "#fc9272"}

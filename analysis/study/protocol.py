@@ -39,16 +39,16 @@ import scipy.linalg  # noqa: F401  (its OpenBLAS loaded, so threadpool_limits re
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from analysis.metrics import session_metrics
-from analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
-from analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
-from chair_runtime.files import atomic_write
-from chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
-from chair_runtime.policy.training import Demonstration, demonstration, intervention_samples, train_policy
-from chair_runtime.recording import read_session
-from chair_runtime.samples import rmse_per_axis
-from chair_runtime.session import SessionConfig, run_session
-from common.errors import InputError
+from tandem.analysis.metrics import session_metrics
+from tandem.analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_results
+from tandem.analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
+from tandem.chair_runtime.files import atomic_write
+from tandem.chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
+from tandem.chair_runtime.policy.training import Demonstration, demonstration, intervention_samples, train_policy
+from tandem.chair_runtime.recording import read_session
+from tandem.chair_runtime.samples import rmse_per_axis
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.common.errors import InputError
 
 DONE_FILE = "done.json"
 STUDY_FILE = "study.json"

@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from analysis.study import analysis as A
-from analysis.study.design import EXPERIMENT_TRACKS, experiment_tracks
-from analysis.study.figures import study_figures
-from analysis.study.protocol import MODEL_OPTIONS, plain_json, plan_defaults, write_json_atomic
-from common.version import __version__
+from tandem.analysis.study import analysis as A
+from tandem.analysis.study.design import EXPERIMENT_TRACKS, experiment_tracks
+from tandem.analysis.study.figures import study_figures
+from tandem.analysis.study.protocol import MODEL_OPTIONS, plain_json, plan_defaults, write_json_atomic
+from tandem.common.version import __version__
 
 RMSE_BOUND = 0.06  # the paper's "relatively low (< 0.06) errors"
 MAGNITUDE_TARGET, MAGNITUDE_TOLERANCE = 0.5, 0.1  # "slightly lower than 0.5": we accept 0.5 ± 0.1

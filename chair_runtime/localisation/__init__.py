@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
-from chair_runtime.localisation.motion_model import sample_diff_drive
-from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams
-from chair_runtime.localisation.sensor_model import LikelihoodField
+from tandem.chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams
+from tandem.chair_runtime.localisation.motion_model import sample_diff_drive
+from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams
+from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 
 __all__ = [
     "Amcl",

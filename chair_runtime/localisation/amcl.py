@@ -67,12 +67,12 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
-from chair_runtime.modes import LocalisationHealth
-from chair_runtime.localisation.sensor_model import LikelihoodField
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
+from tandem.chair_runtime.modes import LocalisationHealth
+from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 #: pf_kdtree bin size (x m, y m, yaw rad), as amcl.
 BIN_SIZE = (0.5, 0.5, np.deg2rad(10.0))

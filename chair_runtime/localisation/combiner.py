@@ -31,8 +31,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 #: returns within this many σ(r) of a bin's nearest are one surface (module doc)
 SAME_SURFACE_SIGMAS = 4.0

@@ -23,12 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams, localisation_health
-from chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
-from chair_runtime.modes import LocalisationHealth
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams, localisation_health
+from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
+from tandem.chair_runtime.modes import LocalisationHealth
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 MODES = ("known", "global")
 ODOMETRY_SOURCES = ("scan", "wheel")

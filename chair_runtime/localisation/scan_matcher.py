@@ -25,9 +25,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.spatial import cKDTree
 
-from chair_runtime.localisation.motion_model import wrap_angle
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.localisation.motion_model import wrap_angle
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 
 @dataclass(frozen=True)

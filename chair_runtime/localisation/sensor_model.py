@@ -39,8 +39,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chair_runtime.scan import LaserScan
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.scan import LaserScan
+from tandem.map_tools.grid import OccupancyGrid
 
 
 #: particles per block in ``LikelihoodField.likelihood``

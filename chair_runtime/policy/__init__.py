@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from chair_runtime.policy.features import (
+from tandem.chair_runtime.policy.features import (
     FeatureOptions,
     InputScaling,
     extract_features,
     extract_features_batch,
 )
-from chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
-from chair_runtime.policy.model_file import load_model, save_model
-from chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, ConfidenceOptions
+from tandem.chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
+from tandem.chair_runtime.policy.model_file import load_model, save_model
+from tandem.chair_runtime.policy.policy import AssistancePolicy, CommandSmoother, ConfidenceOptions
 
 __all__ = [
     "AssistancePolicy",

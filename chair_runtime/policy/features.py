@@ -20,8 +20,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from chair_runtime.scan import LaserScan, clean_ranges
-from common.errors import InputError
+from tandem.chair_runtime.scan import LaserScan, clean_ranges
+from tandem.common.errors import InputError
 
 SAMPLINGS: tuple[str, ...] = ("point", "sector_min")
 SCALINGS: tuple[str, ...] = ("none", "standardise")

@@ -33,7 +33,7 @@ import scipy.optimize
 from scipy.linalg import blas, lapack
 from scipy.spatial.distance import pdist, squareform
 
-from common.errors import InputError
+from tandem.common.errors import InputError
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chair_runtime.samples import rmse_per_axis
-from common.errors import InputError
+from tandem.chair_runtime.samples import rmse_per_axis
+from tandem.common.errors import InputError
 
 MIN_FOLDS = 2
 

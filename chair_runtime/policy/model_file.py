@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.files import atomic_write
-from chair_runtime.policy.features import FeatureOptions, InputScaling
-from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
-from common.errors import InputError
+from tandem.chair_runtime.files import atomic_write
+from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from tandem.common.errors import InputError
 
 FORMAT_VERSION = 1
 

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features
-from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 
 @dataclass(frozen=True)

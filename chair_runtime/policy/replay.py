@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from chair_runtime.policy.features import FeatureOptions, extract_features_batch
-from chair_runtime.samples import sample_series, sample_times
-from common.errors import InputError
+from tandem.chair_runtime.policy.features import FeatureOptions, extract_features_batch
+from tandem.chair_runtime.samples import sample_series, sample_times
+from tandem.common.errors import InputError
 
 if TYPE_CHECKING:
-    from chair_runtime.recording import SessionLog
+    from tandem.chair_runtime.recording import SessionLog
 
 
 def replay_features(log: SessionLog, options: FeatureOptions) -> np.ndarray:

@@ -25,22 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.policy.features import FeatureOptions
-from chair_runtime.policy.gp import GPPolicy
-from chair_runtime.policy.model_file import save_model
-from chair_runtime.policy.learnability import (
+from tandem.chair_runtime.policy.features import FeatureOptions
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.policy.model_file import save_model
+from tandem.chair_runtime.policy.learnability import (
     RIDGE_ALPHA,
     Learnability,
     assess_learnability,
     block_folds,
     ridge_regressor,
 )
-from chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
-from chair_runtime.policy.replay import replay_features
-from chair_runtime.protocol import AssistSource, LapEvent
-from chair_runtime.recording import SessionLog, read_session
-from chair_runtime.samples import rmse_per_axis, runs, taken_over, window_mask
-from common.errors import InputError
+from tandem.chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
+from tandem.chair_runtime.policy.replay import replay_features
+from tandem.chair_runtime.protocol import AssistSource, LapEvent
+from tandem.chair_runtime.recording import SessionLog, read_session
+from tandem.chair_runtime.samples import rmse_per_axis, runs, taken_over, window_mask
+from tandem.common.errors import InputError
 
 SCORE_KEYS: tuple[str, ...] = ("rmse_linear", "rmse_angular", "assist_magnitude_human", "assist_magnitude_model")
 

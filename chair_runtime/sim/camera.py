@@ -24,9 +24,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from chair_runtime.sim.raycast import march_rays
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 DEFAULT_GREY_RGB = (150, 150, 150)
 DEFAULT_HEIGHT_M = 2.0

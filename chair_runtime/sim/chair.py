@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from chair_runtime.chair_io import ChairReading
-from chair_runtime.footprint import ChairParams, as_pose, collides, footprint_clearance, footprint_samples
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.chair_io import ChairReading
+from tandem.chair_runtime.footprint import ChairParams, as_pose, collides, footprint_clearance, footprint_samples
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 
 def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:

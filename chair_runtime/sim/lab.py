@@ -20,19 +20,19 @@ from multiprocessing.process import BaseProcess
 import numpy as np
 import numpy.typing as npt
 
-from chair_runtime.chair_io import ChairReading
-from chair_runtime.control import AssistantIntent
-from chair_runtime.footprint import ChairParams
-from chair_runtime.localisation.combiner import LaserCombiner
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.chair import SimulatedChair
-from chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
-from chair_runtime.sim.people import AssistantParams, Observation, SimulatedAssistant, SimulatedUser, UserParams
-from map_tools.grid import OccupancyGrid
-from map_tools.tracks import Track
+from tandem.chair_runtime.chair_io import ChairReading
+from tandem.chair_runtime.control import AssistantIntent
+from tandem.chair_runtime.footprint import ChairParams
+from tandem.chair_runtime.localisation.combiner import LaserCombiner
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.chair import SimulatedChair
+from tandem.chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from tandem.chair_runtime.sim.people import AssistantParams, Observation, SimulatedAssistant, SimulatedUser, UserParams
+from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.tracks import Track
 
 if TYPE_CHECKING:
-    from chair_runtime.sim.camera import FrontCamera
+    from tandem.chair_runtime.sim.camera import FrontCamera
 
 SCAN_DT = 0.1  # s: the combined scan at the URG's 10 Hz
 LASER_STAGGER_STEPS = 1  # physics steps between consecutive lasers' scans (unsynchronised lasers)
@@ -87,7 +87,7 @@ class SimChairIO:
         self._camera_due = 0.0
         self._jpeg: bytes | None = None
         if camera:
-            from chair_runtime.sim.camera import FrontCamera  # OpenCV: only when a camera is asked for
+            from tandem.chair_runtime.sim.camera import FrontCamera  # OpenCV: only when a camera is asked for
 
             self.camera = FrontCamera(self.grid, colours=setting.colours, heights=setting.heights)
         self._scan = self._sense()  # the first scans at t = 0, so every observation has one

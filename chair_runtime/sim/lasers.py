@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.raycast import march_rays
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,8 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from chair_runtime.scan import LaserScan
-from common.errors import InputError
+from tandem.chair_runtime.scan import LaserScan
+from tandem.common.errors import InputError
 
 FOOTPRINT_LENGTH = 1.1  # m, ARTA, centred on base_link (mid-wheel drive)
 FOOTPRINT_WIDTH = 0.65  # m

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.errors import InputError
-from map_tools.grid import OccupancyGrid
+from tandem.common.errors import InputError
+from tandem.map_tools.grid import OccupancyGrid
 
 _SQRT2 = float(np.sqrt(2.0))
 _EPS = 1e-9  # cells: nudge onto the entered side of a boundary before floor()

@@ -11,17 +11,17 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 BENCH_MODULES: tuple[str, ...] = (
-    "console.benchmarks.simulation",
-    "console.benchmarks.negotiation",
-    "console.benchmarks.safety_layer",
-    "console.benchmarks.localisation",
-    "console.benchmarks.camera",
-    "console.benchmarks.sensors",
-    "console.benchmarks.transport",
-    "console.benchmarks.gp",
-    "console.benchmarks.runtime",
-    "console.benchmarks.faults",
-    "console.benchmarks.review",
+    "tandem.console.benchmarks.simulation",
+    "tandem.console.benchmarks.negotiation",
+    "tandem.console.benchmarks.safety_layer",
+    "tandem.console.benchmarks.localisation",
+    "tandem.console.benchmarks.camera",
+    "tandem.console.benchmarks.sensors",
+    "tandem.console.benchmarks.transport",
+    "tandem.console.benchmarks.gp",
+    "tandem.console.benchmarks.runtime",
+    "tandem.console.benchmarks.faults",
+    "tandem.console.benchmarks.review",
 )
 
 

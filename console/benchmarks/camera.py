@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from chair_runtime.sim.camera import DEFAULT_HEIGHT_M, FrontCamera
-from console.benchmarks import BenchResult, time_per_call
-from map_tools.grid import OCCUPIED, OccupancyGrid
+from tandem.chair_runtime.sim.camera import DEFAULT_HEIGHT_M, FrontCamera
+from tandem.console.benchmarks import BenchResult, time_per_call
+from tandem.map_tools.grid import OCCUPIED, OccupancyGrid
 
 FRAME_BUDGET_MS = 1000.0 / 15.0
 

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from chair_runtime.control import PHYSICS_DT
-from chair_runtime.protocol import MAX_PAYLOAD_BYTES, ChairState, SafetyTransition, encode
-from chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
-from console.benchmarks import BenchResult
+from tandem.chair_runtime.control import PHYSICS_DT
+from tandem.chair_runtime.protocol import MAX_PAYLOAD_BYTES, ChairState, SafetyTransition, encode
+from tandem.chair_runtime.transport import ConsoleLink, TransportConfig, free_tcp_port
+from tandem.console.benchmarks import BenchResult
 
 USER_STOP_BOUND_S = 0.100
 ASSISTANT_RELEASE_BOUND_S = 0.200
@@ -122,7 +122,7 @@ class _Watcher:
 
 
 def _python(*args: str) -> list[str]:
-    return [sys.executable, "-m", "console.benchmarks.faults", *args]
+    return [sys.executable, "-m", "tandem.console.benchmarks.faults", *args]
 
 
 def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:
@@ -149,7 +149,7 @@ def fault_rig(recordings: Path, *, load: bool) -> Iterator[tuple[int, _Watcher]]
     """A simulated chair in its own process (and the flood, with ``load``), watched from here."""
     port = free_tcp_port()
     chair_log = recordings / "chair.stderr.txt"
-    chair = _spawn([sys.executable, "-m", "console", "chair", "--sim", "--user-input", "network",
+    chair = _spawn([sys.executable, "-m", "tandem.console", "chair", "--sim", "--user-input", "network",
                     "--user-sender", USER_SENDER, "--chair-id", _CHAIR_ID, "--listen", f"tcp/127.0.0.1:{port}",
                     "--recordings", str(recordings), "--duration", "900"], chair_log)
     procs = [chair]
@@ -261,7 +261,7 @@ class _HeldDevice:
     can_render_force = False
 
     def read(self):
-        from chair_runtime.devices import HipReading
+        from tandem.chair_runtime.devices import HipReading
 
         return HipReading(np.array([0.4, 0.1]), np.zeros(2), 0.0)
 
@@ -270,8 +270,8 @@ class _HeldDevice:
 
 
 def _device_main(role: str, port: int) -> None:
-    from chair_runtime.devices import HipPublisher
-    from chair_runtime.protocol import TakeOverRequest
+    from tandem.chair_runtime.devices import HipPublisher
+    from tandem.chair_runtime.protocol import TakeOverRequest
 
     # Each trial restarts the device as itself: a new input session, the same identity (the
     # assistant's take-over is then the controller's own).
@@ -289,7 +289,7 @@ def _load_main(port: int) -> None:
     """5 000 messages a second across the command keys, and five near-limit payloads a second."""
     import zenoh
 
-    from chair_runtime.protocol import AssistantInput, UserInput, key
+    from tandem.chair_runtime.protocol import AssistantInput, UserInput, key
 
     with TransportConfig.loopback(_CHAIR_ID, connect_port=port).zenoh_config() as conf:
         session = zenoh.open(conf)
@@ -336,7 +336,7 @@ def _pcts(x: list[float]) -> tuple[float, float, float]:
 def results(r: FaultRun) -> list[BenchResult]:
     """The bench entries of one run: kill → stop and kill → release p50/p99 beside the watchdog
     timeouts, and the state rate beside the nominal 20 Hz."""
-    from chair_runtime.runtime import RuntimeConfig
+    from tandem.chair_runtime.runtime import RuntimeConfig
 
     timeouts = RuntimeConfig()
     cond = f"under {FLOOD_PER_S} msg/s + {BIG_PER_S} × {BIG_BYTES / 1e6:.1f} MB/s" if r.load else "no load"

@@ -16,8 +16,8 @@ import warnings
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from chair_runtime.policy.gp import GPPolicy
-from console.benchmarks import BenchResult, time_per_call
+from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.console.benchmarks import BenchResult, time_per_call
 
 
 def synthetic_demonstration(n: int, rng: np.random.Generator, *, noise: float = 0.05) -> tuple[np.ndarray, np.ndarray]:

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from chair_runtime.localisation.amcl import AmclParams
-from chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
-from chair_runtime.localisation.sensor_model import LikelihoodField, surface_distance
-from chair_runtime.scan import LaserScan
-from chair_runtime.sim.raycast import march_rays
-from console.benchmarks import BenchResult, time_per_call
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.amcl import AmclParams
+from tandem.chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
+from tandem.chair_runtime.localisation.sensor_model import LikelihoodField, surface_distance
+from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.console.benchmarks import BenchResult, time_per_call
+from tandem.map_tools.grid import OccupancyGrid
 
 N_BEAMS = 1727
 RANGE_MAX = 8.0

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 
-from chair_runtime.hands import CoupledHaptics
-from chair_runtime.modes import Feedback
-from chair_runtime.negotiation import HapticNegotiation, NegotiationParams
-from console.benchmarks import BenchResult, time_per_call
+from tandem.chair_runtime.hands import CoupledHaptics
+from tandem.chair_runtime.modes import Feedback
+from tandem.chair_runtime.negotiation import HapticNegotiation, NegotiationParams
+from tandem.console.benchmarks import BenchResult, time_per_call
 
 Pair = tuple[float, float]
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from chair_runtime.session import SessionConfig, run_session
-from chair_runtime.transport import free_tcp_port
-from console.benchmarks import BenchResult, time_per_call
+from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.chair_runtime.transport import free_tcp_port
+from tandem.console.benchmarks import BenchResult, time_per_call
 
 
 def _record(path: Path, laps: int) -> None:
@@ -36,7 +36,7 @@ def _read_bytes(path: Path) -> int:
 def run(*, quick: bool) -> list[BenchResult]:
     import viser
 
-    from webui.review_app import ReviewApp, ReviewData
+    from tandem.webui.review_app import ReviewApp, ReviewData
 
     laps = 1 if quick else 10
     with tempfile.TemporaryDirectory(prefix="tandem-bench-review-") as tmp:

@@ -31,13 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from chair_runtime.haptic_process import HapticProcessConfig
-from chair_runtime.periodic import SWITCH_INTERVAL_S, PeriodStats, run_periodic
-from chair_runtime.runtime import ChairRuntime, RuntimeConfig
-from chair_runtime.protocol import encode
-from chair_runtime.session import CONTROL_DT, HAPTIC_DT, SessionConfig
-from chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
-from console.benchmarks import BenchResult
+from tandem.chair_runtime.haptic_process import HapticProcessConfig
+from tandem.chair_runtime.periodic import SWITCH_INTERVAL_S, PeriodStats, run_periodic
+from tandem.chair_runtime.runtime import ChairRuntime, RuntimeConfig
+from tandem.chair_runtime.protocol import encode
+from tandem.chair_runtime.session import CONTROL_DT, HAPTIC_DT, SessionConfig
+from tandem.chair_runtime.transport import ConsoleLink, Latest, TransportConfig, free_tcp_port
+from tandem.console.benchmarks import BenchResult
 
 
 def bare_loop(seconds: float) -> PeriodStats:
@@ -93,7 +93,7 @@ def runtime_loop(seconds: float, haptic: HapticProcessConfig | None = None) -> L
                            haptic_process=haptic if haptic is not None else HapticProcessConfig())
     with ChairRuntime(config, TransportConfig.loopback("bench", listen_port=zport)) as chair:
         console = subprocess.Popen(
-            [sys.executable, "-m", "console", "console", "--connect", f"tcp/127.0.0.1:{zport}", "--chair-id", "bench",
+            [sys.executable, "-m", "tandem.console", "console", "--connect", f"tcp/127.0.0.1:{zport}", "--chair-id", "bench",
              "--port", str(wport), "--duration", str(seconds + 30)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
@@ -211,7 +211,7 @@ def zenoh_put_latency(trials: int) -> np.ndarray:
 
 def joystick_run(trials: int) -> np.ndarray:
     """Start a simulated chair and a console (as assistant) on loopback, measure ``joystick_latency``."""
-    from webui.console_app import ConsoleApp
+    from tandem.webui.console_app import ConsoleApp
 
     zport, wport = free_tcp_port(), free_tcp_port()
     config = RuntimeConfig(session=SessionConfig(laps=1_000_000), camera=False, localise=False, recordings_dir="/tmp")

@@ -14,9 +14,9 @@ import math
 
 import numpy as np
 
-from chair_runtime.footprint import ChairParams
-from chair_runtime.safety_layer import SafetyLayerParams, limit_command
-from console.benchmarks import BenchResult, time_per_call
+from tandem.chair_runtime.footprint import ChairParams
+from tandem.chair_runtime.safety_layer import SafetyLayerParams, limit_command
+from tandem.console.benchmarks import BenchResult, time_per_call
 
 
 def reference_scale(command: tuple[float, float], points: list[tuple[float, float]], *,

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from chair_runtime.localisation.combiner import LaserCombiner
-from chair_runtime.sim.lasers import ARTA_RIG
-from chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
-from console.benchmarks import BenchResult, time_per_call
-from map_tools.grid import OccupancyGrid
+from tandem.chair_runtime.localisation.combiner import LaserCombiner
+from tandem.chair_runtime.sim.lasers import ARTA_RIG
+from tandem.chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
+from tandem.console.benchmarks import BenchResult, time_per_call
+from tandem.map_tools.grid import OccupancyGrid
 
 
 def _lab(resolution: float = 0.05) -> OccupancyGrid:

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import time
 
-from chair_runtime.session import SessionConfig, SimulatedSession
-from console.benchmarks import BenchResult
+from tandem.chair_runtime.session import SessionConfig, SimulatedSession
+from tandem.console.benchmarks import BenchResult
 
 
 REPEATS = 3

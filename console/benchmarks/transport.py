@@ -18,8 +18,8 @@ import time
 
 import zenoh
 
-from chair_runtime.transport import TransportConfig, free_tcp_port
-from console.benchmarks import BenchResult
+from tandem.chair_runtime.transport import TransportConfig, free_tcp_port
+from tandem.console.benchmarks import BenchResult
 
 PING, PONG = "tandem/bench/ping", "tandem/bench/pong"
 SIZES = (200, 50_000)
@@ -86,7 +86,7 @@ def run(*, quick: bool) -> list[BenchResult]:
     n, repeats = (200, 3) if quick else (2000, 5)
     zport, tport = free_tcp_port(), free_tcp_port()
     child = subprocess.Popen(
-        [sys.executable, "-m", "console.benchmarks.transport", "--echo", str(zport), str(tport)],
+        [sys.executable, "-m", "tandem.console.benchmarks.transport", "--echo", str(zport), str(tport)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )
     results: list[BenchResult] = []
