@@ -1,8 +1,10 @@
 """Session recording: MCAP files readable by Foxglove and Lichtblick, and one reader for all.
 
-Encoding is JSON on every channel. Scans, poses, particles and camera frames use Foxglove's
-well-known schema names (``foxglove.LaserScan`` …) so Foxglove draws them; Tandem's own messages
-use the pydantic JSON schemas of :mod:`chair_runtime.protocol`.
+Scans, poses, particles and camera frames are Foxglove's well-known messages in protobuf, with
+Foxglove's own schemas (:mod:`chair_runtime.well_known`: a beam without a return stays
+``+inf``); Tandem's own messages are JSON with the pydantic JSON schemas of
+:mod:`chair_runtime.protocol`. Logs written before the protobuf channels (JSON everywhere) open
+as they always did.
 
 A log survives a kill. The writer ends a chunk at least every CHUNK_SECONDS of log time (or
 CHUNK_SIZE bytes, whichever comes first) and hands it to the operating system at once, so a
@@ -11,17 +13,11 @@ SIGKILL or a crash loses only the open chunk: under half a second of the session
 over a file already there (see :class:`SessionWriter`). The reader opens a log cut short (no
 summary, a truncated last chunk) by reading it as a stream up to the cut, and says so
 (:attr:`SessionLog.recovered`, and a :class:`RecoveredLogWarning`).
-
-JSON has no infinity: a beam with no return (REP-117 ``+inf``), or any non-finite range, is
-written as ``0`` (below every laser's range_min, so it is unambiguous); the reader turns it back
-into ``+inf``.
 """
 
 from __future__ import annotations
 
-import base64
 import json
-import math
 import contextlib
 import os
 import signal
@@ -42,6 +38,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, Message, SessionInfo
+from tandem.chair_runtime import well_known
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError, InputWarning, make_parent
 
@@ -60,88 +57,6 @@ TOPIC_POSE = "/pose/ground_truth"
 TOPIC_AMCL_POSE = "/amcl/pose"
 TOPIC_PARTICLES = "/amcl/particles"
 TOPIC_CAMERA = "/camera/front/compressed"
-
-_TIME = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-
-FOXGLOVE_SCHEMAS: dict[str, dict] = {
-    "foxglove.LaserScan": {
-        "title": "foxglove.LaserScan",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "pose": _POSE,
-            "start_angle": {"type": "number"},
-            "end_angle": {"type": "number"},
-            "ranges": {"type": "array", "items": {"type": "number"}},
-            "intensities": {"type": "array", "items": {"type": "number"}},
-        },
-    },
-    "foxglove.PoseInFrame": {
-        "title": "foxglove.PoseInFrame",
-        "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
-    },
-    "foxglove.PosesInFrame": {
-        "title": "foxglove.PosesInFrame",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "poses": {"type": "array", "items": _POSE},
-        },
-    },
-    "foxglove.CompressedImage": {
-        "title": "foxglove.CompressedImage",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64"},
-            "format": {"type": "string"},
-        },
-    },
-}
-
-
-def _stamp(t: float) -> dict[str, int]:
-    ns = int(round(t * 1e9))  # carry, never wrap: 1.9999999999 s is 2 s, not 1 s
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _unstamp(stamp: dict[str, int]) -> float:
-    return stamp["sec"] + stamp["nsec"] * 1e-9
-
-
-def _pose_json(pose: np.ndarray) -> dict:
-    x, y, yaw = (float(v) for v in pose[:3])
-    return {
-        "position": {"x": x, "y": y, "z": 0.0},
-        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
-    }
-
-
-def _poses_from_json(poses: list[dict]) -> np.ndarray:
-    """(n, 3) planar poses of a PosesInFrame: one array op for the yaws (particle clouds are big)."""
-    if not poses:
-        return np.zeros((0, 3))
-    xyzw = np.array([(p["position"]["x"], p["position"]["y"], p["orientation"]["z"], p["orientation"]["w"])
-                     for p in poses], dtype=float)
-    yaw = 2.0 * np.arctan2(xyzw[:, 2], xyzw[:, 3])
-    return np.column_stack([xyzw[:, 0], xyzw[:, 1], np.arctan2(np.sin(yaw), np.cos(yaw))])
-
-
-def _pose_from_json(pose: dict) -> np.ndarray:
-    q = pose["orientation"]
-    yaw = 2.0 * math.atan2(q["z"], q["w"])
-    return np.array([pose["position"]["x"], pose["position"]["y"], math.atan2(math.sin(yaw), math.cos(yaw))])
-
 
 def _numbered(path: Path, k: int) -> Path:
     """``a.mcap`` → ``a-2.mcap`` (k = 2): the chair's next name when a recording's is taken."""
@@ -224,7 +139,7 @@ class SessionWriter:
         # the Writer's own size rule is only a backstop: every chunk ends in _end_chunk, which flushes
         self._writer = Writer(self._stream, chunk_size=4 * chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="tandem")
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, tuple[tuple[str, str], ...]], int] = {}
         self._schemas: dict[str, int] = {}
         self._writer.add_metadata("tandem.session", {k: str(v) for k, v in info.model_dump(mode="json").items()})
         self.write_message(TOPIC_SESSION, info, t=0.0)
@@ -241,25 +156,30 @@ class SessionWriter:
         raise InputError(f"{self.path}: too many partial logs beside it; remove some")
 
     # -- channels -------------------------------------------------------------------------
-    def _channel(self, topic: str, schema_name: str, schema: dict | Callable[[], dict]) -> int:
-        """The topic's channel, registered on first use; ``schema`` may be a factory so that a
-        pydantic schema is generated once per file, not once per message."""
-        if topic not in self._channels:
+    def _channel(self, topic: str, schema_name: str, schema: Callable[[], dict] | None,
+                 metadata: dict[str, str] | None = None) -> int:
+        """The topic's channel, registered on first use: JSON with ``schema`` (a factory, so that a
+        pydantic schema is generated once per file, not once per message), or, with None, one of
+        Foxglove's protobuf messages. A scan channel's metadata is its range window; a scan with
+        another window gets a channel of its own (MCAP allows several per topic)."""
+        key = (topic, tuple(sorted((metadata or {}).items())))
+        if key not in self._channels:
             if schema_name not in self._schemas:
-                data = schema() if callable(schema) else schema
-                self._schemas[schema_name] = self._writer.register_schema(
-                    name=schema_name, encoding="jsonschema", data=json.dumps(data).encode()
-                )
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schemas[schema_name]
+                if schema is None:
+                    encoding, data = "protobuf", well_known.descriptor_set(schema_name)
+                else:
+                    encoding, data = "jsonschema", json.dumps(schema()).encode()
+                self._schemas[schema_name] = self._writer.register_schema(name=schema_name, encoding=encoding, data=data)
+            self._channels[key] = self._writer.register_channel(
+                topic=topic, message_encoding="json" if schema is not None else "protobuf",
+                schema_id=self._schemas[schema_name], metadata=metadata or {},
             )
-        return self._channels[topic]
+        return self._channels[key]
 
-    def _write(self, topic: str, schema_name: str, schema: dict | Callable[[], dict], payload: dict | bytes,
-               t: float) -> None:
-        channel = self._channel(topic, schema_name, schema)
+    def _write(self, topic: str, schema_name: str, schema: Callable[[], dict] | None, data: bytes, t: float,
+               metadata: dict[str, str] | None = None) -> None:
+        channel = self._channel(topic, schema_name, schema, metadata)
         ns = int(round(t * 1e9))
-        data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
         if self._chunk_start is not None and ns - self._chunk_start >= self._chunk_ns:
             self._end_chunk()
         self._writer.add_message(channel, log_time=ns, publish_time=ns, data=data)
@@ -282,36 +202,17 @@ class SessionWriter:
         self._write(topic, message.schema_name, message.json_schema, message.model_dump_json().encode(), t)
 
     def write_scan(self, topic: str, scan: LaserScan) -> None:
-        ranges = np.where(np.isfinite(scan.ranges), scan.ranges, 0.0)
-        payload = {
-            "timestamp": _stamp(scan.stamp),
-            "frame_id": scan.frame,
-            "pose": _pose_json(np.zeros(3)),
-            "start_angle": scan.angle_min,
-            "end_angle": scan.angle_max,
-            "ranges": np.round(ranges, 4).tolist(),
-            "intensities": [],
-            "range_min": scan.range_min,
-            "range_max": scan.range_max,
-        }
-        self._write(topic, "foxglove.LaserScan", FOXGLOVE_SCHEMAS["foxglove.LaserScan"], payload, scan.stamp)
+        data, window = well_known.encode_scan(scan)
+        self._write(topic, well_known.SCAN, None, data, scan.stamp, metadata=window)
 
     def write_pose(self, topic: str, pose: np.ndarray, *, t: float, frame_id: str = "map") -> None:
-        payload = {"timestamp": _stamp(t), "frame_id": frame_id, "pose": _pose_json(pose)}
-        self._write(topic, "foxglove.PoseInFrame", FOXGLOVE_SCHEMAS["foxglove.PoseInFrame"], payload, t)
+        self._write(topic, well_known.POSE, None, well_known.encode_pose(pose, t=t, frame_id=frame_id), t)
 
     def write_poses(self, topic: str, poses: np.ndarray, *, t: float, frame_id: str = "map") -> None:
-        payload = {"timestamp": _stamp(t), "frame_id": frame_id, "poses": [_pose_json(p) for p in poses]}
-        self._write(topic, "foxglove.PosesInFrame", FOXGLOVE_SCHEMAS["foxglove.PosesInFrame"], payload, t)
+        self._write(topic, well_known.POSES, None, well_known.encode_poses(poses, t=t, frame_id=frame_id), t)
 
     def write_jpeg(self, topic: str, jpeg: bytes, *, t: float, frame_id: str = "camera_front") -> None:
-        payload = {
-            "timestamp": _stamp(t),
-            "frame_id": frame_id,
-            "data": base64.b64encode(jpeg).decode("ascii"),
-            "format": "jpeg",
-        }
-        self._write(topic, "foxglove.CompressedImage", FOXGLOVE_SCHEMAS["foxglove.CompressedImage"], payload, t)
+        self._write(topic, well_known.IMAGE, None, well_known.encode_jpeg(jpeg, t=t, frame_id=frame_id), t)
 
     def close(self) -> None:
         """Finish the file (summary, footer) and rename it to :attr:`path`. If finishing fails the
@@ -374,10 +275,10 @@ class RecoveredLogWarning(InputWarning):
 
 
 class LazyScans(Sequence):
-    """Scans kept as their JSON bytes and decoded when looked at (review opens fast: the scans
-    are most of a log's bytes, and a slider shows one at a time)."""
+    """Scans kept as their bytes and decoded when looked at (review opens fast: the scans are
+    most of a log's bytes, and a slider shows one at a time)."""
 
-    def __init__(self, path: Path, items: list[tuple[float, bytes]]) -> None:
+    def __init__(self, path: Path, items: list[tuple[float, _Raw]]) -> None:
         self._path = path
         self._raw = [raw for _, raw in items]
         self.stamps = np.array([t for t, _ in items])
@@ -394,7 +295,7 @@ class LazyScans(Sequence):
             if len(self._cache) > 256:
                 self._cache.clear()
             try:
-                self._cache[i] = _scan_from_json(json.loads(self._raw[i]))
+                self._cache[i] = self._raw[i].decode()
             except (ValueError, KeyError, TypeError) as exc:
                 raise InputError(f"{self._path}: bad scan {i}: {exc}".splitlines()[0]) from None
         return self._cache[i]
@@ -448,8 +349,21 @@ def _enum_of(annotation: object) -> type[Enum] | None:
 _READ_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, struct.error)
 
 
-def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, str, bytes, int]]:
-    """(topic, schema name, JSON bytes, log time ns) of every message, in file order.
+@dataclass(frozen=True)
+class _Raw:
+    """A well-known message's bytes and how its channel encodes them."""
+
+    schema_name: str
+    encoding: str
+    data: bytes
+    metadata: typing.Mapping[str, str]
+
+    def decode(self):  # noqa: ANN201 — see well_known.decode
+        return well_known.decode(self.schema_name, self.encoding, self.data, self.metadata)
+
+
+def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, str, bytes, int, Any]]:
+    """(topic, schema name, bytes, log time ns, channel) of every message, in file order.
 
     A file without a readable footer and summary (its writer was killed) is read as a stream up
     to the first record that is cut or does not check out; where it stopped is appended to ``cut``.
@@ -465,14 +379,14 @@ def _iter_raw(path: Path, cut: list[str] | None = None) -> Iterator[tuple[str, s
                 return
             # written in time order; file order avoids the reader's heap merge (a third of the time)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
-                yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
+                yield channel.topic, (schema.name if schema else ""), message.data, message.log_time, channel
     except FileNotFoundError:
         raise InputError(f"{path}: no such session log") from None
     except _READ_ERRORS as exc:
         raise InputError(f"{path}: not a readable MCAP session log ({exc})") from None
 
 
-def _iter_cut(path: Path, stream: IO[bytes], cut: list[str] | None) -> Iterator[tuple[str, str, bytes, int]]:
+def _iter_cut(path: Path, stream: IO[bytes], cut: list[str] | None) -> Iterator[tuple[str, str, bytes, int, Any]]:
     """The messages of a log cut short, read front to back; chunk CRCs are checked, so a torn
     chunk yields nothing and ends the read."""
     size = os.fstat(stream.fileno()).st_size
@@ -492,7 +406,7 @@ def _iter_cut(path: Path, stream: IO[bytes], cut: list[str] | None) -> Iterator[
                 cut.append(f"{type(exc).__name__} at byte {stream.tell()} of {size}")
             return
         n += 1
-        yield channel.topic, (schema.name if schema else ""), message.data, message.log_time
+        yield channel.topic, (schema.name if schema else ""), message.data, message.log_time, channel
 
 
 def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: bool = False) -> SessionLog:
@@ -508,15 +422,19 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
     bulk = {TOPIC_HAPTICS: HapticsSample, TOPIC_CHAIR: ChairSample}
     cut: list[str] = []
     last_ns = 0
-    for topic, schema_name, raw, log_ns in _iter_raw(path, cut):
+    for topic, schema_name, raw, log_ns, channel in _iter_raw(path, cut):
         counts[topic] += 1
         last_ns = max(last_ns, log_ns)
-        if schema_name == "foxglove.CompressedImage" and not with_camera:
-            continue
-        if schema_name == "foxglove.LaserScan" and lazy_scans:
-            by_topic[topic].append((log_ns * 1e-9, raw))
+        if schema_name == well_known.IMAGE and not with_camera:
             continue
         try:
+            if schema_name in well_known.MESSAGES:
+                message = _Raw(schema_name, channel.message_encoding, raw, channel.metadata)
+                if schema_name == well_known.SCAN and lazy_scans:
+                    by_topic[topic].append((log_ns * 1e-9, message))
+                else:
+                    by_topic[topic].append(message.decode())
+                continue
             payload = json.loads(raw)
             if topic == TOPIC_SESSION:
                 info = SessionInfo.model_validate(payload)
@@ -524,15 +442,6 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
                 by_topic[topic].append(payload)
             elif topic == TOPIC_LAPS:
                 by_topic[topic].append(LapEvent.model_validate(payload))
-            elif schema_name == "foxglove.LaserScan":
-                by_topic[topic].append(_scan_from_json(payload))
-            elif schema_name == "foxglove.PoseInFrame":
-                by_topic[topic].append((_unstamp(payload["timestamp"]), _pose_from_json(payload["pose"])))
-            elif schema_name == "foxglove.PosesInFrame":
-                poses = _poses_from_json(payload["poses"])
-                by_topic[topic].append((_unstamp(payload["timestamp"]), poses))
-            elif schema_name == "foxglove.CompressedImage":
-                by_topic[topic].append((_unstamp(payload["timestamp"]), base64.b64decode(payload["data"])))
         except (ValueError, KeyError, TypeError) as exc:
             raise InputError(f"{path}: bad message on {topic}: {exc}".splitlines()[0]) from None
     if info is None:
@@ -558,20 +467,4 @@ def read_session(path: str | Path, *, with_camera: bool = False, lazy_scans: boo
         camera=list(by_topic[TOPIC_CAMERA]),
         topics=dict(counts),
         recovered=recovered,
-    )
-
-
-def _scan_from_json(payload: dict) -> LaserScan:
-    ranges = np.asarray(payload["ranges"], dtype=float)
-    ranges[ranges <= 0.0] = np.inf
-    n = ranges.shape[0]
-    start, end = float(payload["start_angle"]), float(payload["end_angle"])
-    return LaserScan(
-        ranges=ranges,
-        angle_min=start,
-        angle_increment=(end - start) / (n - 1) if n > 1 else 0.0,
-        range_min=float(payload.get("range_min", 0.0)),
-        range_max=float(payload.get("range_max", np.inf)),
-        stamp=_unstamp(payload["timestamp"]),
-        frame=payload["frame_id"],
     )

@@ -219,7 +219,7 @@ def _wait_for(proc: subprocess.Popen, done, timeout_s: float, what: str) -> None
         time.sleep(0.2)
 
 
-def _grown(partial: Path, size: int = 60_000):  # a few 0.5 s chunks (≈ 20 kB each, compressed)
+def _grown(partial: Path, size: int = 150_000):  # a few 0.5 s chunks (≈ 30–50 kB each, compressed)
     return lambda: partial.exists() and partial.stat().st_size > size
 
 

@@ -1,4 +1,4 @@
-"""`tandem map` end to end, through ``python -m console`` in a subprocess."""
+"""`tandem map` end to end, through ``python -m tandem.console`` in a subprocess."""
 
 from __future__ import annotations
 

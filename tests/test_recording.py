@@ -67,7 +67,9 @@ def test_round_trip(tmp_path: Path) -> None:
     assert log.chair["pose"].shape == (30, 3)
     assert log.laps[0].lap_time_s == 1.0
     scan = log.scans[3]
-    assert scan.ranges[0] == 1.0 and np.isposinf(scan.ranges[1]) and np.isposinf(scan.ranges[3])
+    # lossless: no return stays +inf, an invalid reading NaN (REP-117), the window rides along
+    assert scan.ranges[0] == 1.0 and np.isposinf(scan.ranges[1]) and np.isnan(scan.ranges[3])
+    assert (scan.range_min, scan.range_max) == (0.02, 8.0)
     assert scan.angle_increment == pytest.approx(np.pi / 2)
     t, poses = log.poses[TOPIC_POSE]
     np.testing.assert_allclose(poses[5], [0.25, 1.0, 3.0], atol=1e-9)
@@ -83,8 +85,11 @@ def test_foxglove_schemas_and_plain_mcap_reader(tmp_path: Path) -> None:
         schemas = {ch.topic: reader.get_summary().schemas[ch.schema_id].name
                    for ch in reader.get_summary().channels.values()}
         for schema, channel, message in reader.iter_messages():
-            json.loads(message.data)  # every message is valid JSON (no Infinity / NaN)
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            if schema.name.startswith("foxglove."):  # Foxglove's protobuf messages
+                assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
+            else:  # Tandem's own: JSON, valid (no Infinity / NaN)
+                json.loads(message.data)
+                assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
     assert schemas[TOPIC_SCAN] == "foxglove.LaserScan"
     assert schemas[TOPIC_POSE] == "foxglove.PoseInFrame"
     assert schemas[TOPIC_PARTICLES] == "foxglove.PosesInFrame"
@@ -130,6 +135,6 @@ def test_tiny_or_tampered_logs_raise_input_error(tmp_path: Path) -> None:
     with SessionWriter(path, INFO) as log:
         good = _haptics(0.0).model_dump(mode="json")
         bad = {k: v for k, v in good.items() if k != "nip"}
-        log._write(TOPIC_HAPTICS, HapticsSample.schema_name, HapticsSample.json_schema(), bad, 0.0)
+        log._write(TOPIC_HAPTICS, HapticsSample.schema_name, HapticsSample.json_schema, json.dumps(bad).encode(), 0.0)
     with pytest.raises(InputError, match="nip"):
         read_session(path)
