@@ -125,25 +125,42 @@ def density_rgba(
 ) -> np.ndarray:
     """RGBA uint8 overlay (rows, cols, 4), in the same row order as the density (bottom row first).
 
-    Colour and opacity both grow with density/vmax (vmax defaults to the peak; share it between
-    densities so their amounts compare). Bins below ``threshold``·vmax are fully transparent.
+    Opacity grows with density/vmax (vmax defaults to the peak; share it between densities so
+    their amounts compare), and so does the colour, through a matplotlib colormap, or, for a
+    ``#rrggbb`` colour, one hue whose opacity alone carries the amount (what the live console
+    draws: a chair or an assistant's computer needs no matplotlib). Bins below
+    ``threshold``·vmax are fully transparent.
     """
-    import matplotlib
-
     d = np.asarray(density, dtype=float)
     if d.ndim != 2:
         raise InputError(f"density must be a 2-D array, got shape {d.shape}")
     if not 0.0 <= alpha_max <= 1.0:
         raise InputError(f"alpha_max must lie in [0, 1], got {alpha_max!r}")
-    try:
-        cmap = matplotlib.colormaps[colormap]
-    except KeyError:
-        raise InputError(f"unknown colormap {colormap!r}") from None
     top = float(d.max()) if vmax is None else float(vmax)
     v = np.clip(d / top, 0.0, 1.0) if top > 0 else np.zeros_like(d)
-    rgba = cmap(v)
+    if colormap.startswith("#"):
+        rgba = np.empty(v.shape + (4,))
+        rgba[..., :3] = hex_rgb(colormap)
+    else:
+        import matplotlib
+
+        try:
+            cmap = matplotlib.colormaps[colormap]
+        except KeyError:
+            raise InputError(f"unknown colormap {colormap!r}") from None
+        rgba = cmap(v)
     rgba[..., 3] = np.where(v >= threshold, alpha_max * v, 0.0)
     return np.round(rgba * 255.0).astype(np.uint8)
+
+
+def hex_rgb(colour: str) -> np.ndarray:
+    """``#rrggbb`` → (3,) floats in [0, 1]."""
+    if len(colour) != 7 or not colour.startswith("#"):
+        raise InputError(f"colour must be #rrggbb, got {colour!r}")
+    try:
+        return np.array([int(colour[k:k + 2], 16) for k in (1, 3, 5)]) / 255.0
+    except ValueError:
+        raise InputError(f"colour must be #rrggbb, got {colour!r}") from None
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,11 @@
 """Optional extras: a one-line error that says how to install one, instead of a traceback.
 
-A chair computer installs ``tandem-chair`` alone; the study's statistics (``[study]``:
-statsmodels, pandas) and the headless screenshots (``[screenshot]``: playwright, with Debian's
-chromium) are extras, each checked where a command first needs it.
+A chair computer, or an assistant's, installs ``tandem-chair`` alone: the runtime, the live
+console, the simulator, training. The extras are for research: ``[figures]`` (matplotlib: the
+review's colour bars and trajectories, map and density pictures), ``[study]`` (the study's
+statistics and figures: statsmodels, pandas, matplotlib) and ``[screenshot]`` (playwright with
+Debian's chromium, and matplotlib for the review it photographs), each checked where a command
+first needs it.
 """
 
 from __future__ import annotations
@@ -13,8 +16,9 @@ from tandem.common.errors import InputError
 
 #: extra → the modules it provides
 EXTRAS: dict[str, tuple[str, ...]] = {
-    "study": ("statsmodels", "pandas"),
-    "screenshot": ("playwright",),
+    "figures": ("matplotlib",),
+    "study": ("statsmodels", "pandas", "matplotlib"),
+    "screenshot": ("playwright", "matplotlib"),
 }
 
 

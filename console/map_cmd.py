@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from tandem.common.errors import InputError
+from tandem.common.extras import require
 
 HELP = "ROS maps: write the ARTA lab, inspect a map, render a map to PNG"
 
@@ -163,6 +164,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    require("figures", purpose="tandem map render")
     from tandem.map_tools.render import render_map
     from tandem.map_tools.ros_map import load_map
     from tandem.map_tools.world import load_world

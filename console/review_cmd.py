@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tandem.common.extras import require
+
 HELP = "review a recorded session in the browser: trajectory, assistance density, plots, metrics"
 DESCRIPTION = """\
 Open a session log (.mcap) in the viser console: the map, the trajectory coloured by the
@@ -39,6 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    require("figures", purpose="tandem review")
     from tandem.webui.review_app import export_html, open_review, serve_forever
 
     app = open_review(args.session, model=args.model, host=args.host, port=args.port)

@@ -140,7 +140,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
             stable_since: float | None = None
             ready_since: float | None = None
             while True:
-                png = page.screenshot()
+                png = page.screenshot(timeout=timeout_s * 1000)
                 rgb = decode_png(png)
                 now = time.monotonic()
                 is_ready = ready(rgb)

@@ -101,6 +101,15 @@ def test_rgba_overlay_is_transparent_where_there_is_no_assistance() -> None:
         density_rgba(d, colormap="no-such-map")
 
 
+def test_one_hue_density_carries_the_amount_in_its_opacity() -> None:
+    d = np.array([[0.0, 1.0, 2.0, 4.0]])
+    img = density_rgba(d, colormap="#d62728", alpha_max=0.8)
+    assert (img[0, :, :3] == [214, 39, 40]).all()  # one colour everywhere
+    assert img[0, :, 3].tolist() == [0, round(255 * 0.8 * 0.25), round(255 * 0.8 * 0.5), round(255 * 0.8)]
+    with pytest.raises(InputError, match="#rrggbb"):
+        density_rgba(d, colormap="#d6272")
+
+
 def test_similarity_scores_location_and_amount() -> None:
     a = np.array([[1.0, 1.0], [0.0, 0.0]])
     b = np.array([[1.0, 0.0], [1.0, 0.0]])

@@ -24,6 +24,8 @@ def test_every_extra_is_declared_in_pyproject() -> None:
     assert set(extras.EXTRAS) <= set(declared)
     for extra, modules in extras.EXTRAS.items():
         assert len(declared[extra]) == len(modules)
+    base = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert not any(d.startswith(("matplotlib", "statsmodels", "pandas", "playwright")) for d in base)  # not on a chair
 
 
 def test_screenshot_without_playwright_says_which_extra_and_chromium(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -44,3 +46,27 @@ def test_experiment_without_statsmodels_says_which_extra(monkeypatch: pytest.Mon
     assert err.startswith("tandem experiment: error: tandem experiment needs the 'study' extra (statsmodels not")
     assert "pip install 'tandem-chair[study]'" in err and "\n" not in err
     assert not (tmp_path / "study").exists()
+
+
+def test_review_without_matplotlib_says_which_extra(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    from tandem.console.cli import main
+
+    hide(monkeypatch, "matplotlib")
+    assert main(["review", "no-such.mcap", "--no-serve"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "needs the 'figures' extra (matplotlib not installed): pip install 'tandem-chair[figures]'" in err
+
+
+def test_the_live_console_and_the_chair_import_no_matplotlib() -> None:
+    """What a chair's or an assistant's computer runs: the runtime, the console, the demo."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import tandem.console.cli, tandem.console.demo_cmd, tandem.console.chair_cmd, "
+            "tandem.webui.console_app, tandem.webui.live_sim, tandem.chair_runtime.runtime; "
+            "from tandem.webui.panels import HeatmapPanel; from tandem.analysis.density import density_rgba; "
+            "import numpy as np; density_rgba(np.ones((3, 3)), colormap='#d62728'); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('matplotlib', 'statsmodels', 'pandas')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

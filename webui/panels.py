@@ -189,6 +189,8 @@ class Level(Enum):
     ALARM = "#c92a2a"
 
 
+#: the live assistance density: one hue, its opacity the amount (no matplotlib on a chair's computers)
+HEAT_COLOUR = HUMAN_COLOUR
 #: a state stream slower than this is shown as slow (the chair publishes at 20 Hz)
 SLOW_STATE_HZ = 15.0
 
@@ -486,11 +488,12 @@ class HeatmapPanel:
     def reset(self, map_layer: MapLayer, density: LiveDensity) -> None:
         """Draw ``density`` (another chair's, empty) over ``map_layer``'s current map."""
         self.density = density
-        self.handle = map_layer.set_heatmap(self.KEY, density_rgba(density.density()), visible=self.visible.value)
+        self.handle = map_layer.set_heatmap(self.KEY, density_rgba(density.density(), colormap=HEAT_COLOUR),
+                                            visible=self.visible.value)
 
     def render(self) -> None:
         """Smooth and redraw (about once a second: the Gaussian and PNG encode cost milliseconds)."""
-        self.handle.image = density_rgba(self.density.density())
+        self.handle.image = density_rgba(self.density.density(), colormap=HEAT_COLOUR)
         self.renders += 1
 
 
