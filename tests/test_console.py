@@ -145,6 +145,10 @@ def test_the_status_block_puts_the_driver_first_and_makes_warnings_stand_out() -
             "messages: rejected at the chair 3, here 2"} <= set(view.warnings)
     page = status_html(view)
     assert page.index("⚠ E-stop: ENGAGED") < page.index("<table")  # the banners come before the rows
+    # the counts only grow: the warning is for messages refused lately
+    quiet_since = status_view(trouble, connected=True, rejected=2, state_rate_hz=20.0, controller_is_me=True,
+                              rejecting=False)
+    assert quiet_since.row("messages") == ("rejected at the chair 3, here 2", Level.OK)
     gone = status_view(None, connected=False, rejected=0, state_rate_hz=0.0, controller_is_me=False)
     assert gone.driver == "chair not connected" and gone.warnings == ("link: NO LINK to the chair",)
 
@@ -327,3 +331,26 @@ def test_the_chair_dropdown_lists_the_one_chair_and_switching_to_it_changes_noth
     assert app.chair_panel.dropdown.value == CHAIR and app.chair_panel.header.content.startswith(chair_header(CHAIR))
     assert app.switch_chair(CHAIR) == f"already on chair {CHAIR}" and app.switches == 0
     assert chair_header(CHAIR, reachable=False, note="x") == f"## Tandem · chair `{CHAIR}` · **not reachable**\n\nx"
+
+
+def test_the_status_panel_warns_of_rejected_messages_while_they_come() -> None:
+    from tandem.chair_runtime.protocol import ChairHealth
+    from tandem.console.screenshot_cmd import free_port
+    from tandem.webui.panels import StatusPanel
+
+    server = viser.ViserServer(port=free_port(), verbose=False)
+    try:
+        panel = StatusPanel(server)
+
+        def at(t: float, refused: int) -> Level:
+            state = _state(t).model_copy(update=dict(health=ChairHealth(counters={"rejected_payload": refused})))
+            panel.update(state, connected=True, rejected=0, state_rate_hz=20.0, controller_is_me=False)
+            return panel.view.row("messages")[1]
+
+        assert at(1.0, 0) is Level.OK
+        assert at(2.0, 4) is Level.WARN and "refusing now" in panel.content
+        assert at(6.5, 4) is Level.WARN  # within 5 s of the last one
+        assert at(7.5, 4) is Level.OK  # quiet again: the count stays, the warning goes
+        assert at(8.0, 5) is Level.WARN
+    finally:
+        server.stop()

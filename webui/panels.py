@@ -262,8 +262,9 @@ class StatusView:
 
 
 def status_view(state: ChairState | None, *, connected: bool, rejected: int, state_rate_hz: float,
-                controller_is_me: bool, laps: Sequence[LapEvent] = ()) -> StatusView:
-    """The status block's content for the latest state (None: none received yet)."""
+                controller_is_me: bool, laps: Sequence[LapEvent] = (), rejecting: bool | None = None) -> StatusView:
+    """The status block's content for the latest state (None: none received yet). ``rejecting``:
+    whether messages were refused lately (the counts only grow; None: any count warns)."""
     link = ("live" if state_rate_hz >= SLOW_STATE_HZ else f"slow: {state_rate_hz:.0f} Hz",
             Level.OK if state_rate_hz >= SLOW_STATE_HZ else Level.WARN)
     if not connected:
@@ -289,7 +290,8 @@ def status_view(state: ChairState | None, *, connected: bool, rejected: int, sta
         ("laps", lap_text + f" · collisions {collisions}", Level.WARN if collisions else Level.INFO),
         ("safety layer", *safety_layer_status(state)),
         ("pose", *localisation_status(state)),
-        ("messages", f"rejected at the chair {rej}, here {rejected}", Level.WARN if rej or rejected else Level.OK),
+        ("messages", f"rejected at the chair {rej}, here {rejected}" + (" · refusing now" if rejecting else ""),
+         Level.WARN if (rejecting if rejecting is not None else rej or rejected) else Level.OK),
     )
     details = (f"command v {state.command[0]:+.2f} m/s, ω {state.command[1]:+.2f} rad/s · feedback force "
                f"F_d2 ({state.f_d2[0]:+.2f}, {state.f_d2[1]:+.2f}) N · 1 kHz loop error p50/p99 {p50} / {p99} µs")
@@ -348,8 +350,11 @@ class PageTitle:
 class StatusPanel:
     """The status block an assistant reads at a glance (``status_view``, ``status_html``)."""
 
+    REJECTING_S = 5.0  # a rejected message keeps the warning up this long (the counts only grow)
+
     def __init__(self, server: viser.ViserServer) -> None:
         self.laps: list[LapEvent] = []
+        self._rejected_total, self._rejected_at = 0, -math.inf  # state time of the last new rejection
         self.view = status_view(None, connected=True, rejected=0, state_rate_hz=0.0, controller_is_me=False)
         self.html = server.gui.add_html(status_html(self.view))
 
@@ -362,13 +367,20 @@ class StatusPanel:
 
     def reset(self) -> None:
         self.laps = []
+        self._rejected_total, self._rejected_at = 0, -math.inf
         self.view = status_view(None, connected=True, rejected=0, state_rate_hz=0.0, controller_is_me=False)
         self.html.content = status_html(self.view)
 
     def update(self, state: ChairState | None, *, connected: bool, rejected: int, state_rate_hz: float,
                controller_is_me: bool) -> None:
+        rejecting = None
+        if state is not None:
+            total = rejected + sum(v for k, v in state.health.counters.items() if k.startswith("rejected_"))
+            if total > self._rejected_total:
+                self._rejected_total, self._rejected_at = total, state.t
+            rejecting = state.t - self._rejected_at <= self.REJECTING_S
         self.view = status_view(state, connected=connected, rejected=rejected, state_rate_hz=state_rate_hz,
-                                controller_is_me=controller_is_me, laps=self.laps)
+                                controller_is_me=controller_is_me, laps=self.laps, rejecting=rejecting)
         content = status_html(self.view)
         if content != self.html.content:
             self.html.content = content
