@@ -22,9 +22,18 @@ EXTRAS: dict[str, tuple[str, ...]] = {
 }
 
 
+def missing(extra: str) -> list[str]:
+    """The modules of ``extra`` that are not installed."""
+    return [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
+
+
+def needs(extra: str, *, purpose: str, hint: str = "") -> str:
+    """The one-line message: what needs which extra, and how to get it."""
+    return (f"{purpose} needs the '{extra}' extra ({', '.join(missing(extra))} not installed): "
+            f"pip install 'tandem-chair[{extra}]'{hint}")
+
+
 def require(extra: str, *, purpose: str, hint: str = "") -> None:
     """Raise a one-line InputError naming the extra and how to get it when any of its modules is missing."""
-    missing = [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
-    if missing:
-        raise InputError(f"{purpose} needs the '{extra}' extra ({', '.join(missing)} not installed): "
-                         f"pip install 'tandem-chair[{extra}]'{hint}")
+    if missing(extra):
+        raise InputError(needs(extra, purpose=purpose, hint=hint))

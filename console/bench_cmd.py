@@ -9,7 +9,8 @@ import json
 import sys
 
 from tandem.common.errors import InputError
-from tandem.console.benchmarks import BENCH_MODULES
+from tandem.common.extras import missing, needs
+from tandem.console.benchmarks import BENCH_EXTRAS, BENCH_MODULES
 
 HELP = "measure speed: ours vs a peer measured in the same run"
 DESCRIPTION = """\
@@ -47,6 +48,15 @@ def run(args: argparse.Namespace) -> int:
         if unknown:
             raise InputError(f"{option}: unknown topic(s) {', '.join(unknown)}; choose from {', '.join(_topics())}")
         modules = [m for m in modules if (m.rsplit(".", 1)[1] in picked) == keep]
+    for name in list(modules):
+        extra = BENCH_EXTRAS.get(name)
+        if extra and missing(extra):
+            topic = name.rsplit(".", 1)[1]
+            message = needs(extra, purpose=f"bench topic {topic}")
+            if args.only:
+                raise InputError(message)
+            print(f"tandem bench: skipped: {message}", file=sys.stderr)
+            modules.remove(name)
     results = []
     # stdout carries only the results: what the benchmarked code prints (viser's address banner,
     # which its verbose flag does not silence) goes to stderr, so `--json` stays pipeable.

@@ -41,6 +41,7 @@ CHROMIUM_ARGS = (
 )
 WALL_RGB = (30, 30, 30)  # webui.scene.occupancy_image's occupied colour
 POLL_S = 0.5
+CHROMIUM_HINT = " and Debian's chromium (apt-get install chromium)"
 LIVE_SETTLE_S = 4.0  # a page that is ready but never still (a moving chair) is taken after this
 # No toast over a picture. viser warns "Software WebGL rendering detected" (an orange-barred card
 # over the scene's top-left) when the WebGL renderer string names SwiftShader, which it reads
@@ -110,7 +111,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
     unless ``toasts``. Raises InputError when chromium is missing or the page is not ready within
     ``timeout_s``.
     """
-    require("screenshot", purpose="tandem screenshot", hint=" and Debian's chromium (apt-get install chromium)")
+    require("screenshot", purpose="tandem screenshot", hint=CHROMIUM_HINT)
     if not Path(CHROMIUM).is_file():
         raise InputError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
     if width < 16 or height < 16:
@@ -171,6 +172,7 @@ def take_screenshot(url: str, out: str | Path, *, width: int = 1280, height: int
 def screenshot_session(session: str | Path, out: str | Path, *, model: str | Path | None = None,
                        width: int = 1280, height: int = 800, timeout_s: float = 60.0, toasts: bool = False) -> Path:
     """Serve the session's review on a free port, photograph it, stop the server."""
+    require("screenshot", purpose="tandem screenshot", hint=CHROMIUM_HINT)
     from tandem.webui.review_app import open_review
 
     port = free_port()

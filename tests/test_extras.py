@@ -70,3 +70,21 @@ def test_the_live_console_and_the_chair_import_no_matplotlib() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_a_session_screenshot_without_matplotlib_says_which_extra(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """The review it photographs needs matplotlib: the error comes before the review is opened."""
+    from tandem.console.cli import main
+
+    hide(monkeypatch, "matplotlib")
+    assert main(["screenshot", "--session", "no-such.mcap", "--out", "never.png"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "needs the 'screenshot' extra (matplotlib not installed): pip install 'tandem-chair[screenshot]'" in err
+
+
+def test_bench_skips_a_topic_whose_extra_is_missing_and_says_so(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    from tandem.console.cli import main
+
+    hide(monkeypatch, "matplotlib")
+    assert main(["bench", "--only", "review"]) == 2  # asked for by name: an error
+    assert "bench topic review needs the 'figures' extra" in capsys.readouterr().err

@@ -23,6 +23,8 @@ BENCH_MODULES: tuple[str, ...] = (
     "tandem.console.benchmarks.faults",
     "tandem.console.benchmarks.review",
 )
+#: topics that need an extra (common/extras.py): skipped, and said so, where it is not installed
+BENCH_EXTRAS: dict[str, str] = {"tandem.console.benchmarks.review": "figures"}
 
 
 @dataclass(frozen=True)
