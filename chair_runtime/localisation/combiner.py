@@ -134,10 +134,10 @@ class LaserCombiner:
         nearest = out[bins]
         floor, fraction = self.range_noise
         same_surface = np.flatnonzero(ranges <= nearest + SAME_SURFACE_SIGMAS * np.maximum(floor, fraction * nearest))
-        by_bin_then_centre = same_surface[np.lexsort((off_centre[same_surface], bins[same_surface]))]
-        _, first = np.unique(bins[by_bin_then_centre], return_index=True)
-        keep = by_bin_then_centre[first]
-        out[bins[keep]] = ranges[keep]
+        closest = np.full(self.n_bins, np.inf)  # per bin, the smallest bearing offset among them
+        np.minimum.at(closest, bins[same_surface], off_centre[same_surface])
+        keep = same_surface[off_centre[same_surface] == closest[bins[same_surface]]]
+        out[bins[keep]] = ranges[keep]  # (an exact tie of offsets: the later laser's)
         return LaserScan(
             ranges=out,
             angle_min=-math.pi,
