@@ -6,9 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.localisation.amcl import (
+    RIVAL_RATIO,
     Amcl,
     AmclParams,
+    climb,
     cluster_labels,
     kld_sample_limit,
     low_variance_resample,
@@ -472,3 +475,57 @@ def test_bad_inputs_raise_input_error() -> None:
         AmclParams(min_particles=600, max_particles=500)
     with pytest.raises(InputError, match="sigma_hit"):
         AmclParams(sigma_hit=0.0)
+
+
+# -- rivals: a symmetric room's twin ---------------------------------------------------------------
+def symmetric_room() -> OccupancyGrid:
+    """room() made point-symmetric about its centre: every pose has a twin turned by 180°."""
+    cells = room().cells.copy()
+    cells = np.maximum(cells, cells[::-1, ::-1])
+    return OccupancyGrid(cells, RES, origin=(-1.0, 0.5, 0.0))
+
+
+def twin_of(grid: OccupancyGrid, pose: np.ndarray) -> np.ndarray:
+    x0, x1, y0, y1 = grid.extent
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return np.array([2 * cx - pose[0], 2 * cy - pose[1], float(wrap_angle(pose[2] + np.pi))])
+
+
+@pytest.mark.parametrize(("symmetric", "expect_rival"), [(True, True), (False, False)])
+def test_a_global_start_in_a_symmetric_room_says_uncertain_and_an_asymmetric_one_converges(
+        symmetric: bool, expect_rival: bool) -> None:
+    grid = symmetric_room() if symmetric else room()
+    rng = np.random.default_rng(3)
+    amcl = Amcl(grid, AmclParams(**LOW_NOISE, max_particles=5000, random_pose_candidates=20, rival_check_every=5),
+                rng=rng)
+    amcl.global_localisation()
+    estimates = run_filter(amcl, grid, loop(40), rng)
+    last = estimates[-1]
+    truth = loop(40)[-1]
+    if symmetric:  # it may sit on either twin, but it must not say it is sure
+        on = min(pose_error(last.pose, truth)[0], pose_error(last.pose, twin_of(grid, truth))[0])
+        assert on < 0.15
+        assert last.rival >= RIVAL_RATIO and last.health is LocalisationHealth.UNCERTAIN
+    else:
+        assert pose_error(last.pose, truth)[0] < 0.15
+        assert last.rival < RIVAL_RATIO and last.health is LocalisationHealth.CONVERGED
+
+
+def test_rivals_are_not_searched_from_a_given_pose_and_the_search_leaves_the_filter_stream_alone() -> None:
+    grid = symmetric_room()
+    poses = loop(20)
+    runs = []
+    for every in (0, 5):
+        rng = np.random.default_rng(4)
+        amcl = Amcl(grid, AmclParams(**LOW_NOISE, rival_check_every=every), rng=rng)
+        amcl.set_initial_pose(poses[0], np.diag([0.01, 0.01, 0.01]))
+        runs.append(run_filter(amcl, grid, poses, rng))
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert a.rival == b.rival == 0.0  # the operator's pose, carried by tracking, rules the twin out
+
+
+def test_climb_finds_the_peak_of_a_smooth_score() -> None:
+    peak = np.array([1.0, -2.0, 0.3])
+    found = climb(np.array([[0.7, -1.8, 0.2], [1.3, -2.1, 0.45]]), lambda p: -np.sum((p - peak) ** 2, axis=1))
+    np.testing.assert_allclose(found, np.tile(peak, (2, 1)), atol=0.01)

@@ -55,7 +55,12 @@ Deliberate differences from nav2, each for a stated reason:
 - yaw bins wrap at ±π when clustering;
 - a particle that is not in a free cell weighs 0 (``sensor_model``: no impossible poses); a
   cloud with no particle left in free space is certainly wrong and is replaced at once by
-  ``max_particles`` scan-consistent random poses (nav2 would divide by a zero total).
+  ``max_particles`` scan-consistent random poses (nav2 would divide by a zero total);
+- rivals (``rival_check_every`` > 0; off by default, as nav2 has none): after a global start, a
+  relocalisation or a kidnap's recovery, search now and then for a pose far from the estimate
+  that explains the scan about as well, and follow it once found (``Amcl._rival_share``). Once
+  resampled onto one twin of a symmetric room the cloud cannot tell there was another; the
+  health then says uncertain instead of converged on what may be the wrong twin.
 """
 
 from __future__ import annotations
@@ -68,6 +73,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from tandem.chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
+from tandem.chair_runtime.localisation.scan_matcher import between, compose
 from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
@@ -111,6 +117,8 @@ class AmclParams:
     update_min_d: float = 0.25
     z_hit: float = 0.5
     z_rand: float = 0.5
+    rival_check_every: int = 0  # not nav2's: filter steps between searches for a rival pose (0: never; module doc)
+    rival_candidates: int = 5000
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -128,7 +136,9 @@ class AmclParams:
         for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
-        for name in ("max_beams", "min_particles", "random_pose_candidates", "resample_interval"):
+        if int(self.rival_check_every) != self.rival_check_every or self.rival_check_every < 0:
+            raise InputError(f"amcl params: rival_check_every must be an integer ≥ 0, got {self.rival_check_every}")
+        for name in ("max_beams", "min_particles", "random_pose_candidates", "resample_interval", "rival_candidates"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise InputError(f"amcl params: {name} must be an integer ≥ 1, got {getattr(self, name)}")
         if int(self.max_particles) != self.max_particles or self.max_particles < self.min_particles:
@@ -148,6 +158,11 @@ EXPLAINED_WITHIN_M = 0.1
 LOST_BELOW_EXPLAINED = 1.0 / 3.0
 #: a reported cluster holding less of the weight than this: competing hypotheses
 ONE_HYPOTHESIS_WEIGHT = 0.9
+#: a pose this far from the estimate that explains the scan at least RIVAL_RATIO as well is a rival
+RIVAL_APART_M, RIVAL_APART_RAD = 1.0, 0.5
+RIVAL_RATIO = 0.95
+#: rival searches at every filter step after a (re)start, before settling to every rival_check_every
+RIVAL_EAGER_SEARCHES = 30
 
 
 @dataclass(frozen=True)
@@ -163,6 +178,7 @@ class AmclEstimate:
     converged: bool  # nav2's test: all particles within 0.5 m of their mean in x and y
     explained: float = float("nan")  # share of the last scan's beams ending within 10 cm of the map from ``pose``
     pose_free: bool = True  # ``pose`` stands in a free cell
+    rival: float = 0.0  # how well an unresolved pose far from ``pose`` explains the scan, as a share of ``pose``'s
 
     @property
     def health(self) -> LocalisationHealth:
@@ -178,7 +194,9 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
       in the lab: 58 % at the worst while tracking, 83 % typically; 7–18 % from the wrong place a
       global start first reports);
     - **uncertain**: the scan agrees, but the reported cluster holds under 90 % of the weight
-      (another hypothesis is alive: a global start, a near-symmetric room, a recovery);
+      (another hypothesis is alive: a global start, a near-symmetric room, a recovery), or a pose
+      at least 1 m or 0.5 rad away explains the scan at least 95 % as well (``rival``: a symmetric
+      room's twin; the cloud, once resampled onto one twin, cannot tell);
     - **converged**: otherwise.
 
     Not nav2's ``converged`` flag (all particles within 0.5 m of their mean): the few random
@@ -188,7 +206,7 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
         return LocalisationHealth.LOST
     if not estimate.pose_free or not estimate.explained >= LOST_BELOW_EXPLAINED:
         return LocalisationHealth.LOST
-    if estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT:
+    if estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT or estimate.rival >= RIVAL_RATIO:
         return LocalisationHealth.UNCERTAIN
     return LocalisationHealth.CONVERGED
 
@@ -259,6 +277,33 @@ def weighted_covariance(poses: np.ndarray, weights: np.ndarray, mean: np.ndarray
     return (w[:, None] * r).T @ r
 
 
+def _apart(poses: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Which of ``poses`` lie RIVAL_APART_M or RIVAL_APART_RAD from ``pose``."""
+    d = np.hypot(poses[:, 0] - pose[0], poses[:, 1] - pose[1])
+    turn = np.abs(wrap_angle(poses[:, 2] - pose[2]))
+    return (d >= RIVAL_APART_M) | (turn >= RIVAL_APART_RAD)
+
+
+def climb(poses: np.ndarray, score, *, step: tuple[float, float, float] = (0.2, 0.2, 0.1),
+          rounds: int = 8) -> np.ndarray:
+    """Coordinate ascent of ``score`` from each of ``poses`` (n, 3): try ± ``step`` on each axis,
+    keep the best, halve the steps of a pose that did not move. Batched over the poses."""
+    poses = np.array(poses, dtype=float)
+    steps = np.tile(np.asarray(step, dtype=float), (poses.shape[0], 1))
+    current = score(poses)
+    moves = np.vstack([np.eye(3), -np.eye(3)])  # (6, 3)
+    for _ in range(rounds):
+        trial = poses[:, None, :] + moves[None, :, :] * steps[:, None, :]  # (n, 6, 3)
+        trial_score = score(trial.reshape(-1, 3)).reshape(poses.shape[0], 6)
+        k = np.argmax(trial_score, axis=1)
+        better = trial_score[np.arange(poses.shape[0]), k] > current
+        poses[better] = trial[better, k[better]]
+        current[better] = trial_score[better, k[better]]
+        steps[~better] *= 0.5
+    poses[:, 2] = wrap_angle(poses[:, 2])
+    return poses
+
+
 def _as_pose(value: object, name: str) -> np.ndarray:
     pose = np.asarray(value, dtype=float)
     if pose.shape != (3,) or not np.isfinite(pose).all():
@@ -290,6 +335,12 @@ class Amcl:
         self._spread_pending = False  # global localisation: place the particles at the first scan
         self._restart_pending = False  # global localisation: restart w_slow / w_fast once converged
         self._estimate: AmclEstimate | None = None
+        self._rival = 0.0  # the last rival search's finding (``AmclEstimate.rival``)
+        self._rival_map: np.ndarray | None = None  # rival ⊕ estimate⁻¹ at the last search that found one
+        self._rivals_open = False  # whether the scan alone must rule rivals out (not after a given pose)
+        self._rival_searches = 0  # since rivals were last opened
+        # the rival search draws from its own stream, so that turning it on leaves the filter's as it was
+        self._rival_rng = rng.spawn(1)[0] if p.rival_check_every else None
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -335,12 +386,14 @@ class Amcl:
         particles = self.rng.multivariate_normal(mean, cov, size=self.params.max_particles, method="eigh")
         particles[:, 2] = wrap_angle(particles[:, 2])
         self._reset(particles)
+        self._rivals_open = False  # the operator's word, carried on by tracking, rules out a far twin
 
     def global_localisation(self) -> None:
         """Spread ``max_particles`` uniformly over the map's free space, yaw uniform; the first
         scan with returns replaces them by as many scan-consistent random poses (module doc)."""
         self._reset(self._random_poses(self.params.max_particles))
         self._spread_pending = self._restart_pending = True
+        self._rivals_open, self._rival_searches = True, 0
 
     def _reset(self, particles: np.ndarray) -> None:
         self._particles = particles
@@ -351,12 +404,14 @@ class Amcl:
         self._sensor_updates = 0
         self._spread_pending = self._restart_pending = False
         self._estimate = None
+        self._rival, self._rival_map = 0.0, None
 
-    def _random_poses(self, n: int) -> np.ndarray:
+    def _random_poses(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """Uniform over free cells (uniform within each cell), yaw uniform."""
-        cells = self._free_colrow[self.rng.integers(0, self._free_colrow.shape[0], size=n)]
-        xy = self.grid.cell_to_world(cells + self.rng.uniform(-0.5, 0.5, size=(n, 2)))
-        return np.column_stack([xy, self.rng.uniform(-np.pi, np.pi, size=n)])
+        rng = rng or self.rng
+        cells = self._free_colrow[rng.integers(0, self._free_colrow.shape[0], size=n)]
+        xy = self.grid.cell_to_world(cells + rng.uniform(-0.5, 0.5, size=(n, 2)))
+        return np.column_stack([xy, rng.uniform(-np.pi, np.pi, size=n)])
 
     def _scan_consistent_poses(self, n: int, endpoints: np.ndarray, range_max: float) -> np.ndarray:
         """The ``n`` of ``n · random_pose_candidates`` uniform random poses that best explain the
@@ -411,6 +466,10 @@ class Amcl:
         self._sensor_updates += 1
         if self._sensor_updates % p.resample_interval == 0:
             self._resample(endpoints, range_max)
+        if p.rival_check_every and self._rivals_open and (
+                self._rival_searches < RIVAL_EAGER_SEARCHES or self._sensor_updates % p.rival_check_every == 0):
+            self._rival = self._rival_share(self.estimate().pose, endpoints, range_max)
+            self._rival_searches += 1
         estimate = self._estimate = self._judged(self.estimate(), endpoints)
         if self._restart_pending and estimate.converged:  # averages from now on describe tracking
             self._w_slow = self._w_fast = 0.0
@@ -422,7 +481,46 @@ class Amcl:
         whether its pose stands in free space."""
         d = self.field.end_point_distances(estimate.pose, endpoints)
         return replace(estimate, explained=float(np.mean(d <= EXPLAINED_WITHIN_M)),
-                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]))
+                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]), rival=self._rival)
+
+    def _rival_share(self, pose: np.ndarray, endpoints: np.ndarray, range_max: float, *, keep: int = 8) -> float:
+        """How well the best pose at least RIVAL_APART from ``pose`` explains the scan, as a share
+        of how well ``pose`` does (Σ pz³, both refined by ``climb``): ~1 in a symmetric room.
+
+        ``rival_candidates`` uniform free poses are scored and the best ``keep`` of those far
+        enough away are refined; a twin is found when a candidate lands in its basin, which on
+        a 15 × 9 m room happens for about four searches in ten (a search costs as much as one
+        update of that many particles). A rival found is followed: a symmetry maps the estimate
+        to its twin by the same transform wherever the chair goes (rival ⊕ estimate⁻¹), so the
+        next search starts from there too.
+
+        Searched only when nothing but the scans tells where the chair is: after a global start
+        or a relocalisation. From a given pose (the operator's), tracking carries that knowledge
+        on, and a near-symmetric room's twin — which from one scan explains it almost as well a
+        third of the time in the lab — is no reason to say "uncertain"."""
+        rng = self._rival_rng
+        candidates = self._random_poses(self.params.rival_candidates, rng)
+        if self._rival_map is not None:
+            candidates = np.vstack([compose(self._rival_map, pose)[None], candidates])
+        candidates = candidates[_apart(candidates, pose)]
+        if candidates.shape[0] == 0:
+            return 0.0
+
+        def score(poses: np.ndarray) -> np.ndarray:
+            return self.field.likelihood(poses, endpoints, range_max) - 1.0
+
+        s = score(candidates)
+        best = candidates[np.argsort(-s)[:keep]]
+        refined = climb(np.vstack([pose[None], best]), score)
+        own, rivals = score(refined[:1])[0], refined[1:]
+        rivals = rivals[_apart(rivals, pose)]
+        if own <= 0.0 or rivals.shape[0] == 0:
+            self._rival_map = None
+            return 0.0
+        rival_scores = score(rivals)
+        k = int(np.argmax(rival_scores))
+        self._rival_map = compose(rivals[k], between(pose, np.zeros(3)))
+        return float(rival_scores[k] / own)
 
     def _relocalise(self, endpoints: np.ndarray, range_max: float) -> None:
         """Replace the whole cloud by ``max_particles`` scan-consistent random poses from free
@@ -430,6 +528,7 @@ class Amcl:
         self._reset(self._scan_consistent_poses(self.params.max_particles, endpoints, range_max))
         self._injected[:] = True
         self._restart_pending = True
+        self._rivals_open, self._rival_searches = True, 0
 
     def _sensor_update(self, likelihood: np.ndarray) -> None:
         weighted = self._weights * likelihood
@@ -467,6 +566,8 @@ class Amcl:
         self._injected = np.arange(n) >= copies.shape[0]
         if w_diff > 0.0:  # restart the short-run average from the long-run one (see module doc)
             self._w_fast = self._w_slow
+        if random_poses.shape[0] > 0.1 * n:  # a recovery under way (a kidnap): only the scans tell again
+            self._rivals_open, self._rival_searches = True, 0
 
     def _compute_estimate(self) -> AmclEstimate:
         particles, weights = self._particles, self._weights

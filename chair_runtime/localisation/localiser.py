@@ -57,7 +57,12 @@ def _runtime_amcl_params() -> AmclParams:
       the 180°-rotated room (recovered in 2 of 4 seeds), and global localisation in the depot
       took 12–34 s (or longer); with 20 candidates 1 kidnap in 8 still locked on. The price is
       k · 100 likelihoods when k poses are injected: 0.5 M once at a global start (about 0.5 s),
-      a few thousand per scan just after a kidnap.
+      a few thousand per scan just after a kidnap;
+    - rival_check_every 10 (not in nav2): about once a second of driving, look for a pose far from
+      the estimate that explains the scan as well, and say "uncertain" while there is one. In an
+      exactly symmetric room the cloud, once resampled onto one twin, holds it confidently:
+      measured in the sweep, one global start reported converged on the twin for 15 s. A search
+      of 5000 candidates costs about one 5000-particle update (3 ms) a second.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
@@ -65,6 +70,7 @@ def _runtime_amcl_params() -> AmclParams:
         max_particles=5000,
         random_pose_candidates=100,
         recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
+        rival_check_every=10,
     )
 
 
