@@ -84,7 +84,7 @@ class Track:
 
     @property
     def direction(self) -> np.ndarray:
-        """Unit driving direction at the start spot: the normal of the start gate."""
+        """Unit driving direction at the start spot (along the first segment)."""
         return self.tangent_at(0.0)
 
     def project(self, xy: Sequence[float] | np.ndarray, hint_s: float | None = None, *, window: float = 1.5) -> float:
@@ -239,7 +239,8 @@ class LapCounter:
     """Counts laps: a forward crossing of the start gate after covering most of the track.
 
     The gate is the segment through the start spot perpendicular to the track (to the bisector
-    of its last and first segments, should it start at a corner), ``gate_half_width`` either side. Progress is the signed arc length driven since the last forward crossing
+    of its last and first segments, should it start at a corner), ``gate_half_width`` either
+    side. Progress is the signed arc length driven since the last forward crossing
     (projection with a hint, so the figure-8's crossing does not jump branches); a forward
     crossing with progress ≥ ``min_fraction`` · length completes a lap. Reversing across the gate
     or dithering over it therefore never counts.

@@ -527,5 +527,7 @@ def test_rivals_are_not_searched_from_a_given_pose_and_the_search_leaves_the_fil
 
 def test_climb_finds_the_peak_of_a_smooth_score() -> None:
     peak = np.array([1.0, -2.0, 0.3])
-    found = climb(np.array([[0.7, -1.8, 0.2], [1.3, -2.1, 0.45]]), lambda p: -np.sum((p - peak) ** 2, axis=1))
+    score = lambda p: -np.sum((p - peak) ** 2, axis=1)  # noqa: E731
+    found, scores = climb(np.array([[0.7, -1.8, 0.2], [1.3, -2.1, 0.45]]), score)
     np.testing.assert_allclose(found, np.tile(peak, (2, 1)), atol=0.01)
+    np.testing.assert_allclose(scores, score(found), atol=1e-12)  # the scores of the poses reached

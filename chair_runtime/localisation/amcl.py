@@ -73,7 +73,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from tandem.chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
-from tandem.chair_runtime.localisation.scan_matcher import between, compose
+from tandem.chair_runtime.localisation.scan_matcher import compose, invert
 from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
@@ -285,9 +285,10 @@ def _apart(poses: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def climb(poses: np.ndarray, score, *, step: tuple[float, float, float] = (0.2, 0.2, 0.1),
-          rounds: int = 8) -> np.ndarray:
+          rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Coordinate ascent of ``score`` from each of ``poses`` (n, 3): try ± ``step`` on each axis,
-    keep the best, halve the steps of a pose that did not move. Batched over the poses."""
+    keep the best, halve the steps of a pose that did not move. Batched over the poses; returns
+    the poses reached and their scores."""
     poses = np.array(poses, dtype=float)
     steps = np.tile(np.asarray(step, dtype=float), (poses.shape[0], 1))
     current = score(poses)
@@ -301,7 +302,7 @@ def climb(poses: np.ndarray, score, *, step: tuple[float, float, float] = (0.2, 
         current[better] = trial_score[better, k[better]]
         steps[~better] *= 0.5
     poses[:, 2] = wrap_angle(poses[:, 2])
-    return poses
+    return poses, current
 
 
 def _as_pose(value: object, name: str) -> np.ndarray:
@@ -393,7 +394,7 @@ class Amcl:
         scan with returns replaces them by as many scan-consistent random poses (module doc)."""
         self._reset(self._random_poses(self.params.max_particles))
         self._spread_pending = self._restart_pending = True
-        self._rivals_open, self._rival_searches = True, 0
+        self._open_rivals()
 
     def _reset(self, particles: np.ndarray) -> None:
         self._particles = particles
@@ -483,6 +484,10 @@ class Amcl:
         return replace(estimate, explained=float(np.mean(d <= EXPLAINED_WITHIN_M)),
                        pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]), rival=self._rival)
 
+    def _open_rivals(self) -> None:
+        """From now only the scans tell where the chair is: search for rivals again, eagerly at first."""
+        self._rivals_open, self._rival_searches = True, 0
+
     def _rival_share(self, pose: np.ndarray, endpoints: np.ndarray, range_max: float, *, keep: int = 8) -> float:
         """How well the best pose at least RIVAL_APART from ``pose`` explains the scan, as a share
         of how well ``pose`` does (Σ pz³, both refined by ``climb``): ~1 in a symmetric room.
@@ -511,15 +516,15 @@ class Amcl:
 
         s = score(candidates)
         best = candidates[np.argsort(-s)[:keep]]
-        refined = climb(np.vstack([pose[None], best]), score)
-        own, rivals = score(refined[:1])[0], refined[1:]
-        rivals = rivals[_apart(rivals, pose)]
+        refined, refined_score = climb(np.vstack([pose[None], best]), score)
+        own, rivals, rival_scores = refined_score[0], refined[1:], refined_score[1:]
+        still_apart = _apart(rivals, pose)
+        rivals, rival_scores = rivals[still_apart], rival_scores[still_apart]
         if own <= 0.0 or rivals.shape[0] == 0:
             self._rival_map = None
             return 0.0
-        rival_scores = score(rivals)
         k = int(np.argmax(rival_scores))
-        self._rival_map = compose(rivals[k], between(pose, np.zeros(3)))
+        self._rival_map = compose(rivals[k], invert(pose))
         return float(rival_scores[k] / own)
 
     def _relocalise(self, endpoints: np.ndarray, range_max: float) -> None:
@@ -528,7 +533,7 @@ class Amcl:
         self._reset(self._scan_consistent_poses(self.params.max_particles, endpoints, range_max))
         self._injected[:] = True
         self._restart_pending = True
-        self._rivals_open, self._rival_searches = True, 0
+        self._open_rivals()
 
     def _sensor_update(self, likelihood: np.ndarray) -> None:
         weighted = self._weights * likelihood
@@ -567,7 +572,7 @@ class Amcl:
         if w_diff > 0.0:  # restart the short-run average from the long-run one (see module doc)
             self._w_fast = self._w_slow
         if random_poses.shape[0] > 0.1 * n:  # a recovery under way (a kidnap): only the scans tell again
-            self._rivals_open, self._rival_searches = True, 0
+            self._open_rivals()
 
     def _compute_estimate(self) -> AmclEstimate:
         particles, weights = self._particles, self._weights

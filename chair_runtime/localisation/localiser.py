@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tandem.chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams, localisation_health
-from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, between, compose
+from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, compose, invert
 from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
@@ -95,11 +95,6 @@ class LocaliserParams:
     @property
     def initial_covariance(self) -> np.ndarray:
         return np.diag([self.initial_sigma_xy**2, self.initial_sigma_xy**2, self.initial_sigma_yaw**2])
-
-
-def invert(pose: np.ndarray) -> np.ndarray:
-    """T⁻¹ of an SE(2) pose, so that compose(T, invert(T)) = identity."""
-    return between(np.asarray(pose, dtype=float), np.zeros(3))
 
 
 class Localiser:

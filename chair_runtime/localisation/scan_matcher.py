@@ -69,6 +69,11 @@ def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2]))])
 
 
+def invert(pose: np.ndarray) -> np.ndarray:
+    """T⁻¹ of an SE(2) pose, so that compose(T, invert(T)) = identity."""
+    return between(np.asarray(pose, dtype=float), np.zeros(3))
+
+
 # -- registration ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Reference:
