@@ -24,7 +24,7 @@ from scipy.ndimage import gaussian_filter
 from tandem.analysis.density import DEFAULT_SIGMA_M, DensityGeometry, density_rgba
 from tandem.chair_runtime.modes import Hip2Source, LocalisationHealth
 from tandem.chair_runtime.protocol import AssistSource, ChairState, Feedback, LapEvent, StatusReply
-from tandem.webui.plots import DRIVER_COLOURS, DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, USER_COLOUR
+from tandem.webui.plots import DRIVER_COLOURS, DRIVER_LABELS, HUMAN_COLOUR, MODEL_COLOUR, REVIEW_LABELS, USER_COLOUR
 from tandem.webui.scene import Bounds, MapLayer, handle_names
 
 
@@ -214,8 +214,7 @@ def driver_colour(state: ChairState) -> str:
     source = Hip2Source(state.hip2_source)
     if source.assist is AssistSource.HUMAN and state.health.assistant_released:
         source = Hip2Source.NOBODY
-    label = DRIVER_LABELS[Hip2Source.REMOTE if source is Hip2Source.ASSISTANT else source]
-    return DRIVER_COLOURS[label]
+    return DRIVER_COLOURS[REVIEW_LABELS[source.value]]
 
 
 def safety_layer_status(state: ChairState) -> tuple[str, Level]:
@@ -237,6 +236,11 @@ def localisation_status(state: ChairState) -> tuple[str, Level]:
                    LocalisationHealth.UNCERTAIN: ("AMCL uncertain", Level.WARN),
                    LocalisationHealth.LOST: ("⚠ LOST: do not trust the pose", Level.ALARM)}[health]
     return f"{said} · {h.beams_explained:.0%} of beams on the map · spread {std:.2f} m", level
+
+
+def rejected_at_chair(state: ChairState) -> int:
+    """Messages the chair has refused so far, all kinds."""
+    return sum(v for k, v in state.health.counters.items() if k.startswith("rejected_"))
 
 
 @dataclass(frozen=True)
@@ -275,7 +279,7 @@ def status_view(state: ChairState | None, *, connected: bool, rejected: int, sta
     h, c = state.health, state.health.counters
     if connected:
         link = (f"{link[0]} · state {state_rate_hz:.0f} Hz · t = {state.t:.1f} s", link[1])
-    rej = sum(v for k, v in c.items() if k.startswith("rejected_"))
+    rej = rejected_at_chair(state)
     times = [e.lap_time_s for e in laps]
     lap_text = f"{c.get('laps', 0)}" + (f" · last {times[-1]:.1f} s · best {min(times):.1f} s" if times else "")
     collisions = int(c.get("collisions", 0))
@@ -375,7 +379,7 @@ class StatusPanel:
                controller_is_me: bool) -> None:
         rejecting = None
         if state is not None:
-            total = rejected + sum(v for k, v in state.health.counters.items() if k.startswith("rejected_"))
+            total = rejected + rejected_at_chair(state)
             if total > self._rejected_total:
                 self._rejected_total, self._rejected_at = total, state.t
             rejecting = state.t - self._rejected_at <= self.REJECTING_S

@@ -44,8 +44,10 @@ DRIVER_COLOURS = {DRIVER_LABELS[Hip2Source.NOBODY]: USER_COLOUR, DRIVER_LABELS[H
 DRIVER_COLOUR_NAMES = {USER_COLOUR: "grey", HUMAN_COLOUR: "red", MODEL_COLOUR: "blue", SUPERVISED_COLOUR: "cyan",
                        TAKEN_OVER_COLOUR: "purple", LAYER_COLOUR: "orange"}
 """The colours' names, for a hint that says which is which."""
-_REVIEW_LABEL = {source.value: DRIVER_LABELS[Hip2Source.REMOTE if source is Hip2Source.ASSISTANT else source]
+REVIEW_LABELS = {source.value: DRIVER_LABELS[Hip2Source.REMOTE if source is Hip2Source.ASSISTANT else source]
                  for source in Hip2Source}
+"""Who drove, per logged source, as a review and the console's status block colour it (a simulated
+assistant reads as the human assistant she stands for)."""
 # A log from before per-tick drivers keeps only the mode: a human-assisted one reads as the human assistant.
 _MODE_DRIVER = {"none": DRIVER_LABELS[Hip2Source.NOBODY], "human": DRIVER_LABELS[Hip2Source.REMOTE],
                 "learned": DRIVER_LABELS[Hip2Source.POLICY]}
@@ -58,7 +60,7 @@ def driver_labels(assist: str, limit_scale: np.ndarray, hip2_source: np.ndarray 
     labels = np.full(np.shape(limit_scale), _MODE_DRIVER[str(assist)], dtype=object)
     if hip2_source is not None:
         logged = np.asarray(hip2_source) != ""
-        labels[logged] = [_REVIEW_LABEL[v] for v in np.asarray(hip2_source)[logged]]
+        labels[logged] = [REVIEW_LABELS[v] for v in np.asarray(hip2_source)[logged]]
     labels[np.asarray(limit_scale) < 1.0] = LAYER_LABEL
     return labels
 
