@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Collection
 from typing import Protocol
 
 import numpy as np
@@ -31,6 +32,7 @@ from tandem.chair_runtime.chair_io import ChairReading
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
 from tandem.chair_runtime.modes import AssistSource, Hip2Source
 from tandem.chair_runtime.negotiation import FiniteDifference
+from tandem.chair_runtime.policy.features import FEATURE_SETS, PolicyInputs, require_sets
 from tandem.chair_runtime.protocol import LapEvent
 from tandem.chair_runtime.safety_layer import Limit, SafetyLayerParams, limit_command
 from tandem.chair_runtime.scan import LaserScan
@@ -46,8 +48,9 @@ ASSISTANT_REST_GRIP = 0.15  # a resting hand on the device when the assistant is
 class Policy(Protocol):
     """What the control step needs of a learned policy (``AssistancePolicy``)."""
 
-    def predict_command(self, scan: LaserScan, velocity: np.ndarray, user_command: np.ndarray, *,
-                        dt: float = 0.0) -> tuple[np.ndarray, bool]: ...
+    def predict_inputs(self, inputs: PolicyInputs, *, dt: float = 0.0) -> tuple[np.ndarray, bool]: ...
+
+    def observe(self, inputs: PolicyInputs) -> None: ...
 
     def reset(self) -> None: ...
 
@@ -96,6 +99,12 @@ class Supervision:
                              f"{self.give_back_at} and {self.take_over_at}")
 
 
+def offered_sets(*, map_pose: bool) -> frozenset[str]:
+    """The feature sets a driver can feed: every one from its own state, ``pose`` only with a pose
+    on the map (a localiser's estimate, or a simulator's ground truth)."""
+    return frozenset(s for s in FEATURE_SETS if map_pose or s != "pose")
+
+
 def assistant_grip(engagement: float) -> float:
     """A simulated assistant's grip: a resting hand, firming to a full grip as she engages."""
     return ASSISTANT_REST_GRIP + (1.0 - ASSISTANT_REST_GRIP) * engagement
@@ -108,11 +117,14 @@ class ControlStep:
     count and the lap tracker. ``policy`` may be given (or swapped) later, e.g. once trained.
     ``safety_layer`` None: the layer is off (the paper's study), commands reach the chair as
     negotiated. ``supervision``: in assist learned a simulated assistant, when there is one,
-    supervises the policy and takes over by that rule (None: she does not)."""
+    supervises the policy and takes over by that rule (None: she does not). ``offered``: the
+    feature sets the driver can feed a policy (:func:`offered_sets`); a policy needing another is
+    refused when it is given."""
 
     def __init__(self, *, policy: Policy | None = None, laps: LapTracker | None = None,
                  safety_layer: SafetyLayerParams | None = None, chair: ChairParams | None = None,
-                 supervision: Supervision | None = None) -> None:
+                 supervision: Supervision | None = None, offered: Collection[str] = FEATURE_SETS) -> None:
+        self.offered = frozenset(offered)
         self.policy = policy
         self.laps = laps
         self.safety_layer = safety_layer
@@ -123,6 +135,17 @@ class ControlStep:
         self._taken_over = False
         self._hip2_fd = FiniteDifference(CONTROL_DT)
 
+    @property
+    def policy(self) -> Policy | None:
+        return self._policy
+
+    @policy.setter
+    def policy(self, policy: Policy | None) -> None:
+        options = getattr(policy, "feature_options", None)
+        if options is not None:
+            require_sets(options, self.offered, where="the policy")
+        self._policy = policy
+
     def reset_policy(self) -> None:
         """A mode switch: the policy's velocity and smoother start from rest again."""
         self._hip2_fd = FiniteDifference(CONTROL_DT)
@@ -131,9 +154,12 @@ class ControlStep:
 
     def plan(self, assist: AssistSource, *, user_intent: np.ndarray | None, hip1: np.ndarray,
              reading: ChairReading | None, scan: LaserScan | None,
-             assistant: AssistantIntent | None = None, remote_supervisor: bool | None = None) -> Hip2Plan:
+             assistant: AssistantIntent | None = None, remote_supervisor: bool | None = None,
+             nip: np.ndarray | None = None, map_pose: np.ndarray | None = None) -> Hip2Plan:
         """HIP₂ for the coming tick. ``hip1`` is the user's device now (the policy's input);
         ``assistant`` a simulated assistant's intent (None: no simulated assistant, or a remote one).
+        ``nip`` (the NIP's position and velocity now) and ``map_pose`` (the chair's pose on the map,
+        None where the runtime has none) are offered to a policy whose feature sets use them.
 
         In assist learned, a supervisor may take HIP₂ from the policy: the simulated assistant by
         :class:`Supervision`, or a remote person — ``remote_supervisor`` True while she has taken
@@ -154,12 +180,20 @@ class ControlStep:
         if taken_over and not self._taken_over:
             self.takeovers += 1
         self._taken_over = taken_over
+        inputs = None
+        if self.policy is not None and reading is not None:
+            inputs = PolicyInputs(scan, reading.odometry_velocity, np.asarray(hip1, dtype=float), nip=nip,
+                                  pose=map_pose)
         if taken_over and simulated:  # her hand holds HIP₂ as in assist human (plan_mode)
+            if inputs is not None:
+                self.policy.observe(inputs)  # the policy's history goes on while she drives
             return Hip2Plan(Hip2Source.TAKEN_OVER, user_intent, assistant.intent,
                             grip=assistant_grip(assistant.engagement), hand=True)
         command, ok = np.zeros(2), None
-        if self.policy is not None and scan is not None and reading is not None:
-            raw, ok = self.policy.predict_command(scan, reading.odometry_velocity, hip1, dt=CONTROL_DT)
+        if inputs is not None and scan is None:
+            self.policy.observe(inputs)
+        elif inputs is not None:
+            raw, ok = self.policy.predict_inputs(inputs, dt=CONTROL_DT)
             command = np.asarray(raw, dtype=float)
             if not ok:
                 self.policy_rejected += 1

@@ -49,6 +49,7 @@ from tandem.chair_runtime.control import (
     Hip2Plan,
     LapTracker,
     hip2_inputs,
+    offered_sets,
 )
 from tandem.chair_runtime.hands import CoupledState
 from tandem.chair_runtime.haptic_process import HapticProcess, HapticProcessConfig, InlineHaptics, SharedPeriodStats
@@ -246,7 +247,8 @@ class ChairRuntime:
         if config.localise and _localiser_available():
             self.localiser = make_localiser(self.grid, mode="known", start_pose=setting.track.start_pose,
                                             rng=rngs["localisation"])
-        self.control = config.session.control_step(laps=laps)
+        self.control = config.session.control_step(
+            laps=laps, offered=offered_sets(map_pose=self.localiser is not None or chair_io.ground_truth))
         self.safety = SafetySupervisor(assistant_timeout_s=config.assistant_timeout_s,
                                        user_timeout_s=config.user_timeout_s, yielding=(SIM_ASSISTANT,))
         self.haptic_stats: PeriodStats | SharedPeriodStats = PeriodStats(HAPTIC_DT)  # the process's, once started
@@ -670,9 +672,14 @@ class ChairRuntime:
         intent1, assistant = self.people.step(reading.stamp, reading, self._scan, hip1=hip1, hip2=hip2, dt=CONTROL_DT)
         with self._lock:
             sim_in_control, decision = self.safety.controller == SIM_ASSISTANT, self._decision
+        with self._lock:
+            estimate = self._estimate
         plan = self.control.plan(assist, user_intent=intent1, hip1=hip1, reading=reading, scan=self._scan,
                                  assistant=assistant if sim_in_control else None,
-                                 remote_supervisor=remote_supervision(decision))
+                                 remote_supervisor=remote_supervision(decision),
+                                 nip=None if out is None else np.stack([out.nip, out.nip_vel]),
+                                 map_pose=estimate if estimate is not None else
+                                 reading.pose if self.chair_io.ground_truth else None)
         t = self.now()
         with self._lock:
             self._plan = plan

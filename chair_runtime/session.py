@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from tandem.chair_runtime.control import (
     plan_mode,
 )
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
-from tandem.chair_runtime.hands import CoupledHaptics, CoupledState, HandParams, NegotiationTick
+from tandem.chair_runtime.hands import NIP, NIP_VEL, CoupledHaptics, CoupledState, HandParams, NegotiationTick
 from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from tandem.chair_runtime.negotiation import velocity_command
 from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
@@ -44,6 +45,7 @@ from tandem.chair_runtime.recording import (
     TOPIC_SCAN,
     SessionWriter,
 )
+from tandem.chair_runtime.policy.features import FEATURE_SETS
 from tandem.chair_runtime.safety_layer import SafetyLayerParams
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
@@ -93,11 +95,12 @@ class SessionConfig:
         if not isinstance(self.supervised, bool):
             raise InputError(f"supervised: must be true or false, got {self.supervised!r}")
 
-    def control_step(self, *, policy: Policy | None = None, laps: LapTracker | None = None) -> ControlStep:
+    def control_step(self, *, policy: Policy | None = None, laps: LapTracker | None = None,
+                     offered: Collection[str] = FEATURE_SETS) -> ControlStep:
         """The control step this configuration runs (its safety layer on or off, supervised or not)."""
         return ControlStep(policy=policy, laps=laps, chair=self.chair,
                            safety_layer=SafetyLayerParams() if self.safety_layer else None,
-                           supervision=Supervision() if self.supervised else None)
+                           supervision=Supervision() if self.supervised else None, offered=offered)
 
     @property
     def has_assistant(self) -> bool:
@@ -202,6 +205,7 @@ class SimulatedSession:
         # (t, position error m, yaw error rad, the localiser's own health then)
         self.localisation_errors: list[tuple[float, float, float, str]] = []
         self._kidnapped = False
+        self._map_pose: np.ndarray | None = None  # the localiser's newest estimate (None: ground truth)
         self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
         self._first_scan = self.scan
         self.ticks = 0
@@ -227,7 +231,9 @@ class SimulatedSession:
         intent1, assistant = self.people.step(self.t, reading, self.scan, hip1=self.haptics.hip1,
                                               hip2=self.haptics.hip2, dt=CONTROL_DT)
         plan = self.control.plan(cfg.assist, user_intent=intent1, hip1=self.haptics.hip1, reading=reading,
-                                 scan=self.scan, assistant=assistant)
+                                 scan=self.scan, assistant=assistant,
+                                 nip=self.haptics.state_vector[[NIP, NIP_VEL]],
+                                 map_pose=reading.pose if self._map_pose is None else self._map_pose)
         self.ticks += 1
         self.taken_over_ticks += plan.source is Hip2Source.TAKEN_OVER
         n_phys = round(CONTROL_DT / PHYSICS_DT)
@@ -254,6 +260,8 @@ class SimulatedSession:
                 self.scan = new_scan = scan
                 if self.localiser is not None:
                     estimate, particles = self.localise(scan)
+                    if estimate is not None:
+                        self._map_pose = estimate
             frame = self.io.camera_frame()
             if frame is not None:
                 jpeg = frame

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tandem.common.errors import InputError
 
-HELP = "the lowest RMSE any learner of the 20-D features could reach on these sessions (a ceiling)"
+HELP = "the lowest RMSE any learner of the policy's inputs could reach on these sessions (a ceiling)"
 
 DESCRIPTION = """\
 Before blaming the GP for an RMSE, ask whether the data allow a better one. On the lap samples of
@@ -26,6 +26,9 @@ sessions recorded with --assist human, this cross-validates learners in interlea
   target_std the spread of HIP2 itself (predicting its mean scores this)
 
 Compare with `tandem evaluate` of a one-lap model on the same sessions (paper: < 0.06).
+
+--features NAME[,NAME…] asks the same of the paper's input plus other feature sets (see tandem
+train --help: nip, scan-sectors, history, pose); repeat it to compare sets side by side.
 """
 
 EPILOG = """\
@@ -33,6 +36,8 @@ examples:
   tandem learnability later3.mcap                    one session, 5 folds of 10 s blocks
   tandem learnability s1_fig8.mcap s2_fig8.mcap --json
   tandem learnability later3.mcap --block 5 --folds 4
+  tandem learnability later3.mcap --features paper --features nip --features nip,history
+                                                     the ceiling of each feature set
 """
 
 AXES: tuple[str, ...] = ("linear", "angular")
@@ -52,7 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION.mcap", help="session log(s) with human assistance")
     p.add_argument("--block", type=float, default=10.0, metavar="S", help="block length in seconds (default 10)")
     p.add_argument("--folds", type=int, default=5, metavar="K", help="number of folds (default 5)")
-    p.add_argument("--json", action="store_true", help="print the numbers as one JSON object")
+    p.add_argument("--features", action="append", default=None, metavar="NAME[,NAME…]",
+                   help="the feature sets to assess (default paper); repeat to compare several")
+    p.add_argument("--json", action="store_true",
+                   help="print the numbers as one JSON object (several --features: one per set under 'results')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
 
@@ -60,6 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from tandem.chair_runtime.policy.features import FeatureOptions, parse_sets
     from tandem.chair_runtime.policy.learnability import MIN_FOLDS, n_fits
     from tandem.chair_runtime.policy.training import learnability
     from tandem.chair_runtime.recording import read_session
@@ -68,18 +77,28 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--folds: must be at least {MIN_FOLDS}, got {args.folds}")
     if not (math.isfinite(args.block) and args.block > 0):
         raise InputError(f"--block: must be > 0 seconds, got {args.block:g}")
+    specs = [parse_sets(text) for text in (args.features or ["paper"])]
     logs = [read_session(path) for path in args.sessions]
-    with tqdm(total=n_fits(args.folds, True), desc="fits", unit="fit", file=sys.stderr,
+    results = []
+    with tqdm(total=len(specs) * n_fits(args.folds, True), desc="fits", unit="fit", file=sys.stderr,
               disable=True if args.no_progress or args.json else None) as bar:
-        result = learnability(logs, block_s=args.block, n_folds=args.folds, on_fit=lambda: bar.update())
-    numbers = result.as_dict()
+        for sets in specs:
+            result = learnability(logs, FeatureOptions(sets=sets), block_s=args.block, n_folds=args.folds,
+                                  on_fit=lambda: bar.update())
+            results.append({"features": ",".join(sets), **result.as_dict()})
     if args.json:
-        print(json.dumps({"sessions": [str(p) for p in args.sessions], **numbers}, indent=2))
+        sessions = [str(p) for p in args.sessions]
+        print(json.dumps({"sessions": sessions, **results[0]} if len(results) == 1 else
+                         {"sessions": sessions, "results": results}, indent=2))
         return 0
-    print(f"{result.n_samples} lap samples of {', '.join(map(str, args.sessions))}; "
-          f"{result.n_folds} folds of {result.block_s:g} s blocks")
-    print(f"  {'':34s} {'rmse lin':>9s} {'rmse ang':>9s}")
-    for key, label in ROWS:
-        cells = [numbers[f"{key}_{axis}"] for axis in AXES]
-        print(f"  {key:10s} {label:23s} " + " ".join(f"{c:9.4f}" for c in cells))
+    first = results[0]
+    print(f"{first['n_samples']} lap samples of {', '.join(map(str, args.sessions))}; "
+          f"{first['n_folds']} folds of {first['block_s']:g} s blocks")
+    for numbers in results:
+        if len(results) > 1:
+            print(f"features {numbers['features']}:")
+        print(f"  {'':34s} {'rmse lin':>9s} {'rmse ang':>9s}")
+        for key, label in ROWS:
+            cells = [numbers[f"{key}_{axis}"] for axis in AXES]
+            print(f"  {key:10s} {label:23s} " + " ".join(f"{c:9.4f}" for c in cells))
     return 0

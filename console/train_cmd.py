@@ -17,6 +17,17 @@ logs recorded with --assist human: every 20 Hz sample inside a lap window, input
 ranges every 22.5 deg + the chair's (v, w) + the user's joystick, target = the assistant's
 joystick HIP2. Hyper-parameters by maximising the log marginal likelihood (several starts).
 
+--features adds inputs the runtime holds beyond the paper's 20 (the model file keeps the sets,
+and a runtime that cannot feed one refuses the model):
+  paper         the 16 ranges, (v, w) and the user's joystick: always part of the input
+  nip           the negotiated point's position and velocity (4)
+  scan-sectors  the minimum range in each of 16 sectors of the full scan + time to collision (17)
+  history       the user's joystick 0.1, 0.25 and 0.5 s ago (6)
+  pose          the chair's pose on the map, x, y, cos yaw, sin yaw (4): ties the model to the
+                places it was shown (a figure-8 lap teaches nothing of the rectangle's corners)
+--kernel ard gives every input its own length-scale (inputs of different kinds rarely vary on one
+scale); the default isotropic kernel is the paper's.
+
 The model is written atomically: on any failure an existing --out file is left untouched.
 """
 
@@ -29,6 +40,8 @@ examples:
   tandem train demo3.mcap --out s3c.npz --confidence --smoothing 0.2
   tandem train demo3.mcap --out s3d.npz --every 4           fit on 5 Hz samples (less overfitting)
   tandem train demo3.mcap --out s3e.npz --lap 2             only the second lap of the session
+  tandem train demo3.mcap --out s3f.npz --features nip,history --kernel ard
+                                                            the NIP and her recent stick as inputs too
 
 learning from interventions (the assistant supervises the learned policy and takes over):
   tandem sim --subject 3 --assist learned --model s3.npz --supervised --laps 2 --out round1.mcap
@@ -40,6 +53,8 @@ learning from interventions (the assistant supervises the learned policy and tak
 JSON_KEYS: tuple[str, ...] = (
     "n_samples",
     "interventions",
+    "features",
+    "kernel",
     "length_scale",
     "signal_variance",
     "noise_variance",
@@ -67,6 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scaling", choices=("none", "standardise"), default=None,
                    help="input scaling: per-feature standardisation (default: with one isotropic length-scale it "
                         "keeps the 16 ranges in metres from drowning the commands) or raw units (none, the paper)")
+    p.add_argument("--features", default=None, metavar="NAME[,NAME…]",
+                   help="feature sets: paper (default), nip, scan-sectors, history, pose (see above)")
+    p.add_argument("--kernel", choices=("isotropic", "ard"), default=None,
+                   help="one length-scale for all inputs (isotropic, the paper; default) or one per input (ard)")
     p.add_argument("--lap", type=int, default=None, metavar="N",
                    help="train on lap N of each session only (its logged number, as tandem evaluate prints; "
                         "default: every completed lap). The chair's train service takes the same choice")
@@ -87,6 +106,7 @@ def _progress(message: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tandem.chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model
+    from tandem.chair_runtime.policy.features import parse_sets
     from tandem.chair_runtime.policy.training import fit_from_recordings, write_model
     if args.smoothing is not None and not (args.smoothing >= 0 and args.smoothing < float("inf")):
         raise InputError(f"--smoothing: must be a finite time constant >= 0 s, got {args.smoothing!r}")
@@ -104,7 +124,12 @@ def run(args: argparse.Namespace) -> int:
         n_sectors=defaults.n_sectors,
         sampling=args.sampling or defaults.sampling,
         scaling=args.scaling or defaults.scaling,
+        sets=parse_sets(args.features) if args.features is not None else defaults.sets,
     )
+    kernel = args.kernel or (base.gp.kernel if base is not None else "isotropic")
+    if base is not None and (options.sets != defaults.sets or kernel != base.gp.kernel):
+        raise InputError(f"--append: the model was trained with --features {defaults.label} --kernel {base.gp.kernel}; "
+                         "a grown model keeps them")
 
     fitted = fit_from_recordings(
         args.sessions,
@@ -115,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         confidence=ConfidenceOptions(enabled=True) if args.confidence else None,
         smoothing_time_constant=args.smoothing,
         interventions=args.interventions,
+        kernel=kernel,
         progress=_progress,
     )
     policy = fitted.policy
@@ -124,7 +150,9 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "n_samples": int(gp.X_train_.shape[0]),
         "interventions": fitted.demo.n_interventions,
-        "length_scale": gp.length_scale_,
+        "features": policy.feature_options.label,
+        "kernel": gp.kernel,
+        "length_scale": gp.length_scale_ if not gp.ard else [float(x) for x in gp.length_scale_],
         "signal_variance": gp.signal_variance_,
         "noise_variance": gp.noise_variance_,
         "log_marginal_likelihood": gp.log_marginal_likelihood,
@@ -139,5 +167,7 @@ def run(args: argparse.Namespace) -> int:
         width = max(map(len, JSON_KEYS))
         for key in JSON_KEYS:
             value = summary[key]
-            print(f"{key:<{width}}  {value:d}" if isinstance(value, int) else f"{key:<{width}}  {value:.6g}")
+            shown = (f"{value:d}" if isinstance(value, int) else value if isinstance(value, str) else
+                     " ".join(f"{x:.3g}" for x in value) if isinstance(value, list) else f"{value:.6g}")
+            print(f"{key:<{width}}  {shown}")
     return 0

@@ -11,7 +11,12 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-from tandem.chair_runtime.policy.gp import GPPolicy, log_marginal_likelihood, squared_distances
+from tandem.chair_runtime.policy.gp import (
+    GPPolicy,
+    ard_log_marginal_likelihood,
+    log_marginal_likelihood,
+    squared_distances,
+)
 from tandem.common.errors import InputError
 from tandem.console.benchmarks.gp import synthetic_demonstration
 
@@ -118,6 +123,50 @@ def test_fit_reaches_at_least_sklearns_optimum(data) -> None:
     # and the optimum is stationary (interior) or on a bound
     _, grad = log_marginal_likelihood(ours.theta, squared_distances(X), Yn, gradient=True)
     assert np.abs(grad).max() < 1e-2 * max(1.0, abs(ours.log_marginal_likelihood))
+
+
+# ------------------------------------------------------------------ ARD: one length-scale per input
+def ard_peer(X: np.ndarray, Y: np.ndarray, ell: np.ndarray, sf2: float, sn2: float) -> GaussianProcessRegressor:
+    kernel = ConstantKernel(sf2) * RBF(ell) + WhiteKernel(sn2)
+    return GaussianProcessRegressor(kernel, optimizer=None, normalize_y=True, alpha=0.0).fit(X, Y)
+
+
+def test_ard_lml_and_gradient_match_sklearns_anisotropic_rbf(data) -> None:
+    X, Y, _ = data
+    d = X.shape[1]
+    Yn = (Y - Y.mean(0)) / Y.std(0)
+    ell = np.geomspace(1.0, 40.0, d)
+    peer = ard_peer(X, Y, ell, 1.3, 0.05)
+    for scale, sf2, sn2 in [(1.0, 1.3, 0.05), (0.5, 0.4, 0.3), (3.0, 5.0, 0.01)]:
+        theta = np.concatenate([np.log(ell * scale), np.log([sf2, sn2])])
+        ours, grad = ard_log_marginal_likelihood(theta, X, Yn, gradient=True)
+        # sklearn's θ order for C * RBF(ℓ_1…ℓ_D) + White: log σ_f², log ℓ_1 … log ℓ_D, log σ_n²
+        theirs, their_grad = peer.log_marginal_likelihood(np.concatenate([[theta[d]], theta[:d], [theta[d + 1]]]),
+                                                          eval_gradient=True)
+        assert ours == pytest.approx(theirs, rel=1e-9)
+        np.testing.assert_allclose(grad[[d, *range(d), d + 1]], their_grad, rtol=1e-7, atol=1e-6)
+    # one length-scale for all inputs is the isotropic kernel
+    iso = np.log([6.0, 1.0, 0.1])
+    same = np.concatenate([np.full(d, iso[0]), iso[1:]])
+    assert ard_log_marginal_likelihood(same, X, Yn) == pytest.approx(log_marginal_likelihood(iso, squared_distances(X), Yn))
+
+
+def test_ard_fit_reaches_sklearns_optimum_and_predicts_like_it(data) -> None:
+    X, Y, Xq = data
+    ours = GPPolicy(ard=True).fit(X, Y)
+    assert ours.kernel == "ard" and ours.length_scale_.shape == (X.shape[1],)
+    kernel = ConstantKernel(1.0, (1e-4, 1e4)) * RBF(np.full(X.shape[1], 6.0), (1e-2, 1e4)) + WhiteKernel(0.1, (1e-6, 1e2))
+    peer = GaussianProcessRegressor(kernel, normalize_y=True, alpha=0.0, n_restarts_optimizer=2, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        peer.fit(X, Y)
+    assert ours.log_marginal_likelihood >= peer.log_marginal_likelihood_value_ - 1e-2
+    fixed = ard_peer(X, Y, ours.length_scale_, ours.signal_variance_, ours.noise_variance_)
+    mean, std = ours.predict(Xq, return_std=True)
+    peer_mean, peer_std = fixed.predict(Xq, return_std=True)
+    np.testing.assert_allclose(mean, peer_mean, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(std, peer_std, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(ours.predict_one(Xq[3]), mean[3], rtol=0, atol=1e-12)
 
 
 def test_fit_is_deterministic_and_better_than_the_initial_point(data) -> None:

@@ -29,9 +29,12 @@ class Reckless:
     def __init__(self) -> None:
         self.calls = 0
 
-    def predict_command(self, scan, velocity, user_command, *, dt: float = 0.0) -> tuple[np.ndarray, bool]:
+    def predict_inputs(self, inputs, *, dt: float = 0.0) -> tuple[np.ndarray, bool]:
         self.calls += 1
         return np.array([1.0, 0.0]), True
+
+    def observe(self, inputs) -> None:
+        pass
 
     def reset(self) -> None:
         pass

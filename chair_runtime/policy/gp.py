@@ -2,7 +2,12 @@
 
 Kernel (eq. 7 with a signal variance, plus eq. 4's noise), one isotropic length-scale ℓ:
 
-    k(x, x') = σ_f² exp(−|x − x'|² / (2ℓ²)),    Σ_N = K + σ_n² I.
+    k(x, x') = σ_f² exp(−|x − x'|² / (2ℓ²)),    Σ_N = K + σ_n² I,
+
+or, with ``ard=True`` (automatic relevance determination, R&W eq. 5.1), one length-scale per
+input, for inputs of different kinds (ranges, NIP, pose) that need not vary on one scale:
+
+    k(x, x') = σ_f² exp(−½ Σ_d (x_d − x'_d)² / ℓ_d²).
 
 Both outputs (the assistant's linear and angular command) share one kernel, hence one Cholesky
 factor Σ_N = L Lᵀ and one α = Σ_N⁻¹ Y with two columns. Targets are normalised per column
@@ -17,7 +22,12 @@ with the analytic gradient (Rasmussen & Williams eq. 5.9, summed over outputs)
     ∂/∂θ_k = ½ Σ_j α_jᵀ (∂Σ_N/∂θ_k) α_j − ½ m tr(Σ_N⁻¹ ∂Σ_N/∂θ_k),
 
 over θ = (log ℓ, log σ_f², log σ_n²) by L-BFGS-B, from several deterministic starts (the
-likelihood has several optima), keeping the best.
+likelihood has several optima), keeping the best. With ARD, θ = (log ℓ_1 … log ℓ_D, log σ_f²,
+log σ_n²) and, with W = Σ_j α_j α_jᵀ − m Σ_N⁻¹, M = W ∘ K and r = M 1, on the inputs divided by ℓ,
+
+    ∂/∂log ℓ_d = ½ Σ_pq M_pq (x_pd − x_qd)² = Σ_p r_p x_pd² − Σ_p x_pd (M X)_pd,
+
+every length-scale's gradient from one (n × n)(n × D) product.
 
 Prediction (eq. 5): mean k_*ᵀ α, variance k(x_*, x_*) − k_*ᵀ Σ_N⁻¹ k_* + σ_n² — the variance of a
 noisy target y_*, as scikit-learn reports it with a WhiteKernel.
@@ -36,6 +46,7 @@ from scipy.spatial.distance import pdist, squareform
 from tandem.common.errors import InputError
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+KERNELS: tuple[str, ...] = ("isotropic", "ard")
 
 
 def squared_distances(X: np.ndarray) -> np.ndarray:
@@ -98,6 +109,45 @@ def log_marginal_likelihood(
     return lml, grad
 
 
+def ard_log_marginal_likelihood(
+    theta: np.ndarray | Sequence[float],
+    X: np.ndarray,
+    Y: np.ndarray,
+    *,
+    gradient: bool = False,
+) -> float | tuple[float, np.ndarray]:
+    """LML of (normalised) targets Y (n, m) at θ = log(ℓ_1 … ℓ_D, σ_f², σ_n²), inputs X (n, D)."""
+    theta = np.asarray(theta, dtype=float)
+    d = X.shape[1]
+    inv_ell = np.exp(-theta[:d])
+    sf2, sn2 = np.exp(theta[d]), np.exp(theta[d + 1])
+    n, m = Y.shape
+    Xs = X * inv_ell
+    Kf = np.exp(squared_distances(Xs) * -0.5)
+    Kf *= sf2
+    Ky = Kf.copy()
+    Ky.flat[:: n + 1] += sn2
+    L = _cholesky(Ky)
+    if L is None:
+        return (-np.inf, np.zeros(d + 2)) if gradient else -np.inf
+    alpha = scipy.linalg.cho_solve((L, True), Y)
+    lml = -0.5 * float(np.vdot(Y, alpha)) - m * float(np.log(np.diag(L)).sum()) - 0.5 * n * m * LOG_2PI
+    if not gradient:
+        return lml
+    Kinv, info = lapack.dpotri(L, lower=1)
+    if info != 0:
+        return -np.inf, np.zeros(d + 2)
+    Kinv = Kinv + np.tril(Kinv, -1).T  # the full symmetric Σ_N⁻¹
+    W = alpha @ alpha.T - m * Kinv
+    M = W * Kf
+    r = M.sum(axis=1)
+    grad = np.empty(d + 2)
+    grad[:d] = r @ (Xs * Xs) - np.einsum("pd,pd->d", Xs, M @ Xs)
+    grad[d] = 0.5 * float(M.sum())
+    grad[d + 1] = 0.5 * sn2 * float(np.trace(W))
+    return lml, grad
+
+
 def _check_bounds(name: str, bounds: tuple[float, float]) -> np.ndarray:
     lo, hi = (float(b) for b in bounds)
     if not (0.0 < lo <= hi < np.inf):
@@ -116,7 +166,7 @@ class GPPolicy:
     def __init__(
         self,
         *,
-        length_scale: float = 6.0,
+        length_scale: float | np.ndarray = 6.0,
         signal_variance: float = 1.0,
         noise_variance: float = 0.1,
         optimize: bool = True,
@@ -127,9 +177,16 @@ class GPPolicy:
         signal_variance_bounds: tuple[float, float] = (1e-4, 1e4),
         noise_variance_bounds: tuple[float, float] = (1e-6, 1e2),
         max_iter: int = 200,
+        ard: bool = False,
     ) -> None:
+        """``ard``: one length-scale per input (``length_scale`` is the start of each, or an array
+        of them)."""
+        ell = np.asarray(length_scale, dtype=float)
+        if not ard and ell.ndim != 0:
+            raise InputError(f"GP option length_scale must be one number without ard, got shape {ell.shape}")
+        if ell.ndim > 1 or not (np.isfinite(ell).all() and (ell > 0).all()):
+            raise InputError(f"GP option length_scale must be positive and finite, got {length_scale!r}")
         for name, value in (
-            ("length_scale", length_scale),
             ("signal_variance", signal_variance),
             ("noise_variance", noise_variance),
         ):
@@ -137,7 +194,8 @@ class GPPolicy:
                 raise InputError(f"GP option {name} must be a positive finite number, got {value!r}")
         if n_starts < 1:
             raise InputError(f"GP option n_starts must be at least 1, got {n_starts!r}")
-        self.length_scale = float(length_scale)
+        self.ard = bool(ard)
+        self.length_scale = ell.copy() if ell.ndim else float(ell)
         self.signal_variance = float(signal_variance)
         self.noise_variance = float(noise_variance)
         self.optimize = optimize
@@ -153,6 +211,11 @@ class GPPolicy:
             ]
         )
         self._fitted = False
+
+    @property
+    def kernel(self) -> str:
+        """"ard" (a length-scale per input) or "isotropic" (one for all)."""
+        return "ard" if self.ard else "isotropic"
 
     @property
     def bounds(self) -> dict[str, tuple[float, float]]:
@@ -171,16 +234,28 @@ class GPPolicy:
         else:
             y_mean, y_std = np.zeros(Y.shape[1]), np.ones(Y.shape[1])
         Yn = (Y - y_mean) / y_std
-        sq = squared_distances(X)
-        theta0 = np.log([self.length_scale, self.signal_variance, self.noise_variance])
-        if self.optimize:
-            theta, lml = self._maximise(theta0, sq, Yn)
+        d = X.shape[1]
+        if self.ard:
+            ell0 = np.broadcast_to(np.asarray(self.length_scale, dtype=float), (d,))
+            theta0 = np.concatenate([np.log(ell0), np.log([self.signal_variance, self.noise_variance])])
+            lml_of = lambda theta, gradient=False: ard_log_marginal_likelihood(theta, X, Yn, gradient=gradient)  # noqa: E731
         else:
-            theta, lml = theta0, float(log_marginal_likelihood(theta0, sq, Yn))
-        self.length_scale_, self.signal_variance_, self.noise_variance_ = (float(v) for v in np.exp(theta))
-        self._cache(X, Y, y_mean, y_std, sq_dists=sq)
+            sq = squared_distances(X)
+            theta0 = np.log([self.length_scale, self.signal_variance, self.noise_variance])
+            lml_of = lambda theta, gradient=False: log_marginal_likelihood(theta, sq, Yn, gradient=gradient)  # noqa: E731
+        if self.optimize:
+            theta, lml = self._maximise(theta0, lml_of)
+        else:
+            theta, lml = theta0, float(lml_of(theta0))
+        self._set_hyper(theta)
+        self._cache(X, Y, y_mean, y_std, sq_dists=None if self.ard else sq)
         self.log_marginal_likelihood_ = lml
         return self
+
+    def _set_hyper(self, theta: np.ndarray) -> None:
+        values = np.exp(theta)
+        self.length_scale_ = values[:-2].copy() if self.ard else float(values[0])
+        self.signal_variance_, self.noise_variance_ = float(values[-2]), float(values[-1])
 
     @classmethod
     def from_state(
@@ -188,19 +263,26 @@ class GPPolicy:
         X: np.ndarray,
         Y: np.ndarray,
         *,
-        length_scale: float,
+        length_scale: float | np.ndarray,
         signal_variance: float,
         noise_variance: float,
         y_mean: np.ndarray,
         y_std: np.ndarray,
     ) -> GPPolicy:
-        """Rebuild a fitted GP from stored hyper-parameters and normalisation (no optimisation)."""
-        gp = cls(length_scale=length_scale, signal_variance=signal_variance, noise_variance=noise_variance, optimize=False)
+        """Rebuild a fitted GP from stored hyper-parameters and normalisation (no optimisation);
+        an array of length-scales is an ARD kernel."""
+        ard = np.ndim(length_scale) == 1
+        gp = cls(length_scale=length_scale, signal_variance=signal_variance, noise_variance=noise_variance,
+                 optimize=False, ard=ard)
         X, Y = gp._check_training(X, Y)
+        if ard and np.shape(length_scale) != (X.shape[1],):
+            raise InputError(f"GP: {np.shape(length_scale)[0]} length-scales for {X.shape[1]} inputs")
         gp.length_scale_, gp.signal_variance_, gp.noise_variance_ = gp.length_scale, gp.signal_variance, gp.noise_variance
-        sq = squared_distances(X)
+        Yn = (Y - np.asarray(y_mean, dtype=float)) / np.asarray(y_std, dtype=float)
+        sq = None if ard else squared_distances(X)
         gp._cache(X, Y, np.asarray(y_mean, dtype=float), np.asarray(y_std, dtype=float), sq_dists=sq)
-        gp.log_marginal_likelihood_ = float(log_marginal_likelihood(gp.theta, sq, (Y - gp.y_mean_) / gp.y_std_))
+        gp.log_marginal_likelihood_ = float(ard_log_marginal_likelihood(gp.theta, X, Yn) if ard else
+                                            log_marginal_likelihood(gp.theta, sq, Yn))
         return gp
 
     @staticmethod
@@ -215,22 +297,29 @@ class GPPolicy:
             raise InputError("GP training data: X and Y must be finite")
         return X, Y
 
+    def _theta_bounds(self, n_theta: int) -> np.ndarray:
+        """(n_theta, 2) log bounds: the length-scale's repeated for every ARD length-scale."""
+        return np.vstack([np.repeat(self._log_bounds[:1], n_theta - 2, axis=0), self._log_bounds[1:]])
+
     def _starts(self, theta0: np.ndarray) -> np.ndarray:
         """The initial point, then log-uniform draws within a decade of it (deterministic)."""
-        lo, hi = self._log_bounds[:, 0], self._log_bounds[:, 1]
+        bounds = self._theta_bounds(theta0.size)
         rng = np.random.default_rng(self.seed)
-        others = theta0 + rng.uniform(-np.log(10.0), np.log(10.0), size=(self.n_starts - 1, 3))
-        return np.clip(np.vstack([theta0, others]), lo, hi)
+        draws = rng.uniform(-np.log(10.0), np.log(10.0), size=(self.n_starts - 1, 3))
+        if self.ard:  # one draw per start for all length-scales alike: the isotropic starts, spread out
+            draws = np.column_stack([np.repeat(draws[:, :1], theta0.size - 2, axis=1), draws[:, 1:]])
+        return np.clip(np.vstack([theta0, theta0 + draws]), bounds[:, 0], bounds[:, 1])
 
-    def _maximise(self, theta0: np.ndarray, sq: np.ndarray, Yn: np.ndarray) -> tuple[np.ndarray, float]:
+    def _maximise(self, theta0: np.ndarray, lml_of) -> tuple[np.ndarray, float]:
         def cost(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            lml, grad = log_marginal_likelihood(theta, sq, Yn, gradient=True)
+            lml, grad = lml_of(theta, gradient=True)
             return -lml, -grad
 
         best_theta, best_lml = None, -np.inf
+        bounds = self._theta_bounds(theta0.size)
         for start in self._starts(theta0):
             res = scipy.optimize.minimize(
-                cost, start, jac=True, method="L-BFGS-B", bounds=self._log_bounds, options={"maxiter": self.max_iter}
+                cost, start, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": self.max_iter}
             )
             if np.isfinite(res.fun) and -res.fun > best_lml:
                 best_theta, best_lml = res.x, float(-res.fun)
@@ -238,10 +327,15 @@ class GPPolicy:
             raise InputError("GP training data: the covariance is not positive definite at any start")
         return best_theta, best_lml
 
-    def _cache(self, X: np.ndarray, Y: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray, *, sq_dists: np.ndarray) -> None:
+    def _cache(self, X: np.ndarray, Y: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray, *,
+               sq_dists: np.ndarray | None) -> None:
+        """``sq_dists``: the isotropic kernel's squared distances, if already at hand (ARD: None)."""
         ell, sf2, sn2 = self.length_scale_, self.signal_variance_, self.noise_variance_
         n = X.shape[0]
-        Ky = np.exp(sq_dists * (-0.5 / ell**2))
+        if self.ard:
+            Ky = np.exp(squared_distances(X / ell) * -0.5)
+        else:
+            Ky = np.exp(sq_dists * (-0.5 / ell**2))
         Ky *= sf2
         Ky.flat[:: n + 1] += sn2
         L = _cholesky(Ky)
@@ -270,9 +364,9 @@ class GPPolicy:
     # ------------------------------------------------------------------ properties
     @property
     def theta(self) -> np.ndarray:
-        """log(ℓ, σ_f², σ_n²) of the fitted model."""
+        """log(ℓ, σ_f², σ_n²) of the fitted model (ARD: every ℓ_d, then σ_f², σ_n²)."""
         self._require_fitted()
-        return np.log([self.length_scale_, self.signal_variance_, self.noise_variance_])
+        return np.log(np.concatenate([np.atleast_1d(self.length_scale_), [self.signal_variance_, self.noise_variance_]]))
 
     @property
     def log_marginal_likelihood(self) -> float:

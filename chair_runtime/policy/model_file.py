@@ -3,7 +3,9 @@
 Everything needed to rebuild the predictor exactly is stored: the training set, the fitted
 hyper-parameters, the input scaling, the output normalisation and the feature / confidence /
 smoothing options, plus ``format_version`` and ``checksum`` = sha256 over the canonical bytes
-of every other array. Loading re-factorises Σ_N (no optimisation) and validates every field.
+of every other array. ``length_scale`` is one number (isotropic kernel) or one per input (ARD).
+``feature_sets`` (comma-separated) was added later: a file without it
+was trained on the paper's set. Loading re-factorises Σ_N (no optimisation) and validates every field.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from tandem.chair_runtime.files import atomic_write
-from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling
+from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling, canonical_sets
 from tandem.chair_runtime.policy.gp import GPPolicy
 from tandem.chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from tandem.common.errors import InputError
@@ -26,7 +28,6 @@ from tandem.common.errors import InputError
 FORMAT_VERSION = 1
 
 _SCALARS = (
-    "length_scale",
     "signal_variance",
     "noise_variance",
     "confidence_t0",
@@ -38,6 +39,7 @@ REQUIRED_KEYS: tuple[str, ...] = (
     "format_version",
     "X",
     "Y",
+    "length_scale",
     *_SCALARS,
     "input_mean",
     "input_scale",
@@ -84,6 +86,7 @@ def policy_arrays(policy: AssistancePolicy) -> dict[str, np.ndarray]:
         "feature_n_sectors": np.array(opts.n_sectors, dtype=np.int64),
         "feature_sampling": np.array(opts.sampling),
         "feature_scaling": np.array(opts.scaling),
+        "feature_sets": np.array(opts.label),
         "confidence_enabled": np.array(policy.confidence.enabled),
         "confidence_t0": np.array(float(policy.confidence.t0)),
         "confidence_t1": np.array(float(policy.confidence.t1)),
@@ -165,8 +168,9 @@ def _check_meaning(path: Path, n: int, Y: np.ndarray, s: Mapping[str, float], y_
     if y_std.max() > 1.0 + 1e-9:
         raise InputError(f"{path}: field 'y_std' must be at most 1 (the spread of joystick positions), got {y_std}")
     for name, (lo, hi) in GPPolicy().bounds.items():
-        if not lo * (1 - 1e-9) <= s[name] <= hi * (1 + 1e-9):
-            raise InputError(f"{path}: field {name!r} is {s[name]:.6g}, outside the fitted range [{lo:g}, {hi:g}]")
+        value = np.asarray(s[name])
+        if not (lo * (1 - 1e-9) <= value).all() or not (value <= hi * (1 + 1e-9)).all():
+            raise InputError(f"{path}: field {name!r} is {value}, outside the fitted range [{lo:g}, {hi:g}]")
     condition = 1.0 + n * s["signal_variance"] / s["noise_variance"]
     if condition > MAX_CONDITION:
         raise InputError(f"{path}: the kernel matrix is ill-conditioned (bound {condition:.3g} > {MAX_CONDITION:g}): "
@@ -191,8 +195,11 @@ def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
 
     n_sectors = int(_field(path, arrays, "feature_n_sectors", shape=(), kind="i"))
     sampling, scaling = (str(_field(path, arrays, k, shape=(), kind="U")) for k in _STRINGS)
+    sets = str(_field(path, arrays, "feature_sets", shape=(), kind="U")) if "feature_sets" in arrays else "paper"
+    if tuple(sets.split(",")) != canonical_sets(sets.split(",")):
+        raise InputError(f"{path}: field 'feature_sets' is {sets!r}, not feature sets this build knows in their order")
     try:
-        options = FeatureOptions(n_sectors=n_sectors, sampling=sampling, scaling=scaling)
+        options = FeatureOptions(n_sectors=n_sectors, sampling=sampling, scaling=scaling, sets=tuple(sets.split(",")))
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     d = options.n_features
@@ -201,7 +208,11 @@ def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
         raise InputError(f"{path}: field 'X' has shape {X.shape}, expected (N >= 2, {d})")
     n = X.shape[0]
     Y = _field(path, arrays, "Y", shape=(n, 2), kind="f")
-    s = {k: float(_field(path, arrays, k, shape=(), kind="f")) for k in _SCALARS}
+    s: dict[str, float | np.ndarray] = {k: float(_field(path, arrays, k, shape=(), kind="f")) for k in _SCALARS}
+    ell = _field(path, arrays, "length_scale", shape=None, kind="f").astype(float)
+    if ell.shape not in ((), (d,)):
+        raise InputError(f"{path}: field 'length_scale' has shape {ell.shape}, expected () or ({d},) (one per input: ARD)")
+    s["length_scale"] = ell if ell.ndim else float(ell)
     input_mean = _field(path, arrays, "input_mean", shape=(d,), kind="f").astype(float)
     input_scale = _field(path, arrays, "input_scale", shape=(d,), kind="f").astype(float)
     y_mean = _field(path, arrays, "y_mean", shape=(2,), kind="f").astype(float)

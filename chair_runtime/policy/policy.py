@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling, extract_features
+from tandem.chair_runtime.policy.features import FeatureOptions, FeatureStream, InputScaling, PolicyInputs
 from tandem.chair_runtime.policy.gp import GPPolicy
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
@@ -95,6 +95,7 @@ class AssistancePolicy:
         self.dropped_at_fit = 0
         self._inv_scale = 1.0 / self.scaling.scale
         self._x = np.empty(d)
+        self._stream = FeatureStream(feature_options)
 
     @classmethod
     def fit(
@@ -134,8 +135,10 @@ class AssistancePolicy:
         return policy
 
     def reset(self) -> None:
-        """Start of a new run: clear the smoother (the counter is cumulative on purpose)."""
+        """Start of a new run: clear the smoother and the inputs' history (the counter is
+        cumulative on purpose)."""
         self.smoother.reset()
+        self._stream.reset()
 
     def predict_from_features(self, features: np.ndarray, *, dt: float = 0.0) -> tuple[np.ndarray, bool]:
         """One control tick from a raw feature vector: (command (2,), ok)."""
@@ -154,6 +157,19 @@ class AssistancePolicy:
         command = self.smoother(np.clip(mean, -1.0, 1.0), dt)
         return command, True
 
+    def predict_inputs(self, inputs: PolicyInputs, *, dt: float = 0.0) -> tuple[np.ndarray, bool]:
+        """One control tick from what the runtime offers (:class:`PolicyInputs`): (command, ok).
+
+        Call it once per control tick: the ``history`` set counts ticks. ``dt`` (s since the
+        previous tick) matters only with smoothing on.
+        """
+        return self.predict_from_features(self._stream.push(inputs), dt=dt)
+
+    def observe(self, inputs: PolicyInputs) -> None:
+        """A control tick the policy does not answer (no scan yet, or a supervisor drives): its
+        inputs still enter the history, as they do in a replay of the session."""
+        self._stream.append(inputs)
+
     def predict_command(
         self,
         scan: LaserScan,
@@ -162,13 +178,9 @@ class AssistancePolicy:
         *,
         dt: float = 0.0,
     ) -> tuple[np.ndarray, bool]:
-        """One control tick: scan, chair (v, ω) and the user's command → (assistant command, ok).
-
-        ``dt`` (s since the previous tick) matters only with smoothing on.
-        """
-        return self.predict_from_features(
-            extract_features(scan, velocity, user_command, self.feature_options), dt=dt
-        )
+        """One control tick of the paper's inputs: scan, chair (v, ω) and the user's command."""
+        return self.predict_inputs(PolicyInputs(scan, np.asarray(velocity, dtype=float),
+                                                np.asarray(user_command, dtype=float)), dt=dt)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Offline batch (e.g. replaying a lap for RMSE): (M, D) → (M, 2), no smoothing, no counting.

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from tandem.chair_runtime.policy.features import FeatureOptions
-from tandem.chair_runtime.policy.gp import GPPolicy
+from tandem.chair_runtime.policy.gp import KERNELS, GPPolicy
 from tandem.chair_runtime.policy.model_file import save_model
 from tandem.chair_runtime.policy.learnability import (
     RIDGE_ALPHA,
@@ -220,8 +220,12 @@ def train_policy(
     confidence: ConfidenceOptions | None = None,
     smoothing_time_constant: float | None = None,
     n_starts: int = 3,
+    kernel: str = "isotropic",
 ) -> AssistancePolicy:
     """Fit the GP policy (ML-II) on ``demo``; with ``base``, grow that model instead.
+
+    ``kernel``: "isotropic" (the paper's one length-scale) or "ard" (one per input; a grown
+    model keeps its base's kernel).
 
     Growing (personalisation) keeps ``base``'s training rows and feature options, appends the new
     rows, refits the input scaling and re-optimises the hyper-parameters starting from ``base``'s
@@ -251,13 +255,16 @@ def train_policy(
             noise_variance=base.gp.noise_variance_,
             n_starts=n_starts,
             optimize=not keep_prior,
+            ard=base.gp.ard,
         )
         confidence = base.confidence if confidence is None else confidence
         smoothing_time_constant = (
             base.smoother.time_constant if smoothing_time_constant is None else smoothing_time_constant
         )
     else:
-        features, commands, gp = demo.features, demo.commands, GPPolicy(n_starts=n_starts)
+        if kernel not in KERNELS:
+            raise InputError(f"--kernel: must be one of {', '.join(KERNELS)}, got {kernel!r}")
+        features, commands, gp = demo.features, demo.commands, GPPolicy(n_starts=n_starts, ard=kernel == "ard")
     if not np.isfinite(features).all(axis=1).any():
         raise InputError("demonstration: no sample has a laser scan, so there is nothing to learn from")
     return AssistancePolicy.fit(
@@ -290,6 +297,7 @@ def fit_from_recordings(
     confidence: ConfidenceOptions | None = None,
     smoothing_time_constant: float | None = None,
     interventions: bool = False,
+    kernel: str = "isotropic",
     progress: Callable[[str], None] | None = None,
 ) -> Fitted:
     """Read the session logs, build their :func:`demonstration` and fit the policy on it.
@@ -324,7 +332,7 @@ def fit_from_recordings(
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
         policy = train_policy(demo, feature_options=options, base=base, confidence=confidence,
-                              smoothing_time_constant=smoothing_time_constant)
+                              smoothing_time_constant=smoothing_time_constant, kernel=kernel)
         fit_time_s = time.perf_counter() - t0
     return Fitted(policy, demo, fit_time_s)
 

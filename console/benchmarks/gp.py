@@ -105,4 +105,46 @@ def _run(*, quick: bool) -> list[BenchResult]:
                 ),
             )
         )
+    results += _ard(rng, quick=quick)
+    return results
+
+
+def _ard(rng: np.random.Generator, *, quick: bool) -> list[BenchResult]:
+    """The ARD kernel on a 30-D input (the paper's 20 + nip + history): a control-rate query and
+    the fit, each beside sklearn's anisotropic RBF."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    def wide(n: int) -> tuple[np.ndarray, np.ndarray]:
+        X, Y = synthetic_demonstration(n, rng)
+        return np.hstack([X, rng.uniform(-1.0, 1.0, (n, 10))]), Y
+
+    X, Y = wide(600)
+    ell = np.geomspace(2.0, 50.0, X.shape[1])
+    ours = GPPolicy(length_scale=ell, signal_variance=2.0, noise_variance=0.01, optimize=False, ard=True).fit(X, Y)
+    kernel = ConstantKernel(2.0, "fixed") * RBF(ell, "fixed") + WhiteKernel(0.01, "fixed")
+    peer = GaussianProcessRegressor(kernel, optimizer=None, normalize_y=True, alpha=0.0).fit(X, Y)
+    x = wide(1)[0][0]
+    diff = float(np.abs(ours.predict_one(x) - peer.predict(x[None, :])[0]).max())
+    results = [BenchResult("gp ARD predict one query mean N=600 D=30", time_per_call(lambda: ours.predict_one(x)) * 1e6,
+                           time_per_call(lambda: peer.predict(x[None, :])) * 1e6, "us",
+                           peer_name="sklearn GaussianProcessRegressor.predict, anisotropic RBF",
+                           note=f"same hyper-parameters; max |Δmean| = {diff:.1e}; the control tick is 50 000 us")]
+    n = 300 if quick else 600
+    X, Y = wide(n)
+    t0 = time.perf_counter()
+    ours = GPPolicy(n_starts=1, ard=True).fit(X, Y)
+    t_ours = time.perf_counter() - t0
+    kernel = ConstantKernel(1.0, (1e-4, 1e4)) * RBF(np.full(X.shape[1], 6.0), (1e-2, 1e4)) + WhiteKernel(0.1, (1e-6, 1e2))
+    peer = GaussianProcessRegressor(kernel, normalize_y=True, alpha=0.0, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        t0 = time.perf_counter()
+        peer.fit(X, Y)
+        t_peer = time.perf_counter() - t0
+    results.append(BenchResult(f"gp ARD fit ML-II N={n} D=30", t_ours, t_peer, "s",
+                               peer_name="sklearn GaussianProcessRegressor.fit, anisotropic RBF (1 start)",
+                               note=f"1 start each; LML ours {ours.log_marginal_likelihood:.3f}, "
+                                    f"sklearn {peer.log_marginal_likelihood_value_:.3f}"))
     return results
