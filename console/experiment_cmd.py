@@ -37,6 +37,10 @@ examples:
   tandem experiment --subjects 4 --session-laps 1,1 --out pilot/      a pilot: 1 lap of each track a session
   tandem experiment --subjects 24 --seed 1 --safety-layer on --out study_safe/   every session with the layer
   tandem experiment --subjects 24 --seed 1 --rounds 3 --out study_r3/ --jobs 2   HRI models refined from take-overs
+  tandem experiment --subjects 24 --seed 1 --features nip,history --out study_nip/ --jobs 2
+                                                  every model sees the NIP and her recent stick too
+  tandem experiment --subjects 24 --seed 1 --out study/ --compare-features paper nip nip,history scan-sectors
+                                                  which inputs a one-lap model needs, on the HHI subjects' logs
 """
 
 
@@ -71,6 +75,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "drives K rounds (one lap of each track) supervised by the simulated assistant, who takes "
                         "over where she would intervene; her take-overs are added to the model after each round "
                         "(default 0: the paper's one-shot model). The report gives the per-round curve")
+    p.add_argument("--features", default="paper", metavar="NAME[,NAME…]",
+                   help="the models' feature sets (see tandem train --help): paper (default), nip, scan-sectors, "
+                        "history, pose")
+    p.add_argument("--kernel", choices=("isotropic", "ard"), default="isotropic",
+                   help="the models' kernel: one length-scale (isotropic, the paper; default) or one per input (ard)")
+    p.add_argument("--compare-features", nargs="+", default=None, metavar="SETS",
+                   help="after the study, train every HHI subject's one-lap model with each of these feature sets "
+                        "(comma lists, e.g. paper nip nip,history) and --kernel, and score it on her later laps; "
+                        "with --ceiling also each set's ceiling (minutes a subject and set): DIR/feature_sets.csv "
+                        "and a table in the report (cached)")
     add_safety_layer_argument(p, default="off")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (tables and report only)")
@@ -101,8 +115,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
     if args.rounds < 0:
         raise InputError(f"--rounds: must be a number of rounds >= 0, got {args.rounds}")
+    from tandem.chair_runtime.policy.features import parse_sets
+
+    features = ",".join(parse_sets(args.features))
+    compare = [parse_sets(text) for text in args.compare_features or ()]
     plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence,
-                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps, rounds=args.rounds)
+                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps, rounds=args.rounds,
+                       features=features, kernel=args.kernel)
     t0 = time.perf_counter()
     records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0
@@ -114,9 +133,17 @@ def run(args: argparse.Namespace) -> int:
 
         ceilings = study_ceilings(args.out, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")
+    feature_sets = None
+    if compare:
+        from tandem.analysis.study.feature_sets import compare_feature_sets
+
+        t2 = time.perf_counter()
+        feature_sets = compare_feature_sets(args.out, records, compare, kernel=args.kernel, ceiling=args.ceiling,
+                                            progress=not args.no_progress)
+        _say(f"{len(compare)} feature set(s) compared in {time.perf_counter() - t2:.1f} s")
     summary = write_outputs(args.out, records, seed=args.seed, figures=not args.no_figures,
                             timings={"subjects_wall_s": t_subjects, "jobs": args.jobs,
-                                     "subjects_computed": computed}, ceilings=ceilings)
+                                     "subjects_computed": computed}, ceilings=ceilings, feature_sets=feature_sets)
     _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {Path(args.out) / 'report.md'}")
     agree = sum(1 for f in summary["findings"] if f["agree"])
     print(f"{agree}/{len(summary['findings'])} of the paper's findings reproduced; see {Path(args.out) / 'report.md'}")

@@ -337,6 +337,28 @@ def test_ceiling_measures_each_hhi_subject_once_and_the_report_cites_it(study: P
 
 
 @pytest.mark.slow
+def test_compare_features_scores_each_set_like_the_study_scores_its_own_model(study: Path) -> None:
+    args = ["experiment", *SMOKE, "--out", str(study), "--no-progress", "--no-figures"]
+    assert main([*args, "--compare-features", "paper", "history,nip", "--ceiling"]) == 0
+    table = {r["features"]: r for r in _rows(study / "feature_sets.csv")}
+    assert set(table) == {"paper", "paper,nip,history"}
+    # the paper's set is the study's own model: the same laps, the same medians
+    evals = pd.read_csv(study / "model_eval.csv")
+    for track in ("figure8", "rectangle"):
+        laps = evals[evals.track == track]
+        assert int(table["paper"][f"{track}_laps"]) == len(laps)
+        for axis in ("linear", "angular"):
+            assert float(table["paper"][f"{track}_{axis}"]) == pytest.approx(laps[f"rmse_{axis}"].median(), rel=1e-9)
+    assert float(table["paper,nip,history"]["ceiling_angular"]) > 0
+    # the paper's ceiling is --ceiling's (same sessions and folds), measured without the with-aim row
+    study_ceiling = np.median([float(r["ceiling_angular"]) for r in _rows(study / "learnability.csv")])
+    assert float(table["paper"]["ceiling_angular"]) == pytest.approx(study_ceiling, rel=1e-9)
+    report = (study / "report.md").read_text()
+    assert "Which inputs a one-lap model needs" in report and "| paper,nip,history | isotropic |" in report
+    assert main([*args, "--compare-features", "nip,aim"]) == 2  # one-line error, nothing rewritten
+
+
+@pytest.mark.slow
 def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> None:
     before = _rows(study / "laps.csv")
     stamps = {k: (subject_dir(study, k) / DONE_FILE).stat().st_mtime_ns for k in range(4)}

@@ -44,6 +44,8 @@ from tandem.analysis.study.analysis import EVAL_COLUMNS, laps_columns, subject_r
 from tandem.analysis.study.design import ASSISTANT_ID, EXPERIMENT_TRACKS, FEEDBACK_OF_CODE, GROUPS, ORDERS, experiment_tracks
 from tandem.chair_runtime.files import atomic_write
 from tandem.chair_runtime.policy import ConfidenceOptions, FeatureOptions, load_model, save_model
+from tandem.chair_runtime.policy.features import FEATURE_SETS, parse_sets
+from tandem.chair_runtime.policy.gp import KERNELS
 from tandem.chair_runtime.policy.training import Demonstration, demonstration, intervention_samples, train_policy
 from tandem.chair_runtime.recording import read_session
 from tandem.chair_runtime.samples import rmse_per_axis
@@ -92,7 +94,7 @@ class SessionSpec:
         return int(self.phase.removeprefix("session")) if self.experimental else None
 
 
-MODEL_OPTIONS: tuple[str, ...] = ("scaling", "every", "confidence")
+MODEL_OPTIONS: tuple[str, ...] = ("scaling", "every", "confidence", "features", "kernel")
 """The plan's fields that say how the one-shot model is built (what the report calls its options)."""
 
 
@@ -107,7 +109,9 @@ class SubjectPlan:
     experimental session on each track (figure-8, rectangle); None is the paper's 5 and 3.
     ``rounds``: an HRI subject's model is refined over that many rounds of supervised driving
     (one lap of each track, the assistant taking over where she would intervene, the model grown
-    by her take-overs) before the experimental sessions; 0 is the paper."""
+    by her take-overs) before the experimental sessions; 0 is the paper. ``features`` and
+    ``kernel``: the model's feature sets (``tandem train --features``) and kernel; the paper's
+    set and one length-scale by default."""
 
     subject: int
     group: str
@@ -119,8 +123,15 @@ class SubjectPlan:
     safety_layer: bool = False
     session_laps: tuple[int, ...] | None = None
     rounds: int = 0
+    features: str = "paper"
+    kernel: str = "isotropic"
 
     def __post_init__(self) -> None:
+        if ",".join(parse_sets(self.features)) != self.features:
+            raise InputError(f"features: must be feature sets in their order, e.g. {','.join(FEATURE_SETS)}; "
+                             f"got {self.features!r}")
+        if self.kernel not in KERNELS:
+            raise InputError(f"kernel: must be one of {KERNELS}, got {self.kernel!r}")
         if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or self.rounds < 0:
             raise InputError(f"rounds: must be an integer >= 0, got {self.rounds!r}")
         if self.group not in GROUPS:
@@ -179,7 +190,8 @@ class SubjectPlan:
 
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
                confidence: bool = False, safety_layer: bool = False,
-               session_laps: tuple[int, ...] | None = None, rounds: int = 0) -> list[SubjectPlan]:
+               session_laps: tuple[int, ...] | None = None, rounds: int = 0, features: str = "paper",
+               kernel: str = "isotropic") -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -189,7 +201,7 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
                         scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer,
-                        session_laps=session_laps, rounds=rounds)
+                        session_laps=session_laps, rounds=rounds, features=features, kernel=kernel)
             for i in range(n_subjects)]
 
 
@@ -279,7 +291,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
         shutil.rmtree(d)
     d.mkdir(parents=True)
     policy, fit_s = None, 0.0
-    options = FeatureOptions(scaling=plan.scaling)
+    options = FeatureOptions(scaling=plan.scaling, sets=parse_sets(plan.features))
     runs: list[dict] = []
     rounds: list[dict] = []
     sessions = plan.sessions
@@ -303,7 +315,8 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
         if spec.phase == "demonstration":
             t0 = time.perf_counter()
             policy = train_policy(demonstration([read_session(path)], options, every=plan.every),
-                                  feature_options=options, confidence=ConfidenceOptions(enabled=plan.confidence))
+                                  feature_options=options, confidence=ConfidenceOptions(enabled=plan.confidence),
+                                  kernel=plan.kernel)
             fit_s = time.perf_counter() - t0
             save_model(d / MODEL_FILE, policy)
             if plan.rounds and plan.group == "HRI":

@@ -384,9 +384,22 @@ def _resumed(n: int) -> str:
 def _model_options(options: Mapping) -> str:
     """'input scaling standardise, every sample (the paper), confidence-aware assistance off'."""
     every = int(options.get("every", 1))
+    features = options.get("features", "paper")
     return (f"input scaling {options.get('scaling', 'standardise')}, "
             + ("every sample of the lap (the paper)" if every == 1 else f"every {every}th sample of the lap")
-            + f", confidence-aware assistance {'on' if options.get('confidence') else 'off'}")
+            + f", confidence-aware assistance {'on' if options.get('confidence') else 'off'}, feature sets "
+            + ("paper (the paper's 20 inputs)" if features == "paper" else f"{features} (`--features`)")
+            + f", {options.get('kernel', 'isotropic')} kernel")
+
+def _feature_sets_markdown(table: Sequence[Mapping]) -> list[str]:
+    from tandem.analysis.study.feature_sets import markdown_table
+
+    return ["## Which inputs a one-lap model needs (feature_sets.csv)", "",
+            "Every HHI subject's one-lap model trained with each feature set on her demonstration and replayed "
+            "against the human on every later lap (per-lap RMSE, median over all those laps); the ceiling is "
+            "the set's learnability on the subject's figure-8 sessions (`tandem learnability --features`).", "",
+            markdown_table(table), ""]
+
 
 def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
@@ -458,6 +471,7 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         "people and devices (chair_runtime.sim.people, chair_runtime.hands), not a result of ablations.",
         "",
         *(_rounds_markdown(summary["interventions"]) if summary.get("interventions") else []),
+        *(_feature_sets_markdown(summary["feature_sets"]) if summary.get("feature_sets") else []),
         "## ANOVA (anova.csv)",
         "",
         _anova_markdown(anova),
@@ -475,9 +489,11 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
 
 
 def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures: bool = True,
-                  timings: Mapping | None = None, ceilings: Sequence[Mapping] | None = None) -> dict:
-    """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md, and with
-    ``ceilings`` learnability.csv."""
+                  timings: Mapping | None = None, ceilings: Sequence[Mapping] | None = None,
+                  feature_sets: Sequence[Mapping] | None = None) -> dict:
+    """laps.csv, model_eval.csv, anova.csv, mixed.csv, figures/, summary.json, report.md, with
+    ``ceilings`` learnability.csv and with ``feature_sets`` (``analysis.study.feature_sets``)
+    feature_sets.csv."""
     root = Path(root)
     laps, evals = A.frames(records)
     laps.to_csv(root / "laps.csv", index=False)
@@ -490,6 +506,10 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
         import pandas as pd
 
         pd.DataFrame(list(ceilings)).to_csv(root / "learnability.csv", index=False)
+    if feature_sets:
+        import pandas as pd
+
+        pd.DataFrame(list(feature_sets)).to_csv(root / "feature_sets.csv", index=False)
     means = A.condition_means(laps)
     means.to_csv(root / "condition_means.csv", index=False)
     answers = A.questionnaire_answers(root)
@@ -505,6 +525,7 @@ def write_outputs(root: Path, records: Sequence[Mapping], *, seed: int, figures:
         },
         "anova": anova.to_dict(orient="records"),
         "interventions": _rounds_summary(records, laps),
+        "feature_sets": list(feature_sets or []),
     }
     paths = []
     if figures:

@@ -483,13 +483,18 @@ def learnability(
     *,
     block_s: float = 10.0,
     n_folds: int = 5,
+    with_aim: bool = True,
     on_fit: Callable[[], None] | None = None,
 ) -> Learnability:
     """How well the features of these sessions' laps determine the assistant's HIP2 at all.
 
     Every lap sample with a scan, block cross-validated within the sessions (see
-    :mod:`chair_runtime.policy.learnability`); the assistant's logged aim gives the with-aim row.
+    :mod:`chair_runtime.policy.learnability`); the assistant's logged aim gives the with-aim row
+    (``with_aim=False``: not measured, a third fewer fits). One BLAS and OpenMP thread, as
+    :func:`fit_from_recordings`: the boosting's threads spin on a shared machine.
     """
+    from threadpoolctl import threadpool_limits
+
     if not logs:
         raise InputError("no sessions given")
     features, commands, aims, times, groups = [], [], [], [], []
@@ -507,6 +512,6 @@ def learnability(
     if filled < n_folds:
         raise InputError(f"the laps' {t.size} samples fill only {filled} of {n_folds} folds of {block_s:g} s blocks; "
                          "use shorter blocks or fewer folds")
-    return assess_learnability(
-        np.vstack(features), np.vstack(commands), folds, aim=np.vstack(aims), block_s=block_s, on_fit=on_fit
-    )
+    with threadpool_limits(limits=1):
+        return assess_learnability(np.vstack(features), np.vstack(commands), folds,
+                                   aim=np.vstack(aims) if with_aim else None, block_s=block_s, on_fit=on_fit)
