@@ -64,6 +64,18 @@ def _cholesky(A: np.ndarray) -> np.ndarray | None:
     return L if info == 0 else None
 
 
+def _factor(Kf: np.ndarray, Y: np.ndarray, sn2: float) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(L, α, LML) of Σ_N = Kf + σ_n² I for targets Y (n, m); None where Σ_N is not PD."""
+    n, m = Y.shape
+    Ky = Kf.copy()
+    Ky.flat[:: n + 1] += sn2
+    L = _cholesky(Ky)
+    if L is None:
+        return None
+    alpha = scipy.linalg.cho_solve((L, True), Y)
+    return L, alpha, -0.5 * float(np.vdot(Y, alpha)) - m * float(np.log(np.diag(L)).sum()) - 0.5 * n * m * LOG_2PI
+
+
 def log_marginal_likelihood(
     theta: np.ndarray | Sequence[float],
     sq_dists: np.ndarray,
@@ -80,13 +92,10 @@ def log_marginal_likelihood(
     n, m = Y.shape
     Kf = np.exp(sq_dists * (-0.5 / ell2))
     Kf *= sf2
-    Ky = Kf.copy()
-    Ky.flat[:: n + 1] += sn2
-    L = _cholesky(Ky)
-    if L is None:
+    factored = _factor(Kf, Y, sn2)
+    if factored is None:
         return (-np.inf, np.zeros(3)) if gradient else -np.inf
-    alpha = scipy.linalg.cho_solve((L, True), Y)
-    lml = -0.5 * float(np.vdot(Y, alpha)) - m * float(np.log(np.diag(L)).sum()) - 0.5 * n * m * LOG_2PI
+    L, alpha, lml = factored
     if not gradient:
         return lml
     # Σ_N⁻¹ from the factor, lower triangle only (dpotri leaves the zero upper triangle alone).
@@ -125,13 +134,10 @@ def ard_log_marginal_likelihood(
     Xs = X * inv_ell
     Kf = np.exp(squared_distances(Xs) * -0.5)
     Kf *= sf2
-    Ky = Kf.copy()
-    Ky.flat[:: n + 1] += sn2
-    L = _cholesky(Ky)
-    if L is None:
+    factored = _factor(Kf, Y, sn2)
+    if factored is None:
         return (-np.inf, np.zeros(d + 2)) if gradient else -np.inf
-    alpha = scipy.linalg.cho_solve((L, True), Y)
-    lml = -0.5 * float(np.vdot(Y, alpha)) - m * float(np.log(np.diag(L)).sum()) - 0.5 * n * m * LOG_2PI
+    L, alpha, lml = factored
     if not gradient:
         return lml
     Kinv, info = lapack.dpotri(L, lower=1)
