@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tandem.chair_runtime.sim import raycast
 from tandem.chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
@@ -121,6 +122,30 @@ def test_grazing_ray_never_skips_a_diagonal_wall() -> None:
     assert np.isfinite(r) and r < 0.5 * n * RES * np.sqrt(2)
 
 
+def test_bitwise_equal_to_the_straightforward_loop() -> None:
+    """Lookup table, parking, compaction and the scalar tail change no bit of any range: rays
+    from inside and outside the map, on a cluttered map, a rotated one and an empty one."""
+    rng = np.random.default_rng(3)
+    cells = np.zeros((90, 130), np.int8)
+    for _ in range(60):
+        r, c = rng.integers(0, 90), rng.integers(0, 130)
+        h, w = rng.integers(1, 5, size=2)
+        cells[r : r + h, c : c + w] = 100
+    grids = [OccupancyGrid(cells, RES, (-1.0, 2.0, 0.0)), OccupancyGrid(cells, RES, (0.3, -0.2, 0.7)), box_room(),
+             OccupancyGrid(np.zeros((30, 40), np.int8), RES)]
+    for grid in grids:
+        x0, x1, y0, y1 = grid.extent
+        for max_range in (0.7, 4.0, 12.0):
+            origins = np.stack([rng.uniform(x0 - 3.0, x1 + 3.0, 3000), rng.uniform(y0 - 3.0, y1 + 3.0, 3000)], -1)
+            angles = rng.uniform(-np.pi, np.pi, 3000)
+            angles[:8] = [0.0, np.pi / 2, np.pi, -np.pi / 2, np.pi / 4, 0.0, np.pi, -3 * np.pi / 4]  # axis-parallel too
+            ours = march_rays(grid, origins, angles, max_range)
+            ref = march_rays_reference(grid, origins, angles, max_range)
+            assert np.array_equal(ours, ref)
+            one = march_rays(grid, origins[0], angles, max_range)  # one origin, as the lasers cast
+            assert np.array_equal(one, march_rays_reference(grid, origins[0], angles, max_range))
+
+
 def test_bad_input_raises() -> None:
     grid = box_room()
     with pytest.raises(InputError, match="origins"):
@@ -129,3 +154,63 @@ def test_bad_input_raises() -> None:
         march_rays(grid, np.zeros(2), np.zeros(4), 0.0)
     with pytest.raises(InputError, match="finite"):
         march_rays(grid, np.array([np.nan, 0.0]), np.zeros(4), 5.0)
+
+
+def march_rays_reference(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
+    """The straightforward marcher ``march_rays`` restructures: every ray, every pass, no lookup table.
+
+    Its loop, kept as it was written first; ``march_rays`` must return exactly (bitwise) its ranges.
+
+    ``origins`` (2,) or (n, 2) and ``angles`` (n,) are in the map frame. Returns (n,): ``+inf``
+    when no obstacle lies within ``max_range``, ``0`` when the origin is inside an obstacle.
+    """
+    u0, v0, du, dv, t_max = raycast._prepare(grid, origins, angles, max_range)
+    n = u0.shape[0]
+    out = np.full(n, np.inf)
+    if n == 0:
+        return out
+    h, w = grid.cells.shape
+    # One lookup answers both questions: D is 0 exactly on obstacle cells (the distance to the
+    # nearest obstacle centre), so "hit" is D == 0 and the safe step is D − √2; inf on an empty map.
+    dist_cells = grid.distance_field / grid.resolution
+
+    t_in, t_out = raycast._slab(u0, v0, du, dv, w, h)  # a start inside the map has t_in ≤ 0
+    t = np.maximum(t_in, 0.0)  # rays from off the map start where they enter it
+    ahead_u, ahead_v = (du >= 0).astype(float), (dv >= 0).astype(float)  # next boundary: col + 1 or col
+    with np.errstate(divide="ignore"):
+        inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf)  # t between column boundaries
+        inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf)
+
+    idx = np.flatnonzero(t_in <= t_out)  # the others miss the map altogether
+    if idx.size == 0:
+        return out
+    t = t[idx]
+    nudge_u, nudge_v = raycast._EPS * (2.0 * ahead_u - 1.0), raycast._EPS * (2.0 * ahead_v - 1.0)
+    rays = np.stack([u0, v0, du, dv, nudge_u, nudge_v, ahead_u, ahead_v, inv_du, inv_dv])[:, idx]
+    t_max = t_max * (1.0 + 1e-12) + raycast._EPS  # a wall exactly at max_range still counts
+    t_dead = min(t_max, float(t_out[idx].max())) + 1.0  # finite: parks finished rays off range
+    # Invariant: the ray is free up to t. Each pass looks at the cell the ray is in just past t
+    # (nudged along each axis's direction of travel, so a point on a boundary belongs to the
+    # cell being entered); if it is occupied the ray hit that cell's boundary at t.
+    while True:
+        u = rays[0] + t * rays[2]
+        v = rays[1] + t * rays[3]
+        col = np.floor(u + rays[4]).astype(np.int64)
+        row = np.floor(v + rays[5]).astype(np.int64)
+        # Leaving the map (the cell just past t is off it) or passing max_range ends a ray; seen
+        # as unsigned, a negative index is huge, so one comparison per axis tests both sides.
+        alive = (t <= t_max) & (col.view(np.uint64) < w) & (row.view(np.uint64) < h)
+        if not alive.all():
+            idx, t, u, v, col, row = (a[alive] for a in (idx, t, u, v, col, row))
+            rays = rays[:, alive]
+            if idx.size == 0:
+                return out
+        d = dist_cells[row, col]
+        hit = d == 0.0
+        out[idx[hit]] = t[hit] * grid.resolution
+        # Advance by the larger safe step: to the nearer next column / row boundary (the current
+        # cell is free), or the distance field's bound.
+        to_boundary = np.minimum(np.abs(col + rays[6] - u) * rays[8], np.abs(row + rays[7] - v) * rays[9])
+        safe = d - raycast._SQRT2
+        t = np.minimum(t + np.maximum(safe, to_boundary), t_dead)
+        t[hit] = t_dead  # finished

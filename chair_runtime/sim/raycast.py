@@ -20,6 +20,8 @@ an obstacle and unknown cells are not obstacles (as ``OccupancyGrid.occupied``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tandem.common.errors import InputError
@@ -72,6 +74,33 @@ def _slab(u0: np.ndarray, v0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: int
     return np.maximum(tu_lo, tv_lo), np.minimum(tu_hi, tv_hi)
 
 
+_PAD = 3  # cells of border around the lookup table (a ray is never parked more than two cells off the map)
+_OFF_MAP = -np.inf  # the border's safe step: below every cell's, so one test (< −1) finds hits and exits
+_HIT = 0.0 - _SQRT2  # an obstacle cell's safe step (D = 0); every free cell's is D − √2 ≥ 1 − √2 > −1
+_SCALAR_TAIL = 8  # rays left in a pass below which a plain Python loop is cheaper than numpy's calls
+
+
+def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, list[float], int]:
+    """The safe step D − √2 per cell (cells), with a border of ``_OFF_MAP``: flat, as a list, and
+    the flat table's row stride.
+
+    One lookup answers every question a pass asks of the cell just past t: an obstacle (the
+    value ``_HIT``)? off the map (the border)? how far is safe? — without bounds tests. Map cell
+    (col, row) is at ``row · stride + col``; border columns close each row and border rows close
+    the table, so the cells just off the map on any side land in the border (negative col or
+    row too: numpy and Python count negative indices from the end). Cached with the grid.
+    """
+    cached = grid._cache.get("raycast_lookup")
+    if cached is None:
+        h, w = grid.cells.shape
+        padded = np.full((h + 2 * _PAD, w + 2 * _PAD), _OFF_MAP)
+        padded[:h, :w] = grid.distance_field / grid.resolution - _SQRT2
+        table = padded.ravel()
+        table.setflags(write=False)
+        cached = grid._cache["raycast_lookup"] = (table, table.tolist(), w + 2 * _PAD)
+    return cached
+
+
 def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
     """Distance (m) along each ray to the first occupied cell's boundary.
 
@@ -84,50 +113,84 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     if n == 0:
         return out
     h, w = grid.cells.shape
-    # One lookup answers both questions: D is 0 exactly on obstacle cells (the distance to the
-    # nearest obstacle centre), so "hit" is D == 0 and the safe step is D − √2; inf on an empty map.
-    dist_cells = grid.distance_field / grid.resolution
+    table, table_list, stride = _lookup(grid)
+    to_flat = np.array([1.0, stride])  # (col, row) → index in the table
 
     t_in, t_out = _slab(u0, v0, du, dv, w, h)  # a start inside the map has t_in ≤ 0
-    t = np.maximum(t_in, 0.0)  # rays from off the map start where they enter it
-    ahead_u, ahead_v = (du >= 0).astype(float), (dv >= 0).astype(float)  # next boundary: col + 1 or col
-    with np.errstate(divide="ignore"):
-        inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf)  # t between column boundaries
-        inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf)
-
-    idx = np.flatnonzero(t_in <= t_out)  # the others miss the map altogether
+    t_max = t_max * (1.0 + 1e-12) + _EPS  # a wall exactly at max_range still counts
+    # The others miss the map, or it lies behind them or beyond max_range.
+    idx = np.flatnonzero((t_in <= t_out) & (t_out >= 0.0) & (t_in <= t_max))
     if idx.size == 0:
         return out
-    t = t[idx]
-    nudge_u, nudge_v = _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0)
-    rays = np.stack([u0, v0, du, dv, nudge_u, nudge_v, ahead_u, ahead_v, inv_du, inv_dv])[:, idx]
-    t_max = t_max * (1.0 + 1e-12) + _EPS  # a wall exactly at max_range still counts
-    t_dead = min(t_max, float(t_out[idx].max())) + 1.0  # finite: parks finished rays off range
+    # Per ray, rows of one array (dropping finished rays is one copy): origin and direction
+    # (u, v); the nudge onto the entered side of a boundary; which boundary is next (col + 1 or
+    # col, per axis); t per cell of travel along each axis, signed as the axis' direction (so
+    # that (boundary − position) · it is the distance with no abs); where a finished ray is
+    # parked (past max_range or just off the map, where the table's border keeps it finished);
+    # its index.
+    ahead_u, ahead_v = (du >= 0).astype(float), (dv >= 0).astype(float)
+    with np.errstate(divide="ignore"):
+        inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf) * (2.0 * ahead_u - 1.0)
+        inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf) * (2.0 * ahead_v - 1.0)
+    rays = np.stack([u0, v0, du, dv, _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0), ahead_u, ahead_v,
+                     inv_du, inv_dv, np.minimum(t_out, t_max) + 1.0, np.arange(n, dtype=float)])[:, idx]
+    t = np.maximum(t_in[idx], 0.0)  # rays from off the map start where they enter it
+    parked = 0
     # Invariant: the ray is free up to t. Each pass looks at the cell the ray is in just past t
     # (nudged along each axis's direction of travel, so a point on a boundary belongs to the
-    # cell being entered); if it is occupied the ray hit that cell's boundary at t.
+    # cell being entered); if it is occupied the ray hit that cell's boundary at t. Every ray
+    # sees the float operations of the straightforward per-ray loop, in its order, so the
+    # ranges are bitwise that loop's (tests/test_raycast.py keeps it as the reference).
     while True:
-        u = rays[0] + t * rays[2]
-        v = rays[1] + t * rays[3]
-        col = np.floor(u + rays[4]).astype(np.int64)
-        row = np.floor(v + rays[5]).astype(np.int64)
-        # Leaving the map (the cell just past t is off it) or passing max_range ends a ray; seen
-        # as unsigned, a negative index is huge, so one comparison per axis tests both sides.
-        alive = (t <= t_max) & (col.view(np.uint64) < w) & (row.view(np.uint64) < h)
-        if not alive.all():
-            idx, t, u, v, col, row = (a[alive] for a in (idx, t, u, v, col, row))
-            rays = rays[:, alive]
-            if idx.size == 0:
+        origin, direction, nudge, ahead, inv, park = rays[0:2], rays[2:4], rays[4:6], rays[6:8], rays[8:10], rays[10]
+        uv = t * direction
+        uv += origin  # (u, v) at t
+        cell = uv + nudge
+        np.floor(cell, out=cell)  # (col, row) just past t
+        safe = table.take(np.dot(to_flat, cell).astype(np.intp))
+        done = safe < -1.0  # an obstacle or off the map …
+        done |= t > t_max  # … or past max_range
+        finished = int(np.count_nonzero(done))
+        if finished > parked:  # some rays finished in this pass
+            hit = (safe == _HIT) & (t <= t_max)  # (a parked ray is never a hit)
+            out[rays[11][hit].astype(np.intp)] = t[hit] * grid.resolution
+            left = t.size - finished
+            if left == 0:
                 return out
-        d = dist_cells[row, col]
-        hit = d == 0.0
-        out[idx[hit]] = t[hit] * grid.resolution
+            if left <= _SCALAR_TAIL:
+                for ray in np.flatnonzero(~done):
+                    out[int(rays[11, ray])] = _march_one(*rays[:11, ray].tolist(), float(t[ray]), t_max, table_list,
+                                                         stride) * grid.resolution
+                return out
+            if 4 * finished >= t.size:  # drop finished rays once they are a quarter of them
+                keep = ~done
+                rays, uv, cell = (a.compress(keep, axis=1) for a in (rays, uv, cell))
+                t, safe = t[keep], safe[keep]
+                ahead, inv, park = rays[6:8], rays[8:10], rays[10]
+                parked = 0
+            else:  # park them: they stay finished and are never taken for hits again
+                np.copyto(t, park, where=done)
+                parked = finished
         # Advance by the larger safe step: to the nearer next column / row boundary (the current
-        # cell is free), or the distance field's bound.
-        to_boundary = np.minimum(np.abs(col + rays[6] - u) * rays[8], np.abs(row + rays[7] - v) * rays[9])
-        safe = d - _SQRT2
-        t = np.minimum(t + np.maximum(safe, to_boundary), t_dead)
-        t[hit] = t_dead  # finished
+        # cell is free), or the distance field's bound; a parked ray stays where it is.
+        cell += ahead
+        cell -= uv
+        cell *= inv
+        t += np.maximum(safe, np.minimum(cell[0], cell[1]))
+        np.minimum(t, park, out=t)
+
+
+def _march_one(u0: float, v0: float, du: float, dv: float, nudge_u: float, nudge_v: float, ahead_u: float,
+               ahead_v: float, inv_du: float, inv_dv: float, park: float, t: float, t_max: float,
+               table: list[float], stride: int) -> float:
+    """One ray of ``march_rays``' loop in plain Python floats (the same operations): its t, inf if none."""
+    while True:
+        u, v = u0 + t * du, v0 + t * dv
+        col, row = math.floor(u + nudge_u), math.floor(v + nudge_v)
+        safe = table[row * stride + col]
+        if safe < -1.0 or t > t_max:
+            return t if safe == _HIT and t <= t_max else math.inf
+        t = min(t + max(safe, min((col + ahead_u - u) * inv_du, (row + ahead_v - v) * inv_dv)), park)
 
 
 def march_rays_fixed_step(
