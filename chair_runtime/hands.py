@@ -121,6 +121,7 @@ class CoupledHaptics:
         self._grip = 1.0
         self._recurrences: dict[tuple[Feedback, float], AffineRecurrence] = {}
         self._force_matrices: dict[Feedback, np.ndarray] = {}
+        self._step_matrices: dict[tuple[Feedback, float], np.ndarray] = {}
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -304,48 +305,51 @@ class CoupledHaptics:
         A, B come from the recurrence and the rendered-force rows from ``_forces`` applied to the
         identity, so no equation is written twice.
         """
-        a = rec.a
-        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u
-        render = self._render_rows(feedback)  # (2, 6): rendered force = render @ s, per axis
+        a_render = self._step_matrix(rec, feedback)  # (8, 6): A's rows, then the rendered forces' (f_d1, f_d2)
+        bu = (rec.matrix[: rec.n_state, rec.n_state :] @ u).tolist()
         lim = self.params.force_limit
         lim2 = math.inf if lim is None else lim * lim
         dt, mass = self.params.dt, self.device.mass
         dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
         human = self.assistant is AssistSource.HUMAN
+        clamped = ((HIP1, 6, True), (HIP2, 7, human))  # (position row, rendered-force row, renders)
 
         def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
-            # Scalar element updates and a Python max: on (6, 2) arrays numpy's per-call overhead,
-            # not arithmetic, is the cost, and this runs for every clamped millisecond.
-            nxt = np.dot(a, s)
-            nxt += bu
-            (f1x, f1y), (f2x, f2y) = np.dot(render, s).tolist()  # rendered forces, device 1 and 2
-            n1, n2 = f1x * f1x + f1y * f1y, f2x * f2x + f2y * f2y
+            # One product, then Python floats: on (6, 2) arrays numpy's per-call overhead, not
+            # arithmetic, is the cost, and this runs for every clamped millisecond.
+            z = np.dot(a_render, s).tolist()
+            nxt = [[x + bx, y + by] for (x, y), (bx, by) in zip(z, bu)]  # A s + B u (zip stops at row 6)
             acted = False
-            if n1 > lim2:
-                k = lim / math.sqrt(n1) - 1.0
-                nxt[HIP1, 0] += k * dx * f1x
-                nxt[HIP1, 1] += k * dx * f1y
-                nxt[HIP1_VEL, 0] += k * dv * f1x
-                nxt[HIP1_VEL, 1] += k * dv * f1y
-                acted = True
-            if human and n2 > lim2:
-                k = lim / math.sqrt(n2) - 1.0
-                nxt[HIP2, 0] += k * dx * f2x
-                nxt[HIP2, 1] += k * dx * f2y
-                nxt[HIP2_VEL, 0] += k * dv * f2x
-                nxt[HIP2_VEL, 1] += k * dv * f2y
-                acted = True
-            positions = nxt[::2].ravel().tolist()  # rows NIP, HIP1, HIP2; (linear, angular) each
-            if max(positions) > WORKSPACE_BOUND or min(positions) < -WORKSPACE_BOUND:
-                for i, x in enumerate(positions):  # clip_to_workspace, element by element
-                    if abs(x) > WORKSPACE_BOUND:
-                        row, axis = divmod(i, 2)
-                        nxt[2 * row, axis] = math.copysign(WORKSPACE_BOUND, x)
-                        nxt[2 * row + 1, axis] = 0.0
-                acted = True
-            return nxt, acted
+            for row, force_row, renders in clamped:
+                fx, fy = z[force_row]
+                sq = fx * fx + fy * fy
+                if renders and sq > lim2:
+                    k = lim / math.sqrt(sq) - 1.0
+                    pos, vel = nxt[row], nxt[row + 1]
+                    pos[0] += k * dx * fx
+                    pos[1] += k * dx * fy
+                    vel[0] += k * dv * fx
+                    vel[1] += k * dv * fy
+                    acted = True
+            for row in _POSITIONS:  # clip_to_workspace, element by element
+                pos = nxt[row]
+                for axis in (0, 1):
+                    if abs(pos[axis]) > WORKSPACE_BOUND:
+                        pos[axis] = math.copysign(WORKSPACE_BOUND, pos[axis])
+                        nxt[row + 1][axis] = 0.0
+                        acted = True
+            return np.array(nxt), acted
 
         return single
+
+    def _step_matrix(self, rec: AffineRecurrence, feedback: Feedback) -> np.ndarray:
+        """(8, 6): A, then the rendered-force rows, so that one product gives both (cached per
+        condition). Each element of a matrix product is its own sum, so stacking changes no bit."""
+        key = (feedback, self._grip)
+        m = self._step_matrices.get(key)
+        if m is None:
+            m = self._step_matrices[key] = np.ascontiguousarray(np.vstack([rec.a, self._render_rows(feedback)]))
+        return m
 
     def _force_matrix(self, feedback: Feedback) -> np.ndarray:
         """(5, 6): F_H1N, F_H2N, F_ON, F_d1, F_d2 (pre-clamp) as linear maps of the state, per axis.

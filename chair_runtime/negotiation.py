@@ -126,6 +126,10 @@ def clamp_force(force: np.ndarray, limit: float | None) -> np.ndarray:
     """Scale each force (last axis) down to norm ``limit``, keeping its direction; None: unchanged."""
     if limit is None:
         return force
+    if force.ndim == 1:  # one (2,) force, as every tick reports: Python floats, the same operations
+        x, y = force.tolist()
+        sq = x * x + y * y
+        return force * (limit / math.sqrt(sq)) if sq > limit * limit else force
     sq = force[..., 0] * force[..., 0] + force[..., 1] * force[..., 1]
     over = sq > limit * limit
     if not over.any():  # the common case, and exactly the case the LTI path relies on
@@ -240,8 +244,14 @@ class AffineRecurrence:
         s, done, chunk = s0, 0, max_chunk
         while done < n:
             k = min(chunk, n - done)
-            traj = self.trajectory(s, u, k)
+            # The first step alone first: where a nonlinearity acts from the start (a hand held
+            # against the clamp) the chunk's other states would go unused. Each state of a chunk
+            # is its own product (M^j z₀), so looking at fewer of them changes no bit.
+            traj = self.trajectory(s, u, 1 if done == 0 else k)
             bad = np.flatnonzero(violates(traj[:-1], traj[1:]))
+            if done == 0 and k > 1 and not bad.size:
+                traj = self.trajectory(s, u, k)
+                bad = np.flatnonzero(violates(traj[:-1], traj[1:]))
             if not bad.size:
                 s, done, chunk = traj[k], done + k, min(2 * chunk, max_chunk)
                 continue
