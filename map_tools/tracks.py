@@ -8,6 +8,7 @@ track.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from collections.abc import Sequence
@@ -51,6 +52,15 @@ class Track:
         self._seg_len = np.linalg.norm(seg, axis=1)
         self._s = np.concatenate([[0.0], np.cumsum(self._seg_len)])  # s at each point, plus s = L
         self.length: float = float(self._s[-1])
+        # The same numbers as Python floats, for one point at a time (people and the lap counter
+        # ask for single arc lengths every tick; numpy's per-call cost is most of such a lookup).
+        self._s_list: list[float] = self._s.tolist()
+        self._seg_list: list[list[float]] = seg.tolist()
+        self._seg_len_list: list[float] = self._seg_len.tolist()
+        self._points_list: list[list[float]] = self.points.tolist()
+        self._headings: list[float] = np.arctan2(seg[:, 1], seg[:, 0]).tolist()
+        self._mid = self._s[:-1] + 0.5 * self._seg_len  # s at each segment's middle, ascending
+        self._half_seg_max = float(0.5 * self._seg_len.max())
 
     def __repr__(self) -> str:
         return f"Track({self.name!r}, {len(self.points)} points, {self.length:.2f} m)"
@@ -61,13 +71,25 @@ class Track:
         i = np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self.points) - 1)
         return i, (s - self._s[i]) / self._seg_len[i]
 
+    def _locate_one(self, s: float) -> tuple[int, float]:
+        """``_locate`` for one arc length, in Python floats (the same operations)."""
+        s = float(s) % self.length
+        i = min(max(bisect.bisect_right(self._s_list, s) - 1, 0), len(self._s_list) - 2)
+        return i, (s - self._s_list[i]) / self._seg_len_list[i]
+
     def point_at(self, s: float | np.ndarray) -> np.ndarray:
         """Point(s) at arc length ``s`` (wrapped to one lap), shape (…, 2)."""
+        if isinstance(s, (float, int)):
+            i, f = self._locate_one(s)
+            (x, y), (dx, dy) = self._points_list[i], self._seg_list[i]
+            return np.array([x + f * dx, y + f * dy])
         i, f = self._locate(s)
         return self.points[i] + f[..., None] * self._seg[i]
 
     def heading_at(self, s: float | np.ndarray) -> np.ndarray | float:
         """Heading (rad) of the track at arc length ``s``."""
+        if isinstance(s, (float, int)):
+            return self._headings[self._locate_one(s)[0]]
         i, _ = self._locate(s)
         h = np.arctan2(self._seg[i, 1], self._seg[i, 0])
         return float(h) if np.ndim(h) == 0 else h
@@ -96,8 +118,7 @@ class Track:
         p = np.asarray(xy, dtype=float)
         a, d, seg_len = self.points, self._seg, self._seg_len
         if hint_s is not None and 2.0 * window < self.length:
-            gap = np.abs((self._s[:-1] + 0.5 * seg_len - hint_s + 0.5 * self.length) % self.length - 0.5 * self.length)
-            sel = np.flatnonzero(gap <= window + 0.5 * seg_len)
+            sel = self._near(hint_s, window)
             a, d, seg_len = a[sel], d[sel], seg_len[sel]
         else:
             sel = np.arange(len(a))
@@ -105,6 +126,29 @@ class Track:
         dist2 = np.sum((a + t[:, None] * d - p) ** 2, axis=1)
         k = int(np.argmin(dist2))
         return float((self._s[sel[k]] + t[k] * seg_len[k]) % self.length)
+
+    def _near(self, hint_s: float, window: float) -> np.ndarray:
+        """Indices (ascending) of the segments whose middle is within ``window`` (plus half the
+        segment) of arc length ``hint_s`` along the closed track.
+
+        The test is evaluated only on the segments bisection finds within a slightly wider arc
+        (a margin for rounding), so the selection is the full scan's at a fraction of its cost.
+        """
+        mid, length = self._mid, self.length
+        reach = window + self._half_seg_max + 1e-6 * length + 1e-9
+        if 2.0 * reach >= length:
+            candidates = np.arange(mid.size)
+            return candidates[np.abs((mid - hint_s + 0.5 * length) % length - 0.5 * length)
+                              <= window + 0.5 * self._seg_len]
+        lo = (hint_s - reach) % length
+        hi = (hint_s + reach) % length
+        i_lo, i_hi = int(np.searchsorted(mid, lo, side="left")), int(np.searchsorted(mid, hi, side="right"))
+        if lo <= hi:
+            candidates = np.arange(i_lo, i_hi)
+        else:  # the arc wraps past the start: its two ends, in ascending order
+            candidates = np.concatenate([np.arange(0, i_hi), np.arange(i_lo, mid.size)])
+        gap = np.abs((mid[candidates] - hint_s + 0.5 * length) % length - 0.5 * length)
+        return candidates[gap <= window + 0.5 * self._seg_len[candidates]]
 
     def distance_to(self, xy: np.ndarray) -> np.ndarray:
         """Euclidean distance from points (…, 2) to the track polyline."""

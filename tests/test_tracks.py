@@ -62,6 +62,21 @@ def test_projection_hint_keeps_the_branch_at_the_figure8_crossing() -> None:
             assert abs(s - s_branch) < 0.1
 
 
+
+def test_single_arc_length_lookups_equal_the_array_ones() -> None:
+    """The Python-float paths for one arc length (point, heading, the hinted projection's
+    window) give the array paths' numbers bit for bit, wrap-around included."""
+    track = figure8()
+    rng = np.random.default_rng(2)
+    for s in [0.0, track.length, -0.3, 2.5 * track.length, *rng.uniform(-5.0, track.length + 5.0, 300)]:
+        i, f = track._locate(np.asarray(s))
+        assert track.heading_at(float(s)) == float(np.arctan2(track._seg[i, 1], track._seg[i, 0]))
+        np.testing.assert_array_equal(track.point_at(float(s)), track.points[i] + f * track._seg[i])
+        for window in (0.2, 1.5, 0.45 * track.length):
+            seg_len = track._seg_len
+            gap = np.abs((track._s[:-1] + 0.5 * seg_len - s + 0.5 * track.length) % track.length - 0.5 * track.length)
+            np.testing.assert_array_equal(track._near(s, window), np.flatnonzero(gap <= window + 0.5 * seg_len))
+
 def test_rounded_rectangle_length_and_corners() -> None:
     track = Track(rectangle_vertices((1.0, 2.0), (5.0, 3.0), 0.8))
     assert track.length == pytest.approx(2 * (5.0 - 1.6) + 2 * (3.0 - 1.6) + 2 * math.pi * 0.8, rel=1e-4)

@@ -520,11 +520,21 @@ def arc_threat(
         return ArcThreat(urgency, nearness)
     times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
     x, y, yaw = arc_poses(v, w, times).T[:, :, None]  # each (K, 1)
-    c, s = np.cos(yaw), np.sin(yaw)
     dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
+    # A point farther than the footprint's circumradius plus c from every pose is farther than c
+    # from the footprint: its closeness is negative at every t_k and both its scores are 0. Only
+    # the others (a few dozen of the hundreds near) are scored; with a margin, so that rounding
+    # cannot turn a score of 0 into one just above it.
+    bound = (math.hypot(hx, hy) + clearance) * (1.0 + 1e-6)
+    scored = ((dx * dx + dy * dy) < bound * bound).any(axis=0)
+    which = np.flatnonzero(near)[scored]
+    if not which.size:
+        return ArcThreat(urgency, nearness)
+    dx, dy = dx[:, scored], dy[:, scored]
+    c, s = np.cos(yaw), np.sin(yaw)
     closeness = 1.0 - _rectangle_distance(c * dx + s * dy, c * dy - s * dx, hx, hy) / clearance
-    urgency[near] = np.clip((closeness - (times / horizon)[:, None]).max(axis=0), 0.0, 1.0)
-    nearness[near] = np.clip(closeness.max(axis=0), 0.0, 1.0)
+    urgency[which] = np.clip((closeness - (times / horizon)[:, None]).max(axis=0), 0.0, 1.0)
+    nearness[which] = np.clip(closeness.max(axis=0), 0.0, 1.0)
     return ArcThreat(urgency, nearness)
 
 
@@ -577,6 +587,8 @@ class SimulatedAssistant:
         self._delay = DelayLine(params.reaction_delay, np.zeros(4))
         self._lagged = np.zeros(4)  # (linear, angular) intent, (braking, steering) levels
         self._noise = OrnsteinUhlenbeck(params.noise_std, params.noise_tau)
+        self._scan: LaserScan | None = None  # the last scan judged, and its points (base_link)
+        self._points = np.zeros((0, 2))
 
     @property
     def engagement(self) -> float:
@@ -588,7 +600,9 @@ class SimulatedAssistant:
         if obs.scan is None:
             raise ValueError("observation.scan: the assistant needs the combined laser scan")
         p = self.params
-        points = obs.scan.points()
+        if obs.scan is not self._scan:  # a combined scan arrives every other control tick
+            self._scan, self._points = obs.scan, obs.scan.points()
+        points = self._points
         v, w = float(obs.velocity[0]), float(obs.velocity[1])
         scores = arc_threat(
             points, v, w, horizon=p.horizon, clearance=p.clearance + p.headway * abs(v), footprint=self.footprint
