@@ -78,14 +78,21 @@ def to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     )
 
 
-def collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray) -> bool:
+def body_radius(body_points: np.ndarray) -> float:
+    """The farthest footprint sample from the axle (m): the body's circumscribed radius."""
+    return float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
+
+
+def collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray, *, radius: float | None = None) -> bool:
     """True when any footprint sample lies in an obstacle cell or off the map.
 
     Fast accept first: when the distance field at the axle exceeds the body's circumscribed
     radius (plus a cell for the field's centre-to-centre convention), no sample can be inside.
+    ``radius`` is ``body_radius(body_points)``, for a caller that checks one body often.
     """
-    radius = float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
-    if float(grid.distance_at(np.asarray(pose[:2]), outside=0.0)) > radius + 1.5 * grid.resolution:
+    if radius is None:
+        radius = body_radius(body_points)
+    if grid.distance_at_xy(float(pose[0]), float(pose[1]), outside=0.0) > radius + 1.5 * grid.resolution:
         return False
     cr = grid.world_to_cell(to_map(body_points, pose))
     inside = grid.in_bounds(cr)
@@ -104,7 +111,7 @@ def footprint_clearance(grid: OccupancyGrid, pose: np.ndarray, params: ChairPara
     params = params or ChairParams()
     pose = as_pose(pose, "footprint_clearance: pose")
     res = grid.resolution
-    if not grid.occupied.any():
+    if not grid.has_obstacles:
         return 0.0 if collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose) else math.inf
     pts = to_map(footprint_samples(params, 0.25 * res, interior=False), pose)
     x0, y0, yaw0 = grid.origin

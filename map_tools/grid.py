@@ -7,6 +7,7 @@ the map frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,6 +130,24 @@ class OccupancyGrid:
         out = np.full(cr.shape[:-1], outside, dtype=float)
         out[inside] = self.distance_field[cr[..., 1][inside], cr[..., 0][inside]]
         return out
+
+    def distance_at_xy(self, x: float, y: float, outside: float = 0.0) -> float:
+        """``distance_at`` for one point, in Python floats (the same operations, no arrays)."""
+        c, s = self._rotation()
+        dx, dy = x - self.origin[0], y - self.origin[1]
+        col = math.floor((c * dx + s * dy) / self.resolution)
+        row = math.floor((-s * dx + c * dy) / self.resolution)
+        h, w = self.cells.shape
+        if not (0 <= col < w and 0 <= row < h):
+            return float(outside)
+        return float(self.distance_field[row, col])
+
+    @property
+    def has_obstacles(self) -> bool:
+        """Whether any cell is an obstacle (cached)."""
+        if "has_obstacles" not in self._cache:
+            self._cache["has_obstacles"] = bool(self.occupied.any())
+        return self._cache["has_obstacles"]
 
     def counts(self) -> dict[str, int]:
         """Cell counts by how the chair reads each value, every cell in exactly one: free (0 …

@@ -14,7 +14,14 @@ import math
 import numpy as np
 
 from tandem.chair_runtime.chair_io import ChairReading
-from tandem.chair_runtime.footprint import ChairParams, as_pose, collides, footprint_clearance, footprint_samples
+from tandem.chair_runtime.footprint import (
+    ChairParams,
+    as_pose,
+    body_radius,
+    collides,
+    footprint_clearance,
+    footprint_samples,
+)
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
 
@@ -23,13 +30,25 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
     """Exact differential-drive motion at constant (v, w) for dt.
 
     The chord of the arc has length v·dt·sinc(w·dt/2) and heading yaw + w·dt/2; written this way
-    it has no singularity at w = 0 (np.sinc(x) = sin(πx)/(πx)).
+    it has no singularity at w = 0 (np.sinc(x) = sin(πx)/(πx)). One pose per call, so in Python
+    floats: the same operations as numpy's (``_sinc`` is ``np.sinc``'s formula).
     """
     x, y, yaw = pose
     half = 0.5 * w * dt
-    chord = v * dt * np.sinc(half / np.pi)
+    chord = v * dt * _sinc(half / math.pi)
     heading = yaw + half
-    return np.array([x + chord * np.cos(heading), y + chord * np.sin(heading), wrap_angle(yaw + w * dt)])
+    return np.array([x + chord * math.cos(heading), y + chord * math.sin(heading), _wrap(yaw + w * dt)])
+
+
+def _sinc(x: float) -> float:
+    """np.sinc for one number, its operations: sin(πx)/(πx), x = 0 taken as 1e-20."""
+    y = math.pi * (x if x != 0 else 1.0e-20)
+    return math.sin(y) / y
+
+
+def _wrap(a: float) -> float:
+    """``wrap_angle`` for one number (the same operations)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
@@ -71,6 +90,7 @@ class SimulatedChair:
         self.in_contact = False
         res = self.grid.resolution
         self._body = footprint_samples(self.params, 0.5 * res, interior=True)
+        self._body_radius = body_radius(self._body)
         # Farthest footprint point from the axle: bounds how far any body point moves per turn.
         self._radius = math.hypot(0.5 * self.params.length, 0.5 * self.params.width)
         if collides(self.grid, self._body, self.pose):
@@ -106,8 +126,8 @@ class SimulatedChair:
         if not (math.isfinite(dt) and dt > 0):
             raise InputError(f"chair: dt must be > 0, got {dt}")
         p = self.params
-        command = np.clip(command, -1.0, 1.0)
-        v_goal, w_goal = command[0] * p.v_max, command[1] * p.w_max
+        linear, angular = command.tolist()
+        v_goal, w_goal = min(max(linear, -1.0), 1.0) * p.v_max, min(max(angular, -1.0), 1.0) * p.w_max
         # Sub-steps: no body point may move more than half a cell in one (speeds only approach
         # the goal, so the larger of now and goal bounds them over the whole step).
         v_bound = max(abs(self.velocity[0]), abs(v_goal))
@@ -116,7 +136,7 @@ class SimulatedChair:
         n = max(1, math.ceil(reach / (0.5 * self.grid.resolution)))
         h = dt / n
         # Wheel-speed errors: a fixed scale error (drift) and fresh noise each tick.
-        scale = 1.0 + np.asarray(p.wheel_scale_error) + p.wheel_noise * self.rng.standard_normal(2)
+        scale = (1.0 + np.asarray(p.wheel_scale_error) + p.wheel_noise * self.rng.standard_normal(2)).tolist()
         odo_v = odo_w = 0.0
         for _ in range(n):
             v_o, w_o = self._odometry_substep(*self._substep(v_goal, w_goal, h), h, scale)
@@ -140,7 +160,7 @@ class SimulatedChair:
         # Mean velocity over the sub-step: exact for a straight ramp, second order otherwise.
         v_mean, w_mean = 0.5 * (v0 + v), 0.5 * (w0 + w)
         candidate = integrate_arc(self.pose, v_mean, w_mean, h)
-        if collides(self.grid, self._body, candidate):
+        if collides(self.grid, self._body, candidate, radius=self._body_radius):
             if not self.in_contact:
                 self.collisions += 1  # one per contact episode, not per tick
             self.in_contact = True
@@ -152,11 +172,10 @@ class SimulatedChair:
             self.in_contact = footprint_clearance(self.grid, self.pose, p) < p.contact_release
         return v_mean, w_mean
 
-    def _odometry_substep(self, v: float, w: float, h: float, scale: np.ndarray) -> tuple[float, float]:
+    def _odometry_substep(self, v: float, w: float, h: float, scale: list[float]) -> tuple[float, float]:
         """Integrate the odometry pose from scaled wheel speeds; returns the measured (v, w)."""
         p = self.params
-        wheels = np.array([v - 0.5 * p.track * w, v + 0.5 * p.track * w])  # (left, right) m/s
-        left, right = wheels * scale
+        left, right = (v - 0.5 * p.track * w) * scale[0], (v + 0.5 * p.track * w) * scale[1]  # wheels, m/s
         v_o, w_o = 0.5 * (left + right), (right - left) / p.track
         self.odometry_pose = integrate_arc(self.odometry_pose, v_o, w_o, h)
         return v_o, w_o
