@@ -135,6 +135,12 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     rays = np.stack([u0, v0, du, dv, _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0), ahead_u, ahead_v,
                      inv_du, inv_dv, np.minimum(t_out, t_max) + 1.0, np.arange(n, dtype=float)])[:, idx]
     t = np.maximum(t_in[idx], 0.0)  # rays from off the map start where they enter it
+    # Work arrays, written in place every pass (fresh arrays each pass cost more than the
+    # arithmetic: they are new memory for the cache); views of their first m rays once rays drop out.
+    m = t.size
+    uv_buf, cell_buf = np.empty((2, m)), np.empty((2, m))
+    flat_buf, index_buf, safe_buf, step_buf = np.empty(m), np.empty(m, np.intp), np.empty(m), np.empty(m)
+    done_buf, over_buf = np.empty(m, bool), np.empty(m, bool)
     parked = 0
     # Invariant: the ray is free up to t. Each pass looks at the cell the ray is in just past t
     # (nudged along each axis's direction of travel, so a point on a boundary belongs to the
@@ -143,18 +149,23 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     # ranges are bitwise that loop's (tests/test_raycast.py keeps it as the reference).
     while True:
         origin, direction, nudge, ahead, inv, park = rays[0:2], rays[2:4], rays[4:6], rays[6:8], rays[8:10], rays[10]
-        uv = t * direction
+        uv, cell, flat, index = uv_buf[:, :m], cell_buf[:, :m], flat_buf[:m], index_buf[:m]
+        safe, step, done, over = safe_buf[:m], step_buf[:m], done_buf[:m], over_buf[:m]
+        np.multiply(t, direction, out=uv)
         uv += origin  # (u, v) at t
-        cell = uv + nudge
+        np.add(uv, nudge, out=cell)
         np.floor(cell, out=cell)  # (col, row) just past t
-        safe = table.take(np.dot(to_flat, cell).astype(np.intp))
-        done = safe < -1.0  # an obstacle or off the map …
-        done |= t > t_max  # … or past max_range
+        np.dot(to_flat, cell, out=flat)
+        np.copyto(index, flat, casting="unsafe")  # exact: whole numbers
+        table.take(index, out=safe)
+        np.less(safe, -1.0, out=done)  # an obstacle or off the map …
+        done |= np.greater(t, t_max, out=over)  # … or past max_range
         finished = int(np.count_nonzero(done))
+        drop = False
         if finished > parked:  # some rays finished in this pass
-            hit = (safe == _HIT) & (t <= t_max)  # (a parked ray is never a hit)
+            hit = (safe == _HIT) & ~over  # (a parked ray is never a hit)
             out[rays[11][hit].astype(np.intp)] = t[hit] * grid.resolution
-            left = t.size - finished
+            left = m - finished
             if left == 0:
                 return out
             if left <= _SCALAR_TAIL:
@@ -162,22 +173,21 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
                     out[int(rays[11, ray])] = _march_one(*rays[:11, ray].tolist(), float(t[ray]), t_max, table_list,
                                                          stride) * grid.resolution
                 return out
-            if 4 * finished >= t.size:  # drop finished rays once they are a quarter of them
-                keep = ~done
-                rays, uv, cell = (a.compress(keep, axis=1) for a in (rays, uv, cell))
-                t, safe = t[keep], safe[keep]
-                ahead, inv, park = rays[6:8], rays[8:10], rays[10]
-                parked = 0
-            else:  # park them: they stay finished and are never taken for hits again
-                np.copyto(t, park, where=done)
-                parked = finished
+            np.copyto(t, park, where=done)  # parked: they stay finished and are never taken for hits again
+            parked = finished
+            drop = 4 * finished >= m  # drop finished rays once they are a quarter of them
         # Advance by the larger safe step: to the nearer next column / row boundary (the current
         # cell is free), or the distance field's bound; a parked ray stays where it is.
         cell += ahead
         cell -= uv
         cell *= inv
-        t += np.maximum(safe, np.minimum(cell[0], cell[1]))
+        np.minimum(cell[0], cell[1], out=step)
+        np.maximum(safe, step, out=step)
+        t += step
         np.minimum(t, park, out=t)
+        if drop:
+            keep = ~done
+            rays, t, m, parked = rays.compress(keep, axis=1), t[keep], m - finished, 0
 
 
 def _march_one(u0: float, v0: float, du: float, dv: float, nudge_u: float, nudge_v: float, ahead_u: float,
