@@ -306,38 +306,47 @@ class CoupledHaptics:
         identity, so no equation is written twice.
         """
         a_render = self._step_matrix(rec, feedback)  # (8, 6): A's rows, then the rendered forces' (f_d1, f_d2)
-        bu = (rec.matrix[: rec.n_state, rec.n_state :] @ u).tolist()
+        (b0, b1), (b2, b3), (b4, b5), (b6, b7), (b8, b9), (b10, b11) = (rec.matrix[: rec.n_state, rec.n_state :] @ u).tolist()
         lim = self.params.force_limit
         lim2 = math.inf if lim is None else lim * lim
         dt, mass = self.params.dt, self.device.mass
         dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
         human = self.assistant is AssistSource.HUMAN
-        clamped = ((HIP1, 6, True), (HIP2, 7, human))  # (position row, rendered-force row, renders)
+        bound = WORKSPACE_BOUND
 
         def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
-            # One product, then Python floats: on (6, 2) arrays numpy's per-call overhead, not
-            # arithmetic, is the cost, and this runs for every clamped millisecond.
-            z = np.dot(a_render, s).tolist()
-            nxt = [[x + bx, y + by] for (x, y), (bx, by) in zip(z, bu)]  # A s + B u (zip stops at row 6)
+            # One product, then Python floats written out element by element: on (6, 2) arrays
+            # numpy's per-call overhead, not arithmetic, is the cost, and this runs for every
+            # clamped millisecond. Rows: NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL (A s + B u).
+            (n0, n1), (m0, m1), (p0, p1), (q0, q1), (r0, r1), (w0, w1), (f1x, f1y), (f2x, f2y) = np.dot(a_render, s).tolist()
+            n0, n1, m0, m1, p0, p1, q0, q1 = n0 + b0, n1 + b1, m0 + b2, m1 + b3, p0 + b4, p1 + b5, q0 + b6, q1 + b7
+            r0, r1, w0, w1 = r0 + b8, r1 + b9, w0 + b10, w1 + b11
             acted = False
-            for row, force_row, renders in clamped:
-                fx, fy = z[force_row]
-                sq = fx * fx + fy * fy
-                if renders and sq > lim2:
-                    k = lim / math.sqrt(sq) - 1.0
-                    pos, vel = nxt[row], nxt[row + 1]
-                    pos[0] += k * dx * fx
-                    pos[1] += k * dx * fy
-                    vel[0] += k * dv * fx
-                    vel[1] += k * dv * fy
-                    acted = True
-            for row in _POSITIONS:  # clip_to_workspace, element by element
-                pos = nxt[row]
-                for axis in (0, 1):
-                    if abs(pos[axis]) > WORKSPACE_BOUND:
-                        pos[axis] = math.copysign(WORKSPACE_BOUND, pos[axis])
-                        nxt[row + 1][axis] = 0.0
-                        acted = True
+            sq = f1x * f1x + f1y * f1y
+            if sq > lim2:  # the user's device renders lim along f_d1 instead of f_d1
+                k = lim / math.sqrt(sq) - 1.0
+                p0 += k * dx * f1x
+                p1 += k * dx * f1y
+                q0 += k * dv * f1x
+                q1 += k * dv * f1y
+                acted = True
+            sq = f2x * f2x + f2y * f2y
+            if human and sq > lim2:  # the assistant's
+                k = lim / math.sqrt(sq) - 1.0
+                r0 += k * dx * f2x
+                r1 += k * dx * f2y
+                w0 += k * dv * f2x
+                w1 += k * dv * f2y
+                acted = True
+            nxt = [[n0, n1], [m0, m1], [p0, p1], [q0, q1], [r0, r1], [w0, w1]]
+            if max(n0, n1, p0, p1, r0, r1) > bound or min(n0, n1, p0, p1, r0, r1) < -bound:
+                for row in _POSITIONS:  # clip_to_workspace, element by element
+                    pos = nxt[row]
+                    for axis in (0, 1):
+                        if abs(pos[axis]) > bound:
+                            pos[axis] = math.copysign(bound, pos[axis])
+                            nxt[row + 1][axis] = 0.0
+                acted = True
             return np.array(nxt), acted
 
         return single
