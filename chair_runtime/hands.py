@@ -338,16 +338,22 @@ class CoupledHaptics:
                 w0 += k * dv * f2x
                 w1 += k * dv * f2y
                 acted = True
-            nxt = [[n0, n1], [m0, m1], [p0, p1], [q0, q1], [r0, r1], [w0, w1]]
             if max(n0, n1, p0, p1, r0, r1) > bound or min(n0, n1, p0, p1, r0, r1) < -bound:
-                for row in _POSITIONS:  # clip_to_workspace, element by element
-                    pos = nxt[row]
-                    for axis in (0, 1):
-                        if abs(pos[axis]) > bound:
-                            pos[axis] = math.copysign(bound, pos[axis])
-                            nxt[row + 1][axis] = 0.0
+                # clip_to_workspace, element by element: onto the stop, outward velocity zeroed
+                if abs(n0) > bound:
+                    n0, m0 = math.copysign(bound, n0), 0.0
+                if abs(n1) > bound:
+                    n1, m1 = math.copysign(bound, n1), 0.0
+                if abs(p0) > bound:
+                    p0, q0 = math.copysign(bound, p0), 0.0
+                if abs(p1) > bound:
+                    p1, q1 = math.copysign(bound, p1), 0.0
+                if abs(r0) > bound:
+                    r0, w0 = math.copysign(bound, r0), 0.0
+                if abs(r1) > bound:
+                    r1, w1 = math.copysign(bound, r1), 0.0
                 acted = True
-            return np.array(nxt), acted
+            return np.array([[n0, n1], [m0, m1], [p0, p1], [q0, q1], [r0, r1], [w0, w1]]), acted
 
         return single
 

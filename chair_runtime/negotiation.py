@@ -165,7 +165,11 @@ def velocity_command(
 
     The paper zeroes small commands and otherwise uses the NIP position directly (no rescaling).
     """
-    c = np.clip(np.asarray(nip, dtype=float), -1.0, 1.0)
+    c = np.asarray(nip, dtype=float)
+    if mode == "axis" and c.shape == (2,):  # one NIP, as every physics step asks: in floats
+        x, y = (min(max(v, -1.0), 1.0) for v in c.tolist())
+        return np.array([0.0 if abs(x) < deadband else x, 0.0 if abs(y) < deadband else y])
+    c = np.clip(c, -1.0, 1.0)
     if mode == "axis":
         return np.where(np.abs(c) < deadband, 0.0, c)
     if mode == "norm":

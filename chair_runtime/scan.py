@@ -7,6 +7,7 @@ NaN an invalid reading. ``cleaned_ranges`` maps them to finite values the same w
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,9 +49,20 @@ class LaserScan:
     def points(self) -> np.ndarray:
         """(k, 2) end points of the valid beams in ``frame``."""
         mask = self.valid_mask()
-        a = self.angles[mask]
+        cos, sin = _beam_directions(self.angle_min, self.angle_increment, self.n_beams)
         r = self.ranges[mask]
-        return np.stack([r * np.cos(a), r * np.sin(a)], axis=-1)
+        return np.stack([r * cos[mask], r * sin[mask]], axis=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def _beam_directions(angle_min: float, angle_increment: float, n_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """(cos, sin) of every beam's angle: a laser's geometry is fixed, its scans are many.
+    Elementwise, so taking the valid beams' after the cosine gives the same numbers as before it."""
+    angles = angle_min + np.arange(n_beams) * angle_increment
+    cos, sin = np.cos(angles), np.sin(angles)
+    cos.setflags(write=False)
+    sin.setflags(write=False)
+    return cos, sin
 
 
 def clean_ranges(ranges: np.ndarray, range_min: float, range_max: float) -> np.ndarray:

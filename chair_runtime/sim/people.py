@@ -59,6 +59,12 @@ class TrackLike(Protocol):
     def heading_at(self, s: float) -> float: ...
 
 
+def _clip(a: np.ndarray, bound: float) -> np.ndarray:
+    """np.clip(a, −bound, bound) for the people's 2-vectors: the same ufuncs without np.clip's
+    dispatch, which costs more than the clipping."""
+    return np.minimum(np.maximum(a, -bound), bound)
+
+
 # -- observation -----------------------------------------------------------------------------
 
 
@@ -67,7 +73,7 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
         arr = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise InputError(f"{name}: expected {n} numbers, got {value!r}") from None
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (n,) or not np.isfinite(arr).all():
         raise InputError(f"{name}: expected {n} finite numbers, got {value!r}")
     arr.setflags(write=False)
     return arr
@@ -381,7 +387,7 @@ class SimulatedUser:
             self._lapse_side = float(self._rng.choice((-1.0, 1.0)))
         self._delay.push(self._t, self._drive(self._pursue(obs, lapsing), obs, dt))
         noise = self._noise.step(dt, self._rng)
-        return np.clip(self._delay.get(self._t) + noise, -PUSH_LIMIT, PUSH_LIMIT)
+        return _clip(self._delay.get(self._t) + noise, PUSH_LIMIT)
 
     def _drive(self, wanted: np.ndarray, obs: Observation, dt: float) -> np.ndarray:
         """Stick position for a wanted (normalised) velocity: what the user learnt in practice.
@@ -407,7 +413,7 @@ class SimulatedUser:
         push = p.push_gain * wanted + p.speed_feedback * error + p.speed_integral * self._integral
         winding = ~(((push >= PUSH_LIMIT) & (error > 0)) | ((push <= -PUSH_LIMIT) & (error < 0)))
         self._integral += np.where(winding, error * dt, 0.0)
-        return np.clip(push, -PUSH_LIMIT, PUSH_LIMIT)
+        return _clip(push, PUSH_LIMIT)
 
     def _curvature_ahead(self, s: float) -> np.ndarray:
         """Signed curvature (1/m) of the preview's consecutive pieces: Δheading / Δs."""
@@ -453,7 +459,7 @@ class SimulatedUser:
         sin_a = math.sin(alpha) if abs(alpha) <= math.pi / 2 else math.copysign(1.0, alpha)
         v_ref = max(abs(float(obs.velocity[0])), wanted * self.v_max)
         angular = p.steering_gain * (2.0 * sin_a / dist) * v_ref / self.w_max
-        return np.clip(np.array([linear, angular]), -1.0, 1.0)
+        return _clip(np.array([linear, angular]), 1.0)
 
 
 # -- the assistant ---------------------------------------------------------------------------
@@ -618,7 +624,7 @@ class SimulatedAssistant:
         # Steer away early; brake only as a conflict becomes imminent (the upper half of danger).
         levels = np.array([min(1.0, max(0.0, 2.0 * danger - 1.0)), danger])
         intent = p.gain * levels * np.array([-float(obs.user_command[0]), side])
-        return Assessment(np.clip(intent, -1.0, 1.0), danger, levels)
+        return Assessment(_clip(intent, 1.0), danger, levels)
 
     def step(self, obs: Observation, dt: float) -> np.ndarray:
         """The assistant's intent (linear, angular) in [−1, 1] after ``dt`` more seconds."""
@@ -633,4 +639,4 @@ class SimulatedAssistant:
         noise = self._noise.step(dt, self._rng)
         intent, levels = self._lagged[:2], self._lagged[2:]
         ride_along = (1.0 - levels) * obs.own_command  # axes she does not take follow her stick
-        return np.clip(ride_along + intent + self.engagement * noise, -1.0, 1.0)
+        return _clip(ride_along + intent + self.engagement * noise, 1.0)
