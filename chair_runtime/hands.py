@@ -306,7 +306,8 @@ class CoupledHaptics:
         identity, so no equation is written twice.
         """
         a_render = self._step_matrix(rec, feedback)  # (8, 6): A's rows, then the rendered forces' (f_d1, f_d2)
-        (b0, b1), (b2, b3), (b4, b5), (b6, b7), (b8, b9), (b10, b11) = (rec.matrix[: rec.n_state, rec.n_state :] @ u).tolist()
+        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u  # B u, held over the control tick
+        (b0, b1), (b2, b3), (b4, b5), (b6, b7), (b8, b9), (b10, b11) = bu.tolist()
         lim = self.params.force_limit
         lim2 = math.inf if lim is None else lim * lim
         dt, mass = self.params.dt, self.device.mass
@@ -318,7 +319,8 @@ class CoupledHaptics:
             # One product, then Python floats written out element by element: on (6, 2) arrays
             # numpy's per-call overhead, not arithmetic, is the cost, and this runs for every
             # clamped millisecond. Rows: NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL (A s + B u).
-            (n0, n1), (m0, m1), (p0, p1), (q0, q1), (r0, r1), (w0, w1), (f1x, f1y), (f2x, f2y) = np.dot(a_render, s).tolist()
+            z = a_render.dot(s).tolist()
+            (n0, n1), (m0, m1), (p0, p1), (q0, q1), (r0, r1), (w0, w1), (f1x, f1y), (f2x, f2y) = z
             n0, n1, m0, m1, p0, p1, q0, q1 = n0 + b0, n1 + b1, m0 + b2, m1 + b3, p0 + b4, p1 + b5, q0 + b6, q1 + b7
             r0, r1, w0, w1 = r0 + b8, r1 + b9, w0 + b10, w1 + b11
             acted = False
@@ -353,7 +355,7 @@ class CoupledHaptics:
                 if abs(r1) > bound:
                     r1, w1 = math.copysign(bound, r1), 0.0
                 acted = True
-            return np.array([[n0, n1], [m0, m1], [p0, p1], [q0, q1], [r0, r1], [w0, w1]]), acted
+            return np.array([n0, n1, m0, m1, p0, p1, q0, q1, r0, r1, w0, w1]).reshape(6, 2), acted
 
         return single
 

@@ -60,6 +60,7 @@ class Track:
         self._points_list: list[list[float]] = self.points.tolist()
         self._headings: list[float] = np.arctan2(seg[:, 1], seg[:, 0]).tolist()
         self._mid = self._s[:-1] + 0.5 * self._seg_len  # s at each segment's middle, ascending
+        self._seg_len2 = self._seg_len**2
         self._half_seg_max = float(0.5 * self._seg_len.max())
 
     def __repr__(self) -> str:
@@ -116,13 +117,13 @@ class Track:
         point near the figure-8's crossing stays on the branch it was on.
         """
         p = np.asarray(xy, dtype=float)
-        a, d, seg_len = self.points, self._seg, self._seg_len
+        a, d, seg_len, seg_len2 = self.points, self._seg, self._seg_len, self._seg_len2
         if hint_s is not None and 2.0 * window < self.length:
             sel = self._near(hint_s, window)
-            a, d, seg_len = a[sel], d[sel], seg_len[sel]
+            a, d, seg_len, seg_len2 = a[sel], d[sel], seg_len[sel], seg_len2[sel]
         else:
             sel = np.arange(len(a))
-        t = np.clip(np.einsum("ij,ij->i", p - a, d) / seg_len**2, 0.0, 1.0)
+        t = np.minimum(np.maximum(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0), 1.0)  # np.clip's ufuncs
         dist2 = np.sum((a + t[:, None] * d - p) ** 2, axis=1)
         k = int(np.argmin(dist2))
         return float((self._s[sel[k]] + t[k] * seg_len[k]) % self.length)

@@ -12,6 +12,7 @@ Noise is Gaussian with σ(r) = max(σ_abs, σ_rel · r), taking the datasheet's 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,9 +49,11 @@ class LaserSpec:
     def angle_increment(self) -> float:
         return (self.angle_max - self.angle_min) / (self.n_beams - 1)
 
-    @property
+    @functools.cached_property
     def angles(self) -> np.ndarray:
-        return self.angle_min + np.arange(self.n_beams) * self.angle_increment
+        angles = self.angle_min + np.arange(self.n_beams) * self.angle_increment
+        angles.setflags(write=False)  # computed once per spec (frozen), shared by every scan
+        return angles
 
     def sigma(self, ranges: np.ndarray) -> np.ndarray:
         """Range noise σ (m) at each true range."""
