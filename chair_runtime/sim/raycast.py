@@ -63,21 +63,22 @@ def _slab(u0: np.ndarray, v0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: int
     with np.errstate(divide="ignore", invalid="ignore"):
         tu1, tu2 = (0.0 - u0) / du, (w - u0) / du
         tv1, tv2 = (0.0 - v0) / dv, (h - v0) / dv
+    tu_lo, tu_hi = np.minimum(tu1, tu2), np.maximum(tu1, tu2)
+    tv_lo, tv_hi = np.minimum(tv1, tv2), np.maximum(tv1, tv2)
     # A ray parallel to an axis is inside that slab for all t (or never): ±inf, not NaN.
-    inside_u = (u0 >= 0) & (u0 <= w)
-    inside_v = (v0 >= 0) & (v0 <= h)
-    par_u, par_v = du == 0, dv == 0
-    tu_lo = np.where(par_u, np.where(inside_u, -np.inf, np.inf), np.minimum(tu1, tu2))
-    tu_hi = np.where(par_u, np.where(inside_u, np.inf, -np.inf), np.maximum(tu1, tu2))
-    tv_lo = np.where(par_v, np.where(inside_v, -np.inf, np.inf), np.minimum(tv1, tv2))
-    tv_hi = np.where(par_v, np.where(inside_v, np.inf, -np.inf), np.maximum(tv1, tv2))
+    for lo, hi, start, d, size in ((tu_lo, tu_hi, u0, du, w), (tv_lo, tv_hi, v0, dv, h)):
+        parallel = np.flatnonzero(d == 0)
+        if parallel.size:
+            inside = (start[parallel] >= 0) & (start[parallel] <= size)
+            lo[parallel] = np.where(inside, -np.inf, np.inf)
+            hi[parallel] = np.where(inside, np.inf, -np.inf)
     return np.maximum(tu_lo, tv_lo), np.minimum(tu_hi, tv_hi)
 
 
 _PAD = 3  # cells of border around the lookup table (a ray is never parked more than two cells off the map)
 _OFF_MAP = -np.inf  # the border's safe step: below every cell's, so one test (< −1) finds hits and exits
 _HIT = 0.0 - _SQRT2  # an obstacle cell's safe step (D = 0); every free cell's is D − √2 ≥ 1 − √2 > −1
-_SCALAR_TAIL = 8  # rays left in a pass below which a plain Python loop is cheaper than numpy's calls
+_SCALAR_TAIL = 24  # rays left in a pass below which a plain Python loop is cheaper than numpy's calls
 
 
 def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, list[float], int]:
