@@ -113,11 +113,13 @@ def footprint_clearance(grid: OccupancyGrid, pose: np.ndarray, params: ChairPara
     res = grid.resolution
     if not grid.has_obstacles:
         return 0.0 if collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose) else math.inf
-    pts = to_map(footprint_samples(params, 0.25 * res, interior=False), pose)
-    x0, y0, yaw0 = grid.origin
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    u = (c * (pts[:, 0] - x0) + s * (pts[:, 1] - y0)) / res - 0.5  # cell-centre coordinates
-    v = (-s * (pts[:, 0] - x0) + c * (pts[:, 1] - y0)) / res - 0.5
+    outline = footprint_samples(params, 0.25 * res, interior=False)
+    ca, sa = math.cos(pose[2]), math.sin(pose[2])  # to_map, one coordinate at a time
+    dx = pose[0] + ca * outline[:, 0] - sa * outline[:, 1] - grid.origin[0]
+    dy = pose[1] + sa * outline[:, 0] + ca * outline[:, 1] - grid.origin[1]
+    c, s = math.cos(grid.origin[2]), math.sin(grid.origin[2])
+    u = (c * dx + s * dy) / res - 0.5  # cell-centre coordinates
+    v = (-s * dx + c * dy) / res - 0.5
     d = ndimage.map_coordinates(grid.distance_field, [v, u], order=1, mode="nearest")
     clearance = max(0.0, float(d.min()) - 0.5 * res)
     # The outline is well clear: nothing can be inside. Only near contact check the interior.

@@ -51,7 +51,10 @@ class LaserScan:
         mask = self.valid_mask()
         cos, sin = _beam_directions(self.angle_min, self.angle_increment, self.n_beams)
         r = self.ranges[mask]
-        return np.stack([r * cos[mask], r * sin[mask]], axis=-1)
+        out = np.empty((r.size, 2))
+        np.multiply(r, cos[mask], out=out[:, 0])
+        np.multiply(r, sin[mask], out=out[:, 1])
+        return out
 
 
 @functools.lru_cache(maxsize=64)

@@ -470,11 +470,15 @@ def arc_poses(v: float, w: float, times: np.ndarray) -> np.ndarray:
 
     x = v sin(wt)/w, y = v (1 − cos wt)/w, written with sinc so that w → 0 is the straight line.
     """
-    t = np.asarray(times, dtype=float)
+    return np.stack(_arc(v, w, np.asarray(times, dtype=float)), axis=-1)
+
+
+def _arc(v: float, w: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``arc_poses``' x, y and heading as separate arrays."""
     a = w * t
     x = v * t * np.sinc(a / np.pi)
     y = v * t * np.sin(a / 2.0) * np.sinc(a / (2.0 * np.pi))
-    return np.stack([x, y, a], axis=-1)
+    return x, y, a
 
 
 def rectangle_distance(points: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -525,7 +529,7 @@ def arc_threat(
     if not near.any():
         return ArcThreat(urgency, nearness)
     times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
-    x, y, yaw = arc_poses(v, w, times).T[:, :, None]  # each (K, 1)
+    x, y, yaw = (c[:, None] for c in _arc(v, w, times))  # each (K, 1)
     dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
     # A point farther than the footprint's circumradius plus c from every pose is farther than c
     # from the footprint: its closeness is negative at every t_k and both its scores are 0. Only

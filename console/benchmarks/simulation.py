@@ -39,6 +39,6 @@ def run(*, quick: bool) -> list[BenchResult]:
             name="full-stack simulation (camera off)",
             ours=ours, peer=peer, unit="x real time", better="higher",
             peer_name="same session, negotiation single-stepped",
-            note=f"best of {REPEATS} runs of {seconds:.0f} s simulated (peer {seconds / 4:.0f} s); target ≥ 20x real time",
+            note=f"best of {REPEATS} runs of {seconds:.0f} s simulated (peer {seconds / 4:.0f} s); target ≥ 40x real time",
         )
     ]
