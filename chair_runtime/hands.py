@@ -315,6 +315,11 @@ class CoupledHaptics:
         human = self.assistant is AssistSource.HUMAN
         bound = WORKSPACE_BOUND
 
+        def clamped(sq: float, fx: float, fy: float, x0: float, x1: float, v0: float, v1: float):
+            """A device's (x, v) after its rendered force f (|f|² = sq) is clamped to lim."""
+            k = lim / math.sqrt(sq) - 1.0
+            return x0 + k * dx * fx, x1 + k * dx * fy, v0 + k * dv * fx, v1 + k * dv * fy
+
         def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
             # One product, then Python floats written out element by element: on (6, 2) arrays
             # numpy's per-call overhead, not arithmetic, is the cost, and this runs for every
@@ -326,36 +331,19 @@ class CoupledHaptics:
             acted = False
             sq = f1x * f1x + f1y * f1y
             if sq > lim2:  # the user's device renders lim along f_d1 instead of f_d1
-                k = lim / math.sqrt(sq) - 1.0
-                p0 += k * dx * f1x
-                p1 += k * dx * f1y
-                q0 += k * dv * f1x
-                q1 += k * dv * f1y
+                p0, p1, q0, q1 = clamped(sq, f1x, f1y, p0, p1, q0, q1)
                 acted = True
             sq = f2x * f2x + f2y * f2y
             if human and sq > lim2:  # the assistant's
-                k = lim / math.sqrt(sq) - 1.0
-                r0 += k * dx * f2x
-                r1 += k * dx * f2y
-                w0 += k * dv * f2x
-                w1 += k * dv * f2y
+                r0, r1, w0, w1 = clamped(sq, f2x, f2y, r0, r1, w0, w1)
                 acted = True
+            state = [n0, n1, m0, m1, p0, p1, q0, q1, r0, r1, w0, w1]
             if max(n0, n1, p0, p1, r0, r1) > bound or min(n0, n1, p0, p1, r0, r1) < -bound:
-                # clip_to_workspace, element by element: onto the stop, outward velocity zeroed
-                if abs(n0) > bound:
-                    n0, m0 = math.copysign(bound, n0), 0.0
-                if abs(n1) > bound:
-                    n1, m1 = math.copysign(bound, n1), 0.0
-                if abs(p0) > bound:
-                    p0, q0 = math.copysign(bound, p0), 0.0
-                if abs(p1) > bound:
-                    p1, q1 = math.copysign(bound, p1), 0.0
-                if abs(r0) > bound:
-                    r0, w0 = math.copysign(bound, r0), 0.0
-                if abs(r1) > bound:
-                    r1, w1 = math.copysign(bound, r1), 0.0
+                for i in (0, 1, 4, 5, 8, 9):  # clip_to_workspace: a position onto its stop, its velocity (i + 2) 0
+                    if abs(state[i]) > bound:
+                        state[i], state[i + 2] = math.copysign(bound, state[i]), 0.0
                 acted = True
-            return np.array([n0, n1, m0, m1, p0, p1, q0, q1, r0, r1, w0, w1]).reshape(6, 2), acted
+            return np.array(state).reshape(6, 2), acted
 
         return single
 

@@ -33,6 +33,17 @@ def box_ranges(origin: np.ndarray, angles: np.ndarray, width: float = 4.0, depth
     return np.minimum(tx, ty)
 
 
+def random_blocks(rng: np.random.Generator, shape: tuple[int, int], n: int, largest: int) -> np.ndarray:
+    """Cells with ``n`` random obstacle blocks of 1 … ``largest`` cells a side."""
+    rows, cols = shape
+    cells = np.zeros(shape, np.int8)
+    for _ in range(n):
+        r, c = rng.integers(0, rows), rng.integers(0, cols)
+        h, w = rng.integers(1, largest + 1, size=2)
+        cells[r : r + h, c : c + w] = 100
+    return cells
+
+
 def test_box_room_matches_exact_geometry() -> None:
     grid = box_room()
     origin = np.array([1.03, 1.21])
@@ -87,11 +98,7 @@ def test_per_ray_origins() -> None:
 def test_cluttered_world_against_fine_step_reference() -> None:
     """Random blocks and one-cell posts: never later than brute force, and within its step."""
     rng = np.random.default_rng(7)
-    cells = np.zeros((120, 160), np.int8)
-    for _ in range(90):
-        r, c = rng.integers(0, 120), rng.integers(0, 160)
-        h, w = rng.integers(1, 6, size=2)
-        cells[r : r + h, c : c + w] = 100
+    cells = random_blocks(rng, (120, 160), 90, 5)
     cells[60:62, 70:72] = 0
     grid = OccupancyGrid(cells, RES, (-1.0, 2.0, 0.0))
     origin = grid.cell_to_world(np.array([70, 60])) + 0.013
@@ -126,11 +133,7 @@ def test_bitwise_equal_to_the_straightforward_loop() -> None:
     """Lookup table, parking, compaction and the scalar tail change no bit of any range: rays
     from inside and outside the map, on a cluttered map, a rotated one and an empty one."""
     rng = np.random.default_rng(3)
-    cells = np.zeros((90, 130), np.int8)
-    for _ in range(60):
-        r, c = rng.integers(0, 90), rng.integers(0, 130)
-        h, w = rng.integers(1, 5, size=2)
-        cells[r : r + h, c : c + w] = 100
+    cells = random_blocks(rng, (90, 130), 60, 4)
     grids = [OccupancyGrid(cells, RES, (-1.0, 2.0, 0.0)), OccupancyGrid(cells, RES, (0.3, -0.2, 0.7)), box_room(),
              OccupancyGrid(np.zeros((30, 40), np.int8), RES)]
     for grid in grids:
