@@ -314,6 +314,10 @@ class LapCounter:
         self.progress = 0.0  # metres along the track since the last forward gate crossing
         self._lap_start: float | None = None
         self._prev: tuple[float, np.ndarray, float] | None = None  # (t, xy, s)
+        self._offset: float | None = None  # the along-track offset of _prev's xy from the gate
+
+    def _gate_offset(self, xy: np.ndarray) -> float:
+        return float((xy - self._gate_point) @ self._gate_normal)
 
     def update(self, t: float, xy: Sequence[float] | np.ndarray) -> LapEvent | None:
         """Feed one position at time ``t``; returns the lap it completes, if any."""
@@ -331,8 +335,8 @@ class LapCounter:
 
         # Forward gate crossing: the along-track offset from the gate goes from ≤ 0 to > 0 and
         # the crossing point lies within the gate's half width.
-        a0 = float((p0 - self._gate_point) @ self._gate_normal)
-        a1 = float((p - self._gate_point) @ self._gate_normal)
+        a0 = self._offset if self._offset is not None else self._gate_offset(p0)  # (p0's, from last time)
+        a1 = self._offset = self._gate_offset(p)
         if not (a0 <= 0.0 < a1):
             return None
         f = -a0 / (a1 - a0)
