@@ -134,8 +134,10 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
         inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf) * (2.0 * ahead_u - 1.0)
         inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf) * (2.0 * ahead_v - 1.0)
     rays = np.stack([u0, v0, du, dv, _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0), ahead_u, ahead_v,
-                     inv_du, inv_dv, np.minimum(t_out, t_max) + 1.0, np.arange(n, dtype=float)])[:, idx]
-    t = np.maximum(t_in[idx], 0.0)  # rays from off the map start where they enter it
+                     inv_du, inv_dv, np.minimum(t_out, t_max) + 1.0, np.arange(n, dtype=float)])
+    t = np.maximum(t_in, 0.0)  # rays from off the map start where they enter it
+    if idx.size < n:  # (from a chair on the map, every ray is on it)
+        rays, t = rays[:, idx], t[idx]
     # Work arrays, written in place every pass (fresh arrays each pass cost more than the
     # arithmetic: they are new memory for the cache); views of their first m rays once rays drop out.
     m = t.size
