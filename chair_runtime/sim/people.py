@@ -530,18 +530,14 @@ def arc_threat(
         return ArcThreat(urgency, nearness)
     times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
     x, y, yaw = (c[:, None] for c in _arc(v, w, times))  # each (K, 1)
+    dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
     # A point farther than the footprint's circumradius plus c from every pose is farther than c
     # from the footprint: its closeness is negative at every t_k and both its scores are 0. Only
-    # the others (a few dozen of the hundreds near) are scored: those in the poses' bounding box
-    # grown by that distance, and of them those within it of a pose; with a margin, so that
-    # rounding cannot turn a score of 0 into one just above it.
+    # the others (a few dozen of the hundreds near) are scored; with a margin, so that rounding
+    # cannot turn a score of 0 into one just above it.
     bound = (math.hypot(hx, hy) + clearance) * (1.0 + 1e-6)
-    near = np.flatnonzero(near)
-    px, py = pts[near, 0], pts[near, 1]
-    near = near[(px > x.min() - bound) & (px < x.max() + bound) & (py > y.min() - bound) & (py < y.max() + bound)]
-    dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
     scored = ((dx * dx + dy * dy) < bound * bound).any(axis=0)
-    which = near[scored]
+    which = np.flatnonzero(near)[scored]
     if not which.size:
         return ArcThreat(urgency, nearness)
     dx, dy = dx[:, scored], dy[:, scored]
