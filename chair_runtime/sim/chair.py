@@ -10,6 +10,7 @@ so the localisation stack sees what it would see on the real chair.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -41,8 +42,10 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
 
 
 def _sinc(x: float) -> float:
-    """np.sinc for one number, its operations: sin(πx)/(πx), x = 0 taken as 1e-20."""
-    y = math.pi * (x if x != 0 else 1.0e-20)
+    """np.sinc for one number, its operations: sin(πx)/(πx), with πx = 0 taken as the float epsilon."""
+    y = math.pi * x
+    if y == 0:
+        y = sys.float_info.epsilon
     return math.sin(y) / y
 
 

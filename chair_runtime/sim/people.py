@@ -24,6 +24,7 @@ they are comes from ``UserParams.draw(subject_id)`` / ``AssistantParams.draw(ass
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -39,6 +40,7 @@ FOOTPRINT_WIDTH = 0.65  # m
 # Intents are where the hand aims; past ±1 it presses the stick against its end stop (the
 # device never leaves [−1, 1]): what a user does when the chair does not respond.
 PUSH_LIMIT = 1.5
+_EPS = float(np.finfo(float).eps)  # where np.sinc puts πx = 0
 
 # Seed-sequence domain tags: subject k and assistant k come from unrelated streams.
 _USER_STREAM = 0x05E7
@@ -476,9 +478,17 @@ def arc_poses(v: float, w: float, times: np.ndarray) -> np.ndarray:
 def _arc(v: float, w: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``arc_poses``' x, y and heading as separate arrays."""
     a = w * t
-    x = v * t * np.sinc(a / np.pi)
-    y = v * t * np.sin(a / 2.0) * np.sinc(a / (2.0 * np.pi))
+    x = v * t * _sinc(a / np.pi)
+    y = v * t * np.sin(a / 2.0) * _sinc(a / (2.0 * np.pi))
     return x, y, a
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """np.sinc's operations (sin(πx)/(πx), πx = 0 taken as the float epsilon) without its
+    per-call type inspection."""
+    y = np.pi * x
+    y = np.where(y, y, _EPS)
+    return np.sin(y) / y
 
 
 def rectangle_distance(points: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -492,6 +502,17 @@ def _rectangle_distance(x: np.ndarray, y: np.ndarray, hx: float, hy: float) -> n
     # Component-wise: reductions over a length-2 axis are several times slower in numpy.
     qx, qy = np.abs(x) - hx, np.abs(y) - hy
     return np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _arc_times(horizon: float, time_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The times t_k ∈ [0, T] of ``arc_threat``'s poses and t_k / T as a column: one assistant
+    asks for the same ones every tick (her horizon is hers), so they are made once."""
+    times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
+    elapsed = (times / horizon)[:, None]
+    times.setflags(write=False)
+    elapsed.setflags(write=False)
+    return times, elapsed
 
 
 class ArcThreat(NamedTuple):
@@ -528,7 +549,7 @@ def arc_threat(
     urgency, nearness = np.zeros(pts.shape[0]), np.zeros(pts.shape[0])
     if not near.any():
         return ArcThreat(urgency, nearness)
-    times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
+    times, elapsed = _arc_times(float(horizon), float(time_step))
     x, y, yaw = (c[:, None] for c in _arc(v, w, times))  # each (K, 1)
     dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
     # A point farther than the footprint's circumradius plus c from every pose is farther than c
@@ -543,7 +564,7 @@ def arc_threat(
     dx, dy = dx[:, scored], dy[:, scored]
     c, s = np.cos(yaw), np.sin(yaw)
     closeness = 1.0 - _rectangle_distance(c * dx + s * dy, c * dy - s * dx, hx, hy) / clearance
-    urgency[which] = np.clip((closeness - (times / horizon)[:, None]).max(axis=0), 0.0, 1.0)
+    urgency[which] = np.clip((closeness - elapsed).max(axis=0), 0.0, 1.0)
     nearness[which] = np.clip(closeness.max(axis=0), 0.0, 1.0)
     return ArcThreat(urgency, nearness)
 
