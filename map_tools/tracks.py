@@ -117,16 +117,17 @@ class Track:
         point near the figure-8's crossing stays on the branch it was on.
         """
         p = np.asarray(xy, dtype=float)
-        a, d, seg_len, seg_len2 = self.points, self._seg, self._seg_len, self._seg_len2
+        a, d, seg_len2 = self.points, self._seg, self._seg_len2
         if hint_s is not None and 2.0 * window < self.length:
             sel = self._near(hint_s, window)
-            a, d, seg_len, seg_len2 = a[sel], d[sel], seg_len[sel], seg_len2[sel]
+            a, d, seg_len2 = a[sel], d[sel], seg_len2[sel]
         else:
             sel = np.arange(len(a))
         t = np.minimum(np.maximum(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0), 1.0)  # np.clip's ufuncs
-        dist2 = np.sum((a + t[:, None] * d - p) ** 2, axis=1)
-        k = int(np.argmin(dist2))
-        return float((self._s[sel[k]] + t[k] * seg_len[k]) % self.length)
+        dist2 = ((a + t[:, None] * d - p) ** 2).sum(axis=1)
+        k = int(dist2.argmin())
+        i = sel[k]
+        return float((self._s[i] + t[k] * self._seg_len[i]) % self.length)
 
     def _near(self, hint_s: float, window: float) -> np.ndarray:
         """Indices (ascending) of the segments whose middle is within ``window`` (plus half the
