@@ -124,7 +124,8 @@ class LaserCombiner:
         xy = np.concatenate(points) if points else np.zeros((0, 2))
         ranges = np.hypot(xy[:, 0], xy[:, 1])
         keep = (ranges >= self.range_min) & (ranges < self.range_max)
-        xy, ranges = xy[keep], ranges[keep]
+        if not keep.all():  # (in a room every return is in the window)
+            xy, ranges = xy[keep], ranges[keep]
         out = np.full(self.n_bins, np.inf)
         at = (np.arctan2(xy[:, 1], xy[:, 0]) + math.pi) / self.angle_increment  # in bins
         nearest_bin = np.rint(at)
@@ -134,9 +135,10 @@ class LaserCombiner:
         nearest = out[bins]
         floor, fraction = self.range_noise
         same_surface = np.flatnonzero(ranges <= nearest + SAME_SURFACE_SIGMAS * np.maximum(floor, fraction * nearest))
+        surface_bins, surface_off = bins[same_surface], off_centre[same_surface]
         closest = np.full(self.n_bins, np.inf)  # per bin, the smallest bearing offset among them
-        np.minimum.at(closest, bins[same_surface], off_centre[same_surface])
-        keep = same_surface[off_centre[same_surface] == closest[bins[same_surface]]]
+        np.minimum.at(closest, surface_bins, surface_off)
+        keep = same_surface[surface_off == closest[surface_bins]]
         out[bins[keep]] = ranges[keep]  # (an exact tie of offsets: the later laser's)
         return LaserScan(
             ranges=out,
