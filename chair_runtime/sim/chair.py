@@ -123,6 +123,11 @@ class SimulatedChair:
 
     def step(self, command: np.ndarray, dt: float) -> ChairReading:
         """Advance ``dt`` seconds under a normalised (linear, angular) command in [−1, 1]."""
+        self.move(command, dt)
+        return self.state()
+
+    def move(self, command: np.ndarray, dt: float) -> None:
+        """``step`` without making a reading (the lab takes one when someone asks for it)."""
         command = np.asarray(command, dtype=float)
         if command.shape != (2,) or not np.isfinite(command).all():
             raise InputError(f"chair: command must be a finite (linear, angular) pair, got {command!r}")
@@ -150,7 +155,6 @@ class SimulatedChair:
         self.imu_yaw_rate = float(
             self.velocity[1] + p.imu_bias + p.imu_noise * self.rng.standard_normal()
         )
-        return self.state()
 
     def _substep(self, v_goal: float, w_goal: float, h: float) -> tuple[float, float]:
         """Move one sub-step if the body stays clear; returns the mean (v, w) actually driven."""

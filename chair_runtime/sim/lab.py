@@ -98,7 +98,7 @@ class SimChairIO:
         return float(self._command[0] * self.params.v_max), float(self._command[1] * self.params.w_max)
 
     def advance(self, dt: float) -> None:
-        self.chair.step(self._command, dt)
+        self.chair.move(self._command, dt)
         self.t += dt
         scan = self._sense()
         if scan is not None:
