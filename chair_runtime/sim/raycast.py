@@ -81,9 +81,8 @@ _HIT = 0.0 - _SQRT2  # an obstacle cell's safe step (D = 0); every free cell's i
 _SCALAR_TAIL = 24  # rays left in a pass below which a plain Python loop is cheaper than numpy's calls
 
 
-def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, list[float], int]:
-    """The safe step D − √2 per cell (cells), with a border of ``_OFF_MAP``: flat, as a list, and
-    the flat table's row stride.
+def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, int]:
+    """The safe step D − √2 per cell (cells), with a border of ``_OFF_MAP``, flat, and its row stride.
 
     One lookup answers every question a pass asks of the cell just past t: an obstacle (the
     value ``_HIT``)? off the map (the border)? how far is safe? — without bounds tests. Map cell
@@ -98,7 +97,7 @@ def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, list[float], int]:
         padded[:h, :w] = grid.distance_field / grid.resolution - _SQRT2
         table = padded.ravel()
         table.setflags(write=False)
-        cached = grid._cache["raycast_lookup"] = (table, table.tolist(), w + 2 * _PAD)
+        cached = grid._cache["raycast_lookup"] = (table, w + 2 * _PAD)
     return cached
 
 
@@ -114,7 +113,7 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     if n == 0:
         return out
     h, w = grid.cells.shape
-    table, table_list, stride = _lookup(grid)
+    table, stride = _lookup(grid)
     to_flat = np.array([1.0, stride])  # (col, row) → index in the table
 
     t_in, t_out = _slab(u0, v0, du, dv, w, h)  # a start inside the map has t_in ≤ 0
@@ -173,7 +172,7 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
                 return out
             if left <= _SCALAR_TAIL:
                 for ray in np.flatnonzero(~done):
-                    out[int(rays[11, ray])] = _march_one(*rays[:11, ray].tolist(), float(t[ray]), t_max, table_list,
+                    out[int(rays[11, ray])] = _march_one(*rays[:11, ray].tolist(), float(t[ray]), t_max, table,
                                                          stride) * grid.resolution
                 return out
             np.copyto(t, park, where=done)  # parked: they stay finished and are never taken for hits again
@@ -195,12 +194,12 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
 
 def _march_one(u0: float, v0: float, du: float, dv: float, nudge_u: float, nudge_v: float, ahead_u: float,
                ahead_v: float, inv_du: float, inv_dv: float, park: float, t: float, t_max: float,
-               table: list[float], stride: int) -> float:
+               table: np.ndarray, stride: int) -> float:
     """One ray of ``march_rays``' loop in plain Python floats (the same operations): its t, inf if none."""
     while True:
         u, v = u0 + t * du, v0 + t * dv
         col, row = math.floor(u + nudge_u), math.floor(v + nudge_v)
-        safe = table[row * stride + col]
+        safe = table.item(row * stride + col)
         if safe < -1.0 or t > t_max:
             return t if safe == _HIT and t <= t_max else math.inf
         t = min(t + max(safe, min((col + ahead_u - u) * inv_du, (row + ahead_v - v) * inv_dv)), park)
