@@ -1,6 +1,8 @@
 """Ray casting on an occupancy grid: sphere tracing on the distance field, exact near walls.
 
-Every ray is marched at once (numpy, no Python loop over rays). Each pass a ray takes the larger
+Rays are marched together (numpy, one pass for all of them; the last few, for which numpy's
+per-call cost outweighs their arithmetic, finish in plain Python with the same float operations,
+so the result does not depend on how a ray was marched). Each pass a ray takes the larger
 of two steps that cannot enter an obstacle: the one the Euclidean distance field proves safe, and
 the one to the next cell boundary (exact grid traversal, Amanatides & Woo), which is what moves it
 within a cell or two of an obstacle, where the safe step vanishes. The range
