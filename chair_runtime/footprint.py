@@ -78,14 +78,21 @@ def to_map(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     )
 
 
-def collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray) -> bool:
+def body_radius(body_points: np.ndarray) -> float:
+    """The farthest footprint sample from the axle (m): the body's circumscribed radius."""
+    return float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
+
+
+def collides(grid: OccupancyGrid, body_points: np.ndarray, pose: np.ndarray, *, radius: float | None = None) -> bool:
     """True when any footprint sample lies in an obstacle cell or off the map.
 
     Fast accept first: when the distance field at the axle exceeds the body's circumscribed
     radius (plus a cell for the field's centre-to-centre convention), no sample can be inside.
+    ``radius`` is ``body_radius(body_points)``, for a caller that checks one body often.
     """
-    radius = float(np.sqrt(np.einsum("ij,ij->i", body_points, body_points).max()))
-    if float(grid.distance_at(np.asarray(pose[:2]), outside=0.0)) > radius + 1.5 * grid.resolution:
+    if radius is None:
+        radius = body_radius(body_points)
+    if grid.distance_at_xy(float(pose[0]), float(pose[1]), outside=0.0) > radius + 1.5 * grid.resolution:
         return False
     cr = grid.world_to_cell(to_map(body_points, pose))
     inside = grid.in_bounds(cr)
@@ -104,13 +111,15 @@ def footprint_clearance(grid: OccupancyGrid, pose: np.ndarray, params: ChairPara
     params = params or ChairParams()
     pose = as_pose(pose, "footprint_clearance: pose")
     res = grid.resolution
-    if not grid.occupied.any():
+    if not grid.has_obstacles:
         return 0.0 if collides(grid, footprint_samples(params, 0.5 * res, interior=True), pose) else math.inf
-    pts = to_map(footprint_samples(params, 0.25 * res, interior=False), pose)
-    x0, y0, yaw0 = grid.origin
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    u = (c * (pts[:, 0] - x0) + s * (pts[:, 1] - y0)) / res - 0.5  # cell-centre coordinates
-    v = (-s * (pts[:, 0] - x0) + c * (pts[:, 1] - y0)) / res - 0.5
+    outline = footprint_samples(params, 0.25 * res, interior=False)
+    ca, sa = math.cos(pose[2]), math.sin(pose[2])  # to_map, one coordinate at a time
+    dx = pose[0] + ca * outline[:, 0] - sa * outline[:, 1] - grid.origin[0]
+    dy = pose[1] + sa * outline[:, 0] + ca * outline[:, 1] - grid.origin[1]
+    c, s = math.cos(grid.origin[2]), math.sin(grid.origin[2])
+    u = (c * dx + s * dy) / res - 0.5  # cell-centre coordinates
+    v = (-s * dx + c * dy) / res - 0.5
     d = ndimage.map_coordinates(grid.distance_field, [v, u], order=1, mode="nearest")
     clearance = max(0.0, float(d.min()) - 0.5 * res)
     # The outline is well clear: nothing can be inside. Only near contact check the interior.

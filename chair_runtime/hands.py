@@ -121,6 +121,7 @@ class CoupledHaptics:
         self._grip = 1.0
         self._recurrences: dict[tuple[Feedback, float], AffineRecurrence] = {}
         self._force_matrices: dict[Feedback, np.ndarray] = {}
+        self._step_matrices: dict[tuple[Feedback, float], np.ndarray] = {}
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -304,48 +305,56 @@ class CoupledHaptics:
         A, B come from the recurrence and the rendered-force rows from ``_forces`` applied to the
         identity, so no equation is written twice.
         """
-        a = rec.a
-        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u
-        render = self._render_rows(feedback)  # (2, 6): rendered force = render @ s, per axis
+        a_render = self._step_matrix(rec, feedback)  # (8, 6): A's rows, then the rendered forces' (f_d1, f_d2)
+        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u  # B u, held over the control tick
+        (b0, b1), (b2, b3), (b4, b5), (b6, b7), (b8, b9), (b10, b11) = bu.tolist()
         lim = self.params.force_limit
         lim2 = math.inf if lim is None else lim * lim
         dt, mass = self.params.dt, self.device.mass
         dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
         human = self.assistant is AssistSource.HUMAN
+        bound = WORKSPACE_BOUND
+
+        def clamped(sq: float, fx: float, fy: float, x0: float, x1: float, v0: float, v1: float):
+            """A device's (x, v) after its rendered force f (|f|² = sq) is clamped to lim."""
+            k = lim / math.sqrt(sq) - 1.0
+            return x0 + k * dx * fx, x1 + k * dx * fy, v0 + k * dv * fx, v1 + k * dv * fy
 
         def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
-            # Scalar element updates and a Python max: on (6, 2) arrays numpy's per-call overhead,
-            # not arithmetic, is the cost, and this runs for every clamped millisecond.
-            nxt = np.dot(a, s)
-            nxt += bu
-            (f1x, f1y), (f2x, f2y) = np.dot(render, s).tolist()  # rendered forces, device 1 and 2
-            n1, n2 = f1x * f1x + f1y * f1y, f2x * f2x + f2y * f2y
+            # One product, then Python floats written out element by element: on (6, 2) arrays
+            # numpy's per-call overhead, not arithmetic, is the cost, and this runs for every
+            # clamped millisecond. Rows: NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL (A s + B u).
+            z = a_render.dot(s).tolist()
+            (n0, n1), (m0, m1), (p0, p1), (q0, q1), (r0, r1), (w0, w1), (f1x, f1y), (f2x, f2y) = z
+            n0, n1, m0, m1, p0, p1, q0, q1 = n0 + b0, n1 + b1, m0 + b2, m1 + b3, p0 + b4, p1 + b5, q0 + b6, q1 + b7
+            r0, r1, w0, w1 = r0 + b8, r1 + b9, w0 + b10, w1 + b11
             acted = False
-            if n1 > lim2:
-                k = lim / math.sqrt(n1) - 1.0
-                nxt[HIP1, 0] += k * dx * f1x
-                nxt[HIP1, 1] += k * dx * f1y
-                nxt[HIP1_VEL, 0] += k * dv * f1x
-                nxt[HIP1_VEL, 1] += k * dv * f1y
+            sq = f1x * f1x + f1y * f1y
+            if sq > lim2:  # the user's device renders lim along f_d1 instead of f_d1
+                p0, p1, q0, q1 = clamped(sq, f1x, f1y, p0, p1, q0, q1)
                 acted = True
-            if human and n2 > lim2:
-                k = lim / math.sqrt(n2) - 1.0
-                nxt[HIP2, 0] += k * dx * f2x
-                nxt[HIP2, 1] += k * dx * f2y
-                nxt[HIP2_VEL, 0] += k * dv * f2x
-                nxt[HIP2_VEL, 1] += k * dv * f2y
+            sq = f2x * f2x + f2y * f2y
+            if human and sq > lim2:  # the assistant's
+                r0, r1, w0, w1 = clamped(sq, f2x, f2y, r0, r1, w0, w1)
                 acted = True
-            positions = nxt[::2].ravel().tolist()  # rows NIP, HIP1, HIP2; (linear, angular) each
-            if max(positions) > WORKSPACE_BOUND or min(positions) < -WORKSPACE_BOUND:
-                for i, x in enumerate(positions):  # clip_to_workspace, element by element
-                    if abs(x) > WORKSPACE_BOUND:
-                        row, axis = divmod(i, 2)
-                        nxt[2 * row, axis] = math.copysign(WORKSPACE_BOUND, x)
-                        nxt[2 * row + 1, axis] = 0.0
+            state = [n0, n1, m0, m1, p0, p1, q0, q1, r0, r1, w0, w1]
+            if max(n0, n1, p0, p1, r0, r1) > bound or min(n0, n1, p0, p1, r0, r1) < -bound:
+                for i in (0, 1, 4, 5, 8, 9):  # clip_to_workspace: a position onto its stop, its velocity (i + 2) 0
+                    if abs(state[i]) > bound:
+                        state[i], state[i + 2] = math.copysign(bound, state[i]), 0.0
                 acted = True
-            return nxt, acted
+            return np.array(state).reshape(6, 2), acted
 
         return single
+
+    def _step_matrix(self, rec: AffineRecurrence, feedback: Feedback) -> np.ndarray:
+        """(8, 6): A, then the rendered-force rows, so that one product gives both (cached per
+        condition). Each element of a matrix product is its own sum, so stacking changes no bit."""
+        key = (feedback, self._grip)
+        m = self._step_matrices.get(key)
+        if m is None:
+            m = self._step_matrices[key] = np.ascontiguousarray(np.vstack([rec.a, self._render_rows(feedback)]))
+        return m
 
     def _force_matrix(self, feedback: Feedback) -> np.ndarray:
         """(5, 6): F_H1N, F_H2N, F_ON, F_d1, F_d2 (pre-clamp) as linear maps of the state, per axis.

@@ -24,6 +24,7 @@ they are comes from ``UserParams.draw(subject_id)`` / ``AssistantParams.draw(ass
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -39,6 +40,7 @@ FOOTPRINT_WIDTH = 0.65  # m
 # Intents are where the hand aims; past ±1 it presses the stick against its end stop (the
 # device never leaves [−1, 1]): what a user does when the chair does not respond.
 PUSH_LIMIT = 1.5
+_EPS = float(np.finfo(float).eps)  # where np.sinc puts πx = 0
 
 # Seed-sequence domain tags: subject k and assistant k come from unrelated streams.
 _USER_STREAM = 0x05E7
@@ -59,6 +61,12 @@ class TrackLike(Protocol):
     def heading_at(self, s: float) -> float: ...
 
 
+def _clip(a: np.ndarray, bound: float) -> np.ndarray:
+    """np.clip(a, −bound, bound) for the people's 2-vectors: the same ufuncs without np.clip's
+    dispatch, which costs more than the clipping."""
+    return np.minimum(np.maximum(a, -bound), bound)
+
+
 # -- observation -----------------------------------------------------------------------------
 
 
@@ -67,7 +75,7 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
         arr = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise InputError(f"{name}: expected {n} numbers, got {value!r}") from None
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (n,) or not np.isfinite(arr).all():
         raise InputError(f"{name}: expected {n} finite numbers, got {value!r}")
     arr.setflags(write=False)
     return arr
@@ -381,7 +389,7 @@ class SimulatedUser:
             self._lapse_side = float(self._rng.choice((-1.0, 1.0)))
         self._delay.push(self._t, self._drive(self._pursue(obs, lapsing), obs, dt))
         noise = self._noise.step(dt, self._rng)
-        return np.clip(self._delay.get(self._t) + noise, -PUSH_LIMIT, PUSH_LIMIT)
+        return _clip(self._delay.get(self._t) + noise, PUSH_LIMIT)
 
     def _drive(self, wanted: np.ndarray, obs: Observation, dt: float) -> np.ndarray:
         """Stick position for a wanted (normalised) velocity: what the user learnt in practice.
@@ -407,7 +415,7 @@ class SimulatedUser:
         push = p.push_gain * wanted + p.speed_feedback * error + p.speed_integral * self._integral
         winding = ~(((push >= PUSH_LIMIT) & (error > 0)) | ((push <= -PUSH_LIMIT) & (error < 0)))
         self._integral += np.where(winding, error * dt, 0.0)
-        return np.clip(push, -PUSH_LIMIT, PUSH_LIMIT)
+        return _clip(push, PUSH_LIMIT)
 
     def _curvature_ahead(self, s: float) -> np.ndarray:
         """Signed curvature (1/m) of the preview's consecutive pieces: Δheading / Δs."""
@@ -453,7 +461,7 @@ class SimulatedUser:
         sin_a = math.sin(alpha) if abs(alpha) <= math.pi / 2 else math.copysign(1.0, alpha)
         v_ref = max(abs(float(obs.velocity[0])), wanted * self.v_max)
         angular = p.steering_gain * (2.0 * sin_a / dist) * v_ref / self.w_max
-        return np.clip(np.array([linear, angular]), -1.0, 1.0)
+        return _clip(np.array([linear, angular]), 1.0)
 
 
 # -- the assistant ---------------------------------------------------------------------------
@@ -464,11 +472,23 @@ def arc_poses(v: float, w: float, times: np.ndarray) -> np.ndarray:
 
     x = v sin(wt)/w, y = v (1 − cos wt)/w, written with sinc so that w → 0 is the straight line.
     """
-    t = np.asarray(times, dtype=float)
+    return np.stack(_arc(v, w, np.asarray(times, dtype=float)), axis=-1)
+
+
+def _arc(v: float, w: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``arc_poses``' x, y and heading as separate arrays."""
     a = w * t
-    x = v * t * np.sinc(a / np.pi)
-    y = v * t * np.sin(a / 2.0) * np.sinc(a / (2.0 * np.pi))
-    return np.stack([x, y, a], axis=-1)
+    x = v * t * _sinc(a / np.pi)
+    y = v * t * np.sin(a / 2.0) * _sinc(a / (2.0 * np.pi))
+    return x, y, a
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """np.sinc's operations (sin(πx)/(πx), πx = 0 taken as the float epsilon) without its
+    per-call type inspection."""
+    y = np.pi * x
+    y = np.where(y, y, _EPS)
+    return np.sin(y) / y
 
 
 def rectangle_distance(points: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -482,6 +502,17 @@ def _rectangle_distance(x: np.ndarray, y: np.ndarray, hx: float, hy: float) -> n
     # Component-wise: reductions over a length-2 axis are several times slower in numpy.
     qx, qy = np.abs(x) - hx, np.abs(y) - hy
     return np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _arc_times(horizon: float, time_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The times t_k ∈ [0, T] of ``arc_threat``'s poses and t_k / T as a column: one assistant
+    asks for the same ones every tick (her horizon is hers), so they are made once."""
+    times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
+    elapsed = (times / horizon)[:, None]
+    times.setflags(write=False)
+    elapsed.setflags(write=False)
+    return times, elapsed
 
 
 class ArcThreat(NamedTuple):
@@ -518,13 +549,23 @@ def arc_threat(
     urgency, nearness = np.zeros(pts.shape[0]), np.zeros(pts.shape[0])
     if not near.any():
         return ArcThreat(urgency, nearness)
-    times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
-    x, y, yaw = arc_poses(v, w, times).T[:, :, None]  # each (K, 1)
-    c, s = np.cos(yaw), np.sin(yaw)
+    times, elapsed = _arc_times(float(horizon), float(time_step))
+    x, y, yaw = (c[:, None] for c in _arc(v, w, times))  # each (K, 1)
     dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
+    # A point farther than the footprint's circumradius plus c from every pose is farther than c
+    # from the footprint: its closeness is negative at every t_k and both its scores are 0. Only
+    # the others (a few dozen of the hundreds near) are scored; with a margin, so that rounding
+    # cannot turn a score of 0 into one just above it.
+    bound = (math.hypot(hx, hy) + clearance) * (1.0 + 1e-6)
+    scored = ((dx * dx + dy * dy) < bound * bound).any(axis=0)
+    which = np.flatnonzero(near)[scored]
+    if not which.size:
+        return ArcThreat(urgency, nearness)
+    dx, dy = dx[:, scored], dy[:, scored]
+    c, s = np.cos(yaw), np.sin(yaw)
     closeness = 1.0 - _rectangle_distance(c * dx + s * dy, c * dy - s * dx, hx, hy) / clearance
-    urgency[near] = np.clip((closeness - (times / horizon)[:, None]).max(axis=0), 0.0, 1.0)
-    nearness[near] = np.clip(closeness.max(axis=0), 0.0, 1.0)
+    urgency[which] = np.clip((closeness - elapsed).max(axis=0), 0.0, 1.0)
+    nearness[which] = np.clip(closeness.max(axis=0), 0.0, 1.0)
     return ArcThreat(urgency, nearness)
 
 
@@ -577,6 +618,8 @@ class SimulatedAssistant:
         self._delay = DelayLine(params.reaction_delay, np.zeros(4))
         self._lagged = np.zeros(4)  # (linear, angular) intent, (braking, steering) levels
         self._noise = OrnsteinUhlenbeck(params.noise_std, params.noise_tau)
+        self._scan: LaserScan | None = None  # the last scan judged, and its points (base_link)
+        self._points = np.zeros((0, 2))
 
     @property
     def engagement(self) -> float:
@@ -588,7 +631,9 @@ class SimulatedAssistant:
         if obs.scan is None:
             raise ValueError("observation.scan: the assistant needs the combined laser scan")
         p = self.params
-        points = obs.scan.points()
+        if obs.scan is not self._scan:  # a combined scan arrives every other control tick
+            self._scan, self._points = obs.scan, obs.scan.points()
+        points = self._points
         v, w = float(obs.velocity[0]), float(obs.velocity[1])
         scores = arc_threat(
             points, v, w, horizon=p.horizon, clearance=p.clearance + p.headway * abs(v), footprint=self.footprint
@@ -604,7 +649,7 @@ class SimulatedAssistant:
         # Steer away early; brake only as a conflict becomes imminent (the upper half of danger).
         levels = np.array([min(1.0, max(0.0, 2.0 * danger - 1.0)), danger])
         intent = p.gain * levels * np.array([-float(obs.user_command[0]), side])
-        return Assessment(np.clip(intent, -1.0, 1.0), danger, levels)
+        return Assessment(_clip(intent, 1.0), danger, levels)
 
     def step(self, obs: Observation, dt: float) -> np.ndarray:
         """The assistant's intent (linear, angular) in [−1, 1] after ``dt`` more seconds."""
@@ -619,4 +664,4 @@ class SimulatedAssistant:
         noise = self._noise.step(dt, self._rng)
         intent, levels = self._lagged[:2], self._lagged[2:]
         ride_along = (1.0 - levels) * obs.own_command  # axes she does not take follow her stick
-        return np.clip(ride_along + intent + self.engagement * noise, -1.0, 1.0)
+        return _clip(ride_along + intent + self.engagement * noise, 1.0)
