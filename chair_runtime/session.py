@@ -47,6 +47,7 @@ from tandem.chair_runtime.recording import (
 from tandem.chair_runtime.safety_layer import SafetyLayerParams
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
+from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.common.errors import InputError
 from tandem.common.version import __version__
 from tandem.map_tools.tracks import Track
@@ -76,6 +77,7 @@ class SessionConfig:
     chair: ChairParams = field(default_factory=ChairParams)
     safety_layer: bool = False  # the laser safety layer between negotiation and chair (the paper: none)
     supervised: bool = False  # whenever in assist learned, the simulated assistant supervises and takes over
+    overrides: Overrides = field(default_factory=Overrides)  # a sweep's people and NIP (chair_runtime.sim.overrides)
 
     def __post_init__(self) -> None:
         try:
@@ -187,11 +189,12 @@ class SimulatedSession:
         self.io = SimChairIO(self.setting, chair=config.chair, rngs=rngs, camera=config.camera)
         self.people = SimulatedPeople.draw(
             self.setting.track, subject=config.subject, chair=config.chair, rngs=rngs,
-            assistant_id=config.assistant_id if config.has_assistant else None)
+            assistant_id=config.assistant_id if config.has_assistant else None, overrides=config.overrides)
         if config.assist is AssistSource.LEARNED and policy is None:
             raise InputError("assist learned: a policy is required (load one with --model)")
         user_hand, assistant_hand = hand_params(self.people)
-        self.negotiate = NegotiationTick(user=user_hand, assistant_hand=assistant_hand, mode=config.assist)
+        self.negotiate = NegotiationTick(user=user_hand, assistant_hand=assistant_hand, mode=config.assist,
+                                         params=config.overrides.negotiation())
         laps = LapTracker(self.setting.grid, self.setting.track, config.chair, name=config.track)
         self.control = config.control_step(policy=policy, laps=laps)
         self.t = 0.0
@@ -236,7 +239,7 @@ class SimulatedSession:
         self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
         scale = 1.0
-        tick = dict(mode=plan_mode(plan, cfg.assist), intent1=plan.intent1, intent2=plan.intent2, grip=plan.grip,
+        tick = dict(mode=plan_mode(plan, cfg.assist), intent1=plan.intent1, intent2=plan.intent2, grip=cfg.overrides.grip(plan, assistant),
                     hip2_vel=plan.hip2_vel, feedback=cfg.feedback, assistant_released=False)
         for _ in range(n_phys):
             if cfg.haptics_single_step:

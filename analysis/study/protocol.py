@@ -29,7 +29,7 @@ import multiprocessing as mp
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -48,6 +48,7 @@ from tandem.chair_runtime.policy.training import Demonstration, demonstration, i
 from tandem.chair_runtime.recording import read_session
 from tandem.chair_runtime.samples import rmse_per_axis
 from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.common.errors import InputError
 
 DONE_FILE = "done.json"
@@ -107,7 +108,10 @@ class SubjectPlan:
     experimental session on each track (figure-8, rectangle); None is the paper's 5 and 3.
     ``rounds``: an HRI subject's model is refined over that many rounds of supervised driving
     (one lap of each track, the assistant taking over where she would intervene, the model grown
-    by her take-overs) before the experimental sessions; 0 is the paper."""
+    by her take-overs) before the experimental sessions; 0 is the paper. ``overrides``: the
+    simulated people's and the NIP's parameters changed for every session, as checked ``(key,
+    value)`` pairs (``chair_runtime.sim.overrides``: a sweep's point); none is the study as
+    designed."""
 
     subject: int
     group: str
@@ -119,8 +123,10 @@ class SubjectPlan:
     safety_layer: bool = False
     session_laps: tuple[int, ...] | None = None
     rounds: int = 0
+    overrides: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "overrides", Overrides.of(self.overrides).values)  # JSON's [[k, v]] too
         if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or self.rounds < 0:
             raise InputError(f"rounds: must be an integer >= 0, got {self.rounds!r}")
         if self.group not in GROUPS:
@@ -179,7 +185,8 @@ class SubjectPlan:
 
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
                confidence: bool = False, safety_layer: bool = False,
-               session_laps: tuple[int, ...] | None = None, rounds: int = 0) -> list[SubjectPlan]:
+               session_laps: tuple[int, ...] | None = None, rounds: int = 0,
+               overrides: Mapping[str, float] | None = None) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -189,7 +196,7 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
                         scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer,
-                        session_laps=session_laps, rounds=rounds)
+                        session_laps=session_laps, rounds=rounds, overrides=tuple((overrides or {}).items()))
             for i in range(n_subjects)]
 
 
@@ -242,7 +249,7 @@ def _with_defaults(study: object) -> object:
     before a plan field existed is still itself."""
     if not isinstance(study, dict) or not isinstance(study.get("subjects"), list):
         return study
-    defaults = plan_defaults()
+    defaults = json.loads(json.dumps(plan_defaults()))  # as they read back: () is []
     return {**study, "subjects": [{**defaults, **s} if isinstance(s, dict) else s for s in study["subjects"]]}
 
 
@@ -291,6 +298,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
             track=spec.track, laps=spec.laps, assist=spec.assist, feedback=spec.feedback, subject=plan.subject,
             assistant_id=ASSISTANT_ID, seed=spec.seed, phase=spec.phase,
             model_path=str(model) if learned else None, safety_layer=plan.safety_layer, supervised=spec.supervised,
+            overrides=Overrides(plan.overrides),
         )
         result = run_session(config, out=path, policy=policy if learned else None)
         runs.append({

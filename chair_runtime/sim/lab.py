@@ -27,6 +27,7 @@ from tandem.chair_runtime.localisation.combiner import LaserCombiner
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.chair import SimulatedChair
 from tandem.chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.chair_runtime.sim.people import AssistantParams, Observation, SimulatedAssistant, SimulatedUser, UserParams
 from tandem.map_tools.grid import OccupancyGrid
 from tandem.map_tools.tracks import Track
@@ -250,11 +251,13 @@ class SimulatedPeople:
 
     @classmethod
     def draw(cls, track: Track, *, subject: int, assistant_id: int | None, chair: ChairParams,
-             rngs: Mapping[str, np.random.Generator], with_user: bool = True) -> SimulatedPeople:
-        """Subject ``subject`` driving ``track``, helped by assistant ``assistant_id`` (None: alone)."""
-        user = (SimulatedUser(track, UserParams.draw(subject), rngs["user"], v_max=chair.v_max, w_max=chair.w_max)
-                if with_user else None)
-        assistant = (SimulatedAssistant(AssistantParams.draw(assistant_id), rngs["assistant"])
+             rngs: Mapping[str, np.random.Generator], with_user: bool = True,
+             overrides: Overrides = Overrides()) -> SimulatedPeople:
+        """Subject ``subject`` driving ``track``, helped by assistant ``assistant_id`` (None: alone);
+        ``overrides`` replace some of the drawn people's parameters (a sweep's point)."""
+        user = (SimulatedUser(track, overrides.user(UserParams.draw(subject)), rngs["user"], v_max=chair.v_max,
+                              w_max=chair.w_max) if with_user else None)
+        assistant = (SimulatedAssistant(overrides.assistant(AssistantParams.draw(assistant_id)), rngs["assistant"])
                      if assistant_id is not None else None)
         return cls(user, assistant)
 
