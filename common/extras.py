@@ -3,9 +3,9 @@
 A chair computer, or an assistant's, installs ``tandem-chair`` alone: the runtime, the live
 console, the simulator, training. The extras are for research: ``[figures]`` (matplotlib: the
 review's colour bars and trajectories, map and density pictures), ``[study]`` (the study's
-statistics and figures: statsmodels, pandas, matplotlib) and ``[screenshot]`` (playwright with
-Debian's chromium, and matplotlib for the review it photographs), each checked where a command
-first needs it.
+statistics and figures: statsmodels, pandas, matplotlib), ``[screenshot]`` (playwright with
+Debian's chromium, and matplotlib for the review it photographs) and ``[cluster]`` (Dask
+distributed, for ``tandem experiment --scheduler``), each checked where a command first needs it.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "figures": ("matplotlib",),
     "study": ("statsmodels", "pandas", "matplotlib"),
     "screenshot": ("playwright", "matplotlib"),
+    "cluster": ("distributed",),
 }
 
 

@@ -26,6 +26,23 @@ DIR/report.md and DIR/summary.json.
 
 Resumable: a subject with DIR/subjects/NN/done.json is finished and skipped; any other subject
 directory is redone from scratch. Simulated subjects answer no questionnaire.
+
+A sweep (--sweep, --point) runs the whole study once per point, each point in DIR/points/<slug>/
+(a normal, resumable study directory), the first point always the study as designed, and writes
+DIR/sweep.csv, DIR/figures/sweep.png and DIR/report.md: one table across the points (with
+--ceiling the learnability ceiling of each). A point changes the simulated people's or the NIP's
+parameters for every session, never their defaults. --sweep KEY=V1,V2,... gives one point per
+value; repeated, every combination (a grid). --point 'LABEL: KEY=V,KEY=V' gives one point that
+sets several keys at once (the label, before the colon, is optional). Keys:
+  {keys}
+(user.* and assistant.*: chair_runtime/sim/people.py, the same value for every subject, the rest
+of each drawn person kept; assistant.rest_grip: her grip while not intervening, 0.15 by default,
+firming to 1 as she engages; negotiation.*: the NIP's gains, mass and force clamp, SPEC 2.2.)
+
+--scheduler tcp://HOST:8786 runs the subjects (of every point) on a Dask distributed cluster
+instead of local processes (needs the 'cluster' extra; README: "On a cluster"). Each worker
+writes its subjects into DIR itself, so DIR must be on a filesystem the workers share, at the
+same path; the results equal a local run's.
 """
 
 EPILOG = """\
@@ -37,18 +54,36 @@ examples:
   tandem experiment --subjects 4 --session-laps 1,1 --out pilot/      a pilot: 1 lap of each track a session
   tandem experiment --subjects 24 --seed 1 --safety-layer on --out study_safe/   every session with the layer
   tandem experiment --subjects 24 --seed 1 --rounds 3 --out study_r3/ --jobs 2   HRI models refined from take-overs
+  tandem experiment --subjects 8 --out sweep/ --sweep assistant.reaction_delay=0,0.3,0.6 --ceiling
+                                          4 points: as designed, then each delay
+  tandem experiment --subjects 8 --out grid/ --sweep negotiation.kd_no=0.2,5 --sweep assistant.tolerance=0.15,0.95
+                                          5 points: as designed + a 2 x 2 grid
+  tandem experiment --subjects 8 --session-laps 2,1 --ceiling --out floor/ \
+      --point 'no delay, no lag: assistant.reaction_delay=0,assistant.smoothing_tau=0' \
+      --point 'never intervenes, NIP damped: assistant.tolerance=0.95,negotiation.kd_no=5'
+                                          explicit points, several keys each
+  tandem experiment --subjects 24 --seed 1 --out /shared/study/ --scheduler tcp://10.0.0.5:8786
+                                          the subjects on a Dask cluster (DIR shared by the workers)
 """
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "experiment", help=HELP, description=DESCRIPTION, epilog=EPILOG,
+        "experiment", help=HELP, description=DESCRIPTION.format(keys=_wrapped_keys()), epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--subjects", type=int, default=24, help="simulated subjects, a multiple of 4 (default 24)")
     p.add_argument("--seed", type=int, default=0, help="the study's seed: assignment and every session's noise")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="study directory (created; resumed)")
-    p.add_argument("--jobs", type=int, default=1, help="subjects run in parallel processes (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="subjects run in parallel local processes (default 1; not used with --scheduler)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run the subjects on the Dask distributed cluster whose scheduler is at ADDRESS "
+                        "(e.g. tcp://HOST:8786) instead of local processes; DIR must be shared by its workers")
+    p.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="one study per value of KEY (repeat for a grid of every combination); keys listed above")
+    p.add_argument("--point", action="append", default=[], metavar="[LABEL:]KEY=V,KEY=V",
+                   help="one study with several keys set at once (repeatable); its label names it in the report")
     p.add_argument("--scaling", choices=("standardise", "none"), default="standardise",
                    help="model input scaling: per-feature standardisation (default; HRI laps complete) or raw "
                         "units as in the paper (the one-lap model then reverts to a constant push off the "
@@ -88,36 +123,83 @@ def _session_laps(text: str) -> tuple[int, int]:
     return laps  # type: ignore[return-value]
 
 
+def _wrapped_keys() -> str:
+    """The valid sweep keys, wrapped for --help."""
+    import textwrap
+
+    from tandem.chair_runtime.sim.overrides import valid_keys
+
+    return "\n  ".join(textwrap.wrap(", ".join(valid_keys()), width=96))
+
+
 def _say(message: str) -> None:
     print(f"tandem experiment: {message}", file=sys.stderr, flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
     require("study", purpose="tandem experiment")
-    from tandem.analysis.study.protocol import plan_study, run_study
-    from tandem.analysis.study.report import write_outputs
+    from tandem.analysis.study.protocol import plan_study, run_studies
+    from tandem.analysis.study.sweep import SWEEP_FILE, point_dir, point_row, prepare_sweep, sweep_points, \
+        write_sweep_outputs
 
     if args.every < 1:
         raise InputError(f"--every: must be a positive integer, got {args.every}")
     if args.rounds < 0:
         raise InputError(f"--rounds: must be a number of rounds >= 0, got {args.rounds}")
-    plans = plan_study(args.subjects, args.seed, scaling=args.scaling, every=args.every, confidence=args.confidence,
-                       safety_layer=args.safety_layer == "on", session_laps=args.session_laps, rounds=args.rounds)
+    if args.scheduler is not None:
+        require("cluster", purpose="tandem experiment --scheduler")
+    sweep = bool(args.sweep or args.point)
+    points = sweep_points(args.sweep, args.point) if sweep else [None]
+    options = dict(scaling=args.scaling, every=args.every, confidence=args.confidence,
+                   safety_layer=args.safety_layer == "on", session_laps=args.session_laps, rounds=args.rounds)
+    plans = [plan_study(args.subjects, args.seed, **options, overrides=p.overrides.as_dict() if p else None)
+             for p in points]  # every point checked before anything is written
+    roots = [point_dir(args.out, p) for p in points] if sweep else [Path(args.out)]
+    study = {"subjects": args.subjects, "seed": args.seed, **options}
+    if sweep:
+        prepare_sweep(args.out, points, study)
+    elif (Path(args.out) / SWEEP_FILE).exists():
+        raise InputError(f"--out {args.out}: holds a sweep; run it with its --sweep/--point, or use a new directory")
     t0 = time.perf_counter()
-    records, computed = run_study(plans, args.out, jobs=args.jobs, progress=not args.no_progress)
+    results = run_studies(list(zip(plans, roots)), jobs=args.jobs, scheduler=args.scheduler,
+                          progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0
-    _say(f"{len(computed)} subject(s) run, {len(records) - len(computed)} resumed, in {t_subjects:.1f} s")
+    computed = sum(len(c) for _, c in results)
+    _say(f"{computed} subject(s) run, {sum(len(r) for r, _ in results) - computed} resumed, in {t_subjects:.1f} s"
+         + (f" ({len(points)} points)" if sweep else ""))
+    rows = []
+    for point, root, (records, done_now) in zip(points, roots, results):
+        summary, ceilings = _analyse(root, records, done_now, args, t_subjects)
+        if point is not None:
+            rows.append(point_row(point, args.out, summary, ceilings))
+    if sweep:
+        report = write_sweep_outputs(args.out, rows, study, figures=not args.no_figures)
+        print(f"{len(points)} points; see {report}")
+    else:
+        agree = sum(1 for f in summary["findings"] if f["agree"])
+        print(f"{agree}/{len(summary['findings'])} of the paper's findings reproduced; see {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def _analyse(root: Path, records: list[dict], computed: list[int], args: argparse.Namespace,
+             t_subjects: float) -> tuple[dict, list[dict] | None]:
+    """One study's tables, figures and report.md (with --ceiling its learnability first)."""
+    from threadpoolctl import threadpool_limits
+
+    from tandem.analysis.study.report import write_outputs
+
     t1 = time.perf_counter()
     ceilings = None
     if args.ceiling:
+        import sklearn.ensemble  # noqa: F401  (its OpenMP loaded, so threadpool_limits reaches it)
+
         from tandem.analysis.study.ceiling import study_ceilings
 
-        ceilings = study_ceilings(args.out, records, progress=not args.no_progress)
+        with threadpool_limits(limits=args.jobs):  # the cores it was given, also for the boosting's OpenMP
+            ceilings = study_ceilings(root, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")
-    summary = write_outputs(args.out, records, seed=args.seed, figures=not args.no_figures,
+    summary = write_outputs(root, records, seed=args.seed, figures=not args.no_figures,
                             timings={"subjects_wall_s": t_subjects, "jobs": args.jobs,
                                      "subjects_computed": computed}, ceilings=ceilings)
-    _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {Path(args.out) / 'report.md'}")
-    agree = sum(1 for f in summary["findings"] if f["agree"])
-    print(f"{agree}/{len(summary['findings'])} of the paper's findings reproduced; see {Path(args.out) / 'report.md'}")
-    return 0
+    _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {root / 'report.md'}")
+    return summary, ceilings

@@ -88,3 +88,16 @@ def test_bench_skips_a_topic_whose_extra_is_missing_and_says_so(monkeypatch: pyt
     hide(monkeypatch, "matplotlib")
     assert main(["bench", "--only", "review"]) == 2  # asked for by name: an error
     assert "bench topic review needs the 'figures' extra" in capsys.readouterr().err
+
+
+def test_experiment_on_a_cluster_without_dask_says_which_extra(monkeypatch: pytest.MonkeyPatch, tmp_path,
+                                                               capsys) -> None:
+    from tandem.console.cli import main
+
+    hide(monkeypatch, "distributed")
+    assert main(["experiment", "--subjects", "4", "--out", str(tmp_path / "study"),
+                 "--scheduler", "tcp://127.0.0.1:8786"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "tandem experiment --scheduler needs the 'cluster' extra (distributed not installed)" in err
+    assert "pip install 'tandem-chair[cluster]'" in err and "\n" not in err
+    assert not (tmp_path / "study").exists()

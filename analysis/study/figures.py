@@ -194,3 +194,31 @@ def study_figures(root: Path, laps, evals, means, trials) -> list[Path]:
             by_feedback.setdefault("H" if log.info.feedback.value == "haptic" else "NH", []).append(log)
         paths += density_figures(read_session(d / "demonstration.mcap"), by_feedback, policy, out, subject)
     return paths
+
+
+def sweep_figure(rows, path: Path) -> Path:
+    """A sweep across its points: per point the learnability ceiling (median, min–max over the HHI
+    subjects; when measured), with the assistant's aim, and the one-lap GP's median, against
+    the paper's 0.06."""
+    fig, axes = _figure(9.0, 1.4 + 0.45 * len(rows))
+    ax = axes[0][0]
+    y = np.arange(len(rows))[::-1]
+    series = [("gp_rmse_angular", "one-lap GP, angular", "#7f7f7f", "s"), ("ceiling_angular", "ceiling, angular",
+              "#d62728", "o"), ("with_aim_angular", "ceiling with her aim, angular", "#ff9896", "o"),
+              ("ceiling_linear", "ceiling, linear", "#1f77b4", "D")]
+    for key, label, colour, marker in series:
+        if not all(key in r for r in rows):
+            continue
+        x = np.array([r[key] for r in rows], dtype=float)
+        if f"{key}_min" in rows[0]:
+            spread = np.array([[r[key] - r[f"{key}_min"], r[f"{key}_max"] - r[key]] for r in rows]).T
+            ax.errorbar(x, y, xerr=spread, fmt=marker, color=colour, capsize=3, label=label)
+        else:
+            ax.plot(x, y, marker, color=colour, label=label)
+    ax.axvline(0.06, color="k", ls="--", lw=0.8, label="the paper's 0.06")
+    ax.set_yticks(y, [r["label"] for r in rows], fontsize=8)
+    ax.set_xlabel("RMSE (normalised command)")
+    ax.set_xlim(left=0.0)
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return _save(fig, path)

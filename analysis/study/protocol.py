@@ -29,7 +29,7 @@ import multiprocessing as mp
 import os
 import shutil
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -419,45 +419,79 @@ def _init_worker(queue) -> None:
 
 
 def _worker(plan: SubjectPlan, root: str) -> dict:
-    return run_subject(plan, Path(root), on_laps=_QUEUE.put if _QUEUE is not None else None)
+    """One subject wherever it runs: a local pool's process (its laps reported on the progress
+    queue) or a Dask worker; one BLAS thread either way, so that a result does not depend on
+    where it was computed."""
+    with threadpool_limits(limits=1):
+        return run_subject(plan, Path(root), on_laps=_QUEUE.put if _QUEUE is not None else None)
 
 
-def run_study(
-    plans: Sequence[SubjectPlan], root: Path, *, jobs: int = 1, progress: bool = True,
-) -> tuple[list[dict], list[int]]:
-    """Run every unfinished subject (``jobs`` in parallel processes); return all done records
-    in subject order, and the ids of the subjects computed in this call."""
+def _completed(tasks: Sequence[tuple[SubjectPlan, Path]], *, jobs: int, scheduler: str | None,
+               on_laps: Callable[[int], None]) -> Iterator[tuple[int, dict]]:
+    """(index into ``tasks``, done record) of each subject as it finishes: in this process, in
+    ``jobs`` local processes, or on the Dask cluster at ``scheduler``."""
+    if scheduler is not None:
+        from tandem.analysis.study.cluster import run_on_cluster
+
+        yield from run_on_cluster(scheduler, _worker, [(plan, str(root)) for plan, root in tasks],
+                                  shared=sorted({str(root / STUDY_FILE) for _, root in tasks}),
+                                  laps=[plan.total_laps for plan, _ in tasks], on_laps=on_laps)
+    elif jobs == 1 or len(tasks) <= 1:
+        with threadpool_limits(limits=1):
+            for i, (plan, root) in enumerate(tasks):
+                yield i, run_subject(plan, root, on_laps=on_laps)
+    else:
+        ctx = mp.get_context("fork")
+        queue = ctx.Queue()
+        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(queue,)) as pool:
+            pending = {pool.submit(_worker, plan, str(root)): i for i, (plan, root) in enumerate(tasks)}
+            while pending:
+                finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    on_laps(queue.get())
+                for fut in finished:
+                    yield pending.pop(fut), fut.result()
+
+
+def run_studies(
+    studies: Sequence[tuple[Sequence[SubjectPlan], Path]], *, jobs: int = 1, scheduler: str | None = None,
+    progress: bool = True,
+) -> list[tuple[list[dict], list[int]]]:
+    """Run every unfinished subject of every study (one study, or a sweep's points, all in one
+    queue so that no process waits for a point to finish): in this process, ``jobs`` in parallel
+    processes, or on the Dask cluster at ``scheduler``. Per study: all done records in subject
+    order, and the ids of the subjects computed in this call."""
     if jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {jobs}")
-    root = Path(root)
-    prepare_root(root, plans)
-    done = {p.subject: rescore_if_stale(p, root, rec) for p in plans if (rec := load_done(root, p.subject)) is not None}
-    todo = [p for p in plans if p.subject not in done]
+    roots = [Path(root).absolute() for _, root in studies]  # a cluster's workers have other working directories
+    for (plans, _), root in zip(studies, roots):
+        prepare_root(root, plans)
+    done = [{p.subject: rescore_if_stale(p, root, rec) for p in plans if (rec := load_done(root, p.subject)) is not None}
+            for (plans, _), root in zip(studies, roots)]
+    todo = [(k, p) for k, (plans, _) in enumerate(studies) for p in plans if p.subject not in done[k]]
     disable = None if progress else True
-    subjects_bar = tqdm(total=len(plans), initial=len(done), desc="subjects", unit="subj", position=0, disable=disable)
-    laps_bar = tqdm(total=sum(p.total_laps for p in todo), desc="laps", unit="lap", position=1, leave=False,
+    subjects_bar = tqdm(total=sum(len(plans) for plans, _ in studies), initial=sum(map(len, done)), desc="subjects",
+                        unit="subj", position=0, disable=disable)
+    laps_bar = tqdm(total=sum(p.total_laps for _, p in todo), desc="laps", unit="lap", position=1, leave=False,
                     disable=disable)
     try:
-        if jobs == 1 or len(todo) <= 1:
-            with threadpool_limits(limits=1):
-                for plan in todo:
-                    done[plan.subject] = run_subject(plan, root, on_laps=laps_bar.update)
-                    subjects_bar.update(1)
-        else:
-            ctx = mp.get_context("fork")
-            queue = ctx.Queue()
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(queue,)) as pool:
-                pending = {pool.submit(_worker, plan, str(root)): plan for plan in todo}
-                while pending:
-                    finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                    while not queue.empty():
-                        laps_bar.update(queue.get())
-                    for fut in finished:
-                        plan = pending.pop(fut)
-                        done[plan.subject] = fut.result()
-                        subjects_bar.update(1)
+        for i, record in _completed([(p, roots[k]) for k, p in todo], jobs=jobs, scheduler=scheduler,
+                                    on_laps=laps_bar.update):
+            k, plan = todo[i]
+            done[k][plan.subject] = record
+            subjects_bar.update(1)
     finally:
         laps_bar.close()
         subjects_bar.close()
-    return [done[p.subject] for p in plans], [p.subject for p in todo]
+    return [([done[k][p.subject] for p in plans], [p.subject for j, p in todo if j == k])
+            for k, (plans, _) in enumerate(studies)]
+
+
+def run_study(
+    plans: Sequence[SubjectPlan], root: Path, *, jobs: int = 1, scheduler: str | None = None, progress: bool = True,
+) -> tuple[list[dict], list[int]]:
+    """Run every unfinished subject (``jobs`` in parallel processes, or on the Dask cluster at
+    ``scheduler``); return all done records in subject order, and the ids of the subjects
+    computed in this call."""
+    return run_studies([(plans, root)], jobs=jobs, scheduler=scheduler, progress=progress)[0]

@@ -303,6 +303,7 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_options": {k: records[0]["plan"].get(k, plan_defaults()[k]) for k in MODEL_OPTIONS} if records else {},
         "rounds": int(records[0]["plan"].get("rounds", 0)) if records else 0,
         "safety_layer": bool(records[0]["plan"].get("safety_layer", False)) if records else False,
+        "overrides": {k: v for k, v in records[0]["plan"].get("overrides", [])} if records else {},
         "session_laps": dict(experiment_tracks(records[0]["plan"].get("session_laps")) if records else EXPERIMENT_TRACKS),
         **{k: v for k, v in timings.items()},
     }
@@ -438,6 +439,9 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"{_model_options(s['model_options'])}. "
         + ("Every session drove with the laser safety layer on (`--safety-layer on`)." if s.get("safety_layer")
            else "No safety layer (as in the paper; `--safety-layer on` adds it)."),
+        *([f"- **A sweep's point, not the study as designed:** every session ran with "
+           + ", ".join(f"`{k}={v:g}`" for k, v in s["overrides"].items())
+           + " (the same for every subject; the rest of each simulated person as drawn)."] if s.get("overrides") else []),
         f"- Software: tandem {s['software_version']}, Python {s['python']}, numpy {s['numpy']}, scipy {s['scipy']}, "
         f"statsmodels {s['statsmodels']}.",
         "- Statistics: 2×2×2 between-factors ANOVA on laps (interaction type × feedback × track), OLS with "
