@@ -36,8 +36,9 @@ value; repeated, every combination (a grid). --point 'LABEL: KEY=V,KEY=V' gives 
 sets several keys at once (the label, before the colon, is optional). Keys:
   {keys}
 (user.* and assistant.*: chair_runtime/sim/people.py, the same value for every subject, the rest
-of each drawn person kept; assistant.rest_grip: her grip while not intervening, 0.15 by default,
-firming to 1 as she engages; negotiation.*: the NIP's gains, mass and force clamp, SPEC 2.2.)
+of each drawn person kept; a user's skill is e.g. user.lapse_rate, user.lapse_offset,
+user.noise_std, user.reaction_delay; assistant.rest_grip: her grip while not intervening, 0.15 by
+default, firming to 1 as she engages; negotiation.*: the NIP's gains, mass and force clamp, SPEC 2.2.)
 
 --scheduler tcp://HOST:8786 runs the subjects (of every point) on a Dask distributed cluster
 instead of local processes (needs the 'cluster' extra; README: "On a cluster"). Each worker

@@ -30,13 +30,13 @@ def _worker_view(files: Sequence[str]) -> dict:
     return {"version": version, "missing": [f for f in files if not Path(f).is_file()]}
 
 
-def check_workers(client, files: Sequence[str]) -> int:
+def check_workers(client, address: str, files: Sequence[str]) -> int:
     """The number of workers, each checked to run this tandem and to see ``files``."""
     try:
         client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
     except TimeoutError:
-        raise InputError(f"--scheduler {client.scheduler.address}: no worker joined within {WORKERS_TIMEOUT_S:.0f} s "
-                         "(start one with: dask worker ADDRESS --nthreads 1)") from None
+        raise InputError(f"--scheduler {address}: no worker joined within {WORKERS_TIMEOUT_S:.0f} s "
+                         f"(start one with: dask worker {address} --nthreads 1)") from None
     views = client.run(_worker_view, list(files))
     for address, view in sorted(views.items()):
         if view["version"] != __version__:
@@ -61,7 +61,7 @@ def run_on_cluster(address: str, function: Callable[..., dict], args: Sequence[t
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--scheduler {address}: cannot connect ({' '.join(str(exc).split())[:200]})") from None
     with client:
-        check_workers(client, shared)
+        check_workers(client, address, shared)
         futures = {client.submit(function, *a, pure=False): i for i, a in enumerate(args)}
         try:
             for future in as_completed(futures, loop=client.loop):
