@@ -3,13 +3,15 @@
 Fast tests check the design (counterbalancing, the per-subject protocol, seeds), the statistics
 against statsmodels and hand-worked values, and the resume bookkeeping. The two ``slow`` tests
 run the real 4-subject study (one subject per group × order cell; the full protocol, 19 laps per
-subject) and then resume it after deleting one subject's done.json.
+subject) and then resume it after deleting one subject's done.json; the last ones run it again
+on a two-worker Dask ``LocalCluster`` (the same laps.csv as the local run) and a sweep of it.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -352,3 +354,64 @@ def test_resume_recomputes_only_the_subject_without_done_json(study: Path) -> No
     assert redone == [(r["session"], r["track"], r["lap"]) for r in before if r["subject"] == "2"]
     # Not asserted: the redone laps equal the first run's to the bit. The first GP fit in a process
     # differs from later ones in the last bits (BLAS warm-up), and the closed loop amplifies that.
+
+
+# ------------------------------------------------------------------------------------------
+# On a Dask cluster, and a sweep (the pilot again: a two-worker LocalCluster)
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as c:
+        yield c.scheduler_address
+
+
+@pytest.mark.slow
+def test_a_two_worker_cluster_gives_the_local_runs_laps(study: Path, cluster: str, tmp_path: Path) -> None:
+    out = tmp_path / "on_cluster"
+    assert main(["experiment", *SMOKE, "--out", str(out), "--scheduler", cluster, "--no-progress", "--no-figures"]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(out / "laps.csv"), pd.read_csv(study / "laps.csv"))
+    pd.testing.assert_frame_equal(pd.read_csv(out / "model_eval.csv"), pd.read_csv(study / "model_eval.csv"))
+
+
+@pytest.mark.slow
+def test_a_cluster_that_cannot_see_the_study_says_so(cluster: str, tmp_path: Path, capsys,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from tandem.analysis.study import cluster as C
+
+    monkeypatch.setattr(C, "_worker_view", lambda files: {"version": C.__version__, "missing": list(files)})
+    out = tmp_path / "unshared"
+    assert main(["experiment", *SMOKE, "--out", str(out), "--scheduler", cluster, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "cannot see" in err and "shared by the workers" in err
+    assert not (out / "subjects").exists()
+    monkeypatch.setattr(C, "CONNECT_TIMEOUT_S", 2.0)
+    assert main(["experiment", *SMOKE, "--out", str(out), "--scheduler", "tcp://127.0.0.1:9", "--no-progress"]) == 2
+    assert "--scheduler tcp://127.0.0.1:9: cannot connect" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_sweep_runs_one_study_a_point_and_tabulates_them(study: Path, cluster: str, tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    shutil.copytree(study, out / "points" / "baseline")  # the study as designed is the pilot itself: resumed
+    args = ["experiment", *SMOKE, "--out", str(out), "--scheduler", cluster, "--no-progress", "--ceiling",
+            "--point", "never intervenes: assistant.tolerance=0.95"]
+    assert main(args) == 0
+    rows = pd.read_csv(out / "sweep.csv")
+    assert list(rows["point"]) == ["baseline", "assistant.tolerance=0.95"]
+    assert list(rows["label"]) == ["as designed", "never intervenes"]
+    for point in rows["point"]:
+        d = out / "points" / point
+        assert (d / "report.md").exists() and (d / "learnability.csv").exists()
+        ceiling = pd.read_csv(d / "learnability.csv")
+        got = rows.loc[rows["point"] == point].iloc[0]
+        np.testing.assert_allclose(got["ceiling_angular"], ceiling["ceiling_angular"].median())
+    plan = json.loads((out / "points" / "assistant.tolerance=0.95" / "study.json").read_text())["subjects"][0]
+    assert plan["overrides"] == [["assistant.tolerance", 0.95]]
+    report = (out / "report.md").read_text()
+    assert "| point | changes | angular ceiling | with her aim | linear ceiling |" in report
+    assert "[never intervenes](points/assistant.tolerance=0.95/report.md)" in report
+    assert (out / "figures" / "sweep.png").stat().st_size > 0
+    stamps = {p.name: (p / "subjects" / "00" / DONE_FILE).stat().st_mtime_ns for p in (out / "points").iterdir()}
+    assert main([*args, "--no-figures"]) == 0  # resumed: nothing driven again
+    assert {p.name: (p / "subjects" / "00" / DONE_FILE).stat().st_mtime_ns for p in (out / "points").iterdir()} == stamps
