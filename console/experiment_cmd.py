@@ -169,8 +169,9 @@ def run(args: argparse.Namespace) -> int:
     _say(f"{computed} subject(s) run, {sum(len(r) for r, _ in results) - computed} resumed, in {t_subjects:.1f} s"
          + (f" ({len(points)} points)" if sweep else ""))
     rows = []
+    timings = {"subjects_wall_s": t_subjects, "jobs": args.jobs, **({"sweep_points": len(points)} if sweep else {})}
     for point, root, (records, done_now) in zip(points, roots, results):
-        summary, ceilings = _analyse(root, records, done_now, args, t_subjects)
+        summary, ceilings = _analyse(root, records, {**timings, "subjects_computed": done_now}, args)
         if point is not None:
             rows.append(point_row(point, args.out, summary, ceilings))
     if sweep:
@@ -182,8 +183,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _analyse(root: Path, records: list[dict], computed: list[int], args: argparse.Namespace,
-             t_subjects: float) -> tuple[dict, list[dict] | None]:
+def _analyse(root: Path, records: list[dict], timings: dict, args: argparse.Namespace
+             ) -> tuple[dict, list[dict] | None]:
     """One study's tables, figures and report.md (with --ceiling its learnability first)."""
     from threadpoolctl import threadpool_limits
 
@@ -199,8 +200,7 @@ def _analyse(root: Path, records: list[dict], computed: list[int], args: argpars
         with threadpool_limits(limits=args.jobs):  # the cores it was given, also for the boosting's OpenMP
             ceilings = study_ceilings(root, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")
-    summary = write_outputs(root, records, seed=args.seed, figures=not args.no_figures,
-                            timings={"subjects_wall_s": t_subjects, "jobs": args.jobs,
-                                     "subjects_computed": computed}, ceilings=ceilings)
+    summary = write_outputs(root, records, seed=args.seed, figures=not args.no_figures, timings=timings,
+                            ceilings=ceilings)
     _say(f"analysis in {time.perf_counter() - t1:.1f} s; wrote {root / 'report.md'}")
     return summary, ceilings

@@ -432,8 +432,10 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"{status['timed_out']} timed out, {status['not_driven']} not driven after a time-out "
         f"({s['sessions_timed_out']} session(s) stopped by the lap time limit). Only completed laps enter the statistics.",
         f"- {s['simulated_time_s']:.0f} s simulated in {s['session_wall_time_s']:.0f} s of session wall time "
-        f"(summed over processes); this run drove {len(s['subjects_computed'])} subject(s) in "
-        f"{s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}"
+        f"(summed over processes); this run drove {len(s['subjects_computed'])} subject(s) "
+        + (f"(in a sweep of {s['sweep_points']} points, whose subjects took {s['subjects_wall_s']:.0f} s together) "
+           if s.get("sweep_points") else f"in {s['subjects_wall_s']:.0f} s of wall time ")
+        + f"with --jobs {s['jobs']}"
         f"{_resumed(s['subjects'] - len(s['subjects_computed']))}. "
         f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s; "
         f"{_model_options(s['model_options'])}. "
