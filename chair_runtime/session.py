@@ -239,8 +239,9 @@ class SimulatedSession:
         self._first_scan = None  # recorded with the first tick
         self._maybe_kidnap()
         scale = 1.0
-        tick = dict(mode=plan_mode(plan, cfg.assist), intent1=plan.intent1, intent2=plan.intent2, grip=cfg.overrides.grip(plan, assistant),
-                    hip2_vel=plan.hip2_vel, feedback=cfg.feedback, assistant_released=False)
+        tick = dict(mode=plan_mode(plan, cfg.assist), intent1=plan.intent1, intent2=plan.intent2,
+                    grip=cfg.overrides.grip(plan, assistant), hip2_vel=plan.hip2_vel, feedback=cfg.feedback,
+                    assistant_released=False)
         for _ in range(n_phys):
             if cfg.haptics_single_step:
                 for _ in range(n_hap):
