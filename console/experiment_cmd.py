@@ -162,7 +162,10 @@ def run(args: argparse.Namespace) -> int:
     elif (Path(args.out) / SWEEP_FILE).exists():
         raise InputError(f"--out {args.out}: holds a sweep; run it with its --sweep/--point, or use a new directory")
     t0 = time.perf_counter()
-    results = run_studies(list(zip(plans, roots)), jobs=args.jobs, scheduler=args.scheduler,
+    then = None
+    if args.ceiling:  # each driven HHI subject's ceiling in its own worker, right after it
+        from tandem.analysis.study.ceiling import after_subject as then
+    results = run_studies(list(zip(plans, roots)), jobs=args.jobs, scheduler=args.scheduler, then=then,
                           progress=not args.no_progress)
     t_subjects = time.perf_counter() - t0
     computed = sum(len(c) for _, c in results)
@@ -186,19 +189,14 @@ def run(args: argparse.Namespace) -> int:
 def _analyse(root: Path, records: list[dict], timings: dict, args: argparse.Namespace
              ) -> tuple[dict, list[dict] | None]:
     """One study's tables, figures and report.md (with --ceiling its learnability first)."""
-    from threadpoolctl import threadpool_limits
-
     from tandem.analysis.study.report import write_outputs
 
     t1 = time.perf_counter()
     ceilings = None
     if args.ceiling:
-        import sklearn.ensemble  # noqa: F401  (its OpenMP loaded, so threadpool_limits reaches it)
-
         from tandem.analysis.study.ceiling import study_ceilings
 
-        with threadpool_limits(limits=args.jobs):  # the cores it was given, also for the boosting's OpenMP
-            ceilings = study_ceilings(root, records, progress=not args.no_progress)
+        ceilings = study_ceilings(root, records, progress=not args.no_progress)
         _say(f"learnability ceiling of {len(ceilings)} HHI subject(s) in {time.perf_counter() - t1:.1f} s")
     summary = write_outputs(root, records, seed=args.seed, figures=not args.no_figures, timings=timings,
                             ceilings=ceilings)

@@ -418,34 +418,41 @@ def _init_worker(queue) -> None:
     _BLAS_LIMIT = threadpool_limits(limits=1)
 
 
-def _worker(plan: SubjectPlan, root: str) -> dict:
-    """One subject wherever it runs: a local pool's process (its laps reported on the progress
-    queue) or a Dask worker; one BLAS thread either way, so that a result does not depend on
-    where it was computed."""
+AfterSubject = Callable[[SubjectPlan, Path], None]
+"""Run in a subject's worker once it is done (e.g. its learnability ceiling, into its cache)."""
+
+
+def _worker(plan: SubjectPlan, root: str, then: AfterSubject | None = None,
+            on_laps: Callable[[int], None] | None = None) -> dict:
+    """One subject wherever it runs: in this process, a local pool's process (its laps reported
+    on the progress queue) or a Dask worker; one BLAS thread each, so that a result does not
+    depend on where it was computed. ``then(plan, root)`` follows, in the same worker."""
     with threadpool_limits(limits=1):
-        return run_subject(plan, Path(root), on_laps=_QUEUE.put if _QUEUE is not None else None)
+        record = run_subject(plan, Path(root), on_laps=on_laps or (_QUEUE.put if _QUEUE is not None else None))
+        if then is not None:
+            then(plan, Path(root))
+    return record
 
 
 def _completed(tasks: Sequence[tuple[SubjectPlan, Path]], *, jobs: int, scheduler: str | None,
-               on_laps: Callable[[int], None]) -> Iterator[tuple[int, dict]]:
+               then: AfterSubject | None, on_laps: Callable[[int], None]) -> Iterator[tuple[int, dict]]:
     """(index into ``tasks``, done record) of each subject as it finishes: in this process, in
     ``jobs`` local processes, or on the Dask cluster at ``scheduler``."""
     if scheduler is not None:
         from tandem.analysis.study.cluster import run_on_cluster
 
-        yield from run_on_cluster(scheduler, _worker, [(plan, str(root)) for plan, root in tasks],
+        yield from run_on_cluster(scheduler, _worker, [(plan, str(root), then) for plan, root in tasks],
                                   shared=sorted({str(root / STUDY_FILE) for _, root in tasks}),
                                   laps=[plan.total_laps for plan, _ in tasks], on_laps=on_laps)
     elif jobs == 1 or len(tasks) <= 1:
-        with threadpool_limits(limits=1):
-            for i, (plan, root) in enumerate(tasks):
-                yield i, run_subject(plan, root, on_laps=on_laps)
+        for i, (plan, root) in enumerate(tasks):
+            yield i, _worker(plan, str(root), then, on_laps)
     else:
         ctx = mp.get_context("fork")
         queue = ctx.Queue()
         with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
                                  initializer=_init_worker, initargs=(queue,)) as pool:
-            pending = {pool.submit(_worker, plan, str(root)): i for i, (plan, root) in enumerate(tasks)}
+            pending = {pool.submit(_worker, plan, str(root), then): i for i, (plan, root) in enumerate(tasks)}
             while pending:
                 finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
                 while not queue.empty():
@@ -456,12 +463,13 @@ def _completed(tasks: Sequence[tuple[SubjectPlan, Path]], *, jobs: int, schedule
 
 def run_studies(
     studies: Sequence[tuple[Sequence[SubjectPlan], Path]], *, jobs: int = 1, scheduler: str | None = None,
-    progress: bool = True,
+    then: AfterSubject | None = None, progress: bool = True,
 ) -> list[tuple[list[dict], list[int]]]:
     """Run every unfinished subject of every study (one study, or a sweep's points, all in one
     queue so that no process waits for a point to finish): in this process, ``jobs`` in parallel
-    processes, or on the Dask cluster at ``scheduler``. Per study: all done records in subject
-    order, and the ids of the subjects computed in this call."""
+    processes, or on the Dask cluster at ``scheduler``, each followed in its worker by ``then``.
+    Per study: all done records in subject order, and the ids of the subjects computed in this
+    call."""
     if jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {jobs}")
     roots = [Path(root).absolute() for _, root in studies]  # a cluster's workers have other working directories
@@ -476,7 +484,7 @@ def run_studies(
     laps_bar = tqdm(total=sum(p.total_laps for _, p in todo), desc="laps", unit="lap", position=1, leave=False,
                     disable=disable)
     try:
-        for i, record in _completed([(p, roots[k]) for k, p in todo], jobs=jobs, scheduler=scheduler,
+        for i, record in _completed([(p, roots[k]) for k, p in todo], jobs=jobs, scheduler=scheduler, then=then,
                                     on_laps=laps_bar.update):
             k, plan = todo[i]
             done[k][plan.subject] = record
