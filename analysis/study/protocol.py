@@ -29,7 +29,7 @@ import multiprocessing as mp
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -50,6 +50,7 @@ from tandem.chair_runtime.policy.training import Demonstration, demonstration, i
 from tandem.chair_runtime.recording import read_session
 from tandem.chair_runtime.samples import rmse_per_axis
 from tandem.chair_runtime.session import SessionConfig, run_session
+from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.common.errors import InputError
 
 DONE_FILE = "done.json"
@@ -111,7 +112,9 @@ class SubjectPlan:
     (one lap of each track, the assistant taking over where she would intervene, the model grown
     by her take-overs) before the experimental sessions; 0 is the paper. ``features`` and
     ``kernel``: the model's feature sets (``tandem train --features``) and kernel; the paper's
-    set and one length-scale by default."""
+    set and one length-scale by default. ``overrides``: the simulated people's and the NIP's
+    parameters changed for every session, as checked ``(key, value)`` pairs
+    (``chair_runtime.sim.overrides``: a sweep's point); none is the study as designed."""
 
     subject: int
     group: str
@@ -125,8 +128,10 @@ class SubjectPlan:
     rounds: int = 0
     features: str = "paper"
     kernel: str = "isotropic"
+    overrides: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "overrides", Overrides.of(self.overrides).values)  # JSON's [[k, v]] too
         if ",".join(parse_sets(self.features)) != self.features:
             raise InputError(f"features: must be feature sets in their order, e.g. {','.join(FEATURE_SETS)}; "
                              f"got {self.features!r}")
@@ -191,7 +196,7 @@ class SubjectPlan:
 def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, every: int = 1,
                confidence: bool = False, safety_layer: bool = False,
                session_laps: tuple[int, ...] | None = None, rounds: int = 0, features: str = "paper",
-               kernel: str = "isotropic") -> list[SubjectPlan]:
+               kernel: str = "isotropic", overrides: Mapping[str, float] | None = None) -> list[SubjectPlan]:
     """Balanced random assignment of subjects 0 … n−1 to the four group × order cells."""
     if n_subjects < 4 or n_subjects % 4:
         raise InputError(f"--subjects: must be a positive multiple of 4 (2 groups × 2 orders), got {n_subjects}")
@@ -201,7 +206,8 @@ def plan_study(n_subjects: int, seed: int, *, scaling: str = DEFAULT_SCALING, ev
     perm = np.random.default_rng([seed, 0x5747]).permutation(n_subjects)
     return [SubjectPlan(subject=i, group=cells[perm[i]][0], order=cells[perm[i]][1], study_seed=seed,
                         scaling=scaling, every=every, confidence=confidence, safety_layer=safety_layer,
-                        session_laps=session_laps, rounds=rounds, features=features, kernel=kernel)
+                        session_laps=session_laps, rounds=rounds, features=features, kernel=kernel,
+                        overrides=tuple((overrides or {}).items()))
             for i in range(n_subjects)]
 
 
@@ -254,7 +260,7 @@ def _with_defaults(study: object) -> object:
     before a plan field existed is still itself."""
     if not isinstance(study, dict) or not isinstance(study.get("subjects"), list):
         return study
-    defaults = plan_defaults()
+    defaults = json.loads(json.dumps(plan_defaults()))  # as they read back: () is []
     return {**study, "subjects": [{**defaults, **s} if isinstance(s, dict) else s for s in study["subjects"]]}
 
 
@@ -303,6 +309,7 @@ def run_subject(plan: SubjectPlan, root: Path, *, on_laps: Callable[[int], None]
             track=spec.track, laps=spec.laps, assist=spec.assist, feedback=spec.feedback, subject=plan.subject,
             assistant_id=ASSISTANT_ID, seed=spec.seed, phase=spec.phase,
             model_path=str(model) if learned else None, safety_layer=plan.safety_layer, supervised=spec.supervised,
+            overrides=Overrides(plan.overrides),
         )
         result = run_session(config, out=path, policy=policy if learned else None)
         runs.append({
@@ -423,46 +430,88 @@ def _init_worker(queue) -> None:
     _BLAS_LIMIT = threadpool_limits(limits=1)
 
 
-def _worker(plan: SubjectPlan, root: str) -> dict:
-    return run_subject(plan, Path(root), on_laps=_QUEUE.put if _QUEUE is not None else None)
+AfterSubject = Callable[[SubjectPlan, Path], None]
+"""Run in a subject's worker once it is done (e.g. its learnability ceiling, into its cache)."""
 
 
-def run_study(
-    plans: Sequence[SubjectPlan], root: Path, *, jobs: int = 1, progress: bool = True,
-) -> tuple[list[dict], list[int]]:
-    """Run every unfinished subject (``jobs`` in parallel processes); return all done records
-    in subject order, and the ids of the subjects computed in this call."""
+def _worker(plan: SubjectPlan, root: str, then: AfterSubject | None = None,
+            on_laps: Callable[[int], None] | None = None) -> dict:
+    """One subject wherever it runs: in this process, a local pool's process (its laps reported
+    on the progress queue) or a Dask worker; one BLAS thread each, so that a result does not
+    depend on where it was computed. ``then(plan, root)`` follows, in the same worker."""
+    with threadpool_limits(limits=1):
+        record = run_subject(plan, Path(root), on_laps=on_laps or (_QUEUE.put if _QUEUE is not None else None))
+        if then is not None:
+            then(plan, Path(root))
+    return record
+
+
+def _completed(tasks: Sequence[tuple[SubjectPlan, Path]], *, jobs: int, scheduler: str | None,
+               then: AfterSubject | None, on_laps: Callable[[int], None]) -> Iterator[tuple[int, dict]]:
+    """(index into ``tasks``, done record) of each subject as it finishes: in this process, in
+    ``jobs`` local processes, or on the Dask cluster at ``scheduler``."""
+    if scheduler is not None:
+        from tandem.analysis.study.cluster import run_on_cluster
+
+        yield from run_on_cluster(scheduler, _worker, [(plan, str(root), then) for plan, root in tasks],
+                                  shared=sorted({str(root / STUDY_FILE) for _, root in tasks}),
+                                  laps=[plan.total_laps for plan, _ in tasks], on_laps=on_laps)
+    elif jobs == 1 or len(tasks) <= 1:
+        for i, (plan, root) in enumerate(tasks):
+            yield i, _worker(plan, str(root), then, on_laps)
+    else:
+        ctx = mp.get_context("fork")
+        queue = ctx.Queue()
+        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(queue,)) as pool:
+            pending = {pool.submit(_worker, plan, str(root), then): i for i, (plan, root) in enumerate(tasks)}
+            while pending:
+                finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    on_laps(queue.get())
+                for fut in finished:
+                    yield pending.pop(fut), fut.result()
+
+
+def run_studies(
+    studies: Sequence[tuple[Sequence[SubjectPlan], Path]], *, jobs: int = 1, scheduler: str | None = None,
+    then: AfterSubject | None = None, progress: bool = True,
+) -> list[tuple[list[dict], list[int]]]:
+    """Run every unfinished subject of every study (one study, or a sweep's points, all in one
+    queue so that no process waits for a point to finish): in this process, ``jobs`` in parallel
+    processes, or on the Dask cluster at ``scheduler``, each followed in its worker by ``then``.
+    Per study: all done records in subject order, and the ids of the subjects computed in this
+    call."""
     if jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {jobs}")
-    root = Path(root)
-    prepare_root(root, plans)
-    done = {p.subject: rescore_if_stale(p, root, rec) for p in plans if (rec := load_done(root, p.subject)) is not None}
-    todo = [p for p in plans if p.subject not in done]
+    roots = [Path(root).absolute() for _, root in studies]  # a cluster's workers have other working directories
+    for (plans, _), root in zip(studies, roots):
+        prepare_root(root, plans)
+    done = [{p.subject: rescore_if_stale(p, root, rec) for p in plans if (rec := load_done(root, p.subject)) is not None}
+            for (plans, _), root in zip(studies, roots)]
+    todo = [(k, p) for k, (plans, _) in enumerate(studies) for p in plans if p.subject not in done[k]]
     disable = None if progress else True
-    subjects_bar = tqdm(total=len(plans), initial=len(done), desc="subjects", unit="subj", position=0, disable=disable)
-    laps_bar = tqdm(total=sum(p.total_laps for p in todo), desc="laps", unit="lap", position=1, leave=False,
+    subjects_bar = tqdm(total=sum(len(plans) for plans, _ in studies), initial=sum(map(len, done)), desc="subjects",
+                        unit="subj", position=0, disable=disable)
+    laps_bar = tqdm(total=sum(p.total_laps for _, p in todo), desc="laps", unit="lap", position=1, leave=False,
                     disable=disable)
     try:
-        if jobs == 1 or len(todo) <= 1:
-            with threadpool_limits(limits=1):
-                for plan in todo:
-                    done[plan.subject] = run_subject(plan, root, on_laps=laps_bar.update)
-                    subjects_bar.update(1)
-        else:
-            ctx = mp.get_context("fork")
-            queue = ctx.Queue()
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(queue,)) as pool:
-                pending = {pool.submit(_worker, plan, str(root)): plan for plan in todo}
-                while pending:
-                    finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                    while not queue.empty():
-                        laps_bar.update(queue.get())
-                    for fut in finished:
-                        plan = pending.pop(fut)
-                        done[plan.subject] = fut.result()
-                        subjects_bar.update(1)
+        for i, record in _completed([(p, roots[k]) for k, p in todo], jobs=jobs, scheduler=scheduler, then=then,
+                                    on_laps=laps_bar.update):
+            k, plan = todo[i]
+            done[k][plan.subject] = record
+            subjects_bar.update(1)
     finally:
         laps_bar.close()
         subjects_bar.close()
-    return [done[p.subject] for p in plans], [p.subject for p in todo]
+    return [([done[k][p.subject] for p in plans], [p.subject for j, p in todo if j == k])
+            for k, (plans, _) in enumerate(studies)]
+
+
+def run_study(
+    plans: Sequence[SubjectPlan], root: Path, *, jobs: int = 1, scheduler: str | None = None, progress: bool = True,
+) -> tuple[list[dict], list[int]]:
+    """Run every unfinished subject (``jobs`` in parallel processes, or on the Dask cluster at
+    ``scheduler``); return all done records in subject order, and the ids of the subjects
+    computed in this call."""
+    return run_studies([(plans, root)], jobs=jobs, scheduler=scheduler, progress=progress)[0]

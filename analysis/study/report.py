@@ -303,6 +303,7 @@ def _setup(records: Sequence[Mapping], laps, seed: int, timings: Mapping) -> dic
         "model_options": {k: records[0]["plan"].get(k, plan_defaults()[k]) for k in MODEL_OPTIONS} if records else {},
         "rounds": int(records[0]["plan"].get("rounds", 0)) if records else 0,
         "safety_layer": bool(records[0]["plan"].get("safety_layer", False)) if records else False,
+        "overrides": {k: v for k, v in records[0]["plan"].get("overrides", [])} if records else {},
         "session_laps": dict(experiment_tracks(records[0]["plan"].get("session_laps")) if records else EXPERIMENT_TRACKS),
         **{k: v for k, v in timings.items()},
     }
@@ -444,13 +445,18 @@ def render_markdown(summary: Mapping, anova, mixed, figures: Sequence[str]) -> s
         f"{status['timed_out']} timed out, {status['not_driven']} not driven after a time-out "
         f"({s['sessions_timed_out']} session(s) stopped by the lap time limit). Only completed laps enter the statistics.",
         f"- {s['simulated_time_s']:.0f} s simulated in {s['session_wall_time_s']:.0f} s of session wall time "
-        f"(summed over processes); this run drove {len(s['subjects_computed'])} subject(s) in "
-        f"{s['subjects_wall_s']:.0f} s of wall time with --jobs {s['jobs']}"
+        f"(summed over processes); this run drove {len(s['subjects_computed'])} subject(s) "
+        + (f"(in a sweep of {s['sweep_points']} points, whose subjects took {s['subjects_wall_s']:.0f} s together) "
+           if s.get("sweep_points") else f"in {s['subjects_wall_s']:.0f} s of wall time ")
+        + f"with --jobs {s['jobs']}"
         f"{_resumed(s['subjects'] - len(s['subjects_computed']))}. "
         f"Models: {s['model_samples_mean']:.0f} training samples on average, fitted in {s['model_fit_time_s_mean']:.1f} s; "
         f"{_model_options(s['model_options'])}. "
         + ("Every session drove with the laser safety layer on (`--safety-layer on`)." if s.get("safety_layer")
            else "No safety layer (as in the paper; `--safety-layer on` adds it)."),
+        *([f"- **A sweep's point, not the study as designed:** every session ran with "
+           + ", ".join(f"`{k}={v:g}`" for k, v in s["overrides"].items())
+           + " (the same for every subject; the rest of each simulated person as drawn)."] if s.get("overrides") else []),
         f"- Software: tandem {s['software_version']}, Python {s['python']}, numpy {s['numpy']}, scipy {s['scipy']}, "
         f"statsmodels {s['statsmodels']}.",
         "- Statistics: 2×2×2 between-factors ANOVA on laps (interaction type × feedback × track), OLS with "
