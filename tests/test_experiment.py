@@ -281,7 +281,8 @@ def test_smoke_study_writes_every_table_figure_and_the_findings(study: Path) -> 
     hhi = [float(r["lap_time_s"]) for r in rows if r["group"] == "HHI" and r["status"] == "completed"]
     np.testing.assert_allclose(lap_time["mean_HHI"], np.mean(hhi), rtol=1e-9)
     assert "questionnaire" in report.lower()
-    assert summary["setup"]["model_options"] == {"scaling": "standardise", "every": 1, "confidence": False}
+    assert summary["setup"]["model_options"] == {"scaling": "standardise", "every": 1, "confidence": False,
+                                                 "features": "paper", "kernel": "isotropic"}
     assert "every sample of the lap (the paper), confidence-aware assistance off" in report  # how models were built
 
 
