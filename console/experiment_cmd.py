@@ -57,7 +57,7 @@ examples:
   tandem experiment --subjects 24 --seed 1 --rounds 3 --out study_r3/ --jobs 2   HRI models refined from take-overs
   tandem experiment --subjects 24 --seed 1 --features nip,history --out study_nip/ --jobs 2
                                                   every model sees the NIP and her recent stick too
-  tandem experiment --subjects 24 --seed 1 --out study/ --compare-features paper nip nip,history scan-sectors
+  tandem experiment --subjects 24 --seed 1 --out study/ --compare-features paper nip nip,history nip,history:ard
                                                   which inputs a one-lap model needs, on the HHI subjects' logs
   tandem experiment --subjects 8 --out sweep/ --sweep assistant.reaction_delay=0,0.3,0.6 --ceiling
                                           4 points: as designed, then each delay
@@ -116,9 +116,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "history, pose")
     p.add_argument("--kernel", choices=("isotropic", "ard"), default="isotropic",
                    help="the models' kernel: one length-scale (isotropic, the paper; default) or one per input (ard)")
-    p.add_argument("--compare-features", nargs="+", default=None, metavar="SETS",
+    p.add_argument("--compare-features", nargs="+", default=None, metavar="SETS[:KERNEL]",
                    help="after the study, train every HHI subject's one-lap model with each of these feature sets "
-                        "(comma lists, e.g. paper nip nip,history) and --kernel, and score it on her later laps; "
+                        "(comma lists, e.g. paper nip nip,history; ':ard' after one for an ARD kernel) and score it on her "
+                        "later laps; "
                         "with --ceiling also each set's ceiling (minutes a subject and set): DIR/feature_sets.csv "
                         "and a table in the report (cached)")
     add_safety_layer_argument(p, default="off")
@@ -165,7 +166,9 @@ def run(args: argparse.Namespace) -> int:
         require("cluster", purpose="tandem experiment --scheduler")
     from tandem.chair_runtime.policy.features import parse_sets
 
-    args.compare = [parse_sets(text) for text in args.compare_features or ()]
+    from tandem.analysis.study.feature_sets import parse_spec
+
+    args.compare = [parse_spec(text) for text in args.compare_features or ()]
     sweep = bool(args.sweep or args.point)
     points = sweep_points(args.sweep, args.point) if sweep else [None]
     options = dict(scaling=args.scaling, every=args.every, confidence=args.confidence,
@@ -221,7 +224,7 @@ def _analyse(root: Path, records: list[dict], timings: dict, args: argparse.Name
         from tandem.analysis.study.feature_sets import compare_feature_sets
 
         t2 = time.perf_counter()
-        feature_sets = compare_feature_sets(root, records, args.compare, kernel=args.kernel, ceiling=args.ceiling,
+        feature_sets = compare_feature_sets(root, records, args.compare, ceiling=args.ceiling,
                                             progress=not args.no_progress)
         _say(f"{len(args.compare)} feature set(s) compared in {time.perf_counter() - t2:.1f} s")
     summary = write_outputs(root, records, seed=args.seed, figures=not args.no_figures, timings=timings,

@@ -165,3 +165,12 @@ def test_learnability_cli_reports_each_set(demo_log: Path, capsys: pytest.Captur
     results = json.loads(capsys.readouterr().out)["results"]
     assert [r["features"] for r in results] == ["paper", "paper,nip"]
     assert all(r["ceiling_angular"] > 0 for r in results)
+
+
+def test_a_comparison_names_sets_and_optionally_a_kernel() -> None:
+    from tandem.analysis.study.feature_sets import parse_spec
+
+    assert parse_spec("history,nip") == (("paper", "nip", "history"), "isotropic")
+    assert parse_spec("nip:ard") == (("paper", "nip"), "ard")
+    with pytest.raises(InputError, match="after ':' must be one of isotropic, ard"):
+        parse_spec("nip:rbf")

@@ -1,6 +1,6 @@
 """Which inputs a one-lap policy needs: every feature set on the study's HHI subjects.
 
-``tandem experiment --compare-features SETS …``: for each subject assisted by the simulated human,
+``tandem experiment --compare-features SETS[:KERNEL] …``: for each subject assisted by the simulated human,
 a one-lap model per feature set (and kernel) is trained on its demonstration lap exactly as the
 study trains its own (same builder, scaling and thinning), then replayed against her on every
 later lap (the model_eval of the study, per set); and the set's learnability ceiling is measured
@@ -24,7 +24,9 @@ from tqdm import tqdm
 
 from tandem.analysis.study.ceiling import SESSIONS as CEILING_SESSIONS
 from tandem.analysis.study.protocol import subject_dir, write_json_atomic
-from tandem.chair_runtime.policy.features import FeatureOptions
+from tandem.chair_runtime.policy.features import FeatureOptions, parse_sets
+from tandem.chair_runtime.policy.gp import KERNELS
+from tandem.common.errors import InputError
 from tandem.chair_runtime.policy.training import demonstration, evaluate, learnability, train_policy
 from tandem.chair_runtime.recording import read_session
 
@@ -69,11 +71,21 @@ def subject_ceiling(directory: Path, options: FeatureOptions) -> dict:
     return _cached(directory / f"ceiling_{'+'.join(options.sets)}.json", compute)
 
 
-def compare_feature_sets(root: Path, records: Sequence[Mapping], specs: Sequence[tuple[str, ...]], *,
-                         kernel: str = "isotropic", ceiling: bool = False, progress: bool = True) -> list[dict]:
-    """One row per feature set: the per-lap median (and quartiles) of the one-lap models' RMSE on
-    each track over every HHI subject's later laps; with ``ceiling``, the median of the
-    subjects' ceilings (the costly part: gradient boosting, minutes a subject)."""
+def parse_spec(text: str) -> tuple[tuple[str, ...], str]:
+    """``"nip,history:ard"`` → (the canonical sets, the kernel); the kernel is isotropic unless named."""
+    sets, _, kernel = str(text).partition(":")
+    kernel = kernel.strip() or "isotropic"
+    if kernel not in KERNELS:
+        raise InputError(f"--compare-features {text!r}: the kernel after ':' must be one of {', '.join(KERNELS)}")
+    return parse_sets(sets), kernel
+
+
+def compare_feature_sets(root: Path, records: Sequence[Mapping], specs: Sequence[tuple[tuple[str, ...], str]], *,
+                         ceiling: bool = False, progress: bool = True) -> list[dict]:
+    """One row per (feature sets, kernel) of ``specs``: the per-lap median (and quartiles) of the
+    one-lap models' RMSE on each track over every HHI subject's later laps; with ``ceiling``, the
+    median of the subjects' ceilings (the costly part: gradient boosting, minutes a subject; of the
+    inputs alone, so one per set whatever the kernel)."""
     from threadpoolctl import threadpool_limits
 
     hhi = [r["plan"] for r in records if r["plan"]["group"] == "HHI"]
@@ -82,7 +94,7 @@ def compare_feature_sets(root: Path, records: Sequence[Mapping], specs: Sequence
     # on preempted ones, and a minute's work takes ten
     with threadpool_limits(limits=1), tqdm(total=len(specs) * len(hhi) * (2 if ceiling else 1), desc="feature sets",
                                            unit="step", file=sys.stderr, disable=None if progress else True) as bar:
-        for sets in specs:
+        for sets, kernel in specs:
             options = FeatureOptions(scaling=str(hhi[0]["scaling"]) if hhi else "standardise", sets=sets)
             laps = []
             for plan in hhi:
@@ -99,7 +111,7 @@ def compare_feature_sets(root: Path, records: Sequence[Mapping], specs: Sequence
                 out[f"ceiling_{axis}"] = float("nan")
             table.append(out)
         if ceiling:
-            for out, sets in zip(table, specs):
+            for out, (sets, _) in zip(table, specs):
                 options = FeatureOptions(sets=sets)
                 rows = []
                 for plan in hhi:
