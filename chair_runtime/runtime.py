@@ -678,7 +678,7 @@ class ChairRuntime:
                                  assistant=assistant if sim_in_control else None,
                                  remote_supervisor=remote_supervision(decision),
                                  nip=None if out is None else np.stack([out.nip, out.nip_vel]),
-                                 map_pose=estimate if estimate is not None else
+                                 map_pose=estimate if self.localiser is not None else  # as a replay reads it
                                  reading.pose if self.chair_io.ground_truth else None)
         t = self.now()
         with self._lock:

@@ -208,7 +208,7 @@ class SimulatedSession:
         # (t, position error m, yaw error rad, the localiser's own health then)
         self.localisation_errors: list[tuple[float, float, float, str]] = []
         self._kidnapped = False
-        self._map_pose: np.ndarray | None = None  # the localiser's newest estimate (None: ground truth)
+        self._map_pose: np.ndarray | None = None  # the localiser's newest estimate (without one: the truth)
         self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
         self._first_scan = self.scan
         self.ticks = 0
@@ -236,7 +236,7 @@ class SimulatedSession:
         plan = self.control.plan(cfg.assist, user_intent=intent1, hip1=self.haptics.hip1, reading=reading,
                                  scan=self.scan, assistant=assistant,
                                  nip=self.haptics.state_vector[[NIP, NIP_VEL]],
-                                 map_pose=reading.pose if self._map_pose is None else self._map_pose)
+                                 map_pose=reading.pose if self.localiser is None else self._map_pose)
         self.ticks += 1
         self.taken_over_ticks += plan.source is Hip2Source.TAKEN_OVER
         n_phys = round(CONTROL_DT / PHYSICS_DT)
