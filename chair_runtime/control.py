@@ -22,8 +22,8 @@ At 1 kHz :func:`hip2_inputs` lets a remote assistant in control drive HIP₂ dir
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from collections.abc import Collection
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
