@@ -26,9 +26,9 @@ from tandem.analysis.study.ceiling import SESSIONS as CEILING_SESSIONS
 from tandem.analysis.study.protocol import subject_dir, write_json_atomic
 from tandem.chair_runtime.policy.features import FeatureOptions, parse_sets
 from tandem.chair_runtime.policy.gp import KERNELS
-from tandem.common.errors import InputError
 from tandem.chair_runtime.policy.training import demonstration, evaluate, learnability, train_policy
 from tandem.chair_runtime.recording import read_session
+from tandem.common.errors import InputError
 
 CACHE_VERSION = 1  # bump when what a cached file holds changes
 TRACKS: tuple[str, ...] = ("figure8", "rectangle")

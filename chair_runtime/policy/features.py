@@ -99,7 +99,7 @@ class FeatureOptions:
             raise InputError(f"feature option sampling must be one of {SAMPLINGS}, got {self.sampling!r}")
         if self.scaling not in SCALINGS:
             raise InputError(f"feature option scaling must be one of {SCALINGS}, got {self.scaling!r}")
-        if tuple(self.sets) != canonical_sets(self.sets) or any(s not in FEATURE_SETS for s in self.sets):
+        if tuple(self.sets) != canonical_sets(self.sets):  # unknown names are dropped by canonical_sets
             raise InputError(f"feature option sets must be feature sets in the order {FEATURE_SETS} with "
                              f"'paper' first, got {self.sets!r}")
 
@@ -292,7 +292,7 @@ def _nip(series: InputSeries, options: FeatureOptions) -> np.ndarray:
 BLOCKS: dict[str, Callable[[InputSeries, FeatureOptions], np.ndarray]] = {
     "paper": _paper, "nip": _nip, "scan-sectors": _scan_sectors, "history": _history, "pose": _pose,
 }
-WINDOW: int = max(HISTORY_LAGS) + 1  # ticks of inputs a live feature needs
+LOOKBACK: dict[str, int] = {"history": max(HISTORY_LAGS) + 1}  # ticks a block reads (others: the tick itself)
 
 
 def features_of(series: InputSeries, options: FeatureOptions) -> np.ndarray:
@@ -311,12 +311,14 @@ def require_sets(options: FeatureOptions, offered: Collection[str], *, where: st
 class FeatureStream:
     """The live side of :func:`features_of`: push one tick's inputs, get that tick's feature row.
 
-    Keeps the last ``WINDOW`` ticks (only as many as the sets look back) and evaluates the same
-    block functions on them, so a live row equals the replayed row of the same tick."""
+    Keeps the last ticks the sets look back over (``LOOKBACK``) and gives each block function only
+    the ticks it reads — the window to ``history``, the newest tick to the rest (their rows do not
+    depend on earlier ticks, and a time to collision per tick of the window would be wasted) — so a
+    live row equals the replayed row of the same tick."""
 
     def __init__(self, options: FeatureOptions) -> None:
         self.options = options
-        self._window: deque[PolicyInputs] = deque(maxlen=WINDOW if "history" in options.sets else 1)
+        self._window: deque[PolicyInputs] = deque(maxlen=max(LOOKBACK.get(s, 1) for s in options.sets))
 
     def reset(self) -> None:
         self._window.clear()
@@ -328,7 +330,11 @@ class FeatureStream:
     def push(self, inputs: PolicyInputs) -> np.ndarray:
         """A tick's inputs in, its feature row out."""
         self._window.append(inputs)
-        return features_of(InputSeries.of(list(self._window)), self.options)[-1]
+        window = list(self._window)
+        now = InputSeries.of(window[-1:])
+        whole = InputSeries.of(window) if len(window) > 1 else now
+        return np.concatenate([BLOCKS[name](whole if LOOKBACK.get(name, 1) > 1 else now, self.options)[-1]
+                               for name in self.options.sets])
 
 
 def _as_pairs(value: np.ndarray | Sequence[float], n: int, field: str) -> np.ndarray:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from tandem.chair_runtime.files import atomic_write
-from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling, canonical_sets
+from tandem.chair_runtime.policy.features import FeatureOptions, InputScaling
 from tandem.chair_runtime.policy.gp import GPPolicy
 from tandem.chair_runtime.policy.policy import AssistancePolicy, ConfidenceOptions
 from tandem.common.errors import InputError
@@ -196,8 +196,6 @@ def load_model(path: str | os.PathLike[str]) -> AssistancePolicy:
     n_sectors = int(_field(path, arrays, "feature_n_sectors", shape=(), kind="i"))
     sampling, scaling = (str(_field(path, arrays, k, shape=(), kind="U")) for k in _STRINGS)
     sets = str(_field(path, arrays, "feature_sets", shape=(), kind="U")) if "feature_sets" in arrays else "paper"
-    if tuple(sets.split(",")) != canonical_sets(sets.split(",")):
-        raise InputError(f"{path}: field 'feature_sets' is {sets!r}, not feature sets this build knows in their order")
     try:
         options = FeatureOptions(n_sectors=n_sectors, sampling=sampling, scaling=scaling, sets=tuple(sets.split(",")))
     except InputError as exc:
