@@ -248,12 +248,14 @@ def _paper(series: InputSeries, options: FeatureOptions) -> np.ndarray:
     return np.hstack([_held(ranges, series.scan_index), series.velocity, series.user_command])
 
 
-def time_to_collision(scan: LaserScan, velocity: np.ndarray, chair: ChairParams) -> float:
-    """Seconds until the footprint meets a return of ``scan`` at the constant (v, ω), ≤ TTC_CAP_S."""
+def time_to_collision(scan: LaserScan | np.ndarray, velocity: np.ndarray, chair: ChairParams) -> float:
+    """Seconds until the footprint meets a return of ``scan`` (or its points) at the constant
+    (v, ω), ≤ TTC_CAP_S."""
     v, w = float(velocity[0]), float(velocity[1])
     if not (np.isfinite(v) and np.isfinite(w)):
         return float("nan")
-    free = free_progress(v, w, scan.points(), chair=chair, margin_m=0.0, step_m=TTC_STEP_M, horizon_s=TTC_CAP_S)
+    points = scan.points() if isinstance(scan, LaserScan) else scan
+    free = free_progress(v, w, points, chair=chair, margin_m=0.0, step_m=TTC_STEP_M, horizon_s=TTC_CAP_S)
     return min(free, TTC_CAP_S)
 
 
@@ -261,8 +263,12 @@ def _scan_sectors(series: InputSeries, options: FeatureOptions) -> np.ndarray:
     sectors = _held(scan_ranges(series.scans, n_sectors=SECTORS_OF_SCAN, sampling="sector_min"), series.scan_index)
     ttc = np.full((series.n, 1), np.nan)
     chair = ChairParams()
+    points: dict[int, np.ndarray] = {}  # a scan is held over several ticks: its points once
     for i in np.flatnonzero(series.scan_index >= 0):
-        ttc[i, 0] = time_to_collision(series.scans[series.scan_index[i]], series.velocity[i], chair)
+        k = int(series.scan_index[i])
+        if k not in points:
+            points[k] = series.scans[k].points()
+        ttc[i, 0] = time_to_collision(points[k], series.velocity[i], chair)
     return np.hstack([sectors, ttc])
 
 
