@@ -511,6 +511,24 @@ def test_a_global_start_in_a_symmetric_room_says_uncertain_and_an_asymmetric_one
         assert last.rival < RIVAL_RATIO and last.health is LocalisationHealth.CONVERGED
 
 
+def test_a_live_far_cluster_is_a_rival_even_when_the_random_candidates_miss_it() -> None:
+    """With one random candidate a search, only the filter's own clusters can put the twin up."""
+    grid = symmetric_room()
+    for seed in (5, 6):
+        rng = np.random.default_rng(seed)
+        amcl = Amcl(grid, AmclParams(**LOW_NOISE, max_particles=5000, random_pose_candidates=20, rival_check_every=1,
+                                     rival_candidates=1), rng=rng)
+        amcl.global_localisation()
+        poses, alive = loop(12), 0
+        for pose in poses:
+            estimate = amcl.update(between(poses[0], pose), simulate(grid, pose, rng=rng))
+            twin = twin_of(grid, estimate.pose)
+            if amcl.weights[np.hypot(*(amcl.particles[:, :2] - twin[:2]).T) < 0.3].sum() >= 0.2:
+                alive += 1  # the other twin holds a fifth of the cloud: it must be the rival
+                assert estimate.rival >= RIVAL_RATIO and estimate.health is LocalisationHealth.UNCERTAIN
+        assert alive >= 2
+
+
 def test_rivals_are_not_searched_from_a_given_pose_and_the_search_leaves_the_filter_stream_alone() -> None:
     grid = symmetric_room()
     poses = loop(20)

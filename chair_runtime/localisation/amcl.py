@@ -61,10 +61,8 @@ Deliberate differences from nav2, each for a stated reason:
   that explains the scan about as well, and follow it once found (``Amcl._rival_share``). Once
   resampled onto one twin of a symmetric room the cloud cannot tell there was another; the
   health then says uncertain instead of converged on what may be the wrong twin. The filter's
-  own other clusters are candidates too, and a rival found is a hypothesis the cloud keeps:
-  ``rival_seed_share`` of the particles are redrawn about it (Mixture MCL's idea of drawing some
-  poses from what the scan says, Thrun et al. 2001), so that a pose the random draws of a global
-  start missed, or a cluster about to die out, stays in the cloud to be weighed by the next scans.
+  own other clusters are candidates too: a far cluster holding a tenth of the weight is a live
+  hypothesis, even when the random candidates miss its basin.
 """
 
 from __future__ import annotations
@@ -123,7 +121,6 @@ class AmclParams:
     z_rand: float = 0.5
     rival_check_every: int = 0  # not nav2's: filter steps between searches for a rival pose (0: never; module doc)
     rival_candidates: int = 5000
-    rival_seed_share: float = 0.05  # not nav2's: share of the cloud redrawn about a rival found (module doc)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -138,7 +135,7 @@ class AmclParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise InputError(f"amcl params: {name} must be ≥ 0, got {getattr(self, name)}")
-        for name in ("recovery_alpha_slow", "recovery_alpha_fast", "rival_seed_share"):
+        for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
         if int(self.rival_check_every) != self.rival_check_every or self.rival_check_every < 0:
@@ -343,7 +340,6 @@ class Amcl:
         self._estimate: AmclEstimate | None = None
         self._rival = 0.0  # the last rival search's finding (``AmclEstimate.rival``)
         self._rival_map: np.ndarray | None = None  # rival ⊕ estimate⁻¹ at the last search that found one
-        self._rival_pose: np.ndarray | None = None  # the rival pose that search reached
         self._rivals_open = False  # whether the scan alone must rule rivals out (not after a given pose)
         self._rival_searches = 0  # since rivals were last opened
         # the rival search draws from its own stream, so that turning it on leaves the filter's as it was
@@ -411,7 +407,7 @@ class Amcl:
         self._sensor_updates = 0
         self._spread_pending = self._restart_pending = False
         self._estimate = None
-        self._rival, self._rival_map, self._rival_pose = 0.0, None, None
+        self._rival, self._rival_map = 0.0, None
 
     def _random_poses(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """Uniform over free cells (uniform within each cell), yaw uniform."""
@@ -477,8 +473,6 @@ class Amcl:
                 self._rival_searches < RIVAL_EAGER_SEARCHES or self._sensor_updates % p.rival_check_every == 0):
             self._rival = self._rival_share(self.estimate().pose, endpoints, range_max)
             self._rival_searches += 1
-            if self._rival >= RIVAL_RATIO and p.rival_seed_share > 0:
-                self._seed_about(self._rival_pose, p.rival_seed_share)
         estimate = self._estimate = self._judged(self.estimate(), endpoints)
         if self._restart_pending and estimate.converged:  # averages from now on describe tracking
             self._w_slow = self._w_fast = 0.0
@@ -501,7 +495,8 @@ class Amcl:
         of how well ``pose`` does (Σ pz³, both refined by ``climb``): ~1 in a symmetric room.
 
         ``rival_candidates`` uniform free poses and the means of the filter's other clusters are
-        scored, and the best ``keep`` of those far enough away are refined; a twin is found when a candidate lands in its basin, which on
+        scored, and the best ``keep`` of those far enough away are refined; a twin is found when
+        a candidate lands in its basin (or a cluster of the cloud is already there), which on
         a 15 × 9 m room happens for about four searches in ten (a search costs as much as one
         update of that many particles). A rival found is followed: a symmetry maps the estimate
         to its twin by the same transform wherever the chair goes (rival ⊕ estimate⁻¹), so the
@@ -530,10 +525,10 @@ class Amcl:
         still_apart = _apart(rivals, pose)
         rivals, rival_scores = rivals[still_apart], rival_scores[still_apart]
         if own <= 0.0 or rivals.shape[0] == 0:
-            self._rival_map = self._rival_pose = None
+            self._rival_map = None
             return 0.0
         k = int(np.argmax(rival_scores))
-        self._rival_map, self._rival_pose = compose(rivals[k], invert(pose)), rivals[k]
+        self._rival_map = compose(rivals[k], invert(pose))
         return float(rival_scores[k] / own)
 
     def _cluster_means(self) -> np.ndarray:
@@ -541,22 +536,6 @@ class Amcl:
         labels, n = cluster_labels(self._particles)
         return np.array([weighted_mean_pose(self._particles[labels == c], self._weights[labels == c])
                          for c in range(n)]).reshape(-1, 3)
-
-    def _seed_about(self, pose: np.ndarray, share: float) -> None:
-        """Redraw ``share`` of the particles (at least one) about ``pose`` with the refinement's
-        first step as σ, from the rival search's own stream, each weighing what a particle of a
-        uniform cloud would."""
-        rng, n = self._rival_rng, self._particles.shape[0]
-        k = max(1, int(round(share * n)))
-        chosen = rng.choice(n, size=k, replace=False)
-        seeded = pose + rng.normal(size=(k, 3)) * np.array([0.1, 0.1, 0.05])
-        seeded[:, 2] = wrap_angle(seeded[:, 2])
-        self._particles = self._particles.copy()
-        self._particles[chosen] = seeded
-        weights = self._weights.copy()
-        weights[chosen] = 1.0 / n
-        self._weights = weights / weights.sum()
-        self._estimate = None
 
     def _relocalise(self, endpoints: np.ndarray, range_max: float) -> None:
         """Replace the whole cloud by ``max_particles`` scan-consistent random poses from free
