@@ -13,8 +13,8 @@ model rather than of a rule.
 
 Per axis the coupled state is (x_NIP, v_NIP, x_HIP1, v_HIP1, x_HIP2, v_HIP2): 12 numbers in 2-D,
 stored as a (6, 2) array whose columns are the (linear, angular) axes. Everything is linear except
-the force clamp and the end stops, so with intents held over a control tick ``advance`` uses the
-exact LTI transition and single-steps only the ticks where one of those acts.
+the force clamp and the end stops, so with intents held over a control tick ``advance`` steps the
+one-step matrices, with those two corrections, in compiled code (``_constrained_ticks``).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -274,20 +275,18 @@ class CoupledHaptics:
     ) -> CoupledState:
         """``n_steps`` ticks with the intents held; equal to as many ``step`` calls, returns the last.
 
-        Exact LTI transition over the 12-D state except at ticks where the clamp or an end stop acts
-        (single steps there); the last tick is always a single step, which yields the forces.
+        Each tick is the one-step map as matrices with the clamp and end stops
+        (``_constrained_steps``); the last tick's state also yields the forces.
         """
         n = check_steps(n_steps)
         self._set_grip(assistant_grip)
         u = self._inputs(intent1, intent2, hip2_vel)
-
-        rec = self._recurrence(feedback)
-        single = self._constrained_step(rec, u, feedback)
-        s = rec.run(self._s, u, n - 1, lambda starts, ends: self._nonlinear(starts, ends, feedback), single)
+        steps = self._constrained_steps(u, feedback)
+        s = steps(self._s, n - 1)
         # The last tick also reports its forces: the same linear maps, then the clamp (as _step).
         lim = self.params.force_limit
         f_h1n, f_h2n, f_on, f_d1, f_d2 = np.dot(self._force_matrix(feedback), s)
-        self._s, _ = single(s)
+        self._s = steps(s, 1)
         return CoupledState(
             nip=self._s[NIP].copy(), nip_vel=self._s[NIP_VEL].copy(),
             f_h1n=f_h1n, f_h2n=f_h2n, f_on=f_on, f_d1=clamp_force(f_d1, lim), f_d2=clamp_force(f_d2, lim),
@@ -295,57 +294,29 @@ class CoupledHaptics:
             hip2=self._s[HIP2].copy(), hip2_vel=self._s[HIP2_VEL].copy(),
         )
 
-    def _constrained_step(self, rec: AffineRecurrence, u: np.ndarray, feedback: Feedback):
-        """The one-step map with clamp and end stops, as matrices: equal to ``_step``, ~10× cheaper.
+    def _constrained_steps(self, u: np.ndarray, feedback: Feedback):
+        """``steps(s, k)``: k ticks of the one-step map with clamp and end stops, as matrices,
+        compiled (``_constrained_ticks``); equal to k ``_step`` calls to rounding.
 
         Everything in a tick is linear except two corrections, both exact:
           clamp:     the devices feel f' = clamp(f) instead of f, so (semi-implicit Euler)
                      v_HIP += (f' − f)/m_dev · Δt and x_HIP += (f' − f)/m_dev · Δt²;
           end stops: positions clipped to [−1, 1], outward velocity zeroed (``clip_to_workspace``).
-        A, B come from the recurrence and the rendered-force rows from ``_forces`` applied to the
-        identity, so no equation is written twice.
+        A, B come from the linear step applied to the identity (``AffineRecurrence``) and the
+        rendered-force rows from ``_forces`` applied to the identity, so no equation is written twice.
         """
+        rec = self._recurrence(feedback)
         a_render = self._step_matrix(rec, feedback)  # (8, 6): A's rows, then the rendered forces' (f_d1, f_d2)
-        bu = rec.matrix[: rec.n_state, rec.n_state :] @ u  # B u, held over the control tick
-        (b0, b1), (b2, b3), (b4, b5), (b6, b7), (b8, b9), (b10, b11) = bu.tolist()
+        bu = np.ascontiguousarray(rec.matrix[: rec.n_state, rec.n_state :] @ u)  # B u, held over the control tick
         lim = self.params.force_limit
-        lim2 = math.inf if lim is None else lim * lim
+        limit = math.inf if lim is None else float(lim)
         dt, mass = self.params.dt, self.device.mass
-        dx, dv = dt * dt / mass, dt / mass  # state change per unit of force change on a device
         human = self.assistant is AssistSource.HUMAN
-        bound = WORKSPACE_BOUND
 
-        def clamped(sq: float, fx: float, fy: float, x0: float, x1: float, v0: float, v1: float):
-            """A device's (x, v) after its rendered force f (|f|² = sq) is clamped to lim."""
-            k = lim / math.sqrt(sq) - 1.0
-            return x0 + k * dx * fx, x1 + k * dx * fy, v0 + k * dv * fx, v1 + k * dv * fy
+        def steps(s: np.ndarray, k: int) -> np.ndarray:
+            return _constrained_ticks(a_render, bu, s, k, limit, human, dt * dt / mass, dt / mass, WORKSPACE_BOUND)
 
-        def single(s: np.ndarray) -> tuple[np.ndarray, bool]:
-            # One product, then Python floats written out element by element: on (6, 2) arrays
-            # numpy's per-call overhead, not arithmetic, is the cost, and this runs for every
-            # clamped millisecond. Rows: NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL (A s + B u).
-            z = a_render.dot(s).tolist()
-            (n0, n1), (m0, m1), (p0, p1), (q0, q1), (r0, r1), (w0, w1), (f1x, f1y), (f2x, f2y) = z
-            n0, n1, m0, m1, p0, p1, q0, q1 = n0 + b0, n1 + b1, m0 + b2, m1 + b3, p0 + b4, p1 + b5, q0 + b6, q1 + b7
-            r0, r1, w0, w1 = r0 + b8, r1 + b9, w0 + b10, w1 + b11
-            acted = False
-            sq = f1x * f1x + f1y * f1y
-            if sq > lim2:  # the user's device renders lim along f_d1 instead of f_d1
-                p0, p1, q0, q1 = clamped(sq, f1x, f1y, p0, p1, q0, q1)
-                acted = True
-            sq = f2x * f2x + f2y * f2y
-            if human and sq > lim2:  # the assistant's
-                r0, r1, w0, w1 = clamped(sq, f2x, f2y, r0, r1, w0, w1)
-                acted = True
-            state = [n0, n1, m0, m1, p0, p1, q0, q1, r0, r1, w0, w1]
-            if max(n0, n1, p0, p1, r0, r1) > bound or min(n0, n1, p0, p1, r0, r1) < -bound:
-                for i in (0, 1, 4, 5, 8, 9):  # clip_to_workspace: a position onto its stop, its velocity (i + 2) 0
-                    if abs(state[i]) > bound:
-                        state[i], state[i + 2] = math.copysign(bound, state[i]), 0.0
-                acted = True
-            return np.array(state).reshape(6, 2), acted
-
-        return single
+        return steps
 
     def _step_matrix(self, rec: AffineRecurrence, feedback: Feedback) -> np.ndarray:
         """(8, 6): A, then the rendered-force rows, so that one product gives both (cached per
@@ -369,15 +340,6 @@ class CoupledHaptics:
     def _render_rows(self, feedback: Feedback) -> np.ndarray:
         """(2, 6): rows giving the rendered forces f_d1, f_d2 (pre-clamp) as linear maps of the state."""
         return self._force_matrix(feedback)[3:]
-
-    def _nonlinear(self, starts: np.ndarray, ends: np.ndarray, feedback: Feedback) -> np.ndarray:
-        """(k,) steps in which the clamp or an end stop would act (both are no-ops otherwise)."""
-        hits = np.abs(ends[:, ::2]).max(axis=(1, 2)) > WORKSPACE_BOUND  # rows NIP, HIP1, HIP2
-        lim = self.params.force_limit
-        if lim is not None:
-            rendered = np.matmul(self._render_rows(feedback), starts)  # (k, device, axis)
-            hits |= np.einsum("kda,kda->kd", rendered, rendered).max(axis=1) > lim * lim
-        return hits
 
     def equilibrium(
         self,
@@ -442,3 +404,50 @@ class NegotiationTick:
         if n_steps == 1:
             return self.haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
         return self.haptics.advance(n_steps, intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
+
+
+_F2 = numba.float64[:, :]
+
+
+# Compiled when this module is imported (an explicit signature), never inside a running loop;
+# cached beside the source, so only the first import after a change pays the ~0.2 s.
+@numba.njit(_F2(_F2, _F2, _F2, numba.int64, numba.float64, numba.boolean, numba.float64, numba.float64, numba.float64),
+            cache=True, nogil=True)
+def _constrained_ticks(a_render: np.ndarray, bu: np.ndarray, s0: np.ndarray, k: int, limit: float, human: bool,
+                       dx: float, dv: float, bound: float) -> np.ndarray:
+    """k ticks of s ← A s + B u, each with the clamp and end stops (``CoupledHaptics._constrained_steps``).
+
+    Compiled: on a (6, 2) state numpy's per-call overhead, not arithmetic, is the cost, and the
+    simulator runs 1000 of these a simulated second. ``a_render`` (8, 6) is A's rows, then the
+    rendered forces' (f_d1, f_d2); ``dx``, ``dv`` are the state change per unit of force change
+    on a device (Δt²/m, Δt/m); rows NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL.
+    """
+    s = s0.copy()
+    z = np.empty((8, 2))
+    for _ in range(k):
+        for i in range(8):
+            for c in range(2):
+                acc = 0.0
+                for j in range(6):
+                    acc += a_render[i, j] * s[j, c]
+                z[i, c] = acc
+        for i in range(6):
+            for c in range(2):
+                s[i, c] = z[i, c] + bu[i, c]
+        for device, row in ((0, HIP1), (1, HIP2)):  # a device renders limit along f instead of f
+            if device == 1 and not human:
+                continue
+            fx, fy = z[6 + device, 0], z[6 + device, 1]
+            sq = fx * fx + fy * fy
+            if sq > limit * limit:
+                gain = limit / math.sqrt(sq) - 1.0
+                s[row, 0] += gain * dx * fx
+                s[row, 1] += gain * dx * fy
+                s[row + 1, 0] += gain * dv * fx
+                s[row + 1, 1] += gain * dv * fy
+        for row in (NIP, HIP1, HIP2):  # clip_to_workspace: a position onto its stop, its velocity 0
+            for c in range(2):
+                if abs(s[row, c]) > bound:
+                    s[row, c] = math.copysign(bound, s[row, c])
+                    s[row + 1, c] = 0.0
+    return s

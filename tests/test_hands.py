@@ -23,29 +23,6 @@ FIELDS = ("nip", "nip_vel", "hip1", "hip1_vel", "hip2", "hip2_vel", "f_h1n", "f_
 UNCLAMPED = NegotiationParams(force_limit=None)
 
 
-def _count_single_steps(sim: CoupledHaptics) -> list[int]:
-    """Count single (constrained) steps: the final ``_step`` of each advance plus the fast ones."""
-    calls = [0]
-    inner, inner_factory = sim._step, sim._constrained_step
-
-    def counted(*args, **kwargs):
-        calls[0] += 1
-        return inner(*args, **kwargs)
-
-    def counted_factory(*args, **kwargs):
-        single = inner_factory(*args, **kwargs)
-
-        def wrapped(s):
-            calls[0] += 1
-            return single(s)
-
-        return wrapped
-
-    sim._step = counted  # type: ignore[method-assign]
-    sim._constrained_step = counted_factory  # type: ignore[method-assign]
-    return calls
-
-
 def _assert_same(a: CoupledState, b: CoupledState, atol: float = 1e-12) -> None:
     for name in FIELDS:
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=atol, err_msg=name)
@@ -59,31 +36,27 @@ def _make(mode: AssistSource, params: NegotiationParams | None = None, **kw) -> 
 
 @pytest.mark.parametrize("mode", list(AssistSource))
 @pytest.mark.parametrize("feedback", [H, NH])
-def test_advance_is_exact_and_takes_the_lti_path(mode: AssistSource, feedback: Feedback) -> None:
+def test_advance_is_exact(mode: AssistSource, feedback: Feedback) -> None:
     kw = {"hip2_vel": (0.4, -0.2)} if mode is AssistSource.LEARNED else {}
     single, multi = _make(mode), _make(mode)
-    calls = _count_single_steps(multi)
     for tick in range(3):  # three 50 ms control ticks with new intents
         i1, i2 = (0.5 + 0.1 * tick, 0.2), (-0.2, 0.4 - 0.1 * tick)
         for _ in range(50):
             want = single.step(i1, i2, feedback, **kw)
         got = multi.advance(50, i1, i2, feedback, **kw)
         _assert_same(got, want)
-    assert calls[0] == 3  # only the last tick of each advance is a single step
 
 
-def test_advance_falls_back_when_the_clamp_acts() -> None:
+def test_advance_is_exact_where_the_clamp_acts() -> None:
     # stiff hands in full disagreement stretch the springs past 9 N: the clamp (nonlinear) acts
     hands = {"user": HandParams.dominant(), "assistant_hand": HandParams.dominant()}
     single, multi = _make(AssistSource.HUMAN, **hands), _make(AssistSource.HUMAN, **hands)
-    calls = _count_single_steps(multi)
     for _ in range(2000):
         want = single.step((1.0, 0.3), (-1.0, -0.3), H)
         assert np.hypot(*want.f_d1) <= 9.0 + 1e-12 and np.hypot(*want.f_d2) <= 9.0 + 1e-12
     assert np.hypot(*want.f_h1n) > 9.0  # the NIP-side force is not clamped
     got = multi.advance(2000, (1.0, 0.3), (-1.0, -0.3), H)
     _assert_same(got, want)
-    assert 1 < calls[0] < 2000  # LTI until the clamp engages, single steps from there
 
 
 def test_intents_beyond_the_workspace_meet_the_end_stop() -> None:

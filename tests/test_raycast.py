@@ -130,7 +130,7 @@ def test_grazing_ray_never_skips_a_diagonal_wall() -> None:
 
 
 def test_bitwise_equal_to_the_straightforward_loop() -> None:
-    """Lookup table, parking, compaction and the scalar tail change no bit of any range: rays
+    """The compiled marcher (lookup table, parking) changes no bit of any range: rays
     from inside and outside the map, on a cluttered map, a rotated one and an empty one."""
     rng = np.random.default_rng(3)
     cells = random_blocks(rng, (90, 130), 60, 4)

@@ -1,8 +1,7 @@
 """Ray casting on an occupancy grid: sphere tracing on the distance field, exact near walls.
 
-Rays are marched together (numpy, one pass for all of them; the last few, for which numpy's
-per-call cost outweighs their arithmetic, finish in plain Python with the same float operations,
-so the result does not depend on how a ray was marched). Each pass a ray takes the larger
+Rays are marched one after the other in compiled code (numba; measured in ``tandem bench``
+against the numpy marcher it replaced). Each step a ray takes the larger
 of two steps that cannot enter an obstacle: the one the Euclidean distance field proves safe, and
 the one to the next cell boundary (exact grid traversal, Amanatides & Woo), which is what moves it
 within a cell or two of an obstacle, where the safe step vanishes. The range
@@ -24,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from tandem.common.errors import InputError
@@ -80,7 +80,6 @@ def _slab(u0: np.ndarray, v0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: int
 _PAD = 3  # cells of border around the lookup table (a ray is never parked more than two cells off the map)
 _OFF_MAP = -np.inf  # the border's safe step: below every cell's, so one test (< −1) finds hits and exits
 _HIT = 0.0 - _SQRT2  # an obstacle cell's safe step (D = 0); every free cell's is D − √2 ≥ 1 − √2 > −1
-_SCALAR_TAIL = 24  # rays left in a pass below which a plain Python loop is cheaper than numpy's calls
 
 
 def _lookup(grid: OccupancyGrid) -> tuple[np.ndarray, int]:
@@ -110,101 +109,58 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     when no obstacle lies within ``max_range``, ``0`` when the origin is inside an obstacle.
     """
     u0, v0, du, dv, t_max = _prepare(grid, origins, angles, max_range)
-    n = u0.shape[0]
-    out = np.full(n, np.inf)
-    if n == 0:
+    out = np.full(u0.shape[0], np.inf)
+    if u0.shape[0] == 0:
         return out
     h, w = grid.cells.shape
     table, stride = _lookup(grid)
-    to_flat = np.array([1.0, stride])  # (col, row) → index in the table
-
     t_in, t_out = _slab(u0, v0, du, dv, w, h)  # a start inside the map has t_in ≤ 0
     t_max = t_max * (1.0 + 1e-12) + _EPS  # a wall exactly at max_range still counts
-    # The others miss the map, or it lies behind them or beyond max_range.
-    idx = np.flatnonzero((t_in <= t_out) & (t_out >= 0.0) & (t_in <= t_max))
-    if idx.size == 0:
-        return out
-    # Per ray, rows of one array (dropping finished rays is one copy): origin and direction
-    # (u, v); the nudge onto the entered side of a boundary; which boundary is next (col + 1 or
-    # col, per axis); t per cell of travel along each axis, signed as the axis' direction (so
-    # that (boundary − position) · it is the distance with no abs); where a finished ray is
-    # parked (past max_range or just off the map, where the table's border keeps it finished);
-    # its index.
-    ahead_u, ahead_v = (du >= 0).astype(float), (dv >= 0).astype(float)
-    with np.errstate(divide="ignore"):
-        inv_du = np.where(du != 0, 1.0 / np.abs(du), np.inf) * (2.0 * ahead_u - 1.0)
-        inv_dv = np.where(dv != 0, 1.0 / np.abs(dv), np.inf) * (2.0 * ahead_v - 1.0)
-    rays = np.stack([u0, v0, du, dv, _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0), ahead_u, ahead_v,
-                     inv_du, inv_dv, np.minimum(t_out, t_max) + 1.0, np.arange(n, dtype=float)])
-    t = np.maximum(t_in, 0.0)  # rays from off the map start where they enter it
-    if idx.size < n:  # (from a chair on the map, every ray is on it)
-        rays, t = rays[:, idx], t[idx]
-    # Work arrays, written in place every pass (fresh arrays each pass cost more than the
-    # arithmetic: they are new memory for the cache); views of their first m rays once rays drop out.
-    m = t.size
-    uv_buf, cell_buf = np.empty((2, m)), np.empty((2, m))
-    flat_buf, index_buf, safe_buf, step_buf = np.empty(m), np.empty(m, np.intp), np.empty(m), np.empty(m)
-    done_buf, over_buf = np.empty(m, bool), np.empty(m, bool)
-    parked = 0
-    # Invariant: the ray is free up to t. Each pass looks at the cell the ray is in just past t
-    # (nudged along each axis's direction of travel, so a point on a boundary belongs to the
-    # cell being entered); if it is occupied the ray hit that cell's boundary at t. Every ray
-    # sees the float operations of the straightforward per-ray loop, in its order, so the
-    # ranges are bitwise that loop's (tests/test_raycast.py keeps it as the reference).
-    while True:
-        origin, direction, nudge, ahead, inv, park = rays[0:2], rays[2:4], rays[4:6], rays[6:8], rays[8:10], rays[10]
-        uv, cell, flat, index = uv_buf[:, :m], cell_buf[:, :m], flat_buf[:m], index_buf[:m]
-        safe, step, done, over = safe_buf[:m], step_buf[:m], done_buf[:m], over_buf[:m]
-        np.multiply(t, direction, out=uv)
-        uv += origin  # (u, v) at t
-        np.add(uv, nudge, out=cell)
-        np.floor(cell, out=cell)  # (col, row) just past t
-        np.dot(to_flat, cell, out=flat)
-        np.copyto(index, flat, casting="unsafe")  # exact: whole numbers
-        table.take(index, out=safe)
-        np.less(safe, -1.0, out=done)  # an obstacle or off the map …
-        done |= np.greater(t, t_max, out=over)  # … or past max_range
-        finished = int(np.count_nonzero(done))
-        drop = False
-        if finished > parked:  # some rays finished in this pass
-            hit = (safe == _HIT) & ~over  # (a parked ray is never a hit)
-            out[rays[11][hit].astype(np.intp)] = t[hit] * grid.resolution
-            left = m - finished
-            if left == 0:
-                return out
-            if left <= _SCALAR_TAIL:
-                for ray in np.flatnonzero(~done):
-                    out[int(rays[11, ray])] = _march_one(*rays[:11, ray].tolist(), float(t[ray]), t_max, table,
-                                                         stride) * grid.resolution
-                return out
-            np.copyto(t, park, where=done)  # parked: they stay finished and are never taken for hits again
-            parked = finished
-            drop = 4 * finished >= m  # drop finished rays once they are a quarter of them
-        # Advance by the larger safe step: to the nearer next column / row boundary (the current
-        # cell is free), or the distance field's bound; a parked ray stays where it is.
-        cell += ahead
-        cell -= uv
-        cell *= inv
-        np.minimum(cell[0], cell[1], out=step)
-        np.maximum(safe, step, out=step)
-        t += step
-        np.minimum(t, park, out=t)
-        if drop:
-            keep = ~done
-            rays, t, m, parked = rays.compress(keep, axis=1), t[keep], m - finished, 0
+    _march(u0, v0, du, dv, t_in, t_out, t_max, table, stride, grid.resolution, out)
+    return out
 
 
-def _march_one(u0: float, v0: float, du: float, dv: float, nudge_u: float, nudge_v: float, ahead_u: float,
-               ahead_v: float, inv_du: float, inv_dv: float, park: float, t: float, t_max: float,
-               table: np.ndarray, stride: int) -> float:
-    """One ray of ``march_rays``' loop in plain Python floats (the same operations): its t, inf if none."""
-    while True:
-        u, v = u0 + t * du, v0 + t * dv
-        col, row = math.floor(u + nudge_u), math.floor(v + nudge_v)
-        safe = table.item(row * stride + col)
-        if safe < -1.0 or t > t_max:
-            return t if safe == _HIT and t <= t_max else math.inf
-        t = min(t + max(safe, min((col + ahead_u - u) * inv_du, (row + ahead_v - v) * inv_dv)), park)
+_F1 = numba.float64[::1]  # a contiguous float vector
+_F1_READONLY = numba.types.Array(numba.float64, 1, "C", readonly=True)
+
+
+# Compiled when this module is imported (an explicit signature), never inside a running loop;
+# cached beside the source, so only the first import after a change pays the ~0.3 s.
+@numba.njit(numba.void(_F1, _F1, _F1, _F1, _F1, _F1, numba.float64, _F1_READONLY, numba.int64, numba.float64, _F1),
+            cache=True, error_model="numpy", nogil=True)
+def _march(u0: np.ndarray, v0: np.ndarray, du: np.ndarray, dv: np.ndarray, t_in: np.ndarray, t_out: np.ndarray,
+           t_max: float, table: np.ndarray, stride: int, resolution: float, out: np.ndarray) -> None:
+    """Every ray of ``march_rays``, one after the other, into ``out`` (m; left inf on a miss).
+
+    Compiled without fast-math, so every float operation is the one written here, in this order:
+    the ranges are bitwise those of the straightforward marcher tests/test_raycast.py keeps as the
+    reference. Invariant: the ray is free up to t. Each step looks at the cell just past t (nudged
+    along each axis's direction of travel, so a point on a boundary belongs to the cell being
+    entered): an obstacle (``_HIT``) means the ray hit that cell's boundary at t; the border (off
+    the map) or t past max_range, no return; otherwise it advances by the larger safe step, to the
+    nearer next column / row boundary or the distance field's bound.
+    """
+    for r in range(u0.shape[0]):
+        if not (t_in[r] <= t_out[r] and t_out[r] >= 0.0 and t_in[r] <= t_max):
+            continue  # misses the map, or the map lies behind the ray or beyond max_range
+        ahead_u = 1.0 if du[r] >= 0 else 0.0  # the next boundary: col + 1 or col
+        ahead_v = 1.0 if dv[r] >= 0 else 0.0
+        nudge_u, nudge_v = _EPS * (2.0 * ahead_u - 1.0), _EPS * (2.0 * ahead_v - 1.0)
+        # t per cell of travel along each axis, signed as the axis' direction (so that
+        # (boundary − position) · it is the distance with no abs)
+        inv_du = (1.0 / abs(du[r]) if du[r] != 0 else np.inf) * (2.0 * ahead_u - 1.0)
+        inv_dv = (1.0 / abs(dv[r]) if dv[r] != 0 else np.inf) * (2.0 * ahead_v - 1.0)
+        park = min(t_out[r], t_max) + 1.0  # past max_range or just off the map: finished
+        t = max(t_in[r], 0.0)  # rays from off the map start where they enter it
+        while True:
+            u, v = u0[r] + t * du[r], v0[r] + t * dv[r]
+            col, row = math.floor(u + nudge_u), math.floor(v + nudge_v)
+            safe = table[row * stride + col]
+            if safe < -1.0 or t > t_max:
+                if safe == _HIT and t <= t_max:
+                    out[r] = t * resolution
+                break
+            t = min(t + max(safe, min((col + ahead_u - u) * inv_du, (row + ahead_v - v) * inv_dv)), park)
 
 
 def march_rays_fixed_step(
