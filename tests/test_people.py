@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from tandem.chair_runtime.scan import LaserScan
+from tandem.chair_runtime.safety_layer import rectangle_distance
 from tandem.chair_runtime.sim.people import (
+    FOOTPRINT_LENGTH,
     FOOTPRINT_WIDTH,
     AssistantParams,
     DelayLine,
@@ -21,7 +23,6 @@ from tandem.chair_runtime.sim.people import (
     TrackLike,
     UserParams,
     arc_poses,
-    rectangle_distance,
     arc_threat,
 )
 from tandem.common.errors import InputError
@@ -326,8 +327,7 @@ def test_arc_and_rectangle_geometry_by_hand() -> None:
     quarter = arc_poses(1.0, np.pi / 2, np.array([1.0]))[0]  # quarter circle of radius 2/π
     np.testing.assert_allclose(quarter, [2 / np.pi, 2 / np.pi, np.pi / 2], atol=1e-12)
     np.testing.assert_allclose(arc_poses(0.5, 0.0, np.array([0.0, 2.0])), [[0, 0, 0], [1.0, 0, 0]], atol=1e-15)
-    half = np.array([0.55, 0.325])
-    got = rectangle_distance(np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 0.0], [0.5, 0.0]]), half)
+    got = rectangle_distance(np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 0.0], [0.5, 0.0]]), 0.55, 0.325)
     np.testing.assert_allclose(got, [0.45, math.hypot(0.45, 0.675), -0.325, -0.05])
 
 
@@ -358,6 +358,34 @@ def test_danger_grows_toward_a_conflict_at_the_horizon() -> None:
     scores = arc_threat(np.array([[1.3, 0.0], [2.0, 0.0]]), 0.5, 0.0, horizon=2.0, clearance=0.5)
     np.testing.assert_allclose(scores.urgency, [0.5, 0.0])  # 2 m ahead: 1 − 0.45/0.5 − 1 < 0
     np.testing.assert_allclose(scores.nearness, [1.0, 0.1])
+
+
+def arc_threat_reference(points: np.ndarray, v: float, w: float, *, horizon: float, clearance: float,
+                         footprint: tuple[float, float] = (FOOTPRINT_LENGTH, FOOTPRINT_WIDTH),
+                         time_step: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """``arc_threat`` as one vectorised expression over (poses × points), as it was first written:
+    the compiled scorer must give exactly (bitwise) its urgency and nearness."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    hx, hy = 0.5 * footprint[0], 0.5 * footprint[1]
+    times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
+    x, y, yaw = (c[:, None] for c in arc_poses(v, w, times).T)  # each (K, 1)
+    dx, dy = pts[:, 0] - x, pts[:, 1] - y  # (K, P)
+    c, s = np.cos(yaw), np.sin(yaw)
+    closeness = 1.0 - rectangle_distance(np.stack([c * dx + s * dy, c * dy - s * dx], axis=-1), hx, hy) / clearance
+    urgency = np.clip((closeness - (times / horizon)[:, None]).max(axis=0), 0.0, 1.0)
+    return urgency, np.clip(closeness.max(axis=0), 0.0, 1.0)
+
+
+def test_arc_threat_is_bitwise_the_vectorised_expression() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        points = rng.uniform(-4.0, 4.0, size=(int(rng.integers(0, 400)), 2))
+        v, w = float(rng.uniform(-1.0, 1.0)), float(rng.choice([0.0, rng.uniform(-1.0, 1.0)]))
+        horizon, clearance = float(rng.uniform(0.5, 3.0)), float(rng.uniform(0.2, 1.0))
+        got = arc_threat(points, v, w, horizon=horizon, clearance=clearance)
+        urgency, nearness = arc_threat_reference(points, v, w, horizon=horizon, clearance=clearance)
+        np.testing.assert_array_equal(got.urgency, urgency)
+        np.testing.assert_array_equal(got.nearness, nearness)
 
 
 def run_assistant(assistant: SimulatedAssistant, observation: Observation, seconds: float = 2.0) -> np.ndarray:

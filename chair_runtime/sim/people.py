@@ -30,6 +30,7 @@ from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
+import numba
 import numpy as np
 
 from tandem.chair_runtime.scan import LaserScan
@@ -491,25 +492,12 @@ def _sinc(x: np.ndarray) -> np.ndarray:
     return np.sin(y) / y
 
 
-def rectangle_distance(points: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
-    """Signed distance (…) from points (…, 2) to an origin-centred axis-aligned rectangle
-    (negative inside)."""
-    pts = np.asarray(points, dtype=float)
-    return _rectangle_distance(pts[..., 0], pts[..., 1], float(half_extents[0]), float(half_extents[1]))
-
-
-def _rectangle_distance(x: np.ndarray, y: np.ndarray, hx: float, hy: float) -> np.ndarray:
-    # Component-wise: reductions over a length-2 axis are several times slower in numpy.
-    qx, qy = np.abs(x) - hx, np.abs(y) - hy
-    return np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
-
-
 @functools.lru_cache(maxsize=64)
 def _arc_times(horizon: float, time_step: float) -> tuple[np.ndarray, np.ndarray]:
-    """The times t_k ∈ [0, T] of ``arc_threat``'s poses and t_k / T as a column: one assistant
-    asks for the same ones every tick (her horizon is hers), so they are made once."""
+    """The times t_k ∈ [0, T] of ``arc_threat``'s poses and t_k / T: one assistant asks for
+    the same ones every tick (her horizon is hers), so they are made once."""
     times = np.linspace(0.0, horizon, max(2, math.ceil(horizon / time_step) + 1))
-    elapsed = (times / horizon)[:, None]
+    elapsed = times / horizon
     times.setflags(write=False)
     elapsed.setflags(write=False)
     return times, elapsed
@@ -542,31 +530,64 @@ def arc_threat(
     now, or touched only at the horizon T, has urgency 0; in between urgency grows as the
     conflict gets nearer in time and space — continuous in the observation, as a person's is.
     """
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 2)
     hx, hy = 0.5 * float(footprint[0]), 0.5 * float(footprint[1])
-    reach = abs(v) * horizon + math.hypot(hx, hy) + clearance  # farther points cannot score
-    near = np.einsum("ij,ij->i", pts, pts) < reach * reach
     urgency, nearness = np.zeros(pts.shape[0]), np.zeros(pts.shape[0])
-    if not near.any():
+    if not pts.shape[0]:
         return ArcThreat(urgency, nearness)
-    times, elapsed = _arc_times(float(horizon), float(time_step))
-    x, y, yaw = (c[:, None] for c in _arc(v, w, times))  # each (K, 1)
-    dx, dy = pts[near, 0] - x, pts[near, 1] - y  # (K, P)
+    reach = abs(v) * horizon + math.hypot(hx, hy) + clearance  # farther points cannot score
     # A point farther than the footprint's circumradius plus c from every pose is farther than c
-    # from the footprint: its closeness is negative at every t_k and both its scores are 0. Only
-    # the others (a few dozen of the hundreds near) are scored; with a margin, so that rounding
-    # cannot turn a score of 0 into one just above it.
+    # from the footprint: its closeness is negative at every t_k and both its scores are 0. With
+    # a margin, so that rounding cannot turn a score of 0 into one just above it.
     bound = (math.hypot(hx, hy) + clearance) * (1.0 + 1e-6)
-    scored = ((dx * dx + dy * dy) < bound * bound).any(axis=0)
-    which = np.flatnonzero(near)[scored]
-    if not which.size:
-        return ArcThreat(urgency, nearness)
-    dx, dy = dx[:, scored], dy[:, scored]
-    c, s = np.cos(yaw), np.sin(yaw)
-    closeness = 1.0 - _rectangle_distance(c * dx + s * dy, c * dy - s * dx, hx, hy) / clearance
-    urgency[which] = np.clip((closeness - elapsed).max(axis=0), 0.0, 1.0)
-    nearness[which] = np.clip(closeness.max(axis=0), 0.0, 1.0)
+    times, elapsed = _arc_times(float(horizon), float(time_step))
+    x, y, yaw = _arc(v, w, times)
+    _arc_scores(pts, x, y, np.cos(yaw), np.sin(yaw), elapsed, hx, hy, float(clearance), reach * reach,
+                bound * bound, urgency, nearness)
     return ArcThreat(urgency, nearness)
+
+
+_F1 = numba.float64[::1]
+_F1_READONLY = numba.types.Array(numba.float64, 1, "C", readonly=True)
+
+
+# Compiled when this module is imported (an explicit signature), never inside a running loop.
+@numba.njit(numba.void(numba.float64[:, ::1], _F1, _F1, _F1, _F1, _F1_READONLY, numba.float64, numba.float64,
+                       numba.float64, numba.float64, numba.float64, _F1, _F1), cache=True, nogil=True)
+def _arc_scores(pts: np.ndarray, x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray, elapsed: np.ndarray,
+                hx: float, hy: float, clearance: float, reach2: float, bound2: float, urgency: np.ndarray,
+                nearness: np.ndarray) -> None:
+    """``arc_threat``'s scores into ``urgency`` and ``nearness``, point by point (compiled: the
+    assistant judges hundreds of points against a dozen poses twenty times a simulated second).
+
+    Arc pose k is (x_k, y_k) with heading cos/sin (c_k, s_k); a point's offset from it, turned
+    into the footprint's frame, gives the rectangle's signed distance d_ik. Points beyond
+    ``reach`` of the chair, or beyond ``bound`` of every pose, keep their zeros. The same float
+    operations as the vectorised expression tests/test_people.py keeps as the reference, bitwise.
+    """
+    for i in range(pts.shape[0]):
+        px, py = pts[i, 0], pts[i, 1]
+        if not px * px + py * py < reach2:
+            continue
+        scored = False
+        for k in range(x.shape[0]):
+            dx, dy = px - x[k], py - y[k]
+            if dx * dx + dy * dy < bound2:
+                scored = True
+                break
+        if not scored:
+            continue
+        best_urgency, best_nearness = -np.inf, -np.inf
+        for k in range(x.shape[0]):
+            dx, dy = px - x[k], py - y[k]
+            qx = abs(c[k] * dx + s[k] * dy) - hx
+            qy = abs(c[k] * dy - s[k] * dx) - hy
+            d = math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
+            closeness = 1.0 - d / clearance
+            best_urgency = max(best_urgency, closeness - elapsed[k])
+            best_nearness = max(best_nearness, closeness)
+        urgency[i] = min(max(best_urgency, 0.0), 1.0)
+        nearness[i] = min(max(best_nearness, 0.0), 1.0)
 
 
 class Assessment(NamedTuple):
