@@ -75,9 +75,10 @@ def run(*, quick: bool) -> list[BenchResult]:
             note="numpy 2-vectors with input checks; ours is the API, the peer a bare loop",
         )
     ]
-    for label, make in (
-        ("NIP only", lambda: HapticNegotiation(p)),
-        ("NIP + 2 devices", lambda: CoupledHaptics(p)),
+    for label, make, how in (
+        ("NIP only", lambda: HapticNegotiation(p),
+         "cached LTI transition, checked for clamp / end stops at every tick"),
+        ("NIP + 2 devices", lambda: CoupledHaptics(p), "every tick compiled, clamp and end stops included"),
     ):
         lti, single = make(), make()
         if isinstance(lti, HapticNegotiation):
@@ -93,7 +94,7 @@ def run(*, quick: bool) -> list[BenchResult]:
                 peer=time_per_call(slow, min_time_s=min_time) * 1e6,
                 unit="µs",
                 peer_name="50 single steps",
-                note="cached LTI transition, checked for clamp / end stops at every tick",
+                note=how,
             )
         )
     return results
