@@ -14,7 +14,7 @@ model rather than of a rule.
 Per axis the coupled state is (x_NIP, v_NIP, x_HIP1, v_HIP1, x_HIP2, v_HIP2): 12 numbers in 2-D,
 stored as a (6, 2) array whose columns are the (linear, angular) axes. Everything is linear except
 the force clamp and the end stops, so with intents held over a control tick ``advance`` steps the
-one-step matrices, with those two corrections, in compiled code (``_constrained_ticks``).
+one-step matrices, with those two corrections, in compiled code (``constrained_ticks``).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -46,6 +45,9 @@ from tandem.common.errors import InputError
 # rows of the per-axis state
 NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL = range(6)
 _POSITIONS = [NIP, HIP1, HIP2]
+# position rows for ``constrained_ticks``: the devices' in the order of their rendered-force rows, the end stops'
+_CLAMPED_HUMAN, _CLAMPED_USER = np.array([HIP1, HIP2]), np.array([HIP1])
+_STOPPED = np.array(_POSITIONS)
 GRIP_LEVELS = 20  # assistant grip is quantised to 1/20
 
 
@@ -296,7 +298,7 @@ class CoupledHaptics:
 
     def _constrained_steps(self, u: np.ndarray, feedback: Feedback):
         """``steps(s, k)``: k ticks of the one-step map with clamp and end stops, as matrices,
-        compiled (``_constrained_ticks``); equal to k ``_step`` calls to rounding.
+        compiled (``constrained_ticks``); equal to k ``_step`` calls to rounding.
 
         Everything in a tick is linear except two corrections, both exact:
           clamp:     the devices feel f' = clamp(f) instead of f, so (semi-implicit Euler)
@@ -311,10 +313,15 @@ class CoupledHaptics:
         lim = self.params.force_limit
         limit = math.inf if lim is None else float(lim)
         dt, mass = self.params.dt, self.device.mass
-        human = self.assistant is AssistSource.HUMAN
+        # the devices that render a force (the assistant's only when she holds it)
+        clamped = _CLAMPED_HUMAN if self.assistant is AssistSource.HUMAN else _CLAMPED_USER
+        # Imported here, not with this module: the 1 kHz haptic process steps one tick at a time
+        # (``step``) and so never loads numba.
+        from tandem.chair_runtime.constrained_ticks import constrained_ticks
 
         def steps(s: np.ndarray, k: int) -> np.ndarray:
-            return _constrained_ticks(a_render, bu, s, k, limit, human, dt * dt / mass, dt / mass, WORKSPACE_BOUND)
+            return constrained_ticks(a_render, bu, s, k, limit, clamped, _STOPPED, dt * dt / mass, dt / mass,
+                                     WORKSPACE_BOUND)
 
         return steps
 
@@ -405,49 +412,3 @@ class NegotiationTick:
             return self.haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
         return self.haptics.advance(n_steps, intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
 
-
-_F2 = numba.float64[:, :]
-
-
-# Compiled when this module is imported (an explicit signature), never inside a running loop;
-# cached beside the source, so only the first import after a change pays the ~0.2 s.
-@numba.njit(_F2(_F2, _F2, _F2, numba.int64, numba.float64, numba.boolean, numba.float64, numba.float64, numba.float64),
-            cache=True, nogil=True)
-def _constrained_ticks(a_render: np.ndarray, bu: np.ndarray, s0: np.ndarray, k: int, limit: float, human: bool,
-                       dx: float, dv: float, bound: float) -> np.ndarray:
-    """k ticks of s ← A s + B u, each with the clamp and end stops (``CoupledHaptics._constrained_steps``).
-
-    Compiled: on a (6, 2) state numpy's per-call overhead, not arithmetic, is the cost, and the
-    simulator runs 1000 of these a simulated second. ``a_render`` (8, 6) is A's rows, then the
-    rendered forces' (f_d1, f_d2); ``dx``, ``dv`` are the state change per unit of force change
-    on a device (Δt²/m, Δt/m); rows NIP, NIP_VEL, HIP1, HIP1_VEL, HIP2, HIP2_VEL.
-    """
-    s = s0.copy()
-    z = np.empty((8, 2))
-    for _ in range(k):
-        for i in range(8):
-            for c in range(2):
-                acc = 0.0
-                for j in range(6):
-                    acc += a_render[i, j] * s[j, c]
-                z[i, c] = acc
-        for i in range(6):
-            for c in range(2):
-                s[i, c] = z[i, c] + bu[i, c]
-        for device, row in ((0, HIP1), (1, HIP2)):  # a device renders limit along f instead of f
-            if device == 1 and not human:
-                continue
-            fx, fy = z[6 + device, 0], z[6 + device, 1]
-            sq = fx * fx + fy * fy
-            if sq > limit * limit:
-                gain = limit / math.sqrt(sq) - 1.0
-                s[row, 0] += gain * dx * fx
-                s[row, 1] += gain * dx * fy
-                s[row + 1, 0] += gain * dv * fx
-                s[row + 1, 1] += gain * dv * fy
-        for row in (NIP, HIP1, HIP2):  # clip_to_workspace: a position onto its stop, its velocity 0
-            for c in range(2):
-                if abs(s[row, c]) > bound:
-                    s[row, c] = math.copysign(bound, s[row, c])
-                    s[row + 1, c] = 0.0
-    return s

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from tandem.common.errors import InputError, read_text_file
@@ -62,6 +63,7 @@ class Track:
         self._mid = self._s[:-1] + 0.5 * self._seg_len  # s at each segment's middle, ascending
         self._seg_len2 = self._seg_len**2
         self._half_seg_max = float(0.5 * self._seg_len.max())
+        self._all_segments = np.arange(len(self.points))
 
     def __repr__(self) -> str:
         return f"Track({self.name!r}, {len(self.points)} points, {self.length:.2f} m)"
@@ -117,17 +119,14 @@ class Track:
         point near the figure-8's crossing stays on the branch it was on.
         """
         p = np.asarray(xy, dtype=float)
-        a, d, seg_len2 = self.points, self._seg, self._seg_len2
+        if p.shape != (2,):
+            raise ValueError(f"track {self.name!r}: project takes one (x, y), got shape {p.shape}")
         if hint_s is not None and 2.0 * window < self.length:
             sel = self._near(hint_s, window)
-            a, d, seg_len2 = a[sel], d[sel], seg_len2[sel]
         else:
-            sel = np.arange(len(a))
-        t = np.minimum(np.maximum(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0), 1.0)  # np.clip's ufuncs
-        dist2 = ((a + t[:, None] * d - p) ** 2).sum(axis=1)
-        k = int(dist2.argmin())
-        i = sel[k]
-        return float((self._s[i] + t[k] * self._seg_len[i]) % self.length)
+            sel = self._all_segments
+        i, t = _nearest_on_segments(float(p[0]), float(p[1]), self.points, self._seg, self._seg_len2, sel)
+        return float((self._s[i] + t * self._seg_len[i]) % self.length)
 
     def _near(self, hint_s: float, window: float) -> np.ndarray:
         """Indices (ascending) of the segments whose middle is within ``window`` (plus half the
@@ -354,3 +353,30 @@ class LapCounter:
         self._lap_start = t_cross
         self.progress = (s + half) % self.track.length - half  # the bit already driven past the gate
         return event
+
+
+_F1 = numba.float64[::1]
+_F2_READONLY = numba.types.Array(numba.float64, 2, "C", readonly=True)
+
+
+# Compiled when this module is imported (an explicit signature), never inside a running loop.
+@numba.njit(numba.types.Tuple((numba.int64, numba.float64))(
+    numba.float64, numba.float64, _F2_READONLY, numba.float64[:, ::1], _F1, numba.int64[::1]), cache=True, nogil=True)
+def _nearest_on_segments(px: float, py: float, points: np.ndarray, seg: np.ndarray, seg_len2: np.ndarray,
+                         which: np.ndarray) -> tuple[int, float]:
+    """(i, t): of the segments ``which`` (ascending), the one nearest to (px, py) (the first on a
+    tie) and where on it, t ∈ [0, 1] from points[i] along seg[i].
+
+    Compiled: people and the lap counter ask for one arc length each tick, and numpy's per-call
+    cost on a dozen segments was most of it. The same float operations as the vectorised
+    expression tests/test_tracks.py keeps as the reference, bitwise.
+    """
+    best_i, best_t, best_d2 = -1, 0.0, np.inf
+    for i in which:
+        ax, ay, dx, dy = points[i, 0], points[i, 1], seg[i, 0], seg[i, 1]
+        t = min(max(((px - ax) * dx + (py - ay) * dy) / seg_len2[i], 0.0), 1.0)
+        ex, ey = ax + t * dx - px, ay + t * dy - py
+        d2 = ex * ex + ey * ey
+        if d2 < best_d2:
+            best_i, best_t, best_d2 = i, t, d2
+    return best_i, best_t

@@ -198,3 +198,32 @@ def test_crossing_outside_the_gate_width_does_not_count() -> None:
     assert counter.update(20.0, (-0.2, 1.5)) is None  # … then cross the gate's line 1.5 m to the side
     assert counter.update(21.0, (0.3, 1.5)) is None
     assert counter.laps == []
+
+
+def project_reference(track: Track, xy: np.ndarray, hint_s: float | None = None, *, window: float = 1.5) -> float:
+    """``Track.project`` as one vectorised expression over the segments, as it was first written:
+    the compiled search must return exactly (bitwise) its arc length."""
+    p = np.asarray(xy, dtype=float)
+    a, d, seg_len2 = track.points, track._seg, track._seg_len2
+    if hint_s is not None and 2.0 * window < track.length:
+        sel = track._near(hint_s, window)
+        a, d, seg_len2 = a[sel], d[sel], seg_len2[sel]
+    else:
+        sel = np.arange(len(a))
+    t = np.minimum(np.maximum(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0), 1.0)
+    dist2 = ((a + t[:, None] * d - p) ** 2).sum(axis=1)
+    k = int(dist2.argmin())
+    return float((track._s[sel[k]] + t[k] * track._seg_len[sel[k]]) % track.length)
+
+
+def test_project_is_bitwise_the_vectorised_expression() -> None:
+    rng = np.random.default_rng(2)
+    tracks = [Track(figure8_vertices((0.0, 0.0), (4.0, 0.0), 1.6)), Track(rectangle_vertices((0.0, 0.0), (6.0, 3.0), 1.0)),
+              Track([[0.0, 0.0], [3.0, 0.0], [0.0, 2.0]], spacing=0.4)]
+    for track in tracks:
+        for _ in range(500):
+            xy = track.point_at(float(rng.uniform(0.0, track.length))) + rng.normal(0.0, 0.5, 2)
+            hint = None if rng.random() < 0.3 else float(rng.uniform(0.0, track.length))
+            assert track.project(xy, hint_s=hint) == project_reference(track, xy, hint_s=hint)
+        corner = track.points[3]  # equidistant from two segments: the first wins, as argmin's
+        assert track.project(corner) == project_reference(track, corner)
