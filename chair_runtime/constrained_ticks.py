@@ -9,17 +9,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-_F2 = numba.float64[:, :]
-_I1 = numba.int64[::1]
+from tandem.common.compiled import F64, I64, IVEC, MAT_ANY, compiled
 
 
-# Compiled when this module is imported (an explicit signature), never inside a running loop;
-# cached beside the source, so only the first import after a change pays the ~0.2 s.
-@numba.njit(_F2(_F2, _F2, _F2, numba.int64, numba.float64, _I1, _I1, numba.float64, numba.float64, numba.float64),
-            cache=True, nogil=True)
+@compiled(MAT_ANY(MAT_ANY, MAT_ANY, MAT_ANY, I64, F64, IVEC, IVEC, F64, F64, F64))
 def constrained_ticks(a_render: np.ndarray, bu: np.ndarray, s0: np.ndarray, k: int, limit: float,
                       clamped_rows: np.ndarray, stop_rows: np.ndarray, dx: float, dv: float,
                       bound: float) -> np.ndarray:

@@ -411,4 +411,3 @@ class NegotiationTick:
         if n_steps == 1:
             return self.haptics.step(intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
         return self.haptics.advance(n_steps, intent1, intent2, feedback, hip2_vel=hip2_vel, assistant_grip=grip)
-

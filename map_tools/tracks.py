@@ -15,9 +15,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
+from tandem.common.compiled import F64, I64, IVEC, MAT, MAT_READONLY, VEC, Tuple, compiled
 from tandem.common.errors import InputError, read_text_file
 
 DEFAULT_SPACING = 0.05
@@ -355,13 +355,7 @@ class LapCounter:
         return event
 
 
-_F1 = numba.float64[::1]
-_F2_READONLY = numba.types.Array(numba.float64, 2, "C", readonly=True)
-
-
-# Compiled when this module is imported (an explicit signature), never inside a running loop.
-@numba.njit(numba.types.Tuple((numba.int64, numba.float64))(
-    numba.float64, numba.float64, _F2_READONLY, numba.float64[:, ::1], _F1, numba.int64[::1]), cache=True, nogil=True)
+@compiled(Tuple((I64, F64))(F64, F64, MAT_READONLY, MAT, VEC, IVEC))
 def _nearest_on_segments(px: float, py: float, points: np.ndarray, seg: np.ndarray, seg_len2: np.ndarray,
                          which: np.ndarray) -> tuple[int, float]:
     """(i, t): of the segments ``which`` (ascending), the one nearest to (px, py) (the first on a

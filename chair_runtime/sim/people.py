@@ -30,10 +30,10 @@ from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-import numba
 import numpy as np
 
 from tandem.chair_runtime.scan import LaserScan
+from tandem.common.compiled import F64, MAT, VEC, VEC_READONLY, VOID, compiled
 from tandem.common.errors import InputError
 
 FOOTPRINT_LENGTH = 1.1  # m, ARTA, centred on base_link (mid-wheel drive)
@@ -547,13 +547,7 @@ def arc_threat(
     return ArcThreat(urgency, nearness)
 
 
-_F1 = numba.float64[::1]
-_F1_READONLY = numba.types.Array(numba.float64, 1, "C", readonly=True)
-
-
-# Compiled when this module is imported (an explicit signature), never inside a running loop.
-@numba.njit(numba.void(numba.float64[:, ::1], _F1, _F1, _F1, _F1, _F1_READONLY, numba.float64, numba.float64,
-                       numba.float64, numba.float64, numba.float64, _F1, _F1), cache=True, nogil=True)
+@compiled(VOID(MAT, VEC, VEC, VEC, VEC, VEC_READONLY, F64, F64, F64, F64, F64, VEC, VEC))
 def _arc_scores(pts: np.ndarray, x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray, elapsed: np.ndarray,
                 hx: float, hy: float, clearance: float, reach2: float, bound2: float, urgency: np.ndarray,
                 nearness: np.ndarray) -> None:

@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from tandem.common.compiled import F64, I64, VEC, VEC_READONLY, VOID, compiled
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
 
@@ -120,14 +120,7 @@ def march_rays(grid: OccupancyGrid, origins: np.ndarray, angles: np.ndarray, max
     return out
 
 
-_F1 = numba.float64[::1]  # a contiguous float vector
-_F1_READONLY = numba.types.Array(numba.float64, 1, "C", readonly=True)
-
-
-# Compiled when this module is imported (an explicit signature), never inside a running loop;
-# cached beside the source, so only the first import after a change pays the ~0.3 s.
-@numba.njit(numba.void(_F1, _F1, _F1, _F1, _F1, _F1, numba.float64, _F1_READONLY, numba.int64, numba.float64, _F1),
-            cache=True, error_model="numpy", nogil=True)
+@compiled(VOID(VEC, VEC, VEC, VEC, VEC, VEC, F64, VEC_READONLY, I64, F64, VEC), error_model="numpy")
 def _march(u0: np.ndarray, v0: np.ndarray, du: np.ndarray, dv: np.ndarray, t_in: np.ndarray, t_out: np.ndarray,
            t_max: float, table: np.ndarray, stride: int, resolution: float, out: np.ndarray) -> None:
     """Every ray of ``march_rays``, one after the other, into ``out`` (m; left inf on a miss).
