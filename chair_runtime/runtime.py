@@ -232,7 +232,7 @@ class ChairRuntime:
         rngs = session_rngs(cfg.seed, cfg.subject)
         camera: Camera | None = None
         if chair_io is None:  # the simulated lab and the people in it
-            lab = SimChairIO(setting, chair=cfg.chair, rngs=rngs, camera=config.camera)
+            lab = SimChairIO(setting, chair=cfg.chair, rngs=rngs, camera=config.camera, lasers=cfg.lasers)
             chair_io, camera = lab, (lab.camera_view() if config.camera else None)
             self.people = SimulatedPeople.draw(setting.track, subject=cfg.subject, assistant_id=cfg.assistant_id,
                                                chair=cfg.chair, rngs=rngs, with_user=config.user_input == "sim")

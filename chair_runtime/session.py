@@ -49,6 +49,7 @@ from tandem.chair_runtime.policy.features import FEATURE_SETS
 from tandem.chair_runtime.safety_layer import SafetyLayerParams
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, session_rngs
+from tandem.chair_runtime.sim.lasers import ARTA_RIG, ChairLaserRig
 from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.common.errors import InputError
 from tandem.common.version import __version__
@@ -77,6 +78,7 @@ class SessionConfig:
     kidnap_at_s: float | None = None  # teleport the chair (a kidnapped-robot test for AMCL)
     haptics_single_step: bool = False  # step the 1 kHz negotiation tick by tick (benchmark peer)
     chair: ChairParams = field(default_factory=ChairParams)
+    lasers: ChairLaserRig = ARTA_RIG  # the lasers on it (``sim.robots``: the chair's, or a TurtleBot3's)
     safety_layer: bool = False  # the laser safety layer between negotiation and chair (the paper: none)
     supervised: bool = False  # whenever in assist learned, the simulated assistant supervises and takes over
     overrides: Overrides = field(default_factory=Overrides)  # a sweep's people and NIP (chair_runtime.sim.overrides)
@@ -189,7 +191,7 @@ class SimulatedSession:
         self.config = config
         self.setting = setting if setting is not None else load_setting(config)
         rngs = session_rngs(config.seed, config.subject)
-        self.io = SimChairIO(self.setting, chair=config.chair, rngs=rngs, camera=config.camera)
+        self.io = SimChairIO(self.setting, chair=config.chair, rngs=rngs, camera=config.camera, lasers=config.lasers)
         self.people = SimulatedPeople.draw(
             self.setting.track, subject=config.subject, chair=config.chair, rngs=rngs,
             assistant_id=config.assistant_id if config.has_assistant else None, overrides=config.overrides)

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from tandem.common.errors import InputError
 from tandem.common.extras import require
 
@@ -21,6 +23,7 @@ Occupancy maps in ROS map_server format (a YAML file beside a PGM/PNG image).
   generate  procedural test worlds (rooms with solid or unknown exteriors, thin and thick walls,
           corridors, L and U halls, pillars, clutter, a symmetric room), each a map plus a closed
           drivable path CSV: what `tandem sweep` localises on
+  loop    a closed path around any map's free space, a given distance from every obstacle
 """
 
 EPILOG = """\
@@ -34,6 +37,7 @@ examples:
   tandem map generate l_hall --seed 3 --out worlds/       worlds/l_hall_3.yaml + .pgm + .csv
   tandem map generate all --count 30 --out worlds/        30 worlds cycling through every kind
   tandem sim --map worlds/l_hall_3.yaml --path worlds/l_hall_3.csv --laps 1 --localise
+  tandem map loop depot.yaml --out depot_loop.csv          a path of your own on any ROS map
 """
 
 
@@ -99,6 +103,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help="how many worlds (default: 1, or one of each kind with 'all')")
     generate.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (created if missing)")
     generate.set_defaults(func=run_generate)
+
+    from tandem.map_tools.generator import PATH_CLEARANCE_M
+
+    loop = sub.add_parser(
+        "loop",
+        help="a closed drivable path around a map's free space",
+        description="Write a closed path CSV (x,y) that goes once around the largest free region of any ROS map, "
+        f"every point of it CLEARANCE from any obstacle: by default {PATH_CLEARANCE_M} m, the chair's half "
+        "diagonal (0.64 m) and 0.3 m to spare. Its first point is the start, heading along the first segment.",
+        epilog="examples:\n  tandem map loop depot.yaml --out depot_loop.csv\n"
+        "  tandem map loop turtlebot3_map.yaml --clearance 0.35 --out tb3_loop.csv   for a TurtleBot3 (--robot turtlebot3)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    loop.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
+    loop.add_argument("--clearance", type=float, default=PATH_CLEARANCE_M, metavar="M",
+                      help=f"metres from every obstacle (default {PATH_CLEARANCE_M})")
+    loop.add_argument("--out", required=True, type=Path, metavar="P.csv", help="path CSV to write")
+    loop.add_argument("--force", action="store_true", help="replace an existing --out file")
+    loop.set_defaults(func=run_loop)
 
 
 def world_file_beside(map_yaml: Path) -> Path:
@@ -193,4 +216,27 @@ def run_generate(args: argparse.Namespace) -> int:
         world = generate_world(kind, seed)
         yaml_path, csv_path = write_world(world, args.out)
         print(f"{yaml_path} {csv_path}{'  (symmetric)' if world.symmetric else ''}")
+    return 0
+
+
+def run_loop(args: argparse.Namespace) -> int:
+    from tandem.map_tools.generator import drivable_loop, write_path
+    from tandem.map_tools.ros_map import load_map
+
+    if not args.clearance > 0:
+        raise InputError(f"--clearance: must be > 0, got {args.clearance}")
+    if args.out.exists() and not args.force:
+        raise InputError(f"{args.out} exists: pass --force to replace it")
+    grid = load_map(args.map)
+    try:
+        path = drivable_loop(grid, args.clearance)
+    except InputError as exc:
+        raise InputError(f"{args.map}: {exc}") from None
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        write_path(path, args.out)
+    except OSError as exc:
+        raise InputError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+    length = float(np.sum(np.hypot(*np.diff(np.vstack([path, path[:1]]), axis=0).T)))
+    print(f"wrote {args.out}: {len(path)} corners, {length:.1f} m, {args.clearance:g} m from every obstacle")
     return 0

@@ -24,6 +24,7 @@ examples:
   tandem sim --laps 1 --out s1.mcap --force        replace s1.mcap when this run is done
   tandem sim --assist none --subject 7 --seed 3 --json
   tandem sim --map maps/depot.yaml --path loop.csv --laps 1 --localise
+  tandem sim --map turtlebot3_map.yaml --path tb3_loop.csv --robot turtlebot3 --localise global
   tandem sim --assist learned --model subject7.npz --feedback none
   tandem sim --assist learned --model subject7.npz --safety-layer on   the learned policy, kept off the walls
   tandem sim --assist learned --model subject7.npz --supervised --out r1.mcap   she takes over where it errs
@@ -88,10 +89,14 @@ def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "of
     w.add_argument("--map", dest="map_yaml", metavar="M.yaml", help="any ROS map instead of a world")
     w.add_argument("--path", dest="path_csv", metavar="P.csv",
                    help="with --map: closed waypoint path, CSV header x,y (metres), first point = start")
+    w.add_argument("--robot", default="arta", metavar="NAME",
+                   help="what drives: arta (the chair, default) or turtlebot3 (a Burger with its LDS-01, for maps "
+                        "made for that robot, where the chair does not fit)")
 
 
 def session_config(args: argparse.Namespace):
     from tandem.chair_runtime.session import SessionConfig
+    from tandem.chair_runtime.sim.robots import robot
 
     if (args.map_yaml is None) != (args.path_csv is None):
         raise InputError("--map and --path go together: a ROS map needs a waypoint path to drive")
@@ -99,6 +104,7 @@ def session_config(args: argparse.Namespace):
         raise InputError("--assist learned needs --model MODEL.npz (train one with `tandem train`)")
     if args.laps < 1:
         raise InputError(f"--laps: must be at least 1, got {args.laps}")
+    vehicle = robot(args.robot)
     return SessionConfig(
         track=args.track if args.path_csv is None else "path",
         laps=args.laps,
@@ -118,6 +124,8 @@ def session_config(args: argparse.Namespace):
         kidnap_at_s=args.kidnap,
         safety_layer=args.safety_layer == "on",
         supervised=args.supervised,
+        chair=vehicle.body,
+        lasers=vehicle.lasers,
     )
 
 

@@ -16,8 +16,8 @@ from tandem.common.errors import InputError
 HELP = "localisation sweep: AMCL over generated worlds × seeds × known and global start, and ROS maps"
 
 DESCRIPTION = """\
-Drive one simulated lap (human-assisted, the simulated people as in `tandem sim`) on each of N
-generated worlds (`tandem map generate`: rooms with solid and unknown exteriors, thick and thin
+Drive one simulated lap (human-assisted unless --assist none, the simulated people as in
+`tandem sim`) on each of N generated worlds (`tandem map generate`: rooms with solid and unknown exteriors, thick and thin
 walls, a ring corridor, L and U halls, pillars, clutter, a symmetric room) and any ROS maps
 given with a path, for each seed and start, with the scan matcher and AMCL running, and judge
 each run against the simulator's truth:
@@ -36,6 +36,9 @@ examples:
   tandem sweep --worlds 30 --seeds 2 --out sweep/ --jobs 2            the full sweep (about 15 min)
   tandem sweep --worlds 9 --seeds 1 --start known --out quick/        one world of each kind
   tandem sweep --worlds 0 --map depot.yaml:depot_loop.csv --out s/     a ROS map with a path of your own
+  tandem map loop turtlebot3_map.yaml --clearance 0.35 --out tb3_loop.csv
+  tandem sweep --worlds 0 --robot turtlebot3 --assist none --map turtlebot3_map.yaml:tb3_loop.csv --out tb3/
+                                           a map made for a TurtleBot3, driven by one (the chair cannot fit)
   tandem sim --map sweep/worlds/l_hall_0.yaml --path sweep/worlds/l_hall_0.csv --localise global   replay one
 """
 
@@ -52,6 +55,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start", default="known,global", metavar="S[,S]", help="known, global or both (default both)")
     p.add_argument("--map", action="append", default=[], metavar="M.yaml:P.csv",
                    help="also a ROS map with a closed path CSV of your own (repeatable)")
+    p.add_argument("--robot", default="arta", metavar="NAME",
+                   help="what drives: arta (the chair, default) or turtlebot3 (a Burger with its LDS-01)")
+    p.add_argument("--assist", choices=("human", "none"), default="human",
+                   help="the simulated assistant helps (default) or the simulated user drives alone (her caution "
+                        "is a wheelchair's: with the small turtlebot3 between pillars she holds it back)")
     p.add_argument("--max-lap-time", type=float, default=150.0, metavar="S", help="give up a lap after S s (default 150)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where the worlds and the results go")
@@ -62,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 @dataclass(frozen=True)
 class Case:
-    """One run: a map and its path, a seed, a start, and whether the map is symmetric."""
+    """One run: a map and its path, a seed, a start, whether the map is symmetric, and what drives."""
 
     world: str
     map_yaml: str
@@ -70,6 +78,8 @@ class Case:
     seed: int
     start: str
     symmetric: bool = False
+    robot: str = "arta"
+    assist: str = "human"
 
 
 def verdict(case: Case, loc: dict) -> tuple[bool, str]:
@@ -99,9 +109,12 @@ def verdict(case: Case, loc: dict) -> tuple[bool, str]:
 
 def run_case(case: Case, max_lap_time_s: float) -> dict:
     from tandem.chair_runtime.session import SessionConfig, run_session
+    from tandem.chair_runtime.sim.robots import robot
 
-    config = SessionConfig(track="path", laps=1, assist="human", seed=case.seed, localise=case.start,
-                           map_yaml=case.map_yaml, path_csv=case.path_csv, max_lap_time_s=max_lap_time_s)
+    vehicle = robot(case.robot)
+    config = SessionConfig(track="path", laps=1, assist=case.assist, seed=case.seed, localise=case.start,
+                           map_yaml=case.map_yaml, path_csv=case.path_csv, max_lap_time_s=max_lap_time_s,
+                           chair=vehicle.body, lasers=vehicle.lasers)
     summary = run_session(config).summary()
     loc = summary["localisation"]
     ok, why = verdict(case, loc)
@@ -110,8 +123,10 @@ def run_case(case: Case, max_lap_time_s: float) -> dict:
 
 
 def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
+    from tandem.chair_runtime.sim.robots import robot
     from tandem.map_tools.generator import generate_world, world_set, write_world
 
+    robot(args.robot)  # a bad name fails before any world is written
     starts = [s.strip() for s in args.start.split(",") if s.strip()]
     if not starts or any(s not in STARTS for s in starts):
         raise InputError(f"--start: must be known, global or known,global, got {args.start!r}")
@@ -132,8 +147,8 @@ def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
         maps.append((Path(yaml_path).stem, yaml_path, csv_path, False))
     if not maps:
         raise InputError("nothing to sweep: give --worlds N or --map M.yaml:P.csv")
-    return [Case(name, y, c, seed, start, sym) for name, y, c, sym in maps for start in starts
-            for seed in range(args.seeds)]
+    return [Case(name, y, c, seed, start, sym, args.robot, args.assist) for name, y, c, sym in maps
+            for start in starts for seed in range(args.seeds)]
 
 
 def _markdown(rows: list[dict]) -> str:

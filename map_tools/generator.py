@@ -44,6 +44,7 @@ SYMMETRIC_KINDS = frozenset({"symmetric"})
 RESOLUTION_M = 0.05
 PATH_CLEARANCE_M = 0.95  # the path's distance from any obstacle: the chair's half diagonal (0.64 m) + 0.3 m
 MARGIN_M = 1.0  # exterior drawn around the free space
+SIMPLIFY_M = 0.1  # how far a path's straight segments may stray from the eroded boundary
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,7 +156,8 @@ def _interior(rng: np.random.Generator, kind: str, free: np.ndarray, n: int, siz
 def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) -> np.ndarray:
     """The outer boundary of the map's largest free region eroded by ``clearance_m``, as a
     simplified closed polygon (counter-clockwise, metres): a loop every point of which is that far
-    from any obstacle. Works on any map, generated or not."""
+    from any obstacle, less up to SIMPLIFY_M where the polygon cuts a bend of the boundary. Works
+    on any map, generated or not."""
     import cv2
 
     free = grid.free & (grid.distance_field >= clearance_m)
@@ -164,7 +166,7 @@ def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) ->
         raise InputError(f"no loop {clearance_m:.2f} m from every obstacle fits in this map (its free space is "
                          f"at most {float(grid.distance_field[grid.free].max(initial=0.0)):.2f} m from one)")
     contour = max(contours, key=cv2.contourArea)
-    poly = cv2.approxPolyDP(contour, epsilon=0.1 / RESOLUTION_M, closed=True)[:, 0, :].astype(float)  # (col, row)
+    poly = cv2.approxPolyDP(contour, epsilon=SIMPLIFY_M / grid.resolution, closed=True)[:, 0, :].astype(float)  # (col, row)
     if len(poly) < 3:
         raise InputError("the loop collapsed to fewer than 3 corners")
     xy = grid.cell_to_world(poly)
@@ -221,8 +223,13 @@ def write_world(world: GeneratedWorld, out_dir: str | Path) -> tuple[Path, Path]
     out.mkdir(parents=True, exist_ok=True)
     yaml_path, csv_path = out / f"{world.name}.yaml", out / f"{world.name}.csv"
     save_map(world.grid, yaml_path)
-    csv_path.write_text("x,y\n" + "".join(f"{x:.3f},{y:.3f}\n" for x, y in world.path))
+    write_path(world.path, csv_path)
     return yaml_path, csv_path
+
+
+def write_path(path: np.ndarray, csv_path: str | Path) -> None:
+    """A closed path as the CSV ``Track.from_csv`` reads: header ``x,y``, metres, mm precision."""
+    Path(csv_path).write_text("x,y\n" + "".join(f"{x:.3f},{y:.3f}\n" for x, y in path))
 
 
 def world_set(n: int, *, first_seed: int = 0) -> list[tuple[str, int]]:

@@ -3,6 +3,7 @@ the same world from the same seed, and symmetry only where it is meant."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +91,29 @@ def test_the_sweep_localises_on_generated_worlds_and_judges_each_run(tmp_path: P
     assert not verdict(symmetric, {"converged_after_s": None, "wrong_but_converged_s": 3.0})[0]  # confidently wrong
     assert main(["sweep", "--worlds", "0", "--out", str(tmp_path)]) == 2
     assert "nothing to sweep" in capsys.readouterr().err
+
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+TURTLEBOT3_MAP = REPO_ROOT.parent / "shared" / "data" / "ros_maps" / "turtlebot3_map.yaml"
+
+
+@pytest.mark.skipif(not TURTLEBOT3_MAP.is_file(), reason=f"shared ROS maps not found at {TURTLEBOT3_MAP.parent}")
+def test_a_map_made_for_a_turtlebot3_is_swept_with_one(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The chair cannot fit between the turtlebot3 map's pillars (its loop keeps 0.35 m); the
+    Burger with its LDS-01 does, and AMCL with the chair's parameters tracks it."""
+    from tandem.chair_runtime.sim.robots import robot
+
+    loop = REPO_ROOT / "tests" / "data" / "turtlebot3_loop.csv"
+    grid, track = load_map(TURTLEBOT3_MAP), Track.from_csv(loop)
+    assert footprint_clearance(grid, track.start_pose, ChairParams()) <= 0.0  # the chair does not fit
+    assert footprint_clearance(grid, track.start_pose, robot("turtlebot3").body) > 0.2
+    code = main(["sweep", "--worlds", "0", "--robot", "turtlebot3", "--assist", "none", "--start", "known",
+                 "--seeds", "1", "--max-lap-time", "40", "--map", f"{TURTLEBOT3_MAP}:{loop}",
+                 "--out", str(tmp_path), "--no-progress", "--json"])
+    row = json.loads(capsys.readouterr().out)["rows"][0]
+    assert code == 0 and row["ok"] and row["robot"] == "turtlebot3" and row["collisions"] == 0
+    loc = row["localisation"]
+    assert loc["position_rmse_m"] < 0.05 and loc["max_error_m"] < 0.5 and loc["time_lost_s"] == 0.0
+    assert main(["sweep", "--worlds", "1", "--robot", "segway", "--out", str(tmp_path / "x")]) == 2
+    assert "robot: must be one of arta, turtlebot3, got 'segway'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -9,6 +9,8 @@ import pytest
 
 from tandem.chair_runtime.sim.lasers import (
     ARTA_RIG,
+    LDS_01,
+    TURTLEBOT3_RIG,
     LMS200_1DEG,
     LMS200_HALF_DEG,
     URG_04LX,
@@ -36,6 +38,14 @@ def test_lms_beam_geometry_and_rig() -> None:
     assert LMS200_1DEG.range_max == 8.18
     assert ARTA_RIG.n_beams == 1727
     assert set(ARTA_RIG.poses_by_frame()) == {"laser_front_left", "laser_front_right", "laser_back"}
+    assert ARTA_RIG.scan_period == 0.1  # the URGs' 10 Hz, the slowest on the chair
+
+
+def test_the_turtlebot3_rig_is_one_lds01_all_round_at_5_hz() -> None:
+    assert LDS_01.n_beams == 360 and LDS_01.angle_increment == pytest.approx(math.radians(1.0))
+    assert (LDS_01.range_min, LDS_01.range_max) == (0.12, 3.5)
+    np.testing.assert_allclose(LDS_01.sigma(np.array([0.2, 1.0, 3.0])), [0.015, 0.05, 0.15])
+    assert TURTLEBOT3_RIG.n_beams == 360 and TURTLEBOT3_RIG.scan_period == pytest.approx(0.2)
 
 
 def test_noise_sigma_follows_datasheet() -> None:

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tandem.map_tools.generator import SIMPLIFY_M
 from tandem.map_tools.ros_map import load_map
 from tandem.map_tools.world import World, load_world
 
@@ -94,6 +95,9 @@ def test_map_render_finds_the_world_written_beside_the_lab(lab_dir: Path, tmp_pa
         (("info", "{tmp}/absent.yaml"), "absent.yaml"),
         (("render", "{lab}/lab.yaml", "--out", "{tmp}/x.png", "--world", "nowhere"), "nowhere"),
         (("lab", "--out", "{tmp}/o", "--resolution", "0"), "--resolution"),
+        (("loop", "{lab}/lab.yaml", "--clearance", "5", "--out", "{tmp}/p.csv"), "lab.yaml: no loop 5.00 m"),
+        (("loop", "{lab}/lab.yaml", "--clearance", "0", "--out", "{tmp}/p.csv"), "--clearance"),
+        (("loop", "{tmp}/broken.yaml", "--out", "{tmp}/p.csv"), "broken.yaml"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_it(lab_dir: Path, tmp_path: Path, args: tuple, needle: str) -> None:
@@ -105,6 +109,23 @@ def test_bad_input_exits_2_with_one_line_naming_it(lab_dir: Path, tmp_path: Path
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("tandem map: error:")
     assert needle in lines[0]
+
+
+def test_map_loop_writes_a_closed_path_that_far_from_every_obstacle(lab_dir: Path, tmp_path: Path) -> None:
+    from tandem.map_tools.tracks import Track
+
+    out = tmp_path / "loop.csv"
+    result = tandem("loop", lab_dir / "lab.yaml", "--clearance", "0.5", "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert f"wrote {out}" in result.stdout and "0.5 m from every obstacle" in result.stdout
+    grid, track = load_map(lab_dir / "lab.yaml"), Track.from_csv(out)
+    s = np.linspace(0.0, track.length, 400, endpoint=False)
+    cells = np.round(grid.world_to_cell(np.array([track.point_at(v) for v in s]))).astype(int)
+    # the straight segments cut the eroded boundary's bends by up to SIMPLIFY_M; cells round by one
+    assert grid.distance_field[cells[:, 1], cells[:, 0]].min() >= 0.5 - SIMPLIFY_M - grid.resolution
+    before = out.read_bytes()
+    again = tandem("loop", lab_dir / "lab.yaml", "--out", out)
+    assert again.returncode == 2 and "exists: pass --force" in again.stderr and out.read_bytes() == before
 
 
 def test_help_has_examples() -> None:

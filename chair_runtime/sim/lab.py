@@ -26,7 +26,7 @@ from tandem.chair_runtime.footprint import ChairParams
 from tandem.chair_runtime.localisation.combiner import LaserCombiner
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.chair import SimulatedChair
-from tandem.chair_runtime.sim.lasers import ARTA_RIG, scan_lasers
+from tandem.chair_runtime.sim.lasers import ARTA_RIG, ChairLaserRig, scan_lasers
 from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.chair_runtime.sim.people import AssistantParams, Observation, SimulatedAssistant, SimulatedUser, UserParams
 from tandem.map_tools.grid import OccupancyGrid
@@ -35,7 +35,6 @@ from tandem.map_tools.tracks import Track
 if TYPE_CHECKING:
     from tandem.chair_runtime.sim.camera import FrontCamera
 
-SCAN_DT = 0.1  # s: the combined scan at the URG's 10 Hz
 LASER_STAGGER_STEPS = 1  # physics steps between consecutive lasers' scans (unsynchronised lasers)
 CAMERA_DT = 1.0 / 15.0  # s: 15 fps
 
@@ -64,24 +63,25 @@ class Setting:
 class SimChairIO:
     """The simulated chair as the runtime drives a real one (the :class:`ChairIO` seam).
 
-    The world moves only in :meth:`advance`, under the last command sent; every ``SCAN_DT`` it
-    leaves a combined scan for :meth:`new_scan`. Ground truth (``chair.pose``, :meth:`teleport`,
+    The world moves only in :meth:`advance`, under the last command sent; every scan period of
+    its lasers (the ARTA's: 0.1 s, the URGs' 10 Hz) it leaves a combined scan for :meth:`new_scan`. Ground truth (``chair.pose``, :meth:`teleport`,
     the camera) is the simulator's own and is not part of the seam."""
 
     ground_truth = True  # ``reading().pose`` is the true pose in the map
 
     def __init__(self, setting: Setting, *, chair: ChairParams, rngs: Mapping[str, np.random.Generator],
-                 camera: bool = False) -> None:
+                 camera: bool = False, lasers: ChairLaserRig = ARTA_RIG) -> None:
         self.setting = setting
         self.grid, self.track = setting.grid, setting.track
         self.params = chair
         self.chair = SimulatedChair(self.grid, chair, pose=setting.track.start_pose, rng=rngs["chair"])
         self._laser_rng = rngs["lasers"]
-        self.lasers = list(ARTA_RIG.lasers)
+        self.lasers = list(lasers.lasers)
+        self._scan_dt = lasers.scan_period
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(
             maxlen=LASER_STAGGER_STEPS * len(self.lasers) + 1)
         self._next_scan = 0.0
-        self.combiner = LaserCombiner(ARTA_RIG.poses_by_frame(), range_noise=ARTA_RIG.range_noise)
+        self.combiner = LaserCombiner(lasers.poses_by_frame(), range_noise=lasers.range_noise)
         self.t = 0.0
         self._command = np.zeros(2)
         self.camera = None
@@ -146,7 +146,7 @@ class SimChairIO:
         return self.render_jpeg()
 
     def _sense(self) -> LaserScan | None:
-        """Every SCAN_DT: the three lasers' latest scans, combined, motion-compensated to now.
+        """Every scan period: the lasers' latest scans, combined, motion-compensated to now.
 
         The lasers are not synchronised: laser k scanned (n − 1 − k)·LASER_STAGGER ago, from
         where the chair was then. Each is cast from that past pose (one batched ray cast) and
@@ -157,7 +157,7 @@ class SimChairIO:
         self._history.append((self.t, self.chair.pose.copy(), self.chair.odometry_pose.copy()))
         if self.t + 1e-9 < self._next_scan:
             return None
-        self._next_scan += SCAN_DT
+        self._next_scan += self._scan_dt
         n = len(self.lasers)
         past = [self._history[max(0, len(self._history) - 1 - (n - 1 - k) * LASER_STAGGER_STEPS)] for k in range(n)]
         scans = scan_lasers(self.lasers, self.grid, [p[1] for p in past], [p[0] for p in past], self._laser_rng)

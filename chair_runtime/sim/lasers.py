@@ -1,4 +1,5 @@
-"""The ARTA chair's three simulated lasers: two Hokuyo URG-04LX-UG01 in front, a SICK LMS-200 behind.
+"""Simulated lasers: the ARTA chair's three (two Hokuyo URG-04LX-UG01 in front, a SICK LMS-200
+behind), and a TurtleBot3's LDS-01 for maps made for that robot (``sim.robots``).
 
 Beam i of a laser points at ``angle_min + i · (angle_max − angle_min) / (n − 1)`` in its own
 frame: n beams span [angle_min, angle_max] inclusive. (Spacing by (max − min) / n, as one
@@ -66,6 +67,8 @@ URG_04LX = LaserSpec("URG-04LX-UG01", -2.086, 2.092, 683, 0.02, 5.6, 10.0, 0.03,
 # mm mode; ~10 mm typical noise.
 LMS200_1DEG = LaserSpec("LMS-200", -math.pi / 2, math.pi / 2, 181, 0.01, 8.18, 75.0, 0.01)
 LMS200_HALF_DEG = LaserSpec("LMS-200", -math.pi / 2, math.pi / 2, 361, 0.01, 8.18, 37.5, 0.01)
+# ROBOTIS LDS-01 (TurtleBot3): 360° at 1°, 120–3500 mm, 5 Hz; ±15 mm to 0.5 m, ±5 % 0.5–3.5 m.
+LDS_01 = LaserSpec("LDS-01", 0.0, math.radians(359.0), 360, 0.12, 3.5, 5.0, 0.015, 0.05)
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,12 @@ class ChairLaserRig:
         return sum(laser.spec.n_beams for laser in self.lasers)
 
     @property
+    def scan_period(self) -> float:
+        """Seconds between combined scans: the slowest laser's period (a faster one's scans would
+        be superseded before the next combination anyway)."""
+        return 1.0 / min(laser.spec.rate_hz for laser in self.lasers)
+
+    @property
     def range_noise(self) -> tuple[float, float]:
         """(σ floor m, σ fraction of range) of the noisiest laser: what ``LaserCombiner`` takes."""
         return (max(laser.spec.noise_abs for laser in self.lasers), max(laser.spec.noise_rel for laser in self.lasers))
@@ -171,3 +180,6 @@ ARTA_RIG = ChairLaserRig(
         SimulatedLaser(LMS200_HALF_DEG, LaserMount("laser_back", (-0.50, 0.0, math.pi))),
     )
 )
+
+# TurtleBot3 Burger: the LDS-01 on top, 32 mm behind the wheel axle (base_scan in its URDF).
+TURTLEBOT3_RIG = ChairLaserRig((SimulatedLaser(LDS_01, LaserMount("base_scan", (-0.032, 0.0, 0.0))),))
