@@ -176,6 +176,10 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {args.jobs}")
     cases = _cases(args, args.out / "worlds")
+    try:  # before the runs, not after: a sweep of ROS maps only writes no worlds that would make it
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {args.out}: cannot create ({exc.strerror or exc})") from None
     rows: list[dict] = []
     bar = tqdm(total=len(cases), desc="runs", unit="run", disable=True if (args.no_progress or args.json) else None)
     if args.jobs == 1:

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from tandem.common.errors import InputError
 from tandem.console import __version__
 from tandem.console.cli import COMMAND_MODULES, build_parser
 
@@ -59,6 +60,21 @@ def test_the_safety_layer_is_on_for_a_chair_someone_sits_in_and_off_where_the_st
     assert session_config(parser.parse_args(["sim"])).safety_layer is False
     assert session_config(parser.parse_args(["sim", "--safety-layer", "on"])).safety_layer is True
     assert parser.parse_args(["experiment", "--out", "x"]).safety_layer == "off"
+
+
+def test_the_robot_chooses_the_body_and_the_lasers_together() -> None:
+    from tandem.chair_runtime.sim.lasers import ARTA_RIG, TURTLEBOT3_RIG
+    from tandem.console.chair_cmd import runtime_config
+    from tandem.console.sim_cmd import session_config
+
+    parser = build_parser()
+    chair = session_config(parser.parse_args(["sim"]))
+    assert chair.lasers is ARTA_RIG and chair.chair.length == 1.1
+    small = session_config(parser.parse_args(["sim", "--robot", "turtlebot3"]))
+    assert small.lasers is TURTLEBOT3_RIG and small.chair.length < 0.2
+    assert runtime_config(parser.parse_args(["demo", "--robot", "turtlebot3"])).session.lasers is TURTLEBOT3_RIG
+    with pytest.raises(InputError, match="robot: must be one of arta, turtlebot3, got 'segway'"):
+        session_config(parser.parse_args(["sim", "--robot", "segway"]))
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -109,8 +109,9 @@ def test_a_map_made_for_a_turtlebot3_is_swept_with_one(tmp_path: Path, capsys: p
     assert footprint_clearance(grid, track.start_pose, robot("turtlebot3").body) > 0.2
     code = main(["sweep", "--worlds", "0", "--robot", "turtlebot3", "--assist", "none", "--start", "known",
                  "--seeds", "1", "--max-lap-time", "40", "--map", f"{TURTLEBOT3_MAP}:{loop}",
-                 "--out", str(tmp_path), "--no-progress", "--json"])
+                 "--out", str(tmp_path / "new"), "--no-progress", "--json"])  # no worlds written: made all the same
     row = json.loads(capsys.readouterr().out)["rows"][0]
+    assert json.loads((tmp_path / "new" / "sweep.json").read_text())["rows"][0] == row
     assert code == 0 and row["ok"] and row["robot"] == "turtlebot3" and row["collisions"] == 0
     loc = row["localisation"]
     assert loc["position_rmse_m"] < 0.05 and loc["max_error_m"] < 0.5 and loc["time_lost_s"] == 0.0
