@@ -236,6 +236,14 @@ def test_health_is_lost_converged_or_uncertain_by_the_scan_and_the_clusters() ->
     from dataclasses import replace
     assert replace(good, cluster_weight=0.6).health is H.UNCERTAIN  # a second hypothesis alive
     assert replace(good, pose_free=False).health is H.LOST
+    # one cluster, but smeared: σ along its widest axis beyond 0.25 m is not one pose yet
+    assert good.spread_m == pytest.approx(0.1, rel=0.2)  # the initial σ √0.01
+    smeared = Amcl(grid, AmclParams(max_particles=500, min_particles=100), rng=np.random.default_rng(1))
+    smeared.set_initial_pose(truth, np.diag([0.4**2, 0.05**2, 0.001]))
+    wide = smeared.estimate()
+    assert wide.n_clusters == 1 and wide.spread_m == pytest.approx(0.4, rel=0.15)
+    assert replace(wide, explained=good.explained).health is H.UNCERTAIN
+    assert replace(good, spread_m=0.2).health is H.CONVERGED
 
 
 def test_endpoints_skip_invalid_beams_and_subsample_evenly() -> None:
@@ -422,6 +430,56 @@ def test_kidnapped_robot_recovers_only_with_random_injection() -> None:
     assert final_error[True] < 0.2 and final_error[False] > 0.5
 
 
+def test_selective_resampling_waits_for_uneven_weights_and_meanwhile_multiplies_the_evidence() -> None:
+    """resample_threshold 0.5: while the effective sample size 1 / Σ wᵢ² stays at least half the
+    particles nothing is resampled and the weights are the normalised product of the scans'
+    likelihoods; once it falls below, or once recovery wants random poses, the filter resamples
+    (KLD shrinks the cloud), as it does at every update with the threshold at 0 (nav2)."""
+    grid = room()
+    still = dict(alpha1=0.0, alpha2=0.0, alpha3=0.0, alpha4=0.0)
+    truth, cov = np.array([1.6, 2.3, 0.0]), np.diag([0.02**2, 0.02**2, 0.01**2])
+    odom = [np.zeros(3), np.array([0.3, 0.0, 0.0]), np.array([0.6, 0.0, 0.0])]
+    scans = [simulate(grid, truth + o) for o in odom]
+    counts = {}
+    for threshold in (0.0, 0.5):
+        amcl = Amcl(grid, AmclParams(**still, resample_threshold=threshold), rng=np.random.default_rng(4))
+        amcl.set_initial_pose(truth, cov)
+        expected = np.ones(amcl.particles.shape[0])
+        for o, scan in zip(odom, scans):
+            amcl.update(o, scan)
+            if threshold:  # the same particles, moved: each weight the product of its likelihoods
+                ends = amcl.field.endpoints(scan, max_beams=amcl.params.max_beams)
+                expected = expected * amcl.field.likelihood(amcl.particles, ends, RANGE_MAX)
+        counts[threshold] = amcl.particles.shape[0]
+        if threshold:
+            ess = 1.0 / np.sum(amcl.weights**2)
+            assert ess >= 0.5 * counts[threshold]
+            assert amcl.weights == pytest.approx(expected / expected.sum(), rel=1e-9)
+    assert counts[0.5] == AmclParams().max_particles > counts[0.0]  # nav2's way resampled (and KLD shrank it)
+
+    # A wide cloud: the scans weigh it unevenly, and once the weights are uneven enough it resamples.
+    amcl = Amcl(grid, AmclParams(**still, resample_threshold=0.5), rng=np.random.default_rng(5))
+    amcl.set_initial_pose(truth, np.diag([0.5**2, 0.5**2, 0.3**2]))
+    resampled = []
+    for o, scan in zip(odom, scans):
+        amcl.update(o, scan)
+        n = amcl.weights.size
+        resampled.append(bool(np.allclose(amcl.weights, 1.0 / n)))
+        if not resampled[-1]:  # kept: still at least half effective
+            assert 1.0 / np.sum(amcl.weights**2) >= 0.5 * n
+    assert any(resampled)
+
+    # Recovery wants random poses (w_fast far below w_slow): resampled however even the weights.
+    amcl = Amcl(grid, AmclParams(**still, resample_threshold=0.5, recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
+                rng=np.random.default_rng(6))
+    amcl.set_initial_pose(truth, cov)
+    amcl.update(odom[0], scans[0])
+    assert not amcl.injected.any()
+    amcl._w_slow *= 100.0
+    amcl.update(odom[1], scans[1])
+    assert amcl.injected.mean() > 0.5
+
+
 # -- gating and bad input -------------------------------------------------------------------------
 def test_update_gating_and_estimate_before_first_update() -> None:
     grid = room()
@@ -527,6 +585,20 @@ def test_a_live_far_cluster_is_a_rival_even_when_the_random_candidates_miss_it()
                 alive += 1  # the other twin holds a fifth of the cloud: it must be the rival
                 assert estimate.rival >= RIVAL_RATIO and estimate.health is LocalisationHealth.UNCERTAIN
         assert alive >= 2
+
+
+def test_a_cluster_without_weight_is_no_rival_candidate() -> None:
+    """Particles weighed 0 (in a wall) linger until a resample: their cluster has no mean."""
+    grid = room()
+    amcl = Amcl(grid, AmclParams(rival_check_every=1), rng=np.random.default_rng(3))
+    amcl.set_initial_pose(np.array([1.6, 2.3, 0.0]), np.diag([0.02**2, 0.02**2, 0.01**2]))
+    far = amcl.particles.copy()
+    far[:, 0] += 3.0
+    amcl._particles = np.vstack([amcl.particles, far])
+    amcl._weights = np.concatenate([np.full(far.shape[0], 1.0 / far.shape[0]), np.zeros(far.shape[0])])
+    with np.errstate(all="raise"):
+        means = amcl._cluster_means()
+    assert means.shape == (1, 3) and np.hypot(*(means[0, :2] - [1.6, 2.3])) < 0.05
 
 
 def test_rivals_are_not_searched_from_a_given_pose_and_the_search_leaves_the_filter_stream_alone() -> None:

@@ -9,7 +9,8 @@ One filter step, as nav2's ``laserReceived``:
 3. Sensor: weights ×= 1 + Σ pz³ on the likelihood field (``sensor_model``), then normalised; the
    short/long-run averages of the measurement likelihood w_fast / w_slow are tracked
    (Probabilistic Robotics p. 258).
-4. Resample every ``resample_interval`` sensor updates with KLD-adaptive size (Fox 2001): draw
+4. Resample every ``resample_interval`` sensor updates (with ``resample_threshold``: of those,
+   only the ones that need it, see below) with KLD-adaptive size (Fox 2001): draw
    until n > (k − 1)/(2ε) · (1 − 2/(9(k−1)) + √(2/(9(k−1)))·z)³ for the k occupied
    0.5 m × 0.5 m × 10° bins, clamped to [min, max] particles. Each draw is a random pose with
    probability max(0, 1 − w_fast/w_slow) (recovery), otherwise a copy of an old particle; copies
@@ -42,6 +43,15 @@ Deliberate differences from nav2, each for a stated reason:
 - w_avg is Σ wᵢ·pᵢ with normalised prior weights, the expected likelihood (nav2 divides again
   by the particle count, so its w_fast/w_slow ratio jumps whenever KLD changes the count);
 - copies use the low-variance sampler instead of amcl's multinomial one;
+- selective resampling (``resample_threshold`` > 0; off by default, as nav2 resamples at every
+  ``resample_interval``): resample only when the effective sample size 1 / Σ wᵢ² has fallen
+  below that share of the particles (Doucet et al. 2000; gmapping's ``resampleThreshold`` 0.5),
+  or when recovery asks for random poses (w_fast < w_slow: those are drawn at resampling). Each
+  resample is a random draw that can thin out a hypothesis by chance; while the scans cannot
+  tell two places apart, the weights of both are nearly equal and resampling them only adds
+  that noise. Skipping it, the weights keep multiplying the evidence instead, so a hypothesis
+  that a near-symmetric room's twin outnumbers is still there, with its weight, when the
+  distinguishing feature comes into view;
 - after an injection amcl zeroes both averages, so both restart from the next scan; in tracking
   (w_fast dithering about w_slow) that happens every few updates, and a kidnap right after such
   a restart sets both to the kidnapped level and is never noticed (measured: no recovery at
@@ -114,6 +124,7 @@ class AmclParams:
     recovery_alpha_slow: float = 0.0
     recovery_alpha_fast: float = 0.0
     resample_interval: int = 1
+    resample_threshold: float = 0.0  # not nav2's: resample only below this effective share (0: always; module doc)
     sigma_hit: float = 0.2
     update_min_a: float = 0.2
     update_min_d: float = 0.25
@@ -135,7 +146,7 @@ class AmclParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise InputError(f"amcl params: {name} must be ≥ 0, got {getattr(self, name)}")
-        for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
+        for name in ("recovery_alpha_slow", "recovery_alpha_fast", "resample_threshold"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
         if int(self.rival_check_every) != self.rival_check_every or self.rival_check_every < 0:
@@ -160,6 +171,9 @@ EXPLAINED_WITHIN_M = 0.1
 LOST_BELOW_EXPLAINED = 1.0 / 3.0
 #: a reported cluster holding less of the weight than this: competing hypotheses
 ONE_HYPOTHESIS_WEIGHT = 0.9
+#: a reported cluster whose positions spread wider than this σ (m, along its widest axis): no one pose
+#: yet — its 2σ would not lie within nav2's converged distance (CONVERGED_DIST) of the estimate
+ONE_POSE_SPREAD_M = 0.5 * CONVERGED_DIST
 #: a pose this far from the estimate that explains the scan at least RIVAL_RATIO as well is a rival
 RIVAL_APART_M, RIVAL_APART_RAD = 1.0, 0.5
 RIVAL_RATIO = 0.95
@@ -181,6 +195,7 @@ class AmclEstimate:
     explained: float = float("nan")  # share of the last scan's beams ending within 10 cm of the map from ``pose``
     pose_free: bool = True  # ``pose`` stands in a free cell
     rival: float = 0.0  # how well an unresolved pose far from ``pose`` explains the scan, as a share of ``pose``'s
+    spread_m: float = 0.0  # σ of the reported cluster's positions along its widest axis
 
     @property
     def health(self) -> LocalisationHealth:
@@ -198,7 +213,10 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
     - **uncertain**: the scan agrees, but the reported cluster holds under 90 % of the weight
       (another hypothesis is alive: a global start, a near-symmetric room, a recovery), or a pose
       at least 1 m or 0.5 rad away explains the scan at least 95 % as well (``rival``: a symmetric
-      room's twin; the cloud, once resampled onto one twin, cannot tell);
+      room's twin; the cloud, once resampled onto one twin, cannot tell), or the reported cluster
+      is itself spread wider than σ = 0.25 m (a global start's cloud still smeared along a ring
+      corridor forms one connected cluster: measured σ 2.5 m, its mean 0.6 m off, while tracking
+      σ is 0.06–0.08 m);
     - **converged**: otherwise.
 
     Not nav2's ``converged`` flag (all particles within 0.5 m of their mean): the few random
@@ -208,7 +226,8 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
         return LocalisationHealth.LOST
     if not estimate.pose_free or not estimate.explained >= LOST_BELOW_EXPLAINED:
         return LocalisationHealth.LOST
-    if estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT or estimate.rival >= RIVAL_RATIO:
+    if (estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT or estimate.rival >= RIVAL_RATIO
+            or estimate.spread_m > ONE_POSE_SPREAD_M):
         return LocalisationHealth.UNCERTAIN
     return LocalisationHealth.CONVERGED
 
@@ -467,7 +486,7 @@ class Amcl:
             return self.estimate()
         self._sensor_update(likelihood)
         self._sensor_updates += 1
-        if self._sensor_updates % p.resample_interval == 0:
+        if self._sensor_updates % p.resample_interval == 0 and self._resample_due():
             self._resample(endpoints, range_max)
         if p.rival_check_every and self._rivals_open and (
                 self._rival_searches < RIVAL_EAGER_SEARCHES or self._sensor_updates % p.rival_check_every == 0):
@@ -532,10 +551,12 @@ class Amcl:
         return float(rival_scores[k] / own)
 
     def _cluster_means(self) -> np.ndarray:
-        """(k, 3) the weighted mean pose of each of the cloud's clusters."""
+        """(k, 3) the weighted mean pose of each of the cloud's clusters that has any weight (one of
+        particles all weighted 0, in walls, lingers until the next resample)."""
         labels, n = cluster_labels(self._particles)
+        weight = np.bincount(labels, weights=self._weights, minlength=n)
         return np.array([weighted_mean_pose(self._particles[labels == c], self._weights[labels == c])
-                         for c in range(n)]).reshape(-1, 3)
+                         for c in np.flatnonzero(weight > 0.0)]).reshape(-1, 3)
 
     def _relocalise(self, endpoints: np.ndarray, range_max: float) -> None:
         """Replace the whole cloud by ``max_particles`` scan-consistent random poses from free
@@ -553,9 +574,22 @@ class Amcl:
         self._w_slow = w_avg if self._w_slow == 0.0 else self._w_slow + p.recovery_alpha_slow * (w_avg - self._w_slow)
         self._w_fast = w_avg if self._w_fast == 0.0 else self._w_fast + p.recovery_alpha_fast * (w_avg - self._w_fast)
 
+    def _recovery_share(self) -> float:
+        """max(0, 1 − w_fast / w_slow): the chance that a resample draw is a random pose."""
+        return max(0.0, 1.0 - self._w_fast / self._w_slow) if self._w_slow > 0 else 0.0
+
+    def _resample_due(self) -> bool:
+        """Whether to resample now: always (nav2), or with ``resample_threshold`` only once the
+        effective sample size 1 / Σ wᵢ² has fallen below that share of the particles, or when
+        recovery asks for random poses (module doc)."""
+        share = self.params.resample_threshold
+        if share == 0.0 or self._recovery_share() > 0.0:
+            return True
+        return 1.0 / float(np.sum(self._weights**2)) < share * self._weights.size
+
     def _resample(self, endpoints: np.ndarray, range_max: float) -> None:
         p, rng = self.params, self.rng
-        w_diff = max(0.0, 1.0 - self._w_fast / self._w_slow) if self._w_slow > 0 else 0.0
+        w_diff = self._recovery_share()
         n_max = p.max_particles
         # amcl's draw stream in random order: each draw a random pose with probability w_diff.
         stream = self._particles[low_variance_resample(self._weights, n_max, rng)][rng.permutation(n_max)]
@@ -592,6 +626,7 @@ class Amcl:
         in_best = labels == best
         pose = weighted_mean_pose(particles[in_best], weights[in_best])
         cov = weighted_covariance(particles, weights, weighted_mean_pose(particles, weights))
+        cluster_cov = weighted_covariance(particles[in_best], weights[in_best], pose)
         spread = np.abs(particles[:, :2] - particles[:, :2].mean(axis=0))
         return AmclEstimate(
             pose=pose,
@@ -600,4 +635,5 @@ class Amcl:
             n_clusters=n_clusters,
             cluster_weight=float(cluster_w[best] / weights.sum()),
             converged=bool((spread <= CONVERGED_DIST).all()),
+            spread_m=float(np.sqrt(max(0.0, np.linalg.eigvalsh(cluster_cov[:2, :2])[-1]))),
         )

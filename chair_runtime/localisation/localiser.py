@@ -62,7 +62,16 @@ def _runtime_amcl_params() -> AmclParams:
       the estimate that explains the scan as well, and say "uncertain" while there is one. In an
       exactly symmetric room the cloud, once resampled onto one twin, holds it confidently:
       measured in the sweep, one global start reported converged on the twin for 15 s. A search
-      of 5000 candidates costs about one 5000-particle update (3 ms) a second.
+      of 5000 candidates costs about one 5000-particle update (3 ms) a second;
+    - resample_threshold 0.5 (not in nav2, which resamples at every update; gmapping's value):
+      resample only once the effective sample size has fallen below half the particles, or when
+      recovery wants random poses. After a global start in a near-symmetric room the truth and
+      its twin explain the scans equally until the room's one distinguishing feature comes into
+      view, and resampling them at every update let chance thin out either. Measured in the
+      sweep's global starts over seeds 0–3 (docs/results.md): 110 → 112 of 116 within 15 s on
+      the worlds that are not symmetric, the ring corridor's misses 3 → 1, the warehouse's 3 → 2,
+      and 3.0 → 0.9 s said converged while off; the known starts unchanged (64 / 64, ≤ 4.4 cm).
+      The price: the turtlebot3 maps' global starts took 12.0 s on average instead of 10.2 s.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
@@ -71,6 +80,7 @@ def _runtime_amcl_params() -> AmclParams:
         random_pose_candidates=100,
         recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
         rival_check_every=10,
+        resample_threshold=0.5,
     )
 
 
