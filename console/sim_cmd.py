@@ -45,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+ROBOT_HELP = ("what drives: arta (the chair, default) or turtlebot3 (a TurtleBot3 Burger with its LDS-01, for "
+              "maps made for that robot, where the chair does not fit)")
 SAFETY_LAYER_HELP = ("the laser safety layer between the negotiation and the chair: it slows the command so the "
                      "chair can always stop before the nearest laser return on its arc, never speeds it up, "
                      "never steers (default {default}: {why})")
@@ -89,9 +91,7 @@ def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "of
     w.add_argument("--map", dest="map_yaml", metavar="M.yaml", help="any ROS map instead of a world")
     w.add_argument("--path", dest="path_csv", metavar="P.csv",
                    help="with --map: closed waypoint path, CSV header x,y (metres), first point = start")
-    w.add_argument("--robot", default="arta", metavar="NAME",
-                   help="what drives: arta (the chair, default) or turtlebot3 (a Burger with its LDS-01, for maps "
-                        "made for that robot, where the chair does not fit)")
+    w.add_argument("--robot", default="arta", metavar="NAME", help=ROBOT_HELP)
 
 
 def session_config(args: argparse.Namespace):

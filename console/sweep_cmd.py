@@ -12,15 +12,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from tandem.common.errors import InputError
+from tandem.console.sim_cmd import ROBOT_HELP
 
 HELP = "localisation sweep: AMCL over generated worlds × seeds × known and global start, and ROS maps"
 
 DESCRIPTION = """\
 Drive one simulated lap (human-assisted unless --assist none, the simulated people as in
-`tandem sim`) on each of N generated worlds (`tandem map generate`: rooms with solid and unknown exteriors, thick and thin
-walls, a ring corridor, L and U halls, pillars, clutter, a symmetric room) and any ROS maps
-given with a path, for each seed and start, with the scan matcher and AMCL running, and judge
-each run against the simulator's truth:
+`tandem sim`) on each of N generated worlds (`tandem map generate`: rooms with solid and
+unknown exteriors, thick and thin walls, a ring corridor, L and U halls, pillars, clutter, a
+symmetric room) and any ROS maps given with a path (`tandem map loop` writes one), for each
+seed and start, with the scan matcher and AMCL running, and judge each run against the
+simulator's truth:
 
   known start   position RMSE <= 5 cm, yaw RMSE <= 2 deg, and the error never above 0.5 m
   global start  converged to the truth (0.2 m, 10 deg) within 15 s and never above 0.5 m after;
@@ -33,7 +35,7 @@ table); the worlds are written to DIR/worlds/ so any run can be replayed with `t
 
 EPILOG = """\
 examples:
-  tandem sweep --worlds 30 --seeds 2 --out sweep/ --jobs 2            the full sweep (about 15 min)
+  tandem sweep --worlds 30 --seeds 2 --out sweep/ --jobs 2            the full sweep (about 7 min here)
   tandem sweep --worlds 9 --seeds 1 --start known --out quick/        one world of each kind
   tandem sweep --worlds 0 --map depot.yaml:depot_loop.csv --out s/     a ROS map with a path of your own
   tandem map loop turtlebot3_map.yaml --clearance 0.35 --out tb3_loop.csv
@@ -55,8 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start", default="known,global", metavar="S[,S]", help="known, global or both (default both)")
     p.add_argument("--map", action="append", default=[], metavar="M.yaml:P.csv",
                    help="also a ROS map with a closed path CSV of your own (repeatable)")
-    p.add_argument("--robot", default="arta", metavar="NAME",
-                   help="what drives: arta (the chair, default) or turtlebot3 (a Burger with its LDS-01)")
+    p.add_argument("--robot", default="arta", metavar="NAME", help=ROBOT_HELP)
     p.add_argument("--assist", choices=("human", "none"), default="human",
                    help="the simulated assistant helps (default) or the simulated user drives alone (her caution "
                         "is a wheelchair's: with the small turtlebot3 between pillars she holds it back)")

@@ -64,8 +64,9 @@ class SimChairIO:
     """The simulated chair as the runtime drives a real one (the :class:`ChairIO` seam).
 
     The world moves only in :meth:`advance`, under the last command sent; every scan period of
-    its lasers (the ARTA's: 0.1 s, the URGs' 10 Hz) it leaves a combined scan for :meth:`new_scan`. Ground truth (``chair.pose``, :meth:`teleport`,
-    the camera) is the simulator's own and is not part of the seam."""
+    its lasers (the ARTA's: 0.1 s, the URGs' 10 Hz) it leaves a combined scan for
+    :meth:`new_scan`. Ground truth (``chair.pose``, :meth:`teleport`, the camera) is the
+    simulator's own and is not part of the seam."""
 
     ground_truth = True  # ``reading().pose`` is the true pose in the map
 
