@@ -6,8 +6,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 from tandem.common.errors import InputError
 from tandem.common.extras import require
 
@@ -222,6 +220,7 @@ def run_generate(args: argparse.Namespace) -> int:
 def run_loop(args: argparse.Namespace) -> int:
     from tandem.map_tools.generator import drivable_loop, write_path
     from tandem.map_tools.ros_map import load_map
+    from tandem.map_tools.tracks import Track
 
     if not args.clearance > 0:
         raise InputError(f"--clearance: must be > 0, got {args.clearance}")
@@ -237,6 +236,6 @@ def run_loop(args: argparse.Namespace) -> int:
         write_path(path, args.out)
     except OSError as exc:
         raise InputError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
-    length = float(np.sum(np.hypot(*np.diff(np.vstack([path, path[:1]]), axis=0).T)))
+    length = Track.from_csv(args.out).length  # the path as written and as `tandem sim` will read it
     print(f"wrote {args.out}: {len(path)} corners, {length:.1f} m, {args.clearance:g} m from every obstacle")
     return 0
