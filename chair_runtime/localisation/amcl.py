@@ -550,11 +550,15 @@ class Amcl:
         self._rival_map = compose(rivals[k], invert(pose))
         return float(rival_scores[k] / own)
 
+    def _clusters(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) each particle's cluster label and (k,) each cluster's total weight."""
+        labels, n_clusters = cluster_labels(self._particles)
+        return labels, np.bincount(labels, weights=self._weights, minlength=n_clusters)
+
     def _cluster_means(self) -> np.ndarray:
         """(k, 3) the weighted mean pose of each of the cloud's clusters that has any weight (one of
         particles all weighted 0, in walls, lingers until the next resample)."""
-        labels, n = cluster_labels(self._particles)
-        weight = np.bincount(labels, weights=self._weights, minlength=n)
+        labels, weight = self._clusters()
         return np.array([weighted_mean_pose(self._particles[labels == c], self._weights[labels == c])
                          for c in np.flatnonzero(weight > 0.0)]).reshape(-1, 3)
 
@@ -620,8 +624,7 @@ class Amcl:
 
     def _compute_estimate(self) -> AmclEstimate:
         particles, weights = self._particles, self._weights
-        labels, n_clusters = cluster_labels(particles)
-        cluster_w = np.bincount(labels, weights=weights, minlength=n_clusters)
+        labels, cluster_w = self._clusters()
         best = int(np.argmax(cluster_w))
         in_best = labels == best
         pose = weighted_mean_pose(particles[in_best], weights[in_best])
@@ -632,7 +635,7 @@ class Amcl:
             pose=pose,
             covariance=cov,
             n_particles=int(particles.shape[0]),
-            n_clusters=n_clusters,
+            n_clusters=int(cluster_w.size),
             cluster_weight=float(cluster_w[best] / weights.sum()),
             converged=bool((spread <= CONVERGED_DIST).all()),
             spread_m=float(np.sqrt(max(0.0, np.linalg.eigvalsh(cluster_cov[:2, :2])[-1]))),
