@@ -104,7 +104,7 @@ def session_config(args: argparse.Namespace):
         raise InputError("--assist learned needs --model MODEL.npz (train one with `tandem train`)")
     if args.laps < 1:
         raise InputError(f"--laps: must be at least 1, got {args.laps}")
-    vehicle = robot(args.robot)
+    on_robot = robot(args.robot).session_fields()
     return SessionConfig(
         track=args.track if args.path_csv is None else "path",
         laps=args.laps,
@@ -124,8 +124,7 @@ def session_config(args: argparse.Namespace):
         kidnap_at_s=args.kidnap,
         safety_layer=args.safety_layer == "on",
         supervised=args.supervised,
-        chair=vehicle.body,
-        lasers=vehicle.lasers,
+        **on_robot,
     )
 
 

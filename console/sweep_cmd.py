@@ -112,10 +112,9 @@ def run_case(case: Case, max_lap_time_s: float) -> dict:
     from tandem.chair_runtime.session import SessionConfig, run_session
     from tandem.chair_runtime.sim.robots import robot
 
-    vehicle = robot(case.robot)
     config = SessionConfig(track="path", laps=1, assist=case.assist, seed=case.seed, localise=case.start,
                            map_yaml=case.map_yaml, path_csv=case.path_csv, max_lap_time_s=max_lap_time_s,
-                           chair=vehicle.body, lasers=vehicle.lasers)
+                           **robot(case.robot).session_fields())
     summary = run_session(config).summary()
     loc = summary["localisation"]
     ok, why = verdict(case, loc)

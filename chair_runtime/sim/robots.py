@@ -25,6 +25,10 @@ class Robot:
     lasers: ChairLaserRig
     about: str
 
+    def session_fields(self) -> dict[str, object]:
+        """The ``SessionConfig`` fields that put a session on this robot."""
+        return {"chair": self.body, "lasers": self.lasers}
+
 
 ROBOTS: dict[str, Robot] = {
     robot.name: robot
