@@ -22,7 +22,7 @@ from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
 from tandem.common.errors import InputError
-from tandem.console.benchmarks.localisation import per_particle_likelihood
+from tandem.console.benchmarks.localisation import per_particle_likelihoods
 from tandem.map_tools.grid import OccupancyGrid
 
 RES = 0.05
@@ -140,6 +140,10 @@ def test_likelihood_field_by_hand() -> None:
     turned = np.array([[0.05, 0.05, np.pi / 2]])
     d = np.hypot(0.1, 0.1) - 0.05
     assert field.likelihood(turned, np.array([[0.4, -0.6]]), 4.0) == pytest.approx([1 + pz(d) ** 3])
+    # likelihood_field_prob multiplies the beams' pz (as its log); a particle in the obstacle cell
+    # weighs 0 in both models: log 0.
+    log_product = field.log_product(np.vstack([particle, [[0.75, 0.55, 0.0]]]), beams, 4.0)
+    assert log_product[0] == pytest.approx(np.log(pz(0.05)) + 2 * np.log(pz(0.5))) and log_product[1] == -np.inf
 
 
 def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
@@ -159,8 +163,9 @@ def test_true_pose_scores_highest_and_matches_per_particle_reference() -> None:
     rng = np.random.default_rng(2)
     cloud = truth + rng.normal(0, [1.0, 1.0, 0.5], (300, 3))
     cloud[:5, :2] += 40.0  # wholly off the map
-    ref = per_particle_likelihood(grid, cloud, endpoints, RANGE_MAX, params)
-    assert field.likelihood(cloud, endpoints, RANGE_MAX) == pytest.approx(ref, rel=1e-12)
+    ref_score, ref_log_product = per_particle_likelihoods(grid, cloud, endpoints, RANGE_MAX, params)
+    assert field.likelihood(cloud, endpoints, RANGE_MAX) == pytest.approx(ref_score, rel=1e-12)
+    assert field.log_product(cloud, endpoints, RANGE_MAX) == pytest.approx(ref_log_product, rel=1e-12)
 
 
 def solid_room() -> OccupancyGrid:
@@ -457,6 +462,22 @@ def test_selective_resampling_waits_for_uneven_weights_and_meanwhile_multiplies_
             assert amcl.weights == pytest.approx(expected / expected.sum(), rel=1e-9)
     assert counts[0.5] == AmclParams().max_particles > counts[0.0]  # nav2's way resampled (and KLD shrank it)
 
+    # likelihood_field_prob: each weight the product over the scans of (Π pz)^power; the first
+    # update sets both recovery averages to that factor's mean under the (uniform) prior.
+    amcl = Amcl(grid, AmclParams(**still, resample_threshold=0.5, laser_model_type="likelihood_field_prob",
+                                 likelihood_power=0.3), rng=np.random.default_rng(4))
+    amcl.set_initial_pose(truth, cov)
+    log_expected = np.zeros(amcl.particles.shape[0])
+    for k, (o, scan) in enumerate(zip(odom, scans)):
+        ends = amcl.field.endpoints(scan, max_beams=amcl.params.max_beams)
+        amcl.update(o, scan)
+        log_factor = 0.3 * amcl.field.log_product(amcl.particles, ends, RANGE_MAX)
+        log_expected += log_factor
+        if k == 0:
+            assert amcl._w_slow == amcl._w_fast == pytest.approx(np.exp(log_factor).mean(), rel=1e-9)
+    expected = np.exp(log_expected - log_expected.max())
+    assert amcl.weights == pytest.approx(expected / expected.sum(), rel=1e-9)
+
     # A wide cloud: the scans weigh it unevenly, and once the weights are uneven enough it resamples.
     amcl = Amcl(grid, AmclParams(**still, resample_threshold=0.5), rng=np.random.default_rng(5))
     amcl.set_initial_pose(truth, np.diag([0.5**2, 0.5**2, 0.3**2]))
@@ -533,6 +554,10 @@ def test_bad_inputs_raise_input_error() -> None:
         AmclParams(min_particles=600, max_particles=500)
     with pytest.raises(InputError, match="sigma_hit"):
         AmclParams(sigma_hit=0.0)
+    with pytest.raises(InputError, match="laser_model_type must be one of likelihood_field, likelihood_field_prob, got 'beam'"):
+        AmclParams(laser_model_type="beam")
+    with pytest.raises(InputError, match="likelihood_power"):
+        AmclParams(likelihood_power=0.0)
 
 
 # -- rivals: a symmetric room's twin ---------------------------------------------------------------

@@ -6,9 +6,10 @@ One filter step, as nav2's ``laserReceived``:
    |dyaw| > ``update_min_a`` since the last filter step (the first scan after initialisation is
    always used).
 2. Motion: every particle takes a noisy copy of the odometry step (``motion_model``).
-3. Sensor: weights ×= 1 + Σ pz³ on the likelihood field (``sensor_model``), then normalised; the
-   short/long-run averages of the measurement likelihood w_fast / w_slow are tracked
-   (Probabilistic Robotics p. 258).
+3. Sensor: weights ×= the laser model's factor on the likelihood field (``sensor_model``), then
+   normalised: 1 + Σ pz³ (``likelihood_field``) or (Π pz)^``likelihood_power``
+   (``likelihood_field_prob``); the short/long-run averages of the measurement likelihood
+   w_fast / w_slow are tracked (Probabilistic Robotics p. 258).
 4. Resample every ``resample_interval`` sensor updates (with ``resample_threshold``: of those,
    only the ones that need it, see below) with KLD-adaptive size (Fox 2001): draw
    until n > (k − 1)/(2ε) · (1 − 2/(9(k−1)) + √(2/(9(k−1)))·z)³ for the k occupied
@@ -66,6 +67,15 @@ Deliberate differences from nav2, each for a stated reason:
 - a particle that is not in a free cell weighs 0 (``sensor_model``: no impossible poses); a
   cloud with no particle left in free space is certainly wrong and is replaced at once by
   ``max_particles`` scan-consistent random poses (nav2 would divide by a zero total);
+- ``likelihood_field_prob`` raises nav2's product of the beams' pz to ``likelihood_power`` ≤ 1
+  (nav2: 1), and the weights are updated in logs. The product takes the beams for independent
+  evidence, and they are not: neighbouring beams see the same surface and share the map's and
+  the merge's errors, so each scan is counted several times over and the cloud is overconfident.
+  Raising the likelihood to a power below 1 (tempering) is the usual remedy for evidence counted
+  more than once. amcl's sum 1 + Σ pz³ errs the other way: a feature that only 2 of 60 beams see
+  (a ring corridor's alcove, the end of an aisle) moves it by a few per cent per scan, so telling
+  two places apart by it takes many seconds of driving. The chair's choice is measured in
+  ``localiser``;
 - rivals (``rival_check_every`` > 0; off by default, as nav2 has none): after a global start, a
   relocalisation or a kidnap's recovery, search now and then for a pose far from the estimate
   that explains the scan about as well, and follow it once found (``Amcl._rival_share``). Once
@@ -98,6 +108,8 @@ _N_YAW_BINS = int(round(2.0 * np.pi / BIN_SIZE[2]))
 _NEIGHBOURS = np.array(list(itertools.product((-1, 0, 1), repeat=3)), dtype=np.int64)
 #: nav2's pf_update_converged: every particle within this (m) of the mean in x and y.
 CONVERGED_DIST = 0.5
+#: the laser models, by nav2's names (its third, ``beam``, casts rays and is not offered)
+LASER_MODELS = ("likelihood_field", "likelihood_field_prob")
 
 
 @dataclass(frozen=True)
@@ -115,6 +127,8 @@ class AmclParams:
     laser_likelihood_max_dist: float = 2.0
     laser_min_range: float = -1.0
     laser_max_range: float = -1.0
+    laser_model_type: str = "likelihood_field"  # or "likelihood_field_prob": the beams' product (module doc)
+    likelihood_power: float = 1.0  # not nav2's: likelihood_field_prob's product raised to this power (module doc)
     max_beams: int = 60
     min_particles: int = 500
     max_particles: int = 2000
@@ -134,9 +148,12 @@ class AmclParams:
     rival_candidates: int = 5000
 
     def __post_init__(self) -> None:
+        if self.laser_model_type not in LASER_MODELS:
+            raise InputError(f"amcl params: laser_model_type must be one of {', '.join(LASER_MODELS)}, "
+                             f"got {self.laser_model_type!r}")
         for f in fields(self):
             value = getattr(self, f.name)
-            if not np.isfinite(value):
+            if f.name != "laser_model_type" and not np.isfinite(value):
                 raise InputError(f"amcl params: {f.name} must be finite, got {value}")
         positive = ("laser_likelihood_max_dist", "pf_err", "sigma_hit")
         non_negative = ("alpha1", "alpha2", "alpha3", "alpha4", "update_min_a", "update_min_d", "z_hit", "z_rand")
@@ -146,6 +163,8 @@ class AmclParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise InputError(f"amcl params: {name} must be ≥ 0, got {getattr(self, name)}")
+        if not 0.0 < self.likelihood_power <= 1.0:
+            raise InputError(f"amcl params: likelihood_power must lie in (0, 1], got {self.likelihood_power}")
         for name in ("recovery_alpha_slow", "recovery_alpha_fast", "resample_threshold"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"amcl params: {name} must lie in [0, 1], got {getattr(self, name)}")
@@ -479,12 +498,13 @@ class Amcl:
             self._weights = np.full(p.max_particles, 1.0 / p.max_particles)
             self._spread_pending = False
             return self.estimate()
-        likelihood = self.field.likelihood(self._particles, endpoints, range_max)
-        if not likelihood.any():  # every particle stands where the chair cannot: all of them are wrong
+        with np.errstate(divide="ignore"):
+            log_w = np.log(self._weights) + self._log_likelihood(endpoints, range_max)
+        if not np.isfinite(log_w).any():  # every particle that weighs stands where the chair cannot
             self._relocalise(endpoints, range_max)
             self._odom_ref = odom  # placed at this scan: the next step moves them from here
             return self.estimate()
-        self._sensor_update(likelihood)
+        self._sensor_update(log_w)
         self._sensor_updates += 1
         if self._sensor_updates % p.resample_interval == 0 and self._resample_due():
             self._resample(endpoints, range_max)
@@ -570,10 +590,22 @@ class Amcl:
         self._restart_pending = True
         self._open_rivals()
 
-    def _sensor_update(self, likelihood: np.ndarray) -> None:
-        weighted = self._weights * likelihood
-        w_avg = float(weighted.sum())  # expected likelihood under the prior (> 0: ``update`` saw to it)
-        self._weights = weighted / w_avg
+    def _log_likelihood(self, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """(n,) the log of each particle's factor under the laser model, −inf where it cannot stand."""
+        if self.params.laser_model_type == "likelihood_field_prob":
+            return self.params.likelihood_power * self.field.log_product(self._particles, endpoints, range_max)
+        with np.errstate(divide="ignore"):
+            return np.log(self.field.likelihood(self._particles, endpoints, range_max))
+
+    def _sensor_update(self, log_w: np.ndarray) -> None:
+        """New weights from log wᵢ + log pᵢ (normalised prior weights wᵢ, the laser model's pᵢ), in
+        logs: a product of 60 beams' pz spans fifty orders of magnitude. w_avg = Σ wᵢ·pᵢ is the
+        expected likelihood under the prior; ``update`` saw to a finite log wᵢ + log pᵢ."""
+        top = float(log_w.max())
+        weighted = np.exp(log_w - top)
+        total = float(weighted.sum())
+        self._weights = weighted / total
+        w_avg = max(total * np.exp(top), np.finfo(float).tiny)  # 0 would read as "no average yet"
         p = self.params
         self._w_slow = w_avg if self._w_slow == 0.0 else self._w_slow + p.recovery_alpha_slow * (w_avg - self._w_slow)
         self._w_fast = w_avg if self._w_fast == 0.0 else self._w_fast + p.recovery_alpha_fast * (w_avg - self._w_fast)

@@ -6,7 +6,9 @@ For a beam end point at distance d from the nearest obstacle (d capped at
     pz = z_hit · exp(−d² / 2σ_hit²) + z_rand / range_max
 
 and a particle's weight is multiplied by 1 + Σ_beams pz³ (amcl's ad-hoc combination: robust to
-a few wrong beams, unlike the product). Beams at or beyond range max and NaN are skipped.
+a few wrong beams, unlike the product). nav2's ``likelihood_field_prob`` model multiplies the
+beams' pz instead (its optional beam skipping aside): ``log_product`` gives log Π pz, and
+``amcl`` says how the chair uses it. Beams at or beyond range max and NaN are skipped.
 
 **No impossible poses.** A particle whose position is not in a known-free cell (occupied,
 unknown, or off the map) gets the factor 0. The chair cannot stand inside a wall, and a pose
@@ -93,18 +95,22 @@ class LikelihoodField:
         allowed = np.zeros((grid.height + 2, grid.width + 2))  # off the map (the border): not allowed
         allowed[1:-1, 1:-1] = grid.free
         self._allowed = allowed.ravel()  # 1 where the chair can stand, 0 elsewhere
-        self._tables: dict[float, np.ndarray] = {}
+        self._tables: dict[str, np.ndarray] = {}
+        self._tables_range: float | None = None  # the range_max the tables are for
 
     def pz(self, d: np.ndarray, range_max: float) -> np.ndarray:
         """Per-beam probability for end points at obstacle distance ``d`` (m)."""
         d = np.minimum(d, self.max_dist)
         return self.z_hit * np.exp(-(d**2) / (2.0 * self.sigma_hit**2)) + self.z_rand / range_max
 
-    def _pz3_table(self, range_max: float) -> np.ndarray:
-        table = self._tables.get(range_max)
+    def _table(self, range_max: float, kind: str) -> np.ndarray:
+        """The per-cell ``pz3`` (pz³) or ``log_pz`` table, made at first use for this range_max."""
+        if self._tables_range != range_max:  # one range_max at a time is the normal case
+            self._tables, self._tables_range = {}, range_max
+        table = self._tables.get(kind)
         if table is None:
-            table = (self.pz(self.distance, range_max) ** 3).ravel()
-            self._tables = {range_max: table}  # one range_max at a time is the normal case
+            pz = self.pz(self.distance, range_max)
+            table = self._tables[kind] = (pz**3 if kind == "pz3" else np.log(pz)).ravel()
         return table
 
     def endpoints(
@@ -149,7 +155,18 @@ class LikelihoodField:
 
     def _likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
         ends, at = self._cells(particles, endpoints)
-        return (1.0 + self._pz3_table(float(range_max))[ends].sum(axis=1)) * self._allowed[at]
+        return (1.0 + self._table(float(range_max), "pz3")[ends].sum(axis=1)) * self._allowed[at]
+
+    def log_product(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """(n,) log Π pz (nav2's ``likelihood_field_prob``; module doc) for (n, 3) map-frame particles
+        and (m, 2) base-frame end points, −inf for a particle not in a free cell; in blocks of BLOCK
+        particles, as ``likelihood``."""
+        out = np.empty(particles.shape[0])
+        for i in range(0, particles.shape[0], BLOCK):
+            ends, at = self._cells(particles[i : i + BLOCK], endpoints)
+            out[i : i + BLOCK] = np.where(self._allowed[at] > 0.0, self._table(range_max, "log_pz")[ends].sum(axis=1),
+                                          -np.inf)
+        return out
 
     def end_point_distances(self, pose: np.ndarray, endpoints: np.ndarray) -> np.ndarray:
         """(m,) metres from each base-frame end point, seen from the map-frame ``pose``, to the

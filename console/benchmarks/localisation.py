@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from tandem.chair_runtime.localisation.amcl import AmclParams
+from tandem.chair_runtime.localisation.localiser import LocaliserParams
 from tandem.chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField, surface_distance
 from tandem.chair_runtime.scan import LaserScan
@@ -21,18 +22,18 @@ RANGE_MAX = 8.0
 SCAN_PERIOD_S = 0.1  # the lasers' 10 Hz
 
 
-def per_particle_likelihood(
+def per_particle_likelihoods(
     grid: OccupancyGrid, particles: np.ndarray, endpoints: np.ndarray, range_max: float, params: AmclParams
-) -> np.ndarray:
-    """The straightforward likelihood field: a Python loop over particles, numpy over beams; 0 for
-    a particle that does not stand in a free cell."""
-    out = np.empty(particles.shape[0])
+) -> tuple[np.ndarray, np.ndarray]:
+    """The straightforward likelihood field: a Python loop over particles, numpy over beams, giving
+    amcl's 1 + Σ pz³ and nav2's log Π pz (``likelihood_field_prob``); 0 and −inf for a particle
+    that does not stand in a free cell."""
+    score, log_product = np.zeros(particles.shape[0]), np.full(particles.shape[0], -np.inf)
     cells = grid.world_to_cell(particles[:, :2])
     inside = grid.in_bounds(cells)
     surface = surface_distance(grid)
     for i, (x, y, yaw) in enumerate(particles):
         if not (inside[i] and grid.free[cells[i, 1], cells[i, 0]]):
-            out[i] = 0.0
             continue
         c, s = np.cos(yaw), np.sin(yaw)
         ex, ey = endpoints[:, 0], endpoints[:, 1]
@@ -45,8 +46,8 @@ def per_particle_likelihood(
         to_face[on_map] = surface[cr[on_map, 1], cr[on_map, 0]] + np.where(in_front, -0.5, 0.5) * grid.resolution
         d = np.minimum(to_face, cap)
         pz = params.z_hit * np.exp(-(d**2) / (2 * params.sigma_hit**2)) + params.z_rand / range_max
-        out[i] = 1.0 + np.sum(pz**3)
-    return out
+        score[i], log_product[i] = 1.0 + np.sum(pz**3), np.sum(np.log(pz))
+    return score, log_product
 
 
 def _world() -> OccupancyGrid:
@@ -66,7 +67,7 @@ def _scan(grid: OccupancyGrid, pose: np.ndarray, rng: np.random.Generator) -> La
 def run(*, quick: bool) -> list[BenchResult]:
     rng = np.random.default_rng(0)
     grid = _world()
-    params = AmclParams()
+    params = LocaliserParams().amcl  # the chair's
     truth = np.array([7.0, 6.0, 0.4])
     scan = _scan(grid, truth, rng)
     field = LikelihoodField(
@@ -77,19 +78,26 @@ def run(*, quick: bool) -> list[BenchResult]:
         sigma_hit=params.sigma_hit,
     )
     endpoints = field.endpoints(scan, max_beams=params.max_beams)
+
+    def weigh(particles: np.ndarray) -> object:
+        """What the chair's laser model computes per update (``Amcl._log_likelihood``)."""
+        if params.laser_model_type == "likelihood_field":
+            return field.likelihood(particles, endpoints, RANGE_MAX)
+        return field.log_product(particles, endpoints, RANGE_MAX)
+
     min_time = 0.05 if quick else 0.2
     results = []
     for n in (500, 2000, 5000):
         particles = truth + rng.normal(0.0, [0.5, 0.5, 0.3], (n, 3))
-        ours = time_per_call(lambda: field.likelihood(particles, endpoints, RANGE_MAX), min_time_s=min_time)
+        ours = time_per_call(lambda: weigh(particles), min_time_s=min_time)
         n_naive = min(n, 100) if quick else n
         naive_set = particles[:n_naive]
         peer = time_per_call(
-            lambda: per_particle_likelihood(grid, naive_set, endpoints, RANGE_MAX, params),
+            lambda: per_particle_likelihoods(grid, naive_set, endpoints, RANGE_MAX, params),
             min_time_s=min_time,
             repeats=3,
         ) * (n / n_naive)
-        note = f"{endpoints.shape[0]} beams, 20 m map at 5 cm"
+        note = f"{params.laser_model_type}, {endpoints.shape[0]} beams, 20 m map at 5 cm"
         if n_naive < n:
             note += f"; peer timed on {n_naive} particles and scaled linearly to {n}"
         results.append(
