@@ -72,6 +72,15 @@ def _runtime_amcl_params() -> AmclParams:
       the worlds that are not symmetric, the ring corridor's misses 3 → 1, the warehouse's 3 → 2,
       and 3.0 → 0.9 s said converged while off; the known starts unchanged (64 / 64, ≤ 4.4 cm).
       The price: the turtlebot3 maps' global starts took 12.0 s on average instead of 10.2 s.
+    - laser_model_type likelihood_field_prob with likelihood_power 0.3 (nav2: likelihood_field,
+      amcl's 1 + Σ pz³; its product model has no power, i.e. 1): the beams' product, tempered
+      (see ``amcl``). The sum hardly moves for a feature that few beams see, and such a feature
+      is often all that tells two places apart: the end of a warehouse aisle, an alcove in a
+      ring corridor. Measured in the sweep's global starts over seeds 0–3 (docs/results.md):
+      112 → 114 of 116 within 15 s on the worlds that are not symmetric, the warehouse's four
+      13.8–24.8 s → 3.6–13.6 s, the median time to converge 2.6 → 1.0 s, 0.8 → 0 s said
+      converged while off. At power 1 (nav2's product) the cloud is overconfident: in seeds
+      2–3, three misses in 52 runs, one of them an estimate lost 95 s into tracking.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
@@ -81,6 +90,7 @@ def _runtime_amcl_params() -> AmclParams:
         recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
         rival_check_every=10,
         resample_threshold=0.5,
+        laser_model_type="likelihood_field_prob", likelihood_power=0.3,
     )
 
 
