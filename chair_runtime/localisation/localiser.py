@@ -80,7 +80,8 @@ def _runtime_amcl_params() -> AmclParams:
       112 → 114 of 116 within 15 s on the worlds that are not symmetric, the warehouse's four
       13.8–24.8 s → 3.6–13.6 s, the median time to converge 2.6 → 1.0 s, 0.8 → 0 s said
       converged while off. At power 1 (nav2's product) the cloud is overconfident: in seeds
-      2–3, three misses in 52 runs, one of them an estimate lost 95 s into tracking.
+      2–3, three misses in 52 runs, one of them an estimate lost 95 s into tracking. The price:
+      tracking in the lab 0.8–1.0 → 1.8–2.2 cm RMSE, still well inside 5 cm.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
