@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +31,8 @@ from tandem.chair_runtime.control import (
 )
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
 from tandem.chair_runtime.hands import NIP, NIP_VEL, CoupledHaptics, CoupledState, HandParams, NegotiationTick
+from tandem.chair_runtime.localisation.amcl import RIVAL_RATIO, apart_from, climb
+from tandem.chair_runtime.localisation.scan_matcher import compose, invert
 from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from tandem.chair_runtime.negotiation import velocity_command
 from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
@@ -209,6 +211,10 @@ class SimulatedSession:
                                             start_pose=self.setting.track.start_pose, rng=rngs["localisation"])
         # (t, position error m, yaw error rad, the localiser's own health then)
         self.localisation_errors: list[tuple[float, float, float, str]] = []
+        # after a global start: (t, true pose, end points, range_max) of each scan that weighed the
+        # particles, and twin ⊕ truth⁻¹ of each twin the filter found (``twin_resolved_after``)
+        self.weighed_scans: list[tuple[float, np.ndarray, np.ndarray, float]] = []
+        self.twin_maps: list[np.ndarray] = []
         self._kidnapped = False
         self._map_pose: np.ndarray | None = None  # the localiser's newest estimate (without one: the truth)
         self.scan = self.io.new_scan()  # the first scans at t = 0, so every observation has one
@@ -287,7 +293,27 @@ class SimulatedSession:
         err = np.hypot(*(pose[:2] - reading.pose[:2]))
         yaw_err = abs(math.remainder(float(pose[2] - reading.pose[2]), math.tau))
         self.localisation_errors.append((self.t, float(err), yaw_err, self.localiser.health.value))
+        if self.config.localise == "global":
+            self._watch_twin(reading.pose)
         return pose, self.localiser.display_particles()
+
+    def _watch_twin(self, truth: np.ndarray) -> None:
+        """Keep each scan that weighed the particles with the true pose, and each twin the filter's
+        rival search finds (up to MAX_TWINS, each far from the others), as the transform taking
+        the truth to it."""
+        amcl = self.localiser.amcl
+        weighed = amcl.last_weighed
+        if weighed is not None and (not self.weighed_scans or weighed[0] is not self.weighed_scans[-1][2]):
+            self.weighed_scans.append((self.t, truth.copy(), *weighed))
+        estimate, rival_map = amcl.estimate(), amcl.rival_map
+        if len(self.twin_maps) >= MAX_TWINS or estimate is None or rival_map is None or estimate.rival < RIVAL_RATIO:
+            return
+        rival = compose(rival_map, estimate.pose)  # rival_map takes the estimate to its rival
+        on_truth = np.hypot(*(estimate.pose[:2] - truth[:2])) <= np.hypot(*(rival[:2] - truth[:2]))
+        twin_map = rival_map if on_truth else invert(rival_map)
+        known = [compose(m, truth) for m in self.twin_maps]
+        if not known or apart_from(np.array(known), compose(twin_map, truth)).all():
+            self.twin_maps.append(twin_map)
 
     def _maybe_kidnap(self) -> None:
         """At ``kidnap_at_s`` move the chair to the track's far side without telling anyone."""
@@ -415,6 +441,12 @@ def run_session(
     extra = {}
     if session.localiser is not None:
         extra["localisation"] = localisation_summary(session.localisation_errors, kidnap_at_s=config.kidnap_at_s)
+        if config.localise == "global":  # twins_found, twins_resolved_after_s: see twin_resolved_after
+            resolved = [twin_resolved_after(session.weighed_scans, m, session.localiser.amcl.log_likelihood)
+                        for m in session.twin_maps]
+            extra["localisation"].update(
+                twins_found=len(resolved),
+                twins_resolved_after_s=None if None in resolved else round(max(resolved, default=0.0), 2))
     if config.has_assistant and config.assist is AssistSource.LEARNED:
         extra["supervision"] = {"takeovers": session.control.takeovers,
                                 "takeover_share": round(session.taken_over_ticks / max(session.ticks, 1), 4)}
@@ -423,6 +455,43 @@ def run_session(
         wall_time_s=time.perf_counter() - wall0, collisions=int(session.io.chair.collisions),
         completed=completed, extra=extra,
     )
+
+
+#: the odds for the truth over its twin at which the scans are taken to tell them apart
+TWIN_ODDS = 9.0
+#: twins kept per session (``SimulatedSession._watch_twin``)
+MAX_TWINS = 8
+
+
+def twin_resolved_after(
+    steps: list[tuple[float, np.ndarray, np.ndarray, float]], twin_map: np.ndarray,
+    log_likelihood: Callable[[np.ndarray, np.ndarray, float], np.ndarray],
+) -> float | None:
+    """The first time by which the scans favour the truth over its twin TWIN_ODDS : 1 under the
+    filter's own laser model, or None if they never do: the soonest a filter without sampling
+    noise could have told them apart, so a global start that took longer was up against the
+    world, not its particles.
+
+    ``steps``: (t, true pose, base-frame end points, range_max) of each scan that weighed the
+    particles; the twin of a pose p is ``twin_map`` ⊕ p; ``log_likelihood(poses, end points,
+    range_max)`` is the filter's (``Amcl.log_likelihood``). On each scan both poses are refined
+    by ``climb`` (the filter's best particle near either would stand there), the log-odds are
+    the running sum of their difference, and the twin found carries the transform on to the
+    next scan (a twin map found from one scan is a degree or so off, and re-using it unrefined
+    biased the odds towards the truth by about 0.01 a scan in a room symmetric under a half
+    turn: 9 : 1 after 30 s). A twin that stands where the chair cannot is resolved at once.
+    A global start's summary reports ``twins_found`` and ``twins_resolved_after_s``, the latest
+    of their times (None: some twin never was; 0 with none found)."""
+    log_odds, threshold = 0.0, math.log(TWIN_ODDS)
+    for t, truth, endpoints, range_max in steps:
+        poses = np.vstack([truth, compose(twin_map, truth)])
+        refined, scores = climb(poses, lambda q: log_likelihood(q, endpoints, range_max), step=(0.05, 0.05, 0.02))
+        if np.isfinite(scores[0]):
+            log_odds += scores[0] - scores[1]
+        if log_odds > threshold:
+            return float(t)
+        twin_map = compose(refined[1], invert(truth))
+    return None
 
 
 CONVERGED_M = 0.2  # a pose estimate within this of the truth (and CONVERGED_YAW_RAD) counts as converged

@@ -29,6 +29,12 @@ simulator's truth:
                 on a symmetric world, either that or never a confident wrong pose (it said
                 uncertain or lost instead)
 
+A global start that misses says when the scans themselves first favoured the truth 9:1 over
+every twin the filter's rival search found (twins_resolved_after_s: the running log-odds under
+the filter's own laser model, truth and twin each refined on every scan). Later than 15 s, the
+world was ambiguous that long along that path: no filter weighing the scans so could have
+known sooner.
+
 Writes DIR/sweep.json (every run's localisation summary and verdict) and DIR/sweep.md (the
 table); the worlds are written to DIR/worlds/ so any run can be replayed with `tandem sim`.
 """
@@ -102,10 +108,22 @@ def verdict(case: Case, loc: dict) -> tuple[bool, str]:
     if case.symmetric and loc.get("wrong_but_converged_s", math.inf) == 0.0:  # no pose can be told from its twin
         return True, "ambiguous, said so (never a confident wrong pose)"
     if conv is not None and conv <= GLOBAL_WITHIN_S:
-        return False, f"converged after {conv} s, then the error reached {worst:.2f} m (at {diverged} s)"
+        return False, (f"converged after {conv} s, then the error reached {worst:.2f} m (at {diverged} s)"
+                       + _twins_note(loc))
     wrong = loc.get("wrong_but_converged_s")
     return False, (f"converged after {conv} s" if conv is not None else "never converged") + (
-        f"; {wrong:.1f} s converged on a wrong pose" if wrong else "")
+        f"; {wrong:.1f} s converged on a wrong pose" if wrong else "") + _twins_note(loc)
+
+
+def _twins_note(loc: dict) -> str:
+    """When the scans themselves told the truth from the twins the filter found (session's
+    ``twin_resolved_after``): a miss against a world that stayed ambiguous that long."""
+    found = loc.get("twins_found") or 0
+    if not found:
+        return ""
+    resolved = loc.get("twins_resolved_after_s")
+    when = "never" if resolved is None else f"only at {resolved} s"
+    return f"; the scans told the truth 9:1 from the {found} twin(s) the filter found {when}"
 
 
 def run_case(case: Case, max_lap_time_s: float) -> dict:

@@ -118,3 +118,22 @@ def test_a_map_made_for_a_turtlebot3_is_swept_with_one(tmp_path: Path, capsys: p
     assert main(["sweep", "--worlds", "1", "--robot", "segway", "--out", str(tmp_path / "x")]) == 2
     assert "robot: must be one of arta, turtlebot3, got 'segway'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_a_global_start_reports_when_the_scans_told_the_truth_from_its_twins(tmp_path) -> None:
+    """In a room symmetric under a half turn the scans never favour the truth over its twin (the
+    filter finds it, and it stays unresolved); in a room that is not, they soon do."""
+    from tandem.chair_runtime.session import SessionConfig, run_session
+    from tandem.console.sweep_cmd import Case, verdict
+
+    found = {}
+    for kind in ("symmetric", "room"):
+        yaml_path, csv_path = write_world(generate_world(kind, 0), tmp_path)
+        config = SessionConfig(track="path", laps=1, assist="human", seed=0, localise="global",
+                               map_yaml=str(yaml_path), path_csv=str(csv_path), max_lap_time_s=25.0)
+        found[kind] = run_session(config).summary()["localisation"]
+    assert found["symmetric"]["twins_found"] >= 1 and found["symmetric"]["twins_resolved_after_s"] is None
+    assert found["room"]["twins_found"] >= 1 and found["room"]["twins_resolved_after_s"] < 10.0
+    note = verdict(Case("s", "m.yaml", "p.csv", 0, "global"), {"converged_after_s": None, **found["symmetric"]})[1]
+    assert note.endswith(f"from the {found['symmetric']['twins_found']} twin(s) the filter found never")

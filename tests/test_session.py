@@ -174,3 +174,22 @@ def test_a_path_off_its_map_is_refused_naming_the_csv(tmp_path) -> None:
     (tmp_path / "wall.csv").write_text("x,y\n0.0,0.0\n2,0.0\n2,2\n0.0,2\n")  # starts in the corner wall
     with pytest.raises(InputError, match=r"wall\.csv: the chair does not fit at the path's start"):
         run_session(SessionConfig(map_yaml=str(tmp_path / "lab.yaml"), path_csv=str(tmp_path / "wall.csv")))
+
+
+def test_twin_resolved_after_sums_the_filter_log_odds_of_truth_over_twin() -> None:
+    """The scans tell the truth from its twin (the truth's pose moved 10 m along x) once the
+    running sum of their log-likelihood difference passes log 9; never, if it does not; at once,
+    where the twin stands in a wall (−inf)."""
+    from tandem.chair_runtime.session import twin_resolved_after
+
+    def log_likelihood(poses: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        return np.where(poses[:, 0] > 5.0, -endpoints[0, 0], 0.0)  # the twin loses endpoints[0, 0] a scan
+
+    truth, twin = np.zeros(3), np.array([10.0, 0.0, 0.0])
+
+    def steps(evidence: list[float]) -> list:
+        return [(float(t), truth, np.array([[a, 0.0]]), 8.0) for t, a in enumerate(evidence)]
+
+    assert twin_resolved_after(steps([0.0, 0.5, 1.0, 1.0, 1.0]), twin, log_likelihood) == 3.0  # 2.5 > log 9 = 2.2
+    assert twin_resolved_after(steps([0.0, 0.5, 1.0, -1.0, 1.0]), twin, log_likelihood) is None  # 1.5 at most
+    assert twin_resolved_after(steps([0.0, np.inf, 0.0]), twin, log_likelihood) == 1.0

@@ -317,7 +317,7 @@ def weighted_covariance(poses: np.ndarray, weights: np.ndarray, mean: np.ndarray
     return (w[:, None] * r).T @ r
 
 
-def _apart(poses: np.ndarray, pose: np.ndarray) -> np.ndarray:
+def apart_from(poses: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Which of ``poses`` lie RIVAL_APART_M or RIVAL_APART_RAD from ``pose``."""
     d = np.hypot(poses[:, 0] - pose[0], poses[:, 1] - pose[1])
     turn = np.abs(wrap_angle(poses[:, 2] - pose[2]))
@@ -376,6 +376,7 @@ class Amcl:
         self._spread_pending = False  # global localisation: place the particles at the first scan
         self._restart_pending = False  # global localisation: restart w_slow / w_fast once converged
         self._estimate: AmclEstimate | None = None
+        self._last_weighed: tuple[np.ndarray, float] | None = None  # ``last_weighed``
         self._rival = 0.0  # the last rival search's finding (``AmclEstimate.rival``)
         self._rival_map: np.ndarray | None = None  # rival ⊕ estimate⁻¹ at the last search that found one
         self._rivals_open = False  # whether the scan alone must rule rivals out (not after a given pose)
@@ -404,6 +405,19 @@ class Amcl:
         view = self._injected.view()
         view.flags.writeable = False
         return view
+
+    @property
+    def last_weighed(self) -> tuple[np.ndarray, float] | None:
+        """The (m, 2) base-frame end points and the range_max of the last scan that weighed the
+        particles (a new tuple at each sensor update; None before one)."""
+        return self._last_weighed
+
+    @property
+    def rival_map(self) -> np.ndarray | None:
+        """rival ⊕ estimate⁻¹ from the last rival search: the map transform that takes the estimate
+        to the best pose far from it (``AmclEstimate.rival`` says how well that pose explains the
+        scan: about 1, and this is a symmetry's transform), or None."""
+        return None if self._rival_map is None else self._rival_map.copy()
 
     @property
     def initialised(self) -> bool:
@@ -499,13 +513,14 @@ class Amcl:
             self._spread_pending = False
             return self.estimate()
         with np.errstate(divide="ignore"):
-            log_w = np.log(self._weights) + self._log_likelihood(endpoints, range_max)
+            log_w = np.log(self._weights) + self.log_likelihood(self._particles, endpoints, range_max)
         if not np.isfinite(log_w).any():  # every particle that weighs stands where the chair cannot
             self._relocalise(endpoints, range_max)
             self._odom_ref = odom  # placed at this scan: the next step moves them from here
             return self.estimate()
         self._sensor_update(log_w)
         self._sensor_updates += 1
+        self._last_weighed = (endpoints, range_max)
         if self._sensor_updates % p.resample_interval == 0 and self._resample_due():
             self._resample(endpoints, range_max)
         if p.rival_check_every and self._rivals_open and (
@@ -550,7 +565,7 @@ class Amcl:
         if self._rival_map is not None:
             candidates = np.vstack([compose(self._rival_map, pose)[None], candidates])
         candidates = np.vstack([self._cluster_means(), candidates])
-        candidates = candidates[_apart(candidates, pose)]
+        candidates = candidates[apart_from(candidates, pose)]
         if candidates.shape[0] == 0:
             return 0.0
 
@@ -561,7 +576,7 @@ class Amcl:
         best = candidates[np.argsort(-s)[:keep]]
         refined, refined_score = climb(np.vstack([pose[None], best]), score)
         own, rivals, rival_scores = refined_score[0], refined[1:], refined_score[1:]
-        still_apart = _apart(rivals, pose)
+        still_apart = apart_from(rivals, pose)
         rivals, rival_scores = rivals[still_apart], rival_scores[still_apart]
         if own <= 0.0 or rivals.shape[0] == 0:
             self._rival_map = None
@@ -590,12 +605,13 @@ class Amcl:
         self._restart_pending = True
         self._open_rivals()
 
-    def _log_likelihood(self, endpoints: np.ndarray, range_max: float) -> np.ndarray:
-        """(n,) the log of each particle's factor under the laser model, −inf where it cannot stand."""
+    def log_likelihood(self, poses: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """(n,) the log of the laser model's factor for (n, 3) map-frame ``poses`` and (m, 2)
+        base-frame end points: how this filter weighs a particle there, −inf where it cannot stand."""
         if self.params.laser_model_type == "likelihood_field_prob":
-            return self.params.likelihood_power * self.field.log_product(self._particles, endpoints, range_max)
+            return self.params.likelihood_power * self.field.log_product(poses, endpoints, range_max)
         with np.errstate(divide="ignore"):
-            return np.log(self.field.likelihood(self._particles, endpoints, range_max))
+            return np.log(self.field.likelihood(poses, endpoints, range_max))
 
     def _sensor_update(self, log_w: np.ndarray) -> None:
         """New weights from log wᵢ + log pᵢ (normalised prior weights wᵢ, the laser model's pᵢ), in
