@@ -147,26 +147,29 @@ class LikelihoodField:
         Evaluated in blocks of BLOCK particles: the (block, m) temporaries then stay in cache
         (measured: 5000 particles 2× faster, 50 000 particles 2–3× faster than in one piece).
         """
-        if particles.shape[0] <= BLOCK:
-            return self._likelihood(particles, endpoints, range_max)
-        return np.concatenate(
-            [self._likelihood(particles[i : i + BLOCK], endpoints, range_max) for i in range(0, particles.shape[0], BLOCK)]
-        )
-
-    def _likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
-        ends, at = self._cells(particles, endpoints)
-        return (1.0 + self._table(float(range_max), "pz3")[ends].sum(axis=1)) * self._allowed[at]
+        return self._in_blocks(self._likelihood, particles, endpoints, float(range_max))
 
     def log_product(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
         """(n,) log Π pz (nav2's ``likelihood_field_prob``; module doc) for (n, 3) map-frame particles
         and (m, 2) base-frame end points, −inf for a particle not in a free cell; in blocks of BLOCK
         particles, as ``likelihood``."""
-        out = np.empty(particles.shape[0])
-        for i in range(0, particles.shape[0], BLOCK):
-            ends, at = self._cells(particles[i : i + BLOCK], endpoints)
-            out[i : i + BLOCK] = np.where(self._allowed[at] > 0.0, self._table(range_max, "log_pz")[ends].sum(axis=1),
-                                          -np.inf)
-        return out
+        return self._in_blocks(self._log_product, particles, endpoints, float(range_max))
+
+    @staticmethod
+    def _in_blocks(per_block, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        """``per_block(particles, endpoints, range_max)`` over BLOCK particles at a time, joined."""
+        if particles.shape[0] <= BLOCK:
+            return per_block(particles, endpoints, range_max)
+        return np.concatenate([per_block(particles[i : i + BLOCK], endpoints, range_max)
+                               for i in range(0, particles.shape[0], BLOCK)])
+
+    def _likelihood(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        ends, at = self._cells(particles, endpoints)
+        return (1.0 + self._table(range_max, "pz3")[ends].sum(axis=1)) * self._allowed[at]
+
+    def _log_product(self, particles: np.ndarray, endpoints: np.ndarray, range_max: float) -> np.ndarray:
+        ends, at = self._cells(particles, endpoints)
+        return np.where(self._allowed[at] > 0.0, self._table(range_max, "log_pz")[ends].sum(axis=1), -np.inf)
 
     def end_point_distances(self, pose: np.ndarray, endpoints: np.ndarray) -> np.ndarray:
         """(m,) metres from each base-frame end point, seen from the map-frame ``pose``, to the

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tandem.chair_runtime.localisation.amcl import AmclParams
+from tandem.chair_runtime.localisation.amcl import Amcl, AmclParams
 from tandem.chair_runtime.localisation.localiser import LocaliserParams
 from tandem.chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
-from tandem.chair_runtime.localisation.sensor_model import LikelihoodField, surface_distance
+from tandem.chair_runtime.localisation.sensor_model import surface_distance
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
 from tandem.console.benchmarks import BenchResult, time_per_call
@@ -70,26 +70,14 @@ def run(*, quick: bool) -> list[BenchResult]:
     params = LocaliserParams().amcl  # the chair's
     truth = np.array([7.0, 6.0, 0.4])
     scan = _scan(grid, truth, rng)
-    field = LikelihoodField(
-        grid,
-        max_dist=params.laser_likelihood_max_dist,
-        z_hit=params.z_hit,
-        z_rand=params.z_rand,
-        sigma_hit=params.sigma_hit,
-    )
-    endpoints = field.endpoints(scan, max_beams=params.max_beams)
-
-    def weigh(particles: np.ndarray) -> object:
-        """What the chair's laser model computes per update (``Amcl._log_likelihood``)."""
-        if params.laser_model_type == "likelihood_field":
-            return field.likelihood(particles, endpoints, RANGE_MAX)
-        return field.log_product(particles, endpoints, RANGE_MAX)
+    amcl = Amcl(grid, params, rng=np.random.default_rng(1))  # its laser model, as the chair weighs particles with it
+    endpoints = amcl.field.endpoints(scan, max_beams=params.max_beams)
 
     min_time = 0.05 if quick else 0.2
     results = []
     for n in (500, 2000, 5000):
         particles = truth + rng.normal(0.0, [0.5, 0.5, 0.3], (n, 3))
-        ours = time_per_call(lambda: weigh(particles), min_time_s=min_time)
+        ours = time_per_call(lambda: amcl.log_likelihood(particles, endpoints, RANGE_MAX), min_time_s=min_time)
         n_naive = min(n, 100) if quick else n
         naive_set = particles[:n_naive]
         peer = time_per_call(
