@@ -67,13 +67,33 @@ def stopping_progress(scale: float | np.ndarray, *, latency_s: float, beta: floa
     return scale * latency_s + scale * scale / (2.0 * beta)
 
 
-def arc_poses(v: float, w: float, taus: np.ndarray) -> np.ndarray:
-    """(n, 3) poses after progress ``taus`` at the constant command (v, ω) from the origin."""
-    theta = w * taus
-    if abs(w) < 1e-9:
-        return np.stack([v * taus, np.zeros_like(taus), theta], axis=-1)
-    r = v / w
-    return np.stack([r * np.sin(theta), r * (1.0 - np.cos(theta)), theta], axis=-1)
+def arc_poses(v: float, w: float, times: npt.ArrayLike) -> np.ndarray:
+    """(K, 3) unicycle poses after ``times`` (s, or progress) at constant (v, ω) from the origin.
+
+    x = v sin(ωt)/ω, y = v (1 − cos ωt)/ω, written with sinc so that ω → 0 is the straight line
+    with no threshold. One function for the safety layer's stopping arc and the simulated
+    assistant's look-ahead.
+    """
+    return np.stack(arc_components(v, w, np.asarray(times, dtype=float)), axis=-1)
+
+
+def arc_components(v: float, w: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``arc_poses``' x, y and heading as separate contiguous arrays (for compiled loops)."""
+    a = w * t
+    x = v * t * _sinc(a / np.pi)
+    y = v * t * np.sin(a / 2.0) * _sinc(a / (2.0 * np.pi))
+    return x, y, a
+
+
+_EPS = float(np.finfo(float).eps)  # where np.sinc puts πx = 0
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """np.sinc's operations (sin(πx)/(πx), πx = 0 taken as the float epsilon) without its
+    per-call type inspection."""
+    y = np.pi * x
+    y = np.where(y, y, _EPS)
+    return np.sin(y) / y
 
 
 def rectangle_distance(points: np.ndarray, half_length: float, half_width: float) -> np.ndarray:

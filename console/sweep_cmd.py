@@ -43,6 +43,7 @@ EPILOG = """\
 examples:
   tandem sweep --worlds 30 --seeds 2 --out sweep/ --jobs 2            the full sweep (about 7 min here)
   tandem sweep --worlds 9 --seeds 1 --start known --out quick/        one world of each kind
+  tandem sweep --worlds 30 --world-seed 100 --out unseen/ --jobs 2     30 worlds of seeds 100-103
   tandem sweep --worlds 0 --map depot.yaml:depot_loop.csv --out s/     a ROS map with a path of your own
   tandem map loop turtlebot3_map.yaml --clearance 0.35 --out tb3_loop.csv
   tandem sweep --worlds 0 --robot turtlebot3 --assist none --map turtlebot3_map.yaml:tb3_loop.csv --out tb3/
@@ -59,6 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("sweep", help=HELP, description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--worlds", type=int, default=30, metavar="N", help="generated worlds, cycling through every kind (default 30)")
+    p.add_argument("--world-seed", type=int, default=0, metavar="S",
+                   help="the first generated world's seed, as `tandem map generate --seed` (default 0; "
+                        "another S sweeps worlds nobody has looked at)")
     p.add_argument("--seeds", type=int, default=2, metavar="K", help="runs per world and start, seeds 0 … K−1 (default 2)")
     p.add_argument("--start", default="known,global", metavar="S[,S]", help="known, global or both (default both)")
     p.add_argument("--map", action="append", default=[], metavar="M.yaml:P.csv",
@@ -151,7 +155,7 @@ def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
     if args.worlds < 0 or args.seeds < 1:
         raise InputError(f"--worlds must be >= 0 and --seeds >= 1, got {args.worlds} and {args.seeds}")
     maps: list[tuple[str, str, str, bool]] = []
-    for kind, seed in (world_set(args.worlds) if args.worlds else []):
+    for kind, seed in (world_set(args.worlds, first_seed=args.world_seed) if args.worlds else []):
         world = generate_world(kind, seed)
         yaml_path, csv_path = write_world(world, worlds_dir)
         maps.append((world.name, str(yaml_path), str(csv_path), world.symmetric))

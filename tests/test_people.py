@@ -22,9 +22,9 @@ from tandem.chair_runtime.sim.people import (
     SimulatedUser,
     TrackLike,
     UserParams,
-    arc_poses,
     arc_threat,
 )
+from tandem.chair_runtime.safety_layer import arc_poses
 from tandem.common.errors import InputError
 
 V_MAX, W_MAX = 0.8, 1.0  # chair limits of the test unicycle (m/s, rad/s)

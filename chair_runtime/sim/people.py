@@ -32,6 +32,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from tandem.chair_runtime.safety_layer import arc_components
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.compiled import F64, MAT, VEC, VEC_READONLY, VOID, compiled
 from tandem.common.errors import InputError
@@ -41,7 +42,6 @@ FOOTPRINT_WIDTH = 0.65  # m
 # Intents are where the hand aims; past ±1 it presses the stick against its end stop (the
 # device never leaves [−1, 1]): what a user does when the chair does not respond.
 PUSH_LIMIT = 1.5
-_EPS = float(np.finfo(float).eps)  # where np.sinc puts πx = 0
 
 # Seed-sequence domain tags: subject k and assistant k come from unrelated streams.
 _USER_STREAM = 0x05E7
@@ -468,30 +468,6 @@ class SimulatedUser:
 # -- the assistant ---------------------------------------------------------------------------
 
 
-def arc_poses(v: float, w: float, times: np.ndarray) -> np.ndarray:
-    """(K, 3) unicycle poses at ``times`` from the origin at constant (v, w), exact arcs.
-
-    x = v sin(wt)/w, y = v (1 − cos wt)/w, written with sinc so that w → 0 is the straight line.
-    """
-    return np.stack(_arc(v, w, np.asarray(times, dtype=float)), axis=-1)
-
-
-def _arc(v: float, w: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``arc_poses``' x, y and heading as separate arrays."""
-    a = w * t
-    x = v * t * _sinc(a / np.pi)
-    y = v * t * np.sin(a / 2.0) * _sinc(a / (2.0 * np.pi))
-    return x, y, a
-
-
-def _sinc(x: np.ndarray) -> np.ndarray:
-    """np.sinc's operations (sin(πx)/(πx), πx = 0 taken as the float epsilon) without its
-    per-call type inspection."""
-    y = np.pi * x
-    y = np.where(y, y, _EPS)
-    return np.sin(y) / y
-
-
 @functools.lru_cache(maxsize=64)
 def _arc_times(horizon: float, time_step: float) -> tuple[np.ndarray, np.ndarray]:
     """The times t_k ∈ [0, T] of ``arc_threat``'s poses and t_k / T: one assistant asks for
@@ -541,7 +517,7 @@ def arc_threat(
     # a margin, so that rounding cannot turn a score of 0 into one just above it.
     bound = (math.hypot(hx, hy) + clearance) * (1.0 + 1e-6)
     times, elapsed = _arc_times(float(horizon), float(time_step))
-    x, y, yaw = _arc(v, w, times)
+    x, y, yaw = arc_components(v, w, times)
     _arc_scores(pts, x, y, np.cos(yaw), np.sin(yaw), elapsed, hx, hy, float(clearance), reach * reach,
                 bound * bound, urgency, nearness)
     return ArcThreat(urgency, nearness)
