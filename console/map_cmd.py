@@ -75,13 +75,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="draw a ROS map to PNG",
         description="Draw a map to PNG with axes in metres; with --world, also the world's objects, tracks and start spot.",
         epilog="examples:\n  tandem map render maps/lab.yaml --out lab.png --world lab\n"
-        "  tandem map render maps/lab.yaml --out lab.png --world maps/lab_world.yaml",
+        "  tandem map render maps/lab.yaml --out lab.png --world maps/lab_world.yaml\n"
+        "  tandem map render depot.yaml --path depot_loop.csv --out depot.png   a path of your own, start arrowed",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     render.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
     render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write (folder created if missing)")
     render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path "
                         "(default: MAP_world.yaml beside the map, when there is one)")
+    render.add_argument("--path", type=Path, metavar="P.csv",
+                        help="also draw a closed path CSV (x,y, as `tandem sim --path` reads it), its start arrowed")
     render.set_defaults(func=run_render)
 
     from tandem.map_tools.generator import KINDS
@@ -188,6 +191,7 @@ def run_render(args: argparse.Namespace) -> int:
     require("figures", purpose="tandem map render")
     from tandem.map_tools.render import render_map
     from tandem.map_tools.ros_map import load_map
+    from tandem.map_tools.tracks import Track
     from tandem.map_tools.world import load_world
 
     grid = load_map(args.map)
@@ -195,7 +199,11 @@ def run_render(args: argparse.Namespace) -> int:
     found = args.world is None and beside.exists()
     world_arg = str(beside) if found else args.world
     world = load_world(world_arg) if world_arg else None
-    out = render_map(grid, world=world, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
+    tracks, start = [], None
+    if args.path is not None:
+        path = Track.from_csv(args.path, name=args.path.name)
+        tracks, start = [path], path.start_pose
+    out = render_map(grid, world=world, tracks=tracks, start=start, out_path=args.out, title=f"{args.map.name}" + (f" + {world.name}" if world else ""))
     print(f"wrote {out}" + (f" (world from {beside}, found beside the map)" if found else ""))
     return 0
 

@@ -87,6 +87,24 @@ def test_map_render_finds_the_world_written_beside_the_lab(lab_dir: Path, tmp_pa
     assert (hsv[..., 1] > 150).sum() > 500  # the tracks are there without --world
 
 
+def test_map_render_draws_a_path_of_your_own(lab_dir: Path, tmp_path: Path) -> None:
+    """A copy of the lab map without its world beside it has no colour until --path draws one."""
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for f in ("lab.yaml", "lab.pgm"):
+        (bare / f).write_bytes((lab_dir / f).read_bytes())
+    (tmp_path / "loop.csv").write_text("x,y\n1.5,1.5\n7.5,1.5\n7.5,4.5\n1.5,4.5\n")
+    plain, drawn = tmp_path / "plain.png", tmp_path / "drawn.png"
+    assert tandem("render", bare / "lab.yaml", "--out", plain).returncode == 0
+    result = tandem("render", bare / "lab.yaml", "--path", tmp_path / "loop.csv", "--out", drawn)
+    assert result.returncode == 0, result.stderr
+
+    def saturated(png: Path) -> int:
+        return int((cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2HSV)[..., 1] > 150).sum())
+
+    assert saturated(plain) < 50 < 500 < saturated(drawn)
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -94,6 +112,7 @@ def test_map_render_finds_the_world_written_beside_the_lab(lab_dir: Path, tmp_pa
         (("render", "{tmp}/broken.yaml", "--out", "{tmp}/x.png"), "broken.yaml"),
         (("info", "{tmp}/absent.yaml"), "absent.yaml"),
         (("render", "{lab}/lab.yaml", "--out", "{tmp}/x.png", "--world", "nowhere"), "nowhere"),
+        (("render", "{lab}/lab.yaml", "--out", "{tmp}/x.png", "--path", "{tmp}/none.csv"), "none.csv"),
         (("lab", "--out", "{tmp}/o", "--resolution", "0"), "--resolution"),
         (("loop", "{lab}/lab.yaml", "--clearance", "5", "--out", "{tmp}/p.csv"), "lab.yaml: no loop 5.00 m"),
         (("loop", "{lab}/lab.yaml", "--clearance", "0", "--out", "{tmp}/p.csv"), "--clearance"),
