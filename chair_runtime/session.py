@@ -31,7 +31,7 @@ from tandem.chair_runtime.control import (
 )
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
 from tandem.chair_runtime.hands import NIP, NIP_VEL, CoupledHaptics, CoupledState, HandParams, NegotiationTick
-from tandem.chair_runtime.localisation.amcl import RIVAL_RATIO, apart_from, climb
+from tandem.chair_runtime.localisation.amcl import RIVAL_RATIO, TWIN_ODDS, apart_from, twin_evidence
 from tandem.chair_runtime.localisation.scan_matcher import compose, invert
 from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from tandem.chair_runtime.negotiation import velocity_command
@@ -457,8 +457,6 @@ def run_session(
     )
 
 
-#: the odds for the truth over its twin at which the scans are taken to tell them apart
-TWIN_ODDS = 9.0
 #: twins kept per session (``SimulatedSession._watch_twin``)
 MAX_TWINS = 8
 
@@ -474,23 +472,19 @@ def twin_resolved_after(
 
     ``steps``: (t, true pose, base-frame end points, range_max) of each scan that weighed the
     particles; the twin of a pose p is ``twin_map`` ⊕ p; ``log_likelihood(poses, end points,
-    range_max)`` is the filter's (``Amcl.log_likelihood``). On each scan both poses are refined
-    by ``climb`` (the filter's best particle near either would stand there), the log-odds are
-    the running sum of their difference, and the twin found carries the transform on to the
-    next scan (a twin map found from one scan is a degree or so off, and re-using it unrefined
-    biased the odds towards the truth by about 0.01 a scan in a room symmetric under a half
-    turn: 9 : 1 after 30 s). A twin that stands where the chair cannot is resolved at once.
+    range_max)`` is the filter's (``Amcl.log_likelihood``). The log-odds are the running sum of
+    each scan's ``twin_evidence`` (both poses refined, the twin map carried on: re-using the
+    first map unrefined biased the odds towards the truth by about 0.01 a scan in a room
+    symmetric under a half turn, 9 : 1 after 30 s) — the same sum the filter itself keeps for
+    the twins it follows. A twin that stands where the chair cannot is resolved at once.
     A global start's summary reports ``twins_found`` and ``twins_resolved_after_s``, the latest
     of their times (None: some twin never was; 0 with none found)."""
     log_odds, threshold = 0.0, math.log(TWIN_ODDS)
     for t, truth, endpoints, range_max in steps:
-        poses = np.vstack([truth, compose(twin_map, truth)])
-        refined, scores = climb(poses, lambda q: log_likelihood(q, endpoints, range_max), step=(0.05, 0.05, 0.02))
-        if np.isfinite(scores[0]):
-            log_odds += scores[0] - scores[1]
+        evidence, _, twin_map = twin_evidence(truth, twin_map, lambda q: log_likelihood(q, endpoints, range_max))
+        log_odds += evidence
         if log_odds > threshold:
             return float(t)
-        twin_map = compose(refined[1], invert(truth))
     return None
 
 

@@ -15,9 +15,10 @@ from tandem.chair_runtime.localisation.amcl import (
     cluster_labels,
     kld_sample_limit,
     low_variance_resample,
+    twin_evidence,
 )
 from tandem.chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive, wrap_angle
-from tandem.chair_runtime.localisation.scan_matcher import between, compose
+from tandem.chair_runtime.localisation.scan_matcher import between, compose, invert
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
@@ -574,24 +575,28 @@ def twin_of(grid: OccupancyGrid, pose: np.ndarray) -> np.ndarray:
     return np.array([2 * cx - pose[0], 2 * cy - pose[1], float(wrap_angle(pose[2] + np.pi))])
 
 
-@pytest.mark.parametrize(("symmetric", "expect_rival"), [(True, True), (False, False)])
+@pytest.mark.parametrize(("symmetric", "seed"), [(True, 3), (True, 4), (False, 3)])
 def test_a_global_start_in_a_symmetric_room_says_uncertain_and_an_asymmetric_one_converges(
-        symmetric: bool, expect_rival: bool) -> None:
+        symmetric: bool, seed: int) -> None:
+    """Seed 4: the estimate flips between the twins' equal clusters, and each flip must carry the
+    twin on by the transform (where it is now), not by where it stood a step ago."""
     grid = symmetric_room() if symmetric else room()
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     amcl = Amcl(grid, AmclParams(**LOW_NOISE, max_particles=5000, random_pose_candidates=20, rival_check_every=5),
                 rng=rng)
     amcl.global_localisation()
-    estimates = run_filter(amcl, grid, loop(40), rng)
+    poses = loop(150 if symmetric else 40)  # 45 m round and round: the twins' evidence must not wander to 9 : 1
+    estimates = run_filter(amcl, grid, poses, rng)
     last = estimates[-1]
-    truth = loop(40)[-1]
-    if symmetric:  # it may sit on either twin, but it must not say it is sure
+    truth = poses[-1]
+    if symmetric:  # it may sit on either twin, but it must never say it is sure
         on = min(pose_error(last.pose, truth)[0], pose_error(last.pose, twin_of(grid, truth))[0])
         assert on < 0.15
-        assert last.rival >= RIVAL_RATIO and last.health is LocalisationHealth.UNCERTAIN
+        assert last.twins >= 1 and last.health is LocalisationHealth.UNCERTAIN
+        assert not any(e is not None and e.health is LocalisationHealth.CONVERGED for e in estimates)
     else:
         assert pose_error(last.pose, truth)[0] < 0.15
-        assert last.rival < RIVAL_RATIO and last.health is LocalisationHealth.CONVERGED
+        assert last.rival < RIVAL_RATIO and last.twins == 0 and last.health is LocalisationHealth.CONVERGED
 
 
 def test_a_live_far_cluster_is_a_rival_even_when_the_random_candidates_miss_it() -> None:
@@ -646,3 +651,112 @@ def test_climb_finds_the_peak_of_a_smooth_score() -> None:
     found, scores = climb(np.array([[0.7, -1.8, 0.2], [1.3, -2.1, 0.45]]), score)
     np.testing.assert_allclose(found, np.tile(peak, (2, 1)), atol=0.01)
     np.testing.assert_allclose(scores, score(found), atol=1e-12)  # the scores of the poses reached
+
+
+# -- twins: a rival followed scan by scan ----------------------------------------------------------
+def test_twin_evidence_is_the_refined_log_likelihood_difference_and_carries_the_map() -> None:
+    a, b = np.array([1.0, 2.0, 0.1]), np.array([-3.0, 0.5, 2.0])  # the two peaks, heights 5 and 3
+
+    def score(q: np.ndarray) -> np.ndarray:
+        peaks = [h - 10.0 * np.sum((q - c) ** 2, axis=1) for c, h in ((a, 5.0), (b, 3.0))]
+        return np.where(q[:, 0] > 4.0, -np.inf, np.maximum(*peaks))  # x > 4 m: where the chair cannot stand
+
+    pose = a + [0.04, -0.03, 0.01]  # both a little off their peaks: each is refined onto its own
+    twin_map = compose(b + [0.05, 0.02, -0.02], invert(pose))
+    evidence, twin, carried = twin_evidence(pose, twin_map, score)
+    assert evidence == pytest.approx(5.0 - 3.0, abs=1e-3)
+    np.testing.assert_allclose(twin, b, atol=0.01)
+    np.testing.assert_allclose(compose(carried, pose), twin, atol=1e-12)  # the refined twin ⊕ pose⁻¹
+    wall = compose(np.array([6.0, 0.0, 0.0]), invert(pose))
+    assert twin_evidence(pose, wall, score)[0] == np.inf  # a twin in a wall is ruled out at once
+    assert twin_evidence(np.array([5.0, 0.0, 0.0]), compose(b, invert(np.array([5.0, 0.0, 0.0]))), score)[0] == -np.inf
+    assert twin_evidence(np.array([5.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), score)[0] == 0.0  # both in walls
+
+
+def _filter_at(pose: np.ndarray, *, seed: int, **params: object) -> tuple[Amcl, np.random.Generator]:
+    rng = np.random.default_rng(seed)
+    amcl = Amcl(room(), AmclParams(**LOW_NOISE, **params), rng=rng)
+    amcl.set_initial_pose(pose, np.diag([0.03**2, 0.03**2, 0.02**2]))
+    return amcl, rng
+
+
+def test_a_twin_the_scans_favour_takes_the_cloud_and_an_estimate_they_favour_forgets_it() -> None:
+    """Scans from the truth while the whole cloud sits 1.5 m away: followed as a twin, the truth
+    wins within a few scans and the cloud moves there; unfollowed, nothing brings it back (no
+    recovery). With the cloud at the truth instead, the other place is forgotten."""
+    grid, truths = room(), loop(12)
+    wrong = compose(np.array([-1.5, 0.0, 0.0]), truths[0])  # left of the loop's start, in the room
+    assert Amcl(grid, rng=np.random.default_rng(0)).field.pose_allowed(wrong[None])[0]
+    ends = []
+    for follow in (True, False):
+        amcl, rng = _filter_at(wrong, seed=8)
+        if follow:
+            amcl._follow_twin(wrong, truths[0])
+        moved_at = None
+        for k, truth in enumerate(truths):
+            estimate = amcl.update(between(truths[0], truth), simulate(grid, truth, rng=rng))
+            if moved_at is None and pose_error(estimate.pose, truth)[0] < 0.1:
+                moved_at = k
+            if follow and moved_at is None:
+                assert estimate.twins == 1 and estimate.health is not LocalisationHealth.CONVERGED
+        ends.append(pose_error(estimate.pose, truths[-1])[0])
+        if follow:
+            assert moved_at is not None and moved_at <= 3 and estimate.twins == 0
+    assert ends[0] < 0.1 and ends[1] > 1.0
+
+    amcl, rng = _filter_at(truths[0], seed=9)
+    amcl._follow_twin(truths[0], wrong)
+    followed = [amcl.update(between(truths[0], truth), simulate(grid, truth, rng=rng)).twins for truth in truths[:4]]
+    assert followed[0] == 1 and followed[-1] == 0  # amcl's sum: log(1 + Σ pz³) moves by under log 9 a scan
+    here = amcl.estimate().pose
+    (ruled_out,) = amcl._ruled_out
+    amcl._follow_twin(here, compose(ruled_out, here))  # a later search finds it again: not followed again
+    amcl._follow_twin(here, compose(np.array([0.0, -1.2, np.pi]), here))  # another place is
+    assert [pose_error(t.pose, compose(np.array([0.0, -1.2, np.pi]), here))[0] for t in amcl._twins] == [0.0]
+
+
+def test_reanchoring_re_expresses_every_twin_against_the_new_estimate() -> None:
+    """The estimate moved onto twin k: twin i's odds become ℓ(new) − ℓ(i) = L_i − L_k, the old
+    estimate is a twin with odds −L_k, and every map takes the new estimate to its twin — by
+    the transforms, so that a twin's place is where it is now, not where it was a scan ago."""
+    amcl, _ = _filter_at(loop(1)[0], seed=11)
+    old, k_map, i_map = np.array([1.0, 2.0, 0.3]), np.array([2.0, -1.0, 2.5]), np.array([-1.0, 1.5, 0.7])
+    amcl._follow_twin(old, compose(k_map, old))
+    amcl._follow_twin(old, compose(i_map, old))
+    amcl._twins[0].log_odds, amcl._twins[1].log_odds = -1.5, 0.25
+    step = np.array([0.05, 0.01, 0.02])  # the chair moved on since
+    moved_old, new = compose(old, step), compose(k_map, compose(old, step))
+    amcl._reanchor(amcl._twins[0], new)
+    (was, i) = amcl._twins
+    for twin, pose, odds in ((was, moved_old, 1.5), (i, compose(i_map, moved_old), 1.75)):
+        np.testing.assert_allclose(twin.pose, pose, atol=1e-12)
+        np.testing.assert_allclose(compose(twin.map, new), pose, atol=1e-12)
+        assert twin.log_odds == pytest.approx(odds)
+
+
+def test_following_a_twin_survives_the_estimate_jumping_onto_it() -> None:
+    """Two clusters, the reported one (a wrong place) about to lose its weight to the truth's:
+    the twin followed becomes the estimate, and the old estimate, ruled out by the scan, is
+    forgotten: its particles weigh exactly 0."""
+    grid, truth = room(), loop(1)[0]
+    wrong = compose(np.array([-1.5, 0.0, 0.0]), truth)
+    amcl, rng = _filter_at(wrong, seed=10, resample_interval=100)  # the same particles throughout
+    amcl._follow_twin(wrong, truth)
+    near = np.random.default_rng(1).normal(truth, [0.03, 0.03, 0.02], size=(500, 3))
+    was_wrong = np.r_[np.ones(amcl.particles.shape[0], dtype=bool), np.zeros(500, dtype=bool)]
+    amcl._particles = np.vstack([amcl.particles, near])
+    n_wrong = int(was_wrong.sum())
+    amcl._weights = np.r_[np.full(n_wrong, 0.6 / n_wrong), np.full(500, 0.4 / 500)]
+    amcl._estimate = None
+    assert pose_error(amcl.estimate().pose, wrong)[0] < 0.05
+    estimate = amcl.update(np.zeros(3), simulate(grid, truth, rng=rng))
+    assert pose_error(estimate.pose, truth)[0] < 0.05 and estimate.twins == 1
+    (old,) = amcl._twins
+    assert pose_error(old.pose, wrong)[0] < 0.5 and 0.0 < old.log_odds < np.log(9.0)  # refined; one scan of the sum is not enough
+    truths = loop(6)
+    for pose in truths[1:]:
+        estimate = amcl.update(between(truths[0], pose), simulate(grid, pose, rng=rng))
+        if estimate.twins == 0:
+            break
+    assert estimate.twins == 0 and pose_error(estimate.pose, pose)[0] < 0.05
+    assert (amcl.weights[was_wrong] == 0.0).all()

@@ -82,12 +82,26 @@ Deliberate differences from nav2, each for a stated reason:
   resampled onto one twin of a symmetric room the cloud cannot tell there was another; the
   health then says uncertain instead of converged on what may be the wrong twin. The filter's
   own other clusters are candidates too: a far cluster holding a tenth of the weight is a live
-  hypothesis, even when the random candidates miss its basin.
+  hypothesis, even when the random candidates miss its basin;
+- twins: a rival found (one that explains the scan at least ``RIVAL_RATIO`` as well) is
+  followed, scan by scan, as a second hypothesis: the running log-odds of the estimate against
+  it under the filter's own laser model, both poses refined on every scan (``twin_evidence``),
+  older evidence fading (``TWIN_EVIDENCE_KEPT``). The health says uncertain until the scans
+  favour one of them ``TWIN_ODDS`` : 1. Then, if the
+  estimate won, the particles in the twin's basin are weighed out (the cloud's own weights, after
+  resamplings that thin either hypothesis by chance, can hold the twin for seconds longer: a
+  ring corridor's estimate jumped 5.9 m onto it 1.2 s after the scans had ruled it out); if the
+  twin won, the estimate's cluster is moved onto it by the symmetry's transform (the cloud,
+  resampled onto the wrong twin, has no particle left at the truth to recover with). Without
+  this the health judged each rival search alone, and one search that refined the twin poorly
+  (0.90 of the estimate in an exactly symmetric room) read as converged on the wrong twin.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -198,6 +212,17 @@ RIVAL_APART_M, RIVAL_APART_RAD = 1.0, 0.5
 RIVAL_RATIO = 0.95
 #: rival searches at every filter step after a (re)start, before settling to every rival_check_every
 RIVAL_EAGER_SEARCHES = 30
+#: the scans must favour one of a pose and its twin this much (running likelihood ratio under the
+#: filter's laser model) before the filter tells them apart
+TWIN_ODDS = 9.0
+#: the share of a twin's log-odds kept from one filter update to the next: each update follows
+#: update_min_d (5 cm) or more of motion, so evidence fades over about 100 updates, 5 m of driving.
+#: Refining both poses on a cell-wise likelihood field adds noise of σ ≈ 0.03 a scan even in an
+#: exactly symmetric room, and a plain sum of it wandered to 9 : 1 within 72 s there (measured:
+#: symmetric_101, seed 1); kept at 0.99 the same scans stayed within 0.65 of even
+TWIN_EVIDENCE_KEPT = 0.99
+#: twins followed at once (a room symmetric under a half turn has one; k-fold symmetry k − 1)
+MAX_TWINS = 8
 
 
 @dataclass(frozen=True)
@@ -215,6 +240,7 @@ class AmclEstimate:
     pose_free: bool = True  # ``pose`` stands in a free cell
     rival: float = 0.0  # how well an unresolved pose far from ``pose`` explains the scan, as a share of ``pose``'s
     spread_m: float = 0.0  # σ of the reported cluster's positions along its widest axis
+    twins: int = 0  # rivals followed that the scans have not yet told from ``pose`` (TWIN_ODDS)
 
     @property
     def health(self) -> LocalisationHealth:
@@ -231,8 +257,9 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
       global start first reports);
     - **uncertain**: the scan agrees, but the reported cluster holds under 90 % of the weight
       (another hypothesis is alive: a global start, a near-symmetric room, a recovery), or a pose
-      at least 1 m or 0.5 rad away explains the scan at least 95 % as well (``rival``: a symmetric
-      room's twin; the cloud, once resampled onto one twin, cannot tell), or the reported cluster
+      at least 1 m or 0.5 rad away once explained the scan at least 95 % as well and the scans
+      since have not favoured either of the two 9 : 1 (``twins``: a symmetric room's twin; the
+      cloud, once resampled onto one twin, cannot tell), or the reported cluster
       is itself spread wider than σ = 0.25 m (a global start's cloud still smeared along a ring
       corridor forms one connected cluster: measured σ 2.5 m, its mean 0.6 m off, while tracking
       σ is 0.06–0.08 m);
@@ -245,7 +272,7 @@ def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
         return LocalisationHealth.LOST
     if not estimate.pose_free or not estimate.explained >= LOST_BELOW_EXPLAINED:
         return LocalisationHealth.LOST
-    if (estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT or estimate.rival >= RIVAL_RATIO
+    if (estimate.cluster_weight < ONE_HYPOTHESIS_WEIGHT or estimate.twins > 0
             or estimate.spread_m > ONE_POSE_SPREAD_M):
         return LocalisationHealth.UNCERTAIN
     return LocalisationHealth.CONVERGED
@@ -345,6 +372,37 @@ def climb(poses: np.ndarray, score, *, step: tuple[float, float, float] = (0.2, 
     return poses, current
 
 
+def twin_evidence(pose: np.ndarray, twin_map: np.ndarray,
+                  log_likelihood: Callable[[np.ndarray], np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
+    """One scan's evidence for ``pose`` against its twin ``twin_map`` ⊕ ``pose``: ℓ(pose) − ℓ(twin)
+    under ``log_likelihood`` ((n, 3) poses → (n,) logs), each pose first refined by ``climb`` (a
+    filter's best particle near either would stand there), with the refined twin and the twin
+    map to carry on to the next scan (refined twin ⊕ pose⁻¹: a map found from one scan is a
+    degree or so off, and re-using it unrefined biases the odds). +∞ when only the twin stands
+    where the chair cannot, or when refining took it to within RIVAL_APART of ``pose`` (scan by
+    scan, a twin that is no local peak climbs into ``pose``'s: the same place, no twin); −∞ when
+    only ``pose`` stands where the chair cannot, 0 when both do."""
+    refined, (own, twin) = climb(np.vstack([pose, compose(twin_map, pose)]), log_likelihood,
+                                 step=(0.05, 0.05, 0.02))
+    if not apart_from(refined[1:], refined[0])[0]:
+        evidence = math.inf
+    elif not np.isfinite(own) or not np.isfinite(twin):
+        evidence = 0.0 if np.isfinite(own) == np.isfinite(twin) else (math.inf if np.isfinite(own) else -math.inf)
+    else:
+        evidence = float(own - twin)
+    return evidence, refined[1], compose(refined[1], invert(pose))
+
+
+@dataclass(eq=False)  # compared by identity: its fields are arrays
+class _Twin:
+    """A rival followed as a second hypothesis: where it stood at the last scan, the transform
+    from the estimate to it, and the running log-odds of the estimate against it."""
+
+    pose: np.ndarray
+    map: np.ndarray
+    log_odds: float = 0.0
+
+
 def _as_pose(value: object, name: str) -> np.ndarray:
     pose = np.asarray(value, dtype=float)
     if pose.shape != (3,) or not np.isfinite(pose).all():
@@ -380,6 +438,9 @@ class Amcl:
         self._rival = 0.0  # the last rival search's finding (``AmclEstimate.rival``)
         self._rival_map: np.ndarray | None = None  # rival ⊕ estimate⁻¹ at the last search that found one
         self._rivals_open = False  # whether the scan alone must rule rivals out (not after a given pose)
+        self._twins: list[_Twin] = []  # rivals followed, not yet told from the estimate
+        self._ruled_out: list[np.ndarray] = []  # twin ⊕ estimate⁻¹ of the twins the scans told apart
+        self._twins_anchor: np.ndarray | None = None  # the estimate the twins were last weighed against
         self._rival_searches = 0  # since rivals were last opened
         # the rival search draws from its own stream, so that turning it on leaves the filter's as it was
         self._rival_rng = rng.spawn(1)[0] if p.rival_check_every else None
@@ -460,6 +521,7 @@ class Amcl:
         self._spread_pending = self._restart_pending = False
         self._estimate = None
         self._rival, self._rival_map = 0.0, None
+        self._twins, self._ruled_out, self._twins_anchor = [], [], None
 
     def _random_poses(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """Uniform over free cells (uniform within each cell), yaw uniform."""
@@ -523,10 +585,14 @@ class Amcl:
         self._last_weighed = (endpoints, range_max)
         if self._sensor_updates % p.resample_interval == 0 and self._resample_due():
             self._resample(endpoints, range_max)
+        self._weigh_twins(endpoints, range_max)
         if p.rival_check_every and self._rivals_open and (
                 self._rival_searches < RIVAL_EAGER_SEARCHES or self._sensor_updates % p.rival_check_every == 0):
             self._rival = self._rival_share(self.estimate().pose, endpoints, range_max)
             self._rival_searches += 1
+            if self._rival >= RIVAL_RATIO:
+                pose = self.estimate().pose
+                self._follow_twin(pose, compose(self._rival_map, pose))
         estimate = self._estimate = self._judged(self.estimate(), endpoints)
         if self._restart_pending and estimate.converged:  # averages from now on describe tracking
             self._w_slow = self._w_fast = 0.0
@@ -538,7 +604,73 @@ class Amcl:
         whether its pose stands in free space."""
         d = self.field.end_point_distances(estimate.pose, endpoints)
         return replace(estimate, explained=float(np.mean(d <= EXPLAINED_WITHIN_M)),
-                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]), rival=self._rival)
+                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]), rival=self._rival,
+                       twins=len(self._twins))
+
+    def _follow_twin(self, pose: np.ndarray, twin: np.ndarray) -> None:
+        """Follow ``twin`` of the estimate ``pose`` as a second hypothesis, unless it is one
+        already followed or one the scans have ruled out (one scan that fits a near-symmetric
+        room's twin as well is no reason to doubt what many scans told)."""
+        known = [t.pose for t in self._twins] + [compose(m, pose) for m in self._ruled_out]
+        if len(self._twins) >= MAX_TWINS or any(not apart_from(k[None], twin)[0] for k in known):
+            return
+        self._twins.append(_Twin(pose=np.array(twin, dtype=float), map=compose(twin, invert(pose))))
+        self._twins_anchor = np.array(pose, dtype=float)
+
+    def _weigh_twins(self, endpoints: np.ndarray, range_max: float) -> None:
+        """Add this scan's evidence to each twin followed (``twin_evidence``) and act on the ones
+        the scans have told from the estimate (module doc: twins)."""
+        if self._twins_anchor is None:
+            return
+        pose = self.estimate().pose
+        if apart_from(pose[None], self._twins_anchor)[0]:  # the estimate jumped since the last scan
+            onto = [t for t in self._twins if not apart_from(pose[None], t.pose)[0]]
+            if not onto:  # elsewhere altogether (a recovery): the twins were another pose's
+                self._twins, self._ruled_out, self._twins_anchor = [], [], None
+                return
+            self._reanchor(onto[0], pose)  # onto a twin's cluster
+        if not self._twins:
+            self._twins_anchor = pose.copy()
+            return
+        threshold = math.log(TWIN_ODDS)
+        for twin in self._twins:
+            evidence, twin.pose, twin.map = twin_evidence(
+                pose, twin.map, lambda q: self.log_likelihood(q, endpoints, range_max))
+            twin.log_odds = TWIN_EVIDENCE_KEPT * twin.log_odds + evidence
+        favoured = min(self._twins, key=lambda t: t.log_odds)
+        if favoured.log_odds <= -threshold:  # the scans favour a twin: the estimate's cluster moves onto it
+            near = ~apart_from(self._particles, pose) & apart_from(self._particles, favoured.pose)
+            self._particles = self._particles.copy()
+            self._particles[near] = compose(favoured.map, self._particles[near])
+            self._estimate = None
+            self._reanchor(favoured, self.estimate().pose)
+            self._open_rivals()  # a new estimate: its own twins are searched for at once
+        pose = self.estimate().pose
+        for twin in [t for t in self._twins if t.log_odds >= threshold]:  # told apart: forget the twin
+            self._twins.remove(twin)
+            self._ruled_out.append(twin.map)
+            self._weigh_out(~apart_from(self._particles, twin.pose) & apart_from(self._particles, pose))
+        self._twins_anchor = self.estimate().pose.copy()
+
+    def _reanchor(self, onto: _Twin, new_pose: np.ndarray) -> None:
+        """The estimate moved onto twin ``onto`` (now at ``new_pose``): with S its map (old
+        estimate → twin), the old estimate is now S⁻¹ ⊕ ``new_pose``, a twin whose odds are the
+        other way, and twin i (Mᵢ ⊕ old) is Mᵢ ⊕ S⁻¹ ⊕ ``new_pose``, its odds ℓ(new) − ℓ(i) =
+        Lᵢ − L_onto. The old estimate's ruled-out twins were its own."""
+        back, moved = invert(onto.map), onto.log_odds
+        twins = [_Twin(pose=compose(back, new_pose), map=back, log_odds=-moved)]
+        for t in self._twins:
+            if t is not onto:
+                m = compose(t.map, back)
+                twins.append(_Twin(pose=compose(m, new_pose), map=m, log_odds=t.log_odds - moved))
+        self._twins, self._ruled_out = twins, []
+
+    def _weigh_out(self, out: np.ndarray) -> None:
+        """Weights 0 for the particles ``out`` (the rest renormalised), unless that is all of them."""
+        keep = self._weights * ~out
+        if out.any() and keep.sum() > 0.0:
+            self._weights = keep / keep.sum()
+            self._estimate = None
 
     def _open_rivals(self) -> None:
         """From now only the scans tell where the chair is: search for rivals again, eagerly at first."""

@@ -57,9 +57,11 @@ class ScanMatcherParams:
 
 # -- SE(2) ----------------------------------------------------------------------------------------
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a ⊕ b: pose b expressed in a's frame, taken to a's parent frame."""
+    """a ⊕ b: pose b (3,) — or each of poses (n, 3) — expressed in a's frame, taken to a's parent frame."""
+    b = np.asarray(b, dtype=float)
     c, s = np.cos(a[2]), np.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(wrap_angle(a[2] + b[2]))])
+    return np.stack([a[0] + c * b[..., 0] - s * b[..., 1], a[1] + s * b[..., 0] + c * b[..., 1],
+                     wrap_angle(a[2] + b[..., 2])], axis=-1)
 
 
 def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
