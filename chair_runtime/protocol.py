@@ -184,6 +184,7 @@ class ChairHealth(Message):
     localised: bool = False
     localisation: WireLocalisationHealth = LocalisationHealth.NONE  # converged | uncertain | lost | none
     beams_explained: Scale = 0.0  # share of the last scan's beams the map explains from the estimate
+    twins: int = Field(default=0, ge=0)  # other places that fit the scans and that the scans have not yet ruled out
     controller: str = ""
     reason: str = ""
     counters: dict[str, int] = Field(default_factory=dict)

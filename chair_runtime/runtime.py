@@ -37,7 +37,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -177,6 +177,15 @@ class SafetyEvent:
     reason: str
 
 
+class _Localisation(NamedTuple):
+    """How the last scan judged the pose estimate: what the health and the state report."""
+
+    health: LocalisationHealth
+    explained: float  # share of the beams the map explains from the estimate
+    covariance: np.ndarray | None  # 3×3 over (x, y, yaw)
+    twins: int  # other places that fit, not yet ruled out by the scans
+
+
 def _stopped(decision: SafetyDecision, why: str) -> SafetyDecision:
     """``decision`` with the chair stopped for ``why`` as well (unchanged when ``why`` is empty)."""
     if not why:
@@ -281,9 +290,9 @@ class ChairRuntime:
         self._steps = 0
         self._reading: ChairReading | None = chair_io.reading()
         self._estimate: np.ndarray | None = None
-        # (health, share of beams explained, 3×3 covariance) as the last scan judged the estimate
-        self._localisation: tuple[LocalisationHealth, float, np.ndarray | None] = (
-            LocalisationHealth.NONE if self.localiser is None else LocalisationHealth.LOST, 0.0, None)
+        # health, share of beams explained, 3×3 covariance and twins, as the last scan judged the estimate
+        self._localisation = _Localisation(
+            LocalisationHealth.NONE if self.localiser is None else LocalisationHealth.LOST, 0.0, None, 0)
         self._estimate_unrecorded = False
         self._initial_pose: tuple[np.ndarray, np.ndarray] | None = None  # asked for, not yet applied
         self._twist = (0.0, 0.0)  # the last command sent to the chair (v m/s, ω rad/s)
@@ -639,8 +648,9 @@ class ChairRuntime:
         with self._lock:  # the localisation thread writes it, the chair loop records it
             self._estimate = np.asarray(estimate, dtype=float)
             self._estimate_unrecorded = True
-            self._localisation = (self.localiser.health, 0.0 if judged is None else float(np.nan_to_num(judged.explained)),
-                                  None if judged is None else judged.covariance)
+            self._localisation = _Localisation(
+                self.localiser.health, 0.0 if judged is None else float(np.nan_to_num(judged.explained)),
+                None if judged is None else judged.covariance, 0 if judged is None else judged.twins)
         particles = self.localiser.display_particles()
         if particles is not None and len(particles):
             shown = np.asarray(particles, dtype=float)[:_PARTICLES_SHOWN]
@@ -691,7 +701,7 @@ class ChairRuntime:
         v = lambda a: [float(a[0]), float(a[1])]  # noqa: E731
         with self._lock:
             pose = self._estimate if self._estimate is not None else reading.pose
-            cov = self._localisation[2]
+            cov = self._localisation.covariance
         self._state_seq += 1
         self.link.publish("state", ChairState(
             t=t, seq=self._state_seq, pose=[float(x) for x in pose],
@@ -732,11 +742,11 @@ class ChairRuntime:
         counters["policy_rejected"] = self.control.policy_rejected
         counters.update(self.chair_io.counters())
         with self._lock:
-            localisation, explained, _ = self._localisation
+            localisation, explained, _, twins = self._localisation
         return ChairHealth(
             estop=bool(d and d.estop), chair_stopped=bool(d and d.chair_stopped),
             assistant_released=bool(d is None or d.assistant_released), localised=self._estimate is not None,
-            localisation=localisation, beams_explained=min(max(explained, 0.0), 1.0),
+            localisation=localisation, beams_explained=min(max(explained, 0.0), 1.0), twins=twins,
             controller=(d.controller or "") if d else "", reason=d.reason if d else "starting", counters=counters,
         )
 

@@ -157,15 +157,17 @@ def test_the_localisation_row_says_how_far_to_trust_the_pose() -> None:
     from tandem.chair_runtime.protocol import ChairHealth
     from tandem.webui.panels import localisation_status
 
-    def row(health: str, explained: float = 0.9, cov: float = 0.01) -> tuple[str, Level]:
+    def row(health: str, explained: float = 0.9, cov: float = 0.01, twins: int = 0) -> tuple[str, Level]:
         state = _state(0.0).model_copy(update=dict(
             pose_cov=[cov, 0, 0, 0, cov, 0, 0, 0, 0.001],
-            health=ChairHealth(localisation=health, beams_explained=explained)))
+            health=ChairHealth(localisation=health, beams_explained=explained, twins=twins)))
         return localisation_status(state)
 
     assert row("none") == ("ground truth (no localiser)", Level.INFO)
     assert row("converged") == ("AMCL converged · 90% of beams on the map · spread 0.14 m", Level.OK)
-    assert row("uncertain")[1] is Level.WARN and row("uncertain")[0].startswith("AMCL uncertain")
+    assert row("uncertain")[1] is Level.WARN and row("uncertain")[0].startswith("AMCL uncertain ·")
+    assert row("uncertain", twins=1)[0].startswith("AMCL uncertain: 1 other place fits the scans as well ·")
+    assert row("uncertain", twins=2)[0].startswith("AMCL uncertain: 2 other places fit the scans as well ·")
     assert row("lost", explained=0.1) == ("⚠ LOST: do not trust the pose · 10% of beams on the map · spread 0.14 m",
                                          Level.ALARM)
 

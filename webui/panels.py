@@ -235,6 +235,8 @@ def localisation_status(state: ChairState) -> tuple[str, Level]:
     said, level = {LocalisationHealth.CONVERGED: ("AMCL converged", Level.OK),
                    LocalisationHealth.UNCERTAIN: ("AMCL uncertain", Level.WARN),
                    LocalisationHealth.LOST: ("⚠ LOST: do not trust the pose", Level.ALARM)}[health]
+    if health is LocalisationHealth.UNCERTAIN and h.twins:
+        said += f": {h.twins} other place{'s' if h.twins > 1 else ''} fit{'' if h.twins > 1 else 's'} the scans as well"
     return f"{said} · {h.beams_explained:.0%} of beams on the map · spread {std:.2f} m", level
 
 
