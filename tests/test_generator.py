@@ -68,11 +68,12 @@ def test_the_sweep_localises_on_generated_worlds_and_judges_each_run(tmp_path: P
 
     from tandem.console.sweep_cmd import Case, verdict
 
-    code = main(["sweep", "--worlds", "2", "--seeds", "1", "--start", "known", "--max-lap-time", "25",
-                 "--out", str(tmp_path), "--no-progress"])
+    code = main(["sweep", "--worlds", "2", "--world-seed", "7", "--seeds", "1", "--start", "known",
+                 "--max-lap-time", "25", "--out", str(tmp_path), "--no-progress"])
     out = capsys.readouterr().out
     result = json.loads((tmp_path / "sweep.json").read_text())
     assert result["runs"] == 2 and code == (0 if result["passed"] == 2 else 1)
+    assert [row["world"] for row in result["rows"]] == [f"{kind}_7" for kind in KINDS[:2]]  # --world-seed
     for row in result["rows"]:
         loc = row["localisation"]
         assert loc["converged_after_s"] is not None and loc["max_error_m"] < 0.5  # tracked, never lost the truth
