@@ -32,7 +32,6 @@ from tandem.chair_runtime.control import (
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
 from tandem.chair_runtime.hands import NIP, NIP_VEL, CoupledHaptics, CoupledState, HandParams, NegotiationTick
 from tandem.chair_runtime.localisation.amcl import RIVAL_RATIO, TWIN_ODDS, apart_from, twin_evidence
-from tandem.chair_runtime.localisation.scan_matcher import compose, invert
 from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from tandem.chair_runtime.negotiation import velocity_command
 from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
@@ -54,6 +53,7 @@ from tandem.chair_runtime.sim.lab import Setting, SimChairIO, SimulatedPeople, s
 from tandem.chair_runtime.sim.lasers import ARTA_RIG, ChairLaserRig
 from tandem.chair_runtime.sim.overrides import Overrides
 from tandem.common.errors import InputError
+from tandem.common.se2 import compose, invert
 from tandem.common.version import __version__
 from tandem.map_tools.tracks import Track
 

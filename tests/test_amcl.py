@@ -17,12 +17,12 @@ from tandem.chair_runtime.localisation.amcl import (
     low_variance_resample,
     twin_evidence,
 )
-from tandem.chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive, wrap_angle
-from tandem.chair_runtime.localisation.scan_matcher import between, compose, invert
+from tandem.chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
 from tandem.common.errors import InputError
+from tandem.common.se2 import between, compose, invert, wrap_angle
 from tandem.console.benchmarks.localisation import per_particle_likelihoods
 from tandem.map_tools.grid import OccupancyGrid
 

@@ -8,10 +8,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tandem.chair_runtime.localisation.localiser import MAX_DISPLAY_PARTICLES, Localiser, LocaliserParams, invert
-from tandem.chair_runtime.localisation.motion_model import wrap_angle
-from tandem.chair_runtime.localisation.scan_matcher import between, compose
+from tandem.chair_runtime.localisation.localiser import MAX_DISPLAY_PARTICLES, Localiser, LocaliserParams
 from tandem.common.errors import InputError
+from tandem.common.se2 import between, compose, invert, wrap_angle
 from tests.test_amcl import loop, pose_error, room, simulate
 
 GRID = room()

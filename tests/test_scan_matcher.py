@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tandem.chair_runtime.localisation.motion_model import wrap_angle
 from tandem.chair_runtime.localisation.scan_matcher import (
     Reference,
     ScanMatcher,
@@ -17,6 +16,7 @@ from tandem.chair_runtime.localisation.scan_matcher import (
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
 from tandem.common.errors import InputError
+from tandem.common.se2 import wrap_angle
 from tandem.map_tools.grid import OccupancyGrid
 
 N_BEAMS = 1727

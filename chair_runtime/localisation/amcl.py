@@ -108,12 +108,12 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from tandem.chair_runtime.localisation.motion_model import sample_diff_drive, wrap_angle
-from tandem.chair_runtime.localisation.scan_matcher import compose, invert
+from tandem.chair_runtime.localisation.motion_model import sample_diff_drive
 from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
+from tandem.common.se2 import compose, invert, wrap_angle
 from tandem.map_tools.grid import OccupancyGrid
 
 #: pf_kdtree bin size (x m, y m, yaw rad), as amcl.

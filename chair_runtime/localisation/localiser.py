@@ -24,10 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tandem.chair_runtime.localisation.amcl import Amcl, AmclEstimate, AmclParams, localisation_health
-from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams, compose, invert
+from tandem.chair_runtime.localisation.scan_matcher import ScanMatcher, ScanMatcherParams
 from tandem.chair_runtime.modes import LocalisationHealth
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
+from tandem.common.se2 import compose, invert
 from tandem.map_tools.grid import OccupancyGrid
 
 MODES = ("known", "global")

@@ -17,13 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from tandem.common.se2 import wrap_angle
+
 #: Below this translation (m) the bearing of travel is meaningless (in-place rotation): rot1 = 0.
 MIN_TRANS_FOR_BEARING = 0.01
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles folded into [−π, π)."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def odometry_deltas(odom_prev: np.ndarray, odom_now: np.ndarray) -> tuple[float, float, float]:

@@ -25,9 +25,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tandem.chair_runtime.localisation.motion_model import wrap_angle
 from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
+from tandem.common.se2 import between, compose, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -53,27 +53,6 @@ class ScanMatcherParams:
                 raise InputError(f"scan matcher params: {f.name} must be > 0, got {value}")
         if self.normal_neighbours < 3:
             raise InputError(f"scan matcher params: normal_neighbours must be ≥ 3, got {self.normal_neighbours}")
-
-
-# -- SE(2) ----------------------------------------------------------------------------------------
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a ⊕ b: pose b (3,) — or each of poses (n, 3) — expressed in a's frame, taken to a's parent frame."""
-    b = np.asarray(b, dtype=float)
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return np.stack([a[0] + c * b[..., 0] - s * b[..., 1], a[1] + s * b[..., 0] + c * b[..., 1],
-                     wrap_angle(a[2] + b[..., 2])], axis=-1)
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a⁻¹ ⊕ b: pose b in a's frame."""
-    c, s = np.cos(a[2]), np.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2]))])
-
-
-def invert(pose: np.ndarray) -> np.ndarray:
-    """T⁻¹ of an SE(2) pose, so that compose(T, invert(T)) = identity."""
-    return between(np.asarray(pose, dtype=float), np.zeros(3))
 
 
 # -- registration ---------------------------------------------------------------------------------

@@ -50,13 +50,8 @@ def _sinc(x: float) -> float:
 
 
 def _wrap(a: float) -> float:
-    """``wrap_angle`` for one number (the same operations)."""
+    """``common.se2.wrap_angle`` for one Python float (the same operations, no array: the 1 kHz step)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Angle(s) wrapped to [−π, π)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _ramp(current: float, target: float, limit: float) -> float:

@@ -23,6 +23,7 @@ import numpy as np
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.raycast import march_rays
 from tandem.common.errors import InputError
+from tandem.common.se2 import compose
 from tandem.map_tools.grid import OccupancyGrid
 
 
@@ -77,13 +78,6 @@ class LaserMount:
 
     frame: str
     pose: tuple[float, float, float]
-
-
-def compose(pose: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """pose ∘ local for 2-D poses (x, y, yaw): ``local`` expressed in ``pose``'s frame."""
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([x + c * local[0] - s * local[1], y + s * local[0] + c * local[1], yaw + local[2]])
 
 
 @dataclass(frozen=True)
