@@ -359,6 +359,10 @@ def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_ano
 
     with ChairRuntime(_config(tmp_path), transport) as rt, account("ot1", "pw1") as ot1, \
             account("ot2", "pw2") as ot2:
+        # subscribed now, long before the forced take-over: a subscription declared just before
+        # a put can miss it while the declaration is still on its way (under load, it did)
+        transitions: list[p.SafetyTransition] = []
+        ot1.subscribe("safety", transitions.append)
         assert ot1.wait_for_chair(timeout_s=5.0) and ot2.wait_for_chair(timeout_s=5.0)
         assert _ask(ot1, "takeover", p.TakeOverRequest(sender="ot1")).controller == "ot1"
         stream = _Stream(ot1, "assistant_input", lambda s: _assist(s, "ot1", hip=(0.6, 0.3)))
@@ -406,8 +410,6 @@ def test_a_second_assistant_account_cannot_move_the_chair_or_change_it_while_ano
             assert _until(lambda: not rt.health().estop,
                           send=lambda: ot1.publish("estop", p.EStop(sender="ot1", engaged=False)))
             # the explicit override: forced, logged as a safety event, counted, and sent on the safety key
-            transitions: list[p.SafetyTransition] = []
-            ot1.subscribe("safety", transitions.append)
             forced = _ask(ot2, "takeover", p.TakeOverRequest(sender="ot2", force=True))
             assert forced.ok and forced.controller == "ot2" and "forced a take-over from ot1" in forced.reason
             assert [e.reason for e in rt.events if e.kind == "takeover_forced"] == ["ot2 forced a take-over from ot1"]
