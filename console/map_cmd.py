@@ -81,6 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     render.add_argument("map", type=Path, metavar="FILE.yaml", help="map YAML (map_server format)")
     render.add_argument("--out", required=True, type=Path, metavar="PNG", help="image to write (folder created if missing)")
+    render.add_argument("--force", action="store_true", help="replace an existing --out file (never the map's own image)")
     render.add_argument("--world", metavar="W", help="world name (lab, arta_lab) or world YAML path "
                         "(default: MAP_world.yaml beside the map, when there is one)")
     render.add_argument("--path", type=Path, metavar="P.csv",
@@ -190,11 +191,15 @@ def run_info(args: argparse.Namespace) -> int:
 def run_render(args: argparse.Namespace) -> int:
     require("figures", purpose="tandem map render")
     from tandem.map_tools.render import render_map
-    from tandem.map_tools.ros_map import load_map
+    from tandem.map_tools.ros_map import load_map_with_metadata
     from tandem.map_tools.tracks import Track
     from tandem.map_tools.world import load_world
 
-    grid = load_map(args.map)
+    grid, meta = load_map_with_metadata(args.map)
+    if args.out.resolve() == meta.image.resolve():
+        raise InputError(f"--out {args.out} is the image of {args.map} itself: write the picture elsewhere")
+    if args.out.exists() and not args.force:
+        raise InputError(f"{args.out} exists: pass --force to replace it")
     beside = world_file_beside(args.map)
     found = args.world is None and beside.exists()
     world_arg = str(beside) if found else args.world

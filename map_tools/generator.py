@@ -157,10 +157,14 @@ def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) ->
     """The outer boundary of the map's largest free region eroded by ``clearance_m``, as a
     simplified closed polygon (counter-clockwise, metres): a loop every point of which is that far
     from any obstacle, less up to SIMPLIFY_M where the polygon cuts a bend of the boundary. Works
-    on any map, generated or not."""
+    on any map, generated or not. The map's edge counts as an obstacle: beyond it nothing is
+    known, and a map whose free space runs off the image would otherwise get a loop along it."""
     import cv2
 
-    free = grid.free & (grid.distance_field >= clearance_m)
+    rows, cols = np.indices(grid.cells.shape)
+    to_edge = (np.minimum(np.minimum(rows, grid.height - 1 - rows), np.minimum(cols, grid.width - 1 - cols))
+               + 0.5) * grid.resolution  # from a cell's centre to the image's border
+    free = grid.free & (grid.distance_field >= clearance_m) & (to_edge >= clearance_m)
     contours, _ = cv2.findContours(free.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         raise InputError(f"no loop {clearance_m:.2f} m from every obstacle fits in this map (its free space is "

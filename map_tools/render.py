@@ -55,7 +55,8 @@ def render_map(
         start = world.start if start is None else start
 
     x0, x1, y0, y1 = grid.extent
-    aspect = (y1 - y0) / (x1 - x0)
+    lx0, lx1, ly0, ly1 = _drawn_limits(grid)
+    aspect = (ly1 - ly0) / (lx1 - lx0)
     fig = Figure(figsize=(8.0, max(3.0, min(12.0, 8.0 * aspect)) + 0.6))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -96,14 +97,24 @@ def render_map(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
+    ax.set_xlim(lx0, lx1)
+    ax.set_ylim(ly0, ly1)
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.set_title(title or (world.name if world is not None else f"{grid.width} × {grid.height} cells @ {grid.resolution:g} m"))
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
     fig.tight_layout()
     return save_figure(fig, out_path, dpi=dpi)
+
+
+def _drawn_limits(grid: OccupancyGrid) -> tuple[float, float, float, float]:
+    """(x_min, x_max, y_min, y_max) of the map as drawn: its image turned by the origin's yaw
+    about the origin, so a rotated map's corners stay in the picture."""
+    x0, x1, y0, y1 = grid.extent
+    c, s = math.cos(grid.origin[2]), math.sin(grid.origin[2])
+    dx, dy = np.array([0.0, x1 - x0, x1 - x0, 0.0]), np.array([0.0, 0.0, y1 - y0, y1 - y0])
+    xs, ys = x0 + c * dx - s * dy, y0 + s * dx + c * dy
+    return float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max())
 
 
 def save_figure(fig, out_path: str | Path, *, dpi: int = 150) -> Path:

@@ -153,3 +153,55 @@ def test_help_has_examples() -> None:
     assert "examples:" in result.stdout and "tandem map lab --out maps/" in result.stdout
     for sub in ("lab", "info", "render"):
         assert sub in result.stdout
+
+
+def test_map_loop_keeps_its_clearance_from_the_map_edge(tmp_path: Path) -> None:
+    """Free space that runs off the image (a map cropped inside a building, or an unknown
+    outside read as free by its thresholds): beyond the edge nothing is known, so the loop keeps
+    the clearance from it as from a wall (it used to run along the edge itself)."""
+    from tandem.map_tools.grid import FREE, OCCUPIED, OccupancyGrid
+    from tandem.map_tools.ros_map import save_map
+    from tandem.map_tools.tracks import Track
+
+    cells = np.full((120, 160), FREE, np.int8)  # 8 m × 6 m at 5 cm, free to the edge
+    cells[50:70, 70:90] = OCCUPIED  # one crate in the middle
+    save_map(OccupancyGrid(cells, 0.05, origin=(-2.0, -1.0, 0.0)), tmp_path / "open.yaml")
+    out = tmp_path / "loop.csv"
+    result = tandem("loop", tmp_path / "open.yaml", "--clearance", "0.8", "--out", out)
+    assert result.returncode == 0, result.stderr
+    track = Track.from_csv(out)
+    x, y = track.points[:, 0], track.points[:, 1]
+    to_edge = np.minimum(np.minimum(x + 2.0, 6.0 - x), np.minimum(y + 1.0, 5.0 - y))
+    assert to_edge.min() >= 0.8 - SIMPLIFY_M - 0.05  # corners cut by up to SIMPLIFY_M, a cell's rounding
+    assert track.length > 0.9 * 2 * (8.0 + 6.0 - 4 * 0.8)  # still the loop round the crate, inset 0.8 m
+
+
+def test_map_render_never_overwrites_without_force_nor_the_map_itself(lab_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "lab.png"
+    out.write_bytes(b"someone's picture")
+    refused = tandem("render", lab_dir / "lab.yaml", "--out", out)
+    assert refused.returncode == 2 and "exists: pass --force" in refused.stderr
+    assert out.read_bytes() == b"someone's picture"
+    assert tandem("render", lab_dir / "lab.yaml", "--out", out, "--force").returncode == 0
+    assert cv2.imread(str(out)) is not None
+    # a map saved as PNG: rendering onto its own image would destroy the map, --force or not
+    from tandem.map_tools.ros_map import save_map
+
+    save_map(load_map(lab_dir / "lab.yaml"), tmp_path / "own.yaml", image_name="own.png")
+    before = (tmp_path / "own.png").read_bytes()
+    own = tandem("render", tmp_path / "own.yaml", "--out", tmp_path / "own.png", "--force")
+    assert own.returncode == 2 and "is the image of" in own.stderr and (tmp_path / "own.png").read_bytes() == before
+
+
+def test_a_rotated_map_is_drawn_whole() -> None:
+    """The picture's limits hold the map turned by its origin's yaw, not the unturned extent."""
+    from tandem.map_tools.grid import FREE, OccupancyGrid
+    from tandem.map_tools.render import _drawn_limits
+
+    grid = OccupancyGrid(np.full((40, 100), FREE, np.int8), 0.1, origin=(1.0, 2.0, 0.4))  # 10 m × 4 m
+    c, s = np.cos(0.4), np.sin(0.4)
+    corners = np.array([[1.0, 2.0], [1.0 + 10 * c, 2.0 + 10 * s], [1.0 + 10 * c - 4 * s, 2.0 + 10 * s + 4 * c],
+                        [1.0 - 4 * s, 2.0 + 4 * c]])
+    np.testing.assert_allclose(_drawn_limits(grid), (corners[:, 0].min(), corners[:, 0].max(),
+                                                     corners[:, 1].min(), corners[:, 1].max()))
+    assert _drawn_limits(OccupancyGrid(np.full((40, 100), FREE, np.int8), 0.1)) == (0.0, 10.0, 0.0, 4.0)
