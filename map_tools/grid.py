@@ -20,6 +20,9 @@ FREE = 0
 OCCUPIED = 100
 #: cells below this value are known free (map_server's default free_thresh 0.196 → 19.6)
 FREE_BELOW = 20
+#: the largest patch of unknown amid free space taken for unobserved floor (``floor_holes``):
+#: more than any SLAM speckle in the shared maps (0.9 m² at most), less than a room
+FLOOR_HOLE_MAX_M2 = 1.0
 
 
 @dataclass(eq=False)
@@ -109,6 +112,28 @@ class OccupancyGrid:
     def free(self) -> np.ndarray:
         """Boolean mask of known-free cells (value below FREE_BELOW, i.e. ROS's 0.196)."""
         return (self.cells >= 0) & (self.cells < FREE_BELOW)
+
+    @property
+    def floor_holes(self) -> np.ndarray:
+        """Boolean mask of unknown cells that are unobserved floor: each 4-connected patch of
+        unknown that touches free space, does not reach the map's edge, and covers at most
+        FLOOR_HOLE_MAX_M2. SLAM maps are speckled with them (the shared turtlebot3 maps' patches
+        0.03–0.04 m², the nav2 warehouse's up to 0.9 m²); an unknown exterior reaches the edge,
+        and a shelf's unmapped inside touches no free cell."""
+        if "floor_holes" not in self._cache:
+            unknown = self.cells < 0
+            labels, n = ndimage.label(unknown)
+            holes = np.zeros(unknown.shape, bool)
+            if n:
+                index = np.arange(1, n + 1)
+                area = ndimage.sum(unknown, labels, index) * self.resolution ** 2
+                touches_free = ndimage.maximum(ndimage.binary_dilation(self.free), labels, index) > 0
+                edge = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+                keep = (area <= FLOOR_HOLE_MAX_M2) & touches_free & ~np.isin(index, edge)
+                holes = np.r_[False, keep][labels]
+            holes.setflags(write=False)
+            self._cache["floor_holes"] = holes
+        return self._cache["floor_holes"]
 
     @property
     def distance_field(self) -> np.ndarray:

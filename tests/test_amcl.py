@@ -224,6 +224,39 @@ def test_a_cloud_wholly_inside_the_solid_is_replaced_by_free_space_poses() -> No
     assert field.pose_allowed(amcl.estimate().pose[None])[0]
 
 
+def test_a_speckle_of_unobserved_floor_is_no_impossible_place_for_the_estimate() -> None:
+    """SLAM maps are speckled with unknown cells amid the floor. Particles stand on free cells
+    only, but the cloud's mean can land on a speckle: that is no wall. Unknown that reaches the
+    map's edge (the outside), a shelf's unmapped inside (no free cell beside it) and a patch
+    bigger than FLOOR_HOLE_MAX_M2 stay impossible."""
+    from dataclasses import replace
+
+    from tandem.chair_runtime.modes import LocalisationHealth as H
+    from tandem.map_tools.grid import FLOOR_HOLE_MAX_M2
+
+    cells = np.full((100, 140), -1, dtype=np.int8)  # unknown outside, 7 m × 5 m at 5 cm
+    cells[10:90, 10:130] = 100
+    cells[11:89, 11:129] = 0  # the room, walls one cell thick
+    cells[40:42, 30:32] = -1  # a speckle of 2 × 2 cells amid the floor
+    cells[20:30, 100:110] = 100
+    cells[23:27, 103:107] = -1  # inside a solid block: no free cell beside it
+    cells[60:85, 60:85] = -1  # 1.56 m² of unknown amid the floor: more than a speckle
+    grid = OccupancyGrid(cells, RES, origin=(0.0, 0.0, 0.0))
+    assert 25 * 25 * RES**2 > FLOOR_HOLE_MAX_M2
+    holes = grid.floor_holes
+    assert holes.sum() == 4 and holes[40:42, 30:32].all()
+    field = LikelihoodField(grid, max_dist=2.0, z_hit=0.5, z_rand=0.5, sigma_hit=0.2)
+    at = lambda row, col: [(col + 0.5) * RES, (row + 0.5) * RES, 0.0]  # noqa: E731 — a cell's centre
+    poses = np.array([at(50, 50), at(40, 30), at(25, 105), at(72, 72), at(5, 5), at(10, 50)])
+    assert field.pose_possible(poses).tolist() == [True, True, False, False, False, False]
+    assert field.pose_allowed(poses).tolist() == [True, False, False, False, False, False]  # particles: free only
+    amcl = Amcl(grid, AmclParams(max_particles=500, min_particles=100), rng=np.random.default_rng(1))
+    amcl.set_initial_pose(np.array(at(40, 30)), np.diag([0.01, 0.01, 0.001]))
+    estimate = amcl.update(np.zeros(3), simulate(grid, np.array(at(40, 30)), rng=np.random.default_rng(2)))
+    assert estimate.pose_free and estimate.health is H.CONVERGED
+    assert replace(estimate, pose_free=False).health is H.LOST
+
+
 def test_health_is_lost_converged_or_uncertain_by_the_scan_and_the_clusters() -> None:
     from tandem.chair_runtime.localisation.amcl import localisation_health
     from tandem.chair_runtime.modes import LocalisationHealth as H

@@ -237,7 +237,7 @@ class AmclEstimate:
     cluster_weight: float  # share of the total weight in the reported cluster
     converged: bool  # nav2's test: all particles within 0.5 m of their mean in x and y
     explained: float = float("nan")  # share of the last scan's beams ending within 10 cm of the map from ``pose``
-    pose_free: bool = True  # ``pose`` stands in a free cell
+    pose_free: bool = True  # ``pose`` stands in free space (``LikelihoodField.pose_possible``)
     rival: float = 0.0  # how well an unresolved pose far from ``pose`` explains the scan, as a share of ``pose``'s
     spread_m: float = 0.0  # σ of the reported cluster's positions along its widest axis
     twins: int = 0  # rivals followed that the scans have not yet told from ``pose`` (TWIN_ODDS)
@@ -251,7 +251,8 @@ class AmclEstimate:
 def localisation_health(estimate: AmclEstimate | None) -> LocalisationHealth:
     """Converged, uncertain or lost — from the scan, not from the filter's confidence in itself.
 
-    - **lost**: no estimate; or its pose is not in free space; or fewer than a third of the last
+    - **lost**: no estimate; or its pose is not in free space (a free cell, or a speckle of
+      unobserved floor amid free cells: ``LikelihoodField.pose_possible``); or fewer than a third of the last
       scan's beams end within 10 cm of a mapped obstacle seen from it (measured on a figure-8 lap
       in the lab: 58 % at the worst while tracking, 83 % typically; 7–18 % from the wrong place a
       global start first reports);
@@ -604,7 +605,7 @@ class Amcl:
         whether its pose stands in free space."""
         d = self.field.end_point_distances(estimate.pose, endpoints)
         return replace(estimate, explained=float(np.mean(d <= EXPLAINED_WITHIN_M)),
-                       pose_free=bool(self.field.pose_allowed(estimate.pose[None])[0]), rival=self._rival,
+                       pose_free=bool(self.field.pose_possible(estimate.pose[None])[0]), rival=self._rival,
                        twins=len(self._twins))
 
     def _follow_twin(self, pose: np.ndarray, twin: np.ndarray) -> None:

@@ -95,6 +95,9 @@ class LikelihoodField:
         allowed = np.zeros((grid.height + 2, grid.width + 2))  # off the map (the border): not allowed
         allowed[1:-1, 1:-1] = grid.free
         self._allowed = allowed.ravel()  # 1 where the chair can stand, 0 elsewhere
+        possible = allowed.copy()
+        possible[1:-1, 1:-1] += grid.floor_holes
+        self._possible = possible.ravel()  # and where an estimate (a cloud's mean) may stand
         self._tables: dict[str, np.ndarray] = {}
         self._tables_range: float | None = None  # the range_max the tables are for
 
@@ -181,6 +184,14 @@ class LikelihoodField:
         """(n,) whether each map-frame pose stands in a known-free cell of the map."""
         u, v, _ = self._grid_frame(particles)
         return self._allowed[self._flat(u, v)] > 0.0
+
+    def pose_possible(self, poses: np.ndarray) -> np.ndarray:
+        """(n,) whether each map-frame pose stands where the chair can be: a free cell, or a
+        speckle of unobserved floor in one (``OccupancyGrid.floor_holes``). A particle stands on
+        free cells only (``pose_allowed``), but the mean of a cloud around a speckle lands in it:
+        on a SLAM-like map that read as lost for 1.6 s while 5 cm from the truth."""
+        u, v, _ = self._grid_frame(poses)
+        return self._possible[self._flat(u, v)] > 0.0
 
     def _grid_frame(self, particles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(n, 3) map-frame poses in the padded tables' frame: (u, v) in cells (+1: the border) and
