@@ -62,7 +62,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="size and cell counts of a ROS map",
         description="Print width, height (cells), resolution (m/cell), origin [x, y, yaw] and how many cells "
         "the chair reads as free (0-19), in between (20-64: neither free nor an obstacle, a scale "
-        "map's greys), occupied (65-100) and unknown (-1); every cell is in one count.",
+        "map's greys), occupied (65-100) and unknown (-1); every cell is in one count. Also how many free cells "
+        "are free only because free_thresh is above 0.196 (unknown_read_as_free): nav2's map_saver writes unknown "
+        "as grey 205 with free_thresh 0.25, and such a map reloads its unknown outside as free floor.",
         epilog="examples:\n  tandem map info maps/lab.yaml\n  tandem map info maps/lab.yaml --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -159,7 +161,7 @@ def run_lab(args: argparse.Namespace) -> int:
 
 def map_summary(path: Path) -> dict:
     """The ``info`` fields of a map file."""
-    from tandem.map_tools.ros_map import load_map
+    from tandem.map_tools.ros_map import load_map, unknown_read_as_free
 
     grid = load_map(path)
     return {
@@ -168,6 +170,7 @@ def map_summary(path: Path) -> dict:
         "resolution": grid.resolution,
         "origin": list(grid.origin),
         **grid.counts(),
+        "unknown_read_as_free": unknown_read_as_free(path),
     }
 
 
@@ -185,6 +188,10 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"  origin      [{x:g}, {y:g}, {yaw:g}]")
     for key in ("free", "in_between", "occupied", "unknown"):
         print(f"  {key.replace('_', ' '):<11} {info[key]:>9} ({100.0 * info[key] / total:5.1f} %)")
+    if info["unknown_read_as_free"]:
+        print(f"  note: {info['unknown_read_as_free']} free cells are free only because free_thresh is above "
+              "0.196: greys such as map_saver's unknown (205), as nav2 reads them too (its saver writes 0.25); "
+              "set free_thresh: 0.196 in the YAML to keep them unknown")
     return 0
 
 

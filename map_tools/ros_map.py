@@ -290,6 +290,21 @@ def load_map_with_metadata(yaml_path: str | Path) -> tuple[OccupancyGrid, MapMet
     return OccupancyGrid(cells, meta.resolution, meta.origin), meta
 
 
+def unknown_read_as_free(yaml_path: str | Path) -> int:
+    """Cells a trinary map reads as free only because its ``free_thresh`` is above 0.196: the
+    grey map_saver writes for unknown (205, occ 0.196) among them. nav2's saver writes 0.25, so
+    its maps reload their unknown outside as free floor, in nav2 as here (the loader follows nav2
+    exactly); ``tandem map info`` says so."""
+    meta = read_map_yaml(yaml_path)
+    if meta.mode != "trinary" or meta.free_thresh <= SAVE_FREE_THRESH or not meta.image.is_file():
+        return 0
+    colour, alpha, maxval = read_image(meta.image)
+    common = dict(mode=meta.mode, negate=meta.negate, occupied_thresh=meta.occupied_thresh)
+    as_given = pixels_to_cells(colour, alpha, maxval, free_thresh=meta.free_thresh, **common)
+    as_saved = pixels_to_cells(colour, alpha, maxval, free_thresh=SAVE_FREE_THRESH, **common)
+    return int(np.count_nonzero((as_given == 0) & (as_saved == -1)))
+
+
 def load_map(yaml_path: str | Path) -> OccupancyGrid:
     """Load a ROS map_server map (YAML + image) as an OccupancyGrid."""
     return load_map_with_metadata(yaml_path)[0]

@@ -46,7 +46,8 @@ def test_map_info_json_has_exactly_the_documented_keys(lab_dir: Path) -> None:
     result = tandem("info", lab_dir / "lab.yaml", "--json")
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
-    assert set(info) == {"width", "height", "resolution", "origin", "free", "in_between", "occupied", "unknown"}
+    assert set(info) == {"width", "height", "resolution", "origin", "free", "in_between", "occupied", "unknown",
+                         "unknown_read_as_free"}
     grid = load_map(lab_dir / "lab.yaml")
     assert info == {
         "width": grid.width,
@@ -54,6 +55,7 @@ def test_map_info_json_has_exactly_the_documented_keys(lab_dir: Path) -> None:
         "resolution": 0.1,
         "origin": [-0.15, -0.15, 0.0],
         **grid.counts(),
+        "unknown_read_as_free": 0,  # saved with free_thresh 0.196
     }
     # 9.3 m × 6.3 m at 0.1 m: 93 × 63 cells, none unknown.
     assert (info["width"], info["height"], info["unknown"]) == (93, 63, 0)
@@ -205,3 +207,19 @@ def test_a_rotated_map_is_drawn_whole() -> None:
     np.testing.assert_allclose(_drawn_limits(grid), (corners[:, 0].min(), corners[:, 0].max(),
                                                      corners[:, 1].min(), corners[:, 1].max()))
     assert _drawn_limits(OccupancyGrid(np.full((40, 100), FREE, np.int8), 0.1)) == (0.0, 10.0, 0.0, 4.0)
+
+
+def test_map_info_says_when_unknown_grey_reads_as_free(tmp_path: Path) -> None:
+    """nav2's map_saver writes unknown as 205 with free_thresh 0.25, under which 205 reloads as
+    free (in nav2 as here): `map info` says how many cells that turns into floor."""
+    pixels = np.full((20, 30), 205, np.uint8)  # unknown all round
+    pixels[5:15, 5:25] = 254  # a free room
+    pixels[5, 5:25] = 0
+    cv2.imwrite(str(tmp_path / "m.pgm"), pixels)
+    for thresh, expected in (("0.25", 600 - 200), ("0.196", 0)):
+        (tmp_path / "m.yaml").write_text(f"image: m.pgm\nmode: trinary\nresolution: 0.05\norigin: [0, 0, 0]\n"
+                                         f"negate: 0\noccupied_thresh: 0.65\nfree_thresh: {thresh}\n")
+        info = json.loads(tandem("info", tmp_path / "m.yaml", "--json").stdout)
+        assert info["unknown_read_as_free"] == expected
+        text = tandem("info", tmp_path / "m.yaml").stdout
+        assert ("set free_thresh: 0.196" in text) == bool(expected)
