@@ -90,6 +90,7 @@ class SessionInfo(Message):
     started_unix: Finite = 0.0
     safety_layer: bool = False  # the laser safety layer limited the commands (off in the paper)
     supervised: bool = False  # in assist learned, the assistant supervised the policy and could take over
+    unmapped: int = Field(default=0, ge=0)  # boxes in the simulated world its map does not show (a map out of date)
 
 
 class HapticsSample(Message):

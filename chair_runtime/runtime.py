@@ -223,7 +223,7 @@ class ChairRuntime:
     Without ``chair_io`` it drives the simulated lab of ``config.session`` (with its simulated
     people, its camera and its track's laps); with one (a real chair) HIP₁ comes from the network,
     HIP₂ from a console or the policy, and ``grid`` is the map it localises on (default: the
-    session's world)."""
+    session's map, which lacks the world's ``unmapped`` boxes)."""
 
     def __init__(self, config: RuntimeConfig, transport: TransportConfig, *,
                  clock: Callable[[], float] = time.monotonic, chair_io: ChairIO | None = None,
@@ -250,7 +250,7 @@ class ChairRuntime:
             self.people = SimulatedPeople(None, None)
             laps = None
         self.chair_io: ChairIO = chair_io
-        self.grid = grid if grid is not None else setting.grid
+        self.grid = grid if grid is not None else setting.map  # the chair's map (the world may differ)
         self._world = setting.name
         self.localiser = None
         if config.localise and _localiser_available():

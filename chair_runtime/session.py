@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +84,7 @@ class SessionConfig:
     safety_layer: bool = False  # the laser safety layer between negotiation and chair (the paper: none)
     supervised: bool = False  # whenever in assist learned, the simulated assistant supervises and takes over
     overrides: Overrides = field(default_factory=Overrides)  # a sweep's people and NIP (chair_runtime.sim.overrides)
+    unmapped: int = 0  # boxes put in the world, off the track, that the chair's map does not show
 
     def __post_init__(self) -> None:
         try:
@@ -100,6 +101,8 @@ class SessionConfig:
             raise InputError(f"safety_layer: must be true or false, got {self.safety_layer!r}")
         if not isinstance(self.supervised, bool):
             raise InputError(f"supervised: must be true or false, got {self.supervised!r}")
+        if isinstance(self.unmapped, bool) or not isinstance(self.unmapped, int) or self.unmapped < 0:
+            raise InputError(f"unmapped: must be a whole number of boxes >= 0, got {self.unmapped!r}")
 
     def control_step(self, *, policy: Policy | None = None, laps: LapTracker | None = None,
                      offered: Collection[str] = FEATURE_SETS) -> ControlStep:
@@ -130,7 +133,8 @@ def _check_path_on_map(track: Track, grid, config: SessionConfig) -> None:
 
 
 def load_setting(config: SessionConfig) -> Setting:
-    """A built-in or YAML world (rasterised), or any ROS map with a CSV waypoint path."""
+    """A built-in or YAML world (rasterised), or any ROS map with a CSV waypoint path; with
+    ``config.unmapped`` boxes added to the world that its map does not show."""
     if config.map_yaml is not None:
         from tandem.map_tools.ros_map import load_map
 
@@ -139,13 +143,38 @@ def load_setting(config: SessionConfig) -> Setting:
         grid = load_map(config.map_yaml)
         track = Track.from_csv(config.path_csv, name="path")
         _check_path_on_map(track, grid, config)
-        return Setting(name=str(config.map_yaml), grid=grid, track=track)
+        return _out_of_date(Setting(name=str(config.map_yaml), grid=grid, track=track), config)
     from tandem.map_tools.world import load_world
 
     world = load_world(config.world)
     grid = world.rasterise(resolution=0.05)
     colours, heights = world.appearance(grid)
-    return Setting(name=world.name, grid=grid, track=world.track(config.track), colours=colours, heights=heights)
+    setting = Setting(name=world.name, grid=grid, track=world.track(config.track), colours=colours, heights=heights)
+    return _out_of_date(setting, config)
+
+
+#: the unmapped boxes: sides (m) and height (m) as the camera sees them, and their grey
+UNMAPPED_SIDES_M, UNMAPPED_HEIGHT_M, UNMAPPED_COLOUR = (0.3, 0.6), 0.8, (128, 128, 128)
+#: their own random stream beside the run's seed, apart from the session's (``session_rngs``)
+UNMAPPED_STREAM = 0x6D6F766564
+
+
+def _out_of_date(setting: Setting, config: SessionConfig) -> Setting:
+    """``setting`` whose world has ``config.unmapped`` boxes its map does not (furniture moved in
+    since the map was made: what every real map comes to), off the track by the path clearance,
+    drawn from the run's seed. The chair's map stays as it was."""
+    if not config.unmapped:
+        return setting
+    from tandem.map_tools.generator import off_path_boxes
+
+    rng = np.random.default_rng([config.seed, UNMAPPED_STREAM])
+    world = off_path_boxes(setting.grid, setting.track.points, config.unmapped, rng, size=UNMAPPED_SIDES_M)
+    added = world.occupied & ~setting.grid.occupied
+    colours = heights = None
+    if setting.colours is not None and setting.heights is not None:
+        colours, heights = setting.colours.copy(), setting.heights.copy()
+        colours[added], heights[added] = UNMAPPED_COLOUR, UNMAPPED_HEIGHT_M
+    return replace(setting, grid=world, colours=colours, heights=heights, map_grid=setting.grid)
 
 
 @dataclass
@@ -207,7 +236,7 @@ class SimulatedSession:
         self.t = 0.0
         self.localiser = None
         if config.localise is not None:
-            self.localiser = make_localiser(self.setting.grid, mode=config.localise,
+            self.localiser = make_localiser(self.setting.map, mode=config.localise,
                                             start_pose=self.setting.track.start_pose, rng=rngs["localisation"])
         # (t, position error m, yaw error rad, the localiser's own health then)
         self.localisation_errors: list[tuple[float, float, float, str]] = []
@@ -338,7 +367,7 @@ def session_info(config: SessionConfig, world: str, **update) -> SessionInfo:
         world=world if cfg.map_yaml is None else "", map_yaml=cfg.map_yaml or "",
         assistant=cfg.assistant_id if cfg.has_assistant else None, model=cfg.model_path or "",
         v_max=cfg.chair.v_max, w_max=cfg.chair.w_max, started_unix=time.time(), safety_layer=cfg.safety_layer,
-        supervised=cfg.supervised,
+        supervised=cfg.supervised, unmapped=cfg.unmapped,
     )
     return info.model_copy(update=update) if update else info
 

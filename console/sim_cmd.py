@@ -25,6 +25,7 @@ examples:
   tandem sim --assist none --subject 7 --seed 3 --json
   tandem sim --map maps/depot.yaml --path loop.csv --laps 1 --localise
   tandem sim --map turtlebot3_map.yaml --path tb3_loop.csv --robot turtlebot3 --localise global
+  tandem sim --laps 1 --localise --unmapped 10 --json   AMCL on a map that lacks 10 boxes the lasers see
   tandem sim --assist learned --model subject7.npz --feedback none
   tandem sim --assist learned --model subject7.npz --safety-layer on   the learned policy, kept off the walls
   tandem sim --assist learned --model subject7.npz --supervised --out r1.mcap   she takes over where it errs
@@ -92,6 +93,9 @@ def add_session_arguments(p: argparse.ArgumentParser, *, safety_layer: str = "of
     w.add_argument("--path", dest="path_csv", metavar="P.csv",
                    help="with --map: closed waypoint path, CSV header x,y (metres), first point = start")
     w.add_argument("--robot", default="arta", metavar="NAME", help=ROBOT_HELP)
+    w.add_argument("--unmapped", type=int, default=0, metavar="N",
+                   help="put N boxes (0.3-0.6 m, drawn from --seed) in the world, off the track, that the "
+                        "chair's map does not show: a map gone out of date (default 0)")
 
 
 def session_config(args: argparse.Namespace):
@@ -104,6 +108,8 @@ def session_config(args: argparse.Namespace):
         raise InputError("--assist learned needs --model MODEL.npz (train one with `tandem train`)")
     if args.laps < 1:
         raise InputError(f"--laps: must be at least 1, got {args.laps}")
+    if args.unmapped < 0:
+        raise InputError(f"--unmapped: must be >= 0, got {args.unmapped}")
     on_robot = robot(args.robot).session_fields()
     return SessionConfig(
         track=args.track if args.path_csv is None else "path",
@@ -124,6 +130,7 @@ def session_config(args: argparse.Namespace):
         kidnap_at_s=args.kidnap,
         safety_layer=args.safety_layer == "on",
         supervised=args.supervised,
+        unmapped=args.unmapped,
         **on_robot,
     )
 

@@ -45,6 +45,7 @@ examples:
   tandem sweep --worlds 9 --seeds 1 --start known --out quick/        one world of each kind
   tandem sweep --worlds 30 --world-seed 100 --out unseen/ --jobs 2     30 worlds of seeds 100-103
   tandem sweep --worlds 0 --map depot.yaml:depot_loop.csv --out s/     a ROS map with a path of your own
+  tandem sweep --worlds 30 --unmapped 10 --out moved/ --jobs 2        maps that lack 10 boxes the lasers see
   tandem map loop turtlebot3_map.yaml --clearance 0.35 --out tb3_loop.csv
   tandem sweep --worlds 0 --robot turtlebot3 --assist none --map turtlebot3_map.yaml:tb3_loop.csv --out tb3/
                                            a map made for a TurtleBot3, driven by one (the chair cannot fit)
@@ -71,6 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--assist", choices=("human", "none"), default="human",
                    help="the simulated assistant helps (default) or the simulated user drives alone (her caution "
                         "is a wheelchair's: with the small turtlebot3 between pillars she holds it back)")
+    p.add_argument("--unmapped", type=int, default=0, metavar="N",
+                   help="N boxes in each run's world, off its path, that the map does not show (as `tandem sim "
+                        "--unmapped`; default 0)")
     p.add_argument("--max-lap-time", type=float, default=150.0, metavar="S", help="give up a lap after S s (default 150)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where the worlds and the results go")
@@ -91,6 +95,7 @@ class Case:
     symmetric: bool = False
     robot: str = "arta"
     assist: str = "human"
+    unmapped: int = 0  # boxes in the world its map does not show
 
 
 def verdict(case: Case, loc: dict) -> tuple[bool, str]:
@@ -136,7 +141,7 @@ def run_case(case: Case, max_lap_time_s: float) -> dict:
 
     config = SessionConfig(track="path", laps=1, assist=case.assist, seed=case.seed, localise=case.start,
                            map_yaml=case.map_yaml, path_csv=case.path_csv, max_lap_time_s=max_lap_time_s,
-                           **robot(case.robot).session_fields())
+                           unmapped=case.unmapped, **robot(case.robot).session_fields())
     summary = run_session(config).summary()
     loc = summary["localisation"]
     ok, why = verdict(case, loc)
@@ -152,6 +157,8 @@ def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
     starts = [s.strip() for s in args.start.split(",") if s.strip()]
     if not starts or any(s not in STARTS for s in starts):
         raise InputError(f"--start: must be known, global or known,global, got {args.start!r}")
+    if args.unmapped < 0:
+        raise InputError(f"--unmapped: must be >= 0, got {args.unmapped}")
     if args.worlds < 0 or args.seeds < 1:
         raise InputError(f"--worlds must be >= 0 and --seeds >= 1, got {args.worlds} and {args.seeds}")
     maps: list[tuple[str, str, str, bool]] = []
@@ -169,7 +176,7 @@ def _cases(args: argparse.Namespace, worlds_dir: Path) -> list[Case]:
         maps.append((Path(yaml_path).stem, yaml_path, csv_path, False))
     if not maps:
         raise InputError("nothing to sweep: give --worlds N or --map M.yaml:P.csv")
-    return [Case(name, y, c, seed, start, sym, args.robot, args.assist) for name, y, c, sym in maps
+    return [Case(name, y, c, seed, start, sym, args.robot, args.assist, args.unmapped) for name, y, c, sym in maps
             for start in starts for seed in range(args.seeds)]
 
 

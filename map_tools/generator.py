@@ -134,8 +134,8 @@ def _alcove(rng: np.random.Generator, w: float, h: float) -> tuple[float, float,
     return (w, h - at - width, w + depth, h - at)
 
 
-def _interior(rng: np.random.Generator, kind: str, free: np.ndarray, n: int, size: tuple[float, float],
-              keep_clear: np.ndarray) -> list[tuple[int, int, int]]:
+def _interior(rng: np.random.Generator, free: np.ndarray, n: int, size: tuple[float, float],
+              keep_clear: np.ndarray, resolution: float) -> list[tuple[int, int, int]]:
     """Up to ``n`` square obstacles (row, col, half side in cells) on free cells outside ``keep_clear``."""
     out = []
     candidates = np.argwhere(free & ~keep_clear)
@@ -143,7 +143,7 @@ def _interior(rng: np.random.Generator, kind: str, free: np.ndarray, n: int, siz
         if len(out) == n or candidates.size == 0:
             break
         r, c = candidates[rng.integers(len(candidates))]
-        half = int(round(rng.uniform(*size) / 2 / RESOLUTION_M))
+        half = int(round(rng.uniform(*size) / 2 / resolution))
         patch = (slice(r - half, r + half + 1), slice(c - half, c + half + 1))
         if keep_clear[patch].any() or not free[patch].all():
             continue
@@ -151,6 +151,27 @@ def _interior(rng: np.random.Generator, kind: str, free: np.ndarray, n: int, siz
         keep_clear = keep_clear.copy()
         keep_clear[r - 3 * half:r + 3 * half + 1, c - 3 * half:c + 3 * half + 1] = True  # spread them out
     return out
+
+
+def off_path_boxes(grid: OccupancyGrid, path: np.ndarray, n: int, rng: np.random.Generator, *,
+                   size: tuple[float, float] = (0.2, 0.5), clearance_m: float = PATH_CLEARANCE_M) -> OccupancyGrid:
+    """``grid`` with up to ``n`` square boxes (sides drawn from ``size``, metres) on its free
+    cells, each 1.2 × ``clearance_m`` or more from the closed ``path`` (map frame, (k, 2)) and
+    spread apart: clutter a chair driving the path passes without touching. The generator's
+    pillars and clutter, and a simulated world that has changed since its map was made
+    (``tandem sim --unmapped``)."""
+    import cv2
+
+    from tandem.map_tools.grid import OCCUPIED, OccupancyGrid
+
+    corridor = np.zeros(grid.cells.shape, np.uint8)
+    cells = np.round(grid.world_to_cell(np.asarray(path, dtype=float))).astype(np.int32)
+    cv2.polylines(corridor, [cells.reshape(-1, 1, 2)], True, 1,
+                  thickness=2 * int(np.ceil(1.2 * clearance_m / grid.resolution)) + 1)
+    out = grid.cells.copy()
+    for r, c, half in _interior(rng, grid.free, n, size, corridor.astype(bool), grid.resolution):
+        out[r - half:r + half + 1, c - half:c + half + 1] = OCCUPIED
+    return OccupancyGrid(out, grid.resolution, origin=grid.origin, occupied_threshold=grid.occupied_threshold)
 
 
 def drivable_loop(grid: OccupancyGrid, clearance_m: float = PATH_CLEARANCE_M) -> np.ndarray:
@@ -184,8 +205,6 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
         raise InputError(f"world generator: kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"world generator: seed must be an integer >= 0, got {seed!r}")
-    import cv2
-
     from tandem.map_tools.grid import FREE, OCCUPIED, UNKNOWN
 
     rng = np.random.default_rng([int(seed), KINDS.index(kind)])
@@ -206,14 +225,7 @@ def generate_world(kind: str, seed: int) -> GeneratedWorld:
     path = drivable_loop(grid)
     n = {"pillars": int(rng.integers(2, 5)), "clutter": int(rng.integers(6, 12))}.get(kind, 0)
     if n:  # obstacles off the path's corridor (1.2 × the clearance either side)
-        corridor = np.zeros(grid.cells.shape, np.uint8)
-        cells = np.round(grid.world_to_cell(path)).astype(np.int32)
-        cv2.polylines(corridor, [cells.reshape(-1, 1, 2)], True, 1,
-                      thickness=2 * int(np.ceil(1.2 * PATH_CLEARANCE_M / RESOLUTION_M)) + 1)
-        size = (0.3, 0.8) if kind == "pillars" else (0.2, 0.5)
-        for r, c, half in _interior(rng, kind, grid.free, n, size, corridor.astype(bool)):
-            canvas.cells[r - half:r + half + 1, c - half:c + half + 1] = OCCUPIED
-        grid = canvas.grid()
+        grid = off_path_boxes(grid, path, n, rng, size=(0.3, 0.8) if kind == "pillars" else (0.2, 0.5))
         path = drivable_loop(grid)
     return GeneratedWorld(name=f"{kind}_{seed}", kind=kind, seed=int(seed), grid=grid, path=path,
                           symmetric=kind in SYMMETRIC_KINDS)

@@ -154,6 +154,7 @@ def test_localisation_summary_on_the_session_clock() -> None:
         (["--map", "x.yaml"], "--map and --path go together"),
         (["--assist", "learned"], "needs --model"),
         (["--laps", "0"], "--laps"),
+        (["--unmapped", "-1"], "--unmapped"),
         (["--world", "/nonexistent/world.yaml"], "world.yaml"),
     ],
 )
@@ -193,3 +194,34 @@ def test_twin_resolved_after_sums_the_filter_log_odds_of_truth_over_twin() -> No
     assert twin_resolved_after(steps([0.0, 0.5, 1.0, 1.0, 1.0]), twin, log_likelihood) == 3.0  # 2.5 > log 9 = 2.2
     assert twin_resolved_after(steps([0.0, 0.5, 1.0, -1.0, 1.0]), twin, log_likelihood) is None  # 1.5 at most
     assert twin_resolved_after(steps([0.0, np.inf, 0.0]), twin, log_likelihood) == 1.0
+
+
+def test_a_world_out_of_date_with_its_map_has_boxes_only_the_lasers_see() -> None:
+    """``unmapped``: boxes in the world, off the track, that the chair's map does not have. The
+    chair, its lasers and the camera live in the world; AMCL localises on the map."""
+    from tandem.chair_runtime.session import UNMAPPED_HEIGHT_M, load_setting
+    from tandem.map_tools.generator import PATH_CLEARANCE_M
+
+    plain = load_setting(SessionConfig())
+    session = SimulatedSession(SessionConfig(unmapped=6, localise="known", seed=3))
+    setting = session.setting
+    np.testing.assert_array_equal(setting.map.cells, plain.grid.cells)  # the map as it was
+    added = setting.grid.occupied & ~setting.map.occupied
+    assert added.sum() >= 6 * 6 * 6 and not (setting.map.occupied & ~setting.grid.occupied).any()
+    assert (setting.heights[added] == UNMAPPED_HEIGHT_M).all()  # the camera sees them too
+    rows, cols = np.nonzero(added)
+    centres = setting.grid.cell_to_world(np.stack([cols, rows], axis=-1).astype(float))
+    track = setting.track.point_at(np.linspace(0.0, setting.track.length, 2000))
+    nearest = np.min(np.linalg.norm(centres[:, None, :] - track[None, :, :], axis=-1), axis=1)
+    assert nearest.min() >= 1.2 * PATH_CLEARANCE_M - 2 * setting.grid.resolution  # off the track
+    assert session.localiser.amcl.field.grid is setting.map and session.io.grid is setting.grid
+    assert session.session_info().unmapped == 6
+    # the lasers see them: the first scan differs from one in the map as it was
+    first = SimulatedSession(SessionConfig(localise="known", seed=3)).scan.ranges
+    assert not np.allclose(session.scan.ranges, first, equal_nan=True)
+    # the same seed, the same boxes; another seed, others
+    again = load_setting(SessionConfig(unmapped=6, seed=3))
+    np.testing.assert_array_equal(again.grid.cells, setting.grid.cells)
+    assert not np.array_equal(load_setting(SessionConfig(unmapped=6, seed=4)).grid.cells, setting.grid.cells)
+    with pytest.raises(InputError, match="unmapped"):
+        SessionConfig(unmapped=-1)

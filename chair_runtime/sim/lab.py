@@ -51,13 +51,20 @@ def session_rngs(seed: int, subject: int) -> dict[str, np.random.Generator]:
 
 @dataclass
 class Setting:
-    """Where a session takes place: the map, the track, and how the camera sees it."""
+    """Where a session takes place: the world, the track, and how the camera sees it; and the map
+    the chair localises on, when the world has changed since the map was made."""
 
     name: str
-    grid: OccupancyGrid
+    grid: OccupancyGrid  # the world as it is: what the lasers and the camera see, what the chair hits
     track: Track
     colours: np.ndarray | None = None
     heights: np.ndarray | None = None
+    map_grid: OccupancyGrid | None = None  # the chair's map of it; None: the world itself
+
+    @property
+    def map(self) -> OccupancyGrid:
+        """The map the chair localises on."""
+        return self.grid if self.map_grid is None else self.map_grid
 
 
 class SimChairIO:
