@@ -245,7 +245,9 @@ def test_a_killed_sim_leaves_a_partial_log_every_tool_opens(tmp_path: Path, caps
     proc.communicate(timeout=30)
     assert not out.exists()
     log = _read_cut(partial)
-    assert len(log.laps) == 1 and log.laps[0].t < log.haptics["t"][-1]
+    # killed before its third and last lap; under load the sim can finish a second one before the
+    # poll above has read the first out of the growing file
+    assert 1 <= len(log.laps) < 3 and log.laps[-1].t < log.haptics["t"][-1]
 
     other = tmp_path / "other.mcap"
     tiny_session(other, seed=0)
