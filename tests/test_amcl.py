@@ -20,7 +20,7 @@ from tandem.chair_runtime.localisation.amcl import (
 from tandem.chair_runtime.localisation.motion_model import odometry_deltas, sample_diff_drive
 from tandem.chair_runtime.localisation.sensor_model import LikelihoodField
 from tandem.chair_runtime.scan import LaserScan
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.common.errors import InputError
 from tandem.common.se2 import between, compose, invert, wrap_angle
 from tandem.console.benchmarks.localisation import per_particle_likelihoods

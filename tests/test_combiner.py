@@ -11,7 +11,7 @@ from tandem.chair_runtime.localisation.combiner import ARTA_RANGE_NOISE, SAME_SU
 from tandem.chair_runtime.scan import LaserScan
 from tandem.chair_runtime.sim.chair import integrate_arc
 from tandem.chair_runtime.sim.lasers import ARTA_RIG
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tandem.chair_runtime.sim import raycast
-from tandem.chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
+from tandem.map_tools import raycast
+from tandem.map_tools.raycast import march_rays, march_rays_fixed_step
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
 

@@ -14,7 +14,7 @@ from tandem.chair_runtime.localisation.scan_matcher import (
     register,
 )
 from tandem.chair_runtime.scan import LaserScan
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.common.errors import InputError
 from tandem.common.se2 import wrap_angle
 from tandem.map_tools.grid import OccupancyGrid

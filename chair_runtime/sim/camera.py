@@ -11,7 +11,7 @@ removes the fish-eye bulge) with top at ``z_top`` covers the image rows
 
 so it is ``f · z_top / d`` pixels tall. The floor pixel in row ``y`` lies at ``d = f z_cam / (y − c_y)``.
 
-Rays are cast by ``chair_runtime.sim.raycast.march_rays``, which returns the exact distance to
+Rays are cast by ``map_tools.raycast.march_rays``, which returns the exact distance to
 the boundary of the first occupied cell; the hit point then tells which cell and which face (x or
 y: whichever grid coordinate is integral there) was hit. Lower prisms (a desk) do not hide what
 stands behind them: the ray is continued from where it leaves the prism (marched on the complement
@@ -24,7 +24,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.common.errors import InputError
 from tandem.map_tools.grid import OccupancyGrid
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tandem.chair_runtime.scan import LaserScan
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.common.errors import InputError
 from tandem.common.se2 import compose
 from tandem.map_tools.grid import OccupancyGrid

@@ -13,7 +13,7 @@ from tandem.chair_runtime.localisation.localiser import LocaliserParams
 from tandem.chair_runtime.localisation.scan_matcher import Reference, ScanMatcherParams, register
 from tandem.chair_runtime.localisation.sensor_model import surface_distance
 from tandem.chair_runtime.scan import LaserScan
-from tandem.chair_runtime.sim.raycast import march_rays
+from tandem.map_tools.raycast import march_rays
 from tandem.console.benchmarks import BenchResult, time_per_call
 from tandem.map_tools.grid import OccupancyGrid
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from tandem.chair_runtime.localisation.combiner import LaserCombiner
 from tandem.chair_runtime.sim.lasers import ARTA_RIG
-from tandem.chair_runtime.sim.raycast import march_rays, march_rays_fixed_step
+from tandem.map_tools.raycast import march_rays, march_rays_fixed_step
 from tandem.console.benchmarks import BenchResult, time_per_call
 from tandem.map_tools.grid import OccupancyGrid
 
