@@ -793,3 +793,55 @@ def test_following_a_twin_survives_the_estimate_jumping_onto_it() -> None:
             break
     assert estimate.twins == 0 and pose_error(estimate.pose, pose)[0] < 0.05
     assert (amcl.weights[was_wrong] == 0.0).all()
+
+
+def test_beams_stopped_short_by_something_unmapped_are_left_out_while_tracking_a_given_pose() -> None:
+    """``short_beam_skip``: tracking from a given pose, a beam that ends that far short of the first
+    mapped obstacle along it (seen from the last converged estimate), in free space, met something
+    the map lacks (a box, a person). Left out, it neither drags the weights nor reads as a kidnap
+    to the recovery averages. Every beam weighs before convergence, while rivals are open (a
+    global start, a recovery: only the scans can tell the places apart then), and when most
+    beams would go (then the estimate is what is wrong)."""
+    grid = room()
+    world = grid.cells.copy()
+    world[30:50, 50:62] = 100  # a 0.6 × 1 m box the map does not have, 1–2 m ahead of the chair
+    world = OccupancyGrid(world, RES, origin=grid.origin)
+    truth = np.array([0.6, 2.0, 0.0])
+    params = AmclParams(max_particles=500, min_particles=100, short_beam_skip=0.5)
+    amcl = Amcl(grid, params, rng=np.random.default_rng(1))
+    amcl.set_initial_pose(truth, np.diag([0.01, 0.01, 0.001]))
+    assert amcl._tracked is None  # not converged yet: every beam weighs
+    amcl.update(np.zeros(3), simulate(grid, truth))
+    assert amcl._tracked is not None and amcl._tracked.health is LocalisationHealth.CONVERGED
+    scan = simulate(world, truth)
+    ends = amcl.field.endpoints(scan, max_beams=params.max_beams)
+    # by hand: the beams that the box stops 0.5 m or more short of the room's walls
+    angles = np.arctan2(ends[:, 1], ends[:, 0])
+    blocked = march_rays(world, truth[:2], angles, RANGE_MAX) < march_rays(grid, truth[:2], angles, RANGE_MAX) - 0.5
+    assert 3 <= blocked.sum() < ends.shape[0] / 3
+    np.testing.assert_array_equal(amcl._without_short_beams(ends, np.zeros(3), RANGE_MAX), ends[~blocked])
+    # in the filter step (past the odometry gate): the scan weighs less the box's beams
+    amcl.update(np.array([0.3, 0.0, 0.0]), simulate(world, truth + [0.3, 0.0, 0.0]))
+    assert amcl.last_weighed[0].shape[0] < ends.shape[0] - 2
+    amcl._open_rivals()  # as a recovery does: every beam weighs again
+    amcl.update(np.array([0.6, 0.0, 0.0]), simulate(world, truth + [0.6, 0.0, 0.0]))
+    assert amcl.last_weighed[0].shape[0] == ends.shape[0]
+    # once lost, the given pose no longer holds: a kidnap whose new place fits the kept beams
+    # would otherwise be tracked as if nothing had happened (the lab, seed 1: 41 s 5 m off)
+    again = Amcl(grid, params, rng=np.random.default_rng(1))
+    again.set_initial_pose(truth, np.diag([0.01, 0.01, 0.001]))
+    again.update(np.zeros(3), simulate(grid, truth))
+    lost = again.update(np.array([0.3, 0.0, 0.0]), simulate(grid, np.array([3.5, 3.5, 2.5])))
+    assert lost.health is LocalisationHealth.LOST and not again._pose_held
+    again.set_initial_pose(truth, np.diag([0.01, 0.01, 0.001]))  # the operator's word again
+    assert again._pose_held
+    # hemmed in by something unmapped on every side: not a box in the way, the estimate is in doubt
+    boxed_in = world.cells.copy()
+    c, r = np.round(grid.world_to_cell(truth[None, :2])[0]).astype(int)
+    boxed_in[r - 10:r + 11, c - 10:c + 11] = 100
+    boxed_in[r - 9:r + 10, c - 9:c + 10] = 0
+    hemmed = amcl.field.endpoints(simulate(OccupancyGrid(boxed_in, RES, origin=grid.origin), truth),
+                                  max_beams=params.max_beams)
+    np.testing.assert_array_equal(amcl._without_short_beams(hemmed, np.zeros(3), RANGE_MAX), hemmed)
+    with pytest.raises(InputError, match="short_beam_skip"):
+        AmclParams(short_beam_skip=-0.1)

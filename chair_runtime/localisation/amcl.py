@@ -43,6 +43,22 @@ Deliberate differences from nav2, each for a stated reason:
   is never noticed;
 - w_avg is Σ wᵢ·pᵢ with normalised prior weights, the expected likelihood (nav2 divides again
   by the particle count, so its w_fast/w_slow ratio jumps whenever KLD changes the count);
+- ``short_beam_skip`` (the chair's 0.5 m, nav2's ``beam_skip_distance``; the rule is not
+  nav2's): while tracking a pose the operator gave, a beam that ends that far short of the first
+  mapped obstacle along it, seen from the last converged estimate, and in free space, is left
+  out of the weights and the recovery averages: something the map does not show stopped it.
+  Under the tempered product each such beam lowers the likelihood at the truth by the z_rand
+  floor (a factor 9, ^0.3 ≈ 2); ten of them read as a kidnap to w_slow / w_fast, recovery filled
+  the cloud with scan-consistent random poses, and one that fitted the boxes better took over
+  (measured: generated worlds with 10 boxes the map lacks, 9 of 30 known starts 5–15 m off, said
+  converged for up to 27 s). nav2's beam skipping (leave out the beams under 30 % of the
+  particles explain) would hide a kidnap's beams as well, and so would this rule: so it holds
+  only until the estimate is first lost (a kidnap into the lab's near-twin, whose kept beams
+  fitted, was tracked 5 m off for 41 s), never while rivals are open (after a global start or a
+  recovery only the scans can tell places apart), and not when fewer than a third of the beams
+  would be left. A beam that ends beyond a mapped obstacle always weighs (nothing unmapped
+  carries a beam through a wall; the lab's table, which the lasers see under, shows a few such
+  beams in almost every scan, so they cannot be a sign of a kidnap either);
 - copies use the low-variance sampler instead of amcl's multinomial one;
 - selective resampling (``resample_threshold`` > 0; off by default, as nav2 resamples at every
   ``resample_interval``): resample only when the effective sample size 1 / Σ wᵢ² has fallen
@@ -115,6 +131,7 @@ from tandem.chair_runtime.scan import LaserScan
 from tandem.common.errors import InputError
 from tandem.common.se2 import compose, invert, wrap_angle
 from tandem.map_tools.grid import OccupancyGrid
+from tandem.map_tools.raycast import march_rays
 
 #: pf_kdtree bin size (x m, y m, yaw rad), as amcl.
 BIN_SIZE = (0.5, 0.5, np.deg2rad(10.0))
@@ -159,6 +176,7 @@ class AmclParams:
     z_hit: float = 0.5
     z_rand: float = 0.5
     rival_check_every: int = 0  # not nav2's: filter steps between searches for a rival pose (0: never; module doc)
+    short_beam_skip: float = 0.0  # not nav2's: tracking a given pose, leave out beams this much (m) short of the map
     rival_candidates: int = 5000
 
     def __post_init__(self) -> None:
@@ -170,7 +188,8 @@ class AmclParams:
             if f.name != "laser_model_type" and not np.isfinite(value):
                 raise InputError(f"amcl params: {f.name} must be finite, got {value}")
         positive = ("laser_likelihood_max_dist", "pf_err", "sigma_hit")
-        non_negative = ("alpha1", "alpha2", "alpha3", "alpha4", "update_min_a", "update_min_d", "z_hit", "z_rand")
+        non_negative = ("alpha1", "alpha2", "alpha3", "alpha4", "update_min_a", "update_min_d", "z_hit", "z_rand",
+                        "short_beam_skip")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise InputError(f"amcl params: {name} must be > 0, got {getattr(self, name)}")
@@ -435,6 +454,8 @@ class Amcl:
         self._spread_pending = False  # global localisation: place the particles at the first scan
         self._restart_pending = False  # global localisation: restart w_slow / w_fast once converged
         self._estimate: AmclEstimate | None = None
+        self._tracked: AmclEstimate | None = None  # the last update's estimate, if it was converged
+        self._pose_held = False  # tracking a given pose, never lost since (``short_beam_skip``)
         self._last_weighed: tuple[np.ndarray, float] | None = None  # ``last_weighed``
         self._rival = 0.0  # the last rival search's finding (``AmclEstimate.rival``)
         self._rival_map: np.ndarray | None = None  # rival ⊕ estimate⁻¹ at the last search that found one
@@ -504,6 +525,7 @@ class Amcl:
         particles[:, 2] = wrap_angle(particles[:, 2])
         self._reset(particles)
         self._rivals_open = False  # the operator's word, carried on by tracking, rules out a far twin
+        self._pose_held = True  # and, until the estimate is lost, lets short beams be left out
 
     def global_localisation(self) -> None:
         """Spread ``max_particles`` uniformly over the map's free space, yaw uniform; the first
@@ -523,6 +545,7 @@ class Amcl:
         self._estimate = None
         self._rival, self._rival_map = 0.0, None
         self._twins, self._ruled_out, self._twins_anchor = [], [], None
+        self._tracked, self._pose_held = None, False
 
     def _random_poses(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """Uniform over free cells (uniform within each cell), yaw uniform."""
@@ -568,6 +591,8 @@ class Amcl:
         endpoints = self.field.endpoints(
             scan, max_beams=p.max_beams, laser_pose=laser_pose, range_min=range_min, range_max=range_max
         )
+        if p.short_beam_skip > 0 and self._pose_held and self._tracked is not None and not self._rivals_open:
+            endpoints = self._without_short_beams(endpoints, laser_pose, range_max)
         if endpoints.shape[0] == 0:
             return self.estimate()
         if self._spread_pending:  # this scan places the particles; the next one weighs them
@@ -595,10 +620,28 @@ class Amcl:
                 pose = self.estimate().pose
                 self._follow_twin(pose, compose(self._rival_map, pose))
         estimate = self._estimate = self._judged(self.estimate(), endpoints)
+        self._tracked = estimate if estimate.health is LocalisationHealth.CONVERGED else None
+        self._pose_held = self._pose_held and estimate.health is not LocalisationHealth.LOST
         if self._restart_pending and estimate.converged:  # averages from now on describe tracking
             self._w_slow = self._w_fast = 0.0
             self._restart_pending = False
         return estimate
+
+    def _without_short_beams(self, endpoints: np.ndarray, laser_pose: np.ndarray, range_max: float) -> np.ndarray:
+        """``endpoints`` less the beams that end ``short_beam_skip`` or more short of the first
+        mapped obstacle along them, seen from the last converged estimate, and not on a mapped
+        obstacle either: something the map does not show stood in their way (module doc). All of
+        them when that would leave under a third: then it is the estimate that is in doubt."""
+        pose = self._tracked.pose
+        origin = compose(pose, laser_pose)
+        rays = endpoints - np.asarray(laser_pose[:2], dtype=float)
+        ranges = np.hypot(rays[:, 0], rays[:, 1])
+        expected = march_rays(self.grid, origin[:2], pose[2] + np.arctan2(rays[:, 1], rays[:, 0]), range_max)
+        unmapped = self.field.end_point_distances(pose, endpoints) > EXPLAINED_WITHIN_M
+        short = unmapped & (ranges < expected - self.params.short_beam_skip)
+        if (~short).sum() < LOST_BELOW_EXPLAINED * endpoints.shape[0]:
+            return endpoints
+        return endpoints[~short]
 
     def _judged(self, estimate: AmclEstimate, endpoints: np.ndarray) -> AmclEstimate:
         """``estimate`` with what this scan says of it: the share of beams it explains, and

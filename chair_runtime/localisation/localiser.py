@@ -83,6 +83,12 @@ def _runtime_amcl_params() -> AmclParams:
       converged while off. At power 1 (nav2's product) the cloud is overconfident: in seeds
       2–3, three misses in 52 runs, one of them an estimate lost 95 s into tracking. The price:
       tracking in the lab 0.8–1.0 → 1.8–2.2 cm RMSE, still well inside 5 cm.
+    - short_beam_skip 0.5 m (not in nav2; its beam_skip_distance): tracking a given pose, beams
+      stopped that far short of the map by something it does not show are left out (see
+      ``amcl``). Known starts with 10 boxes the map lacks (`tandem sweep --unmapped 10`):
+      21 → 30 of 30 generated worlds; the lab with 5 or 10 such boxes, seeds 0–3: 6 → 8 of 8.
+      Without boxes the sweep's 64 known starts move by −1.0 … +0.3 cm (median −0.02 cm); the
+      lab's kidnaps recover in 1.4–3.3 s instead of 1.3–2.9 s.
     """
     return AmclParams(
         alpha1=0.05, alpha2=0.05, alpha3=0.05, alpha4=0.05,
@@ -92,7 +98,7 @@ def _runtime_amcl_params() -> AmclParams:
         recovery_alpha_slow=0.001, recovery_alpha_fast=0.1,
         rival_check_every=10,
         resample_threshold=0.5,
-        laser_model_type="likelihood_field_prob", likelihood_power=0.3,
+        laser_model_type="likelihood_field_prob", likelihood_power=0.3, short_beam_skip=0.5,
     )
 
 
