@@ -31,7 +31,7 @@ from tandem.chair_runtime.control import (
 )
 from tandem.chair_runtime.footprint import ChairParams, footprint_clearance
 from tandem.chair_runtime.hands import NIP, NIP_VEL, CoupledHaptics, CoupledState, HandParams, NegotiationTick
-from tandem.chair_runtime.localisation.amcl import RIVAL_RATIO, TWIN_ODDS, apart_from, twin_evidence
+from tandem.chair_runtime.localisation.amcl import MAX_TWINS, RIVAL_RATIO, TWIN_ODDS, apart_from, twin_evidence
 from tandem.chair_runtime.modes import AssistSource, Feedback, Hip2Source
 from tandem.chair_runtime.negotiation import velocity_command
 from tandem.chair_runtime.protocol import ChairSample, HapticsSample, LapEvent, SessionInfo
@@ -328,7 +328,7 @@ class SimulatedSession:
 
     def _watch_twin(self, truth: np.ndarray) -> None:
         """Keep each scan that weighed the particles with the true pose, and each twin the filter's
-        rival search finds (up to MAX_TWINS, each far from the others), as the transform taking
+        rival search finds (up to the filter's own MAX_TWINS, each far from the others), as the transform taking
         the truth to it."""
         amcl = self.localiser.amcl
         weighed = amcl.last_weighed
@@ -484,10 +484,6 @@ def run_session(
         wall_time_s=time.perf_counter() - wall0, collisions=int(session.io.chair.collisions),
         completed=completed, extra=extra,
     )
-
-
-#: twins kept per session (``SimulatedSession._watch_twin``)
-MAX_TWINS = 8
 
 
 def twin_resolved_after(
