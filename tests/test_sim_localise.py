@@ -43,6 +43,17 @@ def _localisation(**config) -> dict:
     return run_session(SessionConfig(assist="human", **config)).summary()["localisation"]
 
 
+@pytest.mark.parametrize("seed", [0, 3])
+def test_boxes_the_map_does_not_show_do_not_throw_the_estimate_off(seed: int) -> None:
+    """A map out of date (``unmapped``: five boxes in the lab, off the track). Before the chair
+    left out the beams they stop (``AmclParams.short_beam_skip``), recovery read them as a kidnap
+    and in seed 0 a random pose that fitted the boxes better took over at 29.2 s: 5.25 m off,
+    said converged."""
+    loc = _localisation(laps=1, localise="known", seed=seed, unmapped=5, max_lap_time_s=35.0)
+    assert loc["max_error_m"] < 0.2 and loc["wrong_but_converged_s"] == 0.0, loc
+    assert loc["position_rmse_m"] < 0.05
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_lab_kidnap_recovers_within_30_s(seed: int) -> None:
